@@ -1,0 +1,127 @@
+//! The arm driver's bus loop: commands in on `arm/command`, state out on `arm/state`.
+
+use crate::sim_arm::{Motion, SimArm};
+use anyhow::Context;
+use edgetrace_bus::{Bus, Header, keys};
+use edgetrace_kinematics::robot::RobotModel;
+use edgetrace_proto::v1::{ArmCommand, ArmState, ArmStatus, arm_command::Command};
+use edgetrace_proto::pose_from_isometry;
+use serde::Deserialize;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// The `[arm]` section of the cell file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmConfig {
+    /// How often the state is published and the simulation stepped, Hz (>= 50).
+    pub rate_hz: f64,
+    /// A motion stops when no command for it arrives for this long, seconds.
+    pub watchdog_s: f64,
+    /// Where the simulated arm starts, degrees; the robot's home if absent.
+    pub initial_joints_deg: Option<Vec<f64>>,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            watchdog_s: 0.5,
+            initial_joints_deg: None,
+        }
+    }
+}
+
+pub async fn run(config_path: &Path) -> anyhow::Result<()> {
+    let common = edgetrace_cell::load_common(config_path)?;
+    let config: ArmConfig = edgetrace_cell::section(config_path, "arm")?;
+    anyhow::ensure!(
+        config.rate_hz >= 50.0 && config.rate_hz <= 1000.0,
+        "[arm] rate_hz must be within 50..1000, got {}",
+        config.rate_hz
+    );
+    anyhow::ensure!(
+        config.watchdog_s > 0.0,
+        "[arm] watchdog_s must be > 0, got {}",
+        config.watchdog_s
+    );
+    let robot = RobotModel::by_name(&common.robot.model)?;
+    let initial = match &config.initial_joints_deg {
+        Some(deg) => deg.iter().map(|d| d.to_radians()).collect(),
+        None => robot.home(),
+    };
+    if let Some(v) = robot.limit_violation(&initial) {
+        anyhow::bail!("[arm] initial_joints_deg: {v}");
+    }
+    anyhow::ensure!(initial.len() == robot.dof(), "[arm] initial_joints_deg needs {} values", robot.dof());
+    let mut arm = SimArm::new(robot, initial, config.watchdog_s);
+
+    let bus = Bus::open(&common.bus, &common.cell).await?;
+    let _alive = bus.announce("arm-driver").await?;
+    let commands = bus
+        .subscribe::<ArmCommand>(keys::arm_command(&common.cell))
+        .await?;
+    let state_out = bus.publisher::<ArmState>(keys::arm_state(&common.cell)).await?;
+    let header = Header::new(&common.cell);
+    tracing::info!(cell = %common.cell, "arm driver (simulated {}) running", arm.robot().name);
+
+    let clock = Instant::now();
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    loop {
+        tokio::select! {
+            command = commands.recv() => {
+                let command = command.context("arm command subscription")?;
+                apply(&mut arm, command, clock.elapsed().as_secs_f64());
+            }
+            _ = tick.tick() => {
+                arm.step(clock.elapsed().as_secs_f64());
+                state_out.put(&state_message(&arm, &header)?).await?;
+            }
+        }
+    }
+}
+
+fn apply(arm: &mut SimArm, command: ArmCommand, now: f64) {
+    match command.command {
+        Some(Command::Trajectory(t)) => {
+            let points: Vec<(f64, Vec<f64>)> = t
+                .points
+                .into_iter()
+                .map(|p| (p.time_from_start_s, p.positions))
+                .collect();
+            match arm.start(t.trajectory_id, &points, now) {
+                Ok(()) => tracing::debug!(id = t.trajectory_id, n = points.len(), "trajectory started"),
+                Err(e) => tracing::warn!("rejected trajectory {}: {e}", t.trajectory_id),
+            }
+        }
+        Some(Command::KeepAlive(k)) => arm.keep_alive(k.trajectory_id, now),
+        Some(Command::Stop(s)) => {
+            tracing::info!("stop: {}", s.reason);
+            arm.stop(&s.reason);
+        }
+        None => tracing::warn!("arm command with no command in it ignored"),
+    }
+}
+
+fn state_message(arm: &SimArm, header: &Header) -> anyhow::Result<ArmState> {
+    let flange = arm.robot().forward(arm.positions())?;
+    let status = match arm.motion() {
+        Motion::Idle => ArmStatus::Idle,
+        Motion::Moving => ArmStatus::Moving,
+        Motion::Stopped => ArmStatus::Stopped,
+        Motion::Watchdog => ArmStatus::Watchdog,
+        Motion::Refused => ArmStatus::Fault,
+    };
+    Ok(ArmState {
+        header: Some(header.now()),
+        positions: arm.positions().to_vec(),
+        velocities: arm.velocities().to_vec(),
+        t_base_flange: Some(pose_from_isometry(&flange)),
+        status: status as i32,
+        trajectory_id: arm.trajectory_id(),
+        message: arm.message().to_string(),
+        rejected_commands: arm.rejected(),
+    })
+}
+

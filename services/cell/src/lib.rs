@@ -1,0 +1,222 @@
+//! The cell config file. One TOML file describes a cell; every service of the cell reads the
+//! common part ([`CellCommon`]: the cell id, the bus, where the robot and its camera and tool
+//! are) and its own section with [`section`]. Unknown sections and unknown fields are errors
+//! that name the file, the section and the field, so a typo never passes silently.
+
+use edgetrace_bus::BusConfig;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// The sections a cell file may have.
+pub const SECTIONS: &[&str] = &["cell", "bus", "robot", "camera", "detector", "trace", "arm"];
+
+#[derive(Debug, Error)]
+pub enum CellConfigError {
+    #[error("reading {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: section [{section}]: {message}")]
+    Section {
+        path: PathBuf,
+        section: String,
+        message: String,
+    },
+    #[error("{path}: unknown section [{section}]; valid sections are {valid}")]
+    UnknownSection {
+        path: PathBuf,
+        section: String,
+        valid: String,
+    },
+}
+
+/// A rigid transform written as translation (m) and roll-pitch-yaw (rad, URDF convention:
+/// R = Rz(yaw) * Ry(pitch) * Rx(roll)).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Transform {
+    pub xyz: [f64; 3],
+    #[serde(default)]
+    pub rpy: [f64; 3],
+}
+
+impl Transform {
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let [x, y, z] = self.xyz;
+        let [r, p, yaw] = self.rpy;
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(r, p, yaw),
+        )
+    }
+}
+
+/// Where the robot stands and what it carries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotPlacement {
+    /// Robot model name, e.g. "mover6".
+    #[serde(default = "default_model")]
+    pub model: String,
+    /// T_world_base: the robot base in the fleet's world frame.
+    #[serde(default)]
+    pub t_world_base: Transform,
+    /// T_flange_camera: the camera's optical frame on the flange (hand-eye).
+    pub t_flange_camera: Transform,
+    /// T_flange_tool: the tool point on the flange; the tool axis is its +z.
+    pub t_flange_tool: Transform,
+}
+
+fn default_model() -> String {
+    "mover6".into()
+}
+
+/// What every service of the cell shares.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellCommon {
+    /// The cell id, used in every key.
+    pub cell: String,
+    #[serde(default)]
+    pub bus: BusConfig,
+    pub robot: RobotPlacement,
+}
+
+fn read_table(path: &Path) -> Result<toml::Table, CellConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| CellConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| CellConfigError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    if let Some(unknown) = table.keys().find(|k| !SECTIONS.contains(&k.as_str())) {
+        return Err(CellConfigError::UnknownSection {
+            path: path.to_path_buf(),
+            section: unknown.clone(),
+            valid: SECTIONS.join(", "),
+        });
+    }
+    Ok(table)
+}
+
+fn deserialize<T: DeserializeOwned>(
+    path: &Path,
+    section: &str,
+    value: toml::Value,
+) -> Result<T, CellConfigError> {
+    value
+        .try_into()
+        .map_err(|e: toml::de::Error| CellConfigError::Section {
+            path: path.to_path_buf(),
+            section: section.to_string(),
+            message: e.message().to_string(),
+        })
+}
+
+/// Loads the common part of a cell file and checks the cell id and bus config.
+pub fn load_common(path: &Path) -> Result<CellCommon, CellConfigError> {
+    let mut table = read_table(path)?;
+    table.retain(|k, _| ["cell", "bus", "robot"].contains(&k.as_ref()));
+    let common: CellCommon = deserialize(path, "cell", toml::Value::Table(table))?;
+    let section_error = |section: &str, message: String| CellConfigError::Section {
+        path: path.to_path_buf(),
+        section: section.to_string(),
+        message,
+    };
+    edgetrace_bus::keys::validate_name("cell", &common.cell)
+        .map_err(|e| section_error("cell", e.to_string()))?;
+    common
+        .bus
+        .validate()
+        .map_err(|e| section_error("bus", e.to_string()))?;
+    Ok(common)
+}
+
+/// Loads one service's section; a missing section gives `T::default()`.
+pub fn section<T: DeserializeOwned + Default>(
+    path: &Path,
+    name: &str,
+) -> Result<T, CellConfigError> {
+    let mut table = read_table(path)?;
+    match table.remove(name) {
+        Some(value) => deserialize(path, name, value),
+        None => Ok(T::default()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    fn file(text: &str) -> tempfile::NamedTempFile {
+        let mut f = tempfile::NamedTempFile::new().unwrap();
+        f.write_all(text.as_bytes()).unwrap();
+        f
+    }
+
+    const GOOD: &str = r#"
+cell = "cell-1"
+[bus]
+connect = ["tcp/127.0.0.1:7447"]
+[robot]
+t_flange_camera = { xyz = [0.0, 0.05, 0.0] }
+t_flange_tool = { xyz = [0.0, 0.0, 0.1] }
+[arm]
+rate_hz = 100.0
+"#;
+
+    #[derive(Debug, Default, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Arm {
+        rate_hz: f64,
+    }
+
+    #[test]
+    fn loads_common_and_sections() {
+        let f = file(GOOD);
+        let common = load_common(f.path()).unwrap();
+        assert_eq!(common.cell, "cell-1");
+        assert_eq!(common.robot.model, "mover6");
+        assert_eq!(common.bus.connect, vec!["tcp/127.0.0.1:7447".to_string()]);
+        let arm: Arm = section(f.path(), "arm").unwrap();
+        assert_eq!(arm.rate_hz, 100.0);
+    }
+
+    #[test]
+    fn errors_name_the_section_and_field() {
+        let f = file(&GOOD.replace("rate_hz = 100.0", "rate_hz = 100.0\nrat_hz = 3"));
+        let err = section::<Arm>(f.path(), "arm").unwrap_err().to_string();
+        assert!(err.contains("[arm]") && err.contains("rat_hz"), "{err}");
+
+        let f = file(&format!("{GOOD}\n[camra]\nx = 1\n"));
+        let err = load_common(f.path()).unwrap_err().to_string();
+        assert!(err.contains("camra"), "{err}");
+
+        let f = file(&GOOD.replace("cell-1", "cell/1"));
+        let err = load_common(f.path()).unwrap_err().to_string();
+        assert!(err.contains("cell/1"), "{err}");
+
+        let err = load_common(Path::new("/nonexistent/cell.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("/nonexistent/cell.toml"), "{err}");
+    }
+
+    #[test]
+    fn transform_uses_urdf_rpy() {
+        let t = Transform {
+            xyz: [1.0, 2.0, 3.0],
+            rpy: [0.0, 0.0, std::f64::consts::FRAC_PI_2],
+        };
+        let p = t.isometry() * nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!((p - nalgebra::Point3::new(1.0, 3.0, 3.0)).norm() < 1e-12);
+    }
+}

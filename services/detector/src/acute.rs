@@ -1,0 +1,92 @@
+//! Acute-edge detection on one RGB-D frame: auto-Canny, edge following, deprojection.
+
+use edgetrace_optics::Intrinsics;
+use nalgebra::Point3;
+
+use crate::canny::with_edge_map;
+use crate::depth::{DepthMap, deproject_polyline};
+use crate::trace::{EdgeMap, trace_acute};
+use crate::{DetectError, DetectorConfig, ImageView};
+
+/// One traced acute edge.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AcuteEdge {
+    /// Ordered polyline (u, v), left to right along the edge; only pixels that got a depth.
+    pub pixels: Vec<[u32; 2]>,
+    /// The deprojected `pixels`, same length, camera optical frame, metres.
+    pub points_camera: Vec<Point3<f64>>,
+    /// Traced edge pixels with no valid depth in the hole window (not in `pixels`).
+    pub dropped_pixels: usize,
+    /// The traced edge's first pixel is within `border_margin_px` of the image border: the
+    /// edge continues beyond the view.
+    pub starts_at_border: bool,
+    /// The traced edge's last pixel is within `border_margin_px` of the image border.
+    pub ends_at_border: bool,
+    /// The (lower, upper) Canny thresholds used.
+    pub canny_thresholds: (f64, f64),
+}
+
+/// Finds the acute edge in `image`: the edge starting at the left-most Canny edge pixel,
+/// followed to a sharp corner or its end, each pixel deprojected with the nearest-to-camera
+/// valid depth within `cfg.hole_window`.
+///
+/// Errors: [`DetectError::BadFrame`] / [`DetectError::BadConfig`] for unusable input,
+/// [`DetectError::NoEdge`] when no traced edge has `cfg.min_edge_pixels` pixels or none of its
+/// pixels has depth.
+pub fn detect_acute(
+    image: &ImageView,
+    intrinsics: &Intrinsics,
+    cfg: &DetectorConfig,
+) -> Result<AcuteEdge, DetectError> {
+    cfg.validate()?;
+    image.validate()?;
+    if (intrinsics.width, intrinsics.height) != (image.width, image.height) {
+        return Err(DetectError::BadFrame(format!(
+            "frame is {}x{} but the intrinsics are for {}x{}",
+            image.width, image.height, intrinsics.width, intrinsics.height
+        )));
+    }
+    intrinsics
+        .validate()
+        .map_err(|e| DetectError::BadFrame(format!("invalid intrinsics: {e}")))?;
+    let (width, height) = (image.width as usize, image.height as usize);
+    with_edge_map(image, cfg, |edges, canny_thresholds| {
+        let map = EdgeMap {
+            width,
+            height,
+            data: edges,
+        };
+        let traced = trace_acute(&map, cfg.corner_angle_deg, cfg.min_edge_pixels)
+            .ok_or(DetectError::NoEdge)?;
+        let at_border = |p: &[u32; 2]| {
+            let m = cfg.border_margin_px as u64;
+            let (u, v) = (p[0] as u64, p[1] as u64);
+            u <= m || v <= m || u + m + 1 >= width as u64 || v + m + 1 >= height as u64
+        };
+        let starts_at_border = traced.first().is_some_and(at_border);
+        let ends_at_border = traced.last().is_some_and(at_border);
+        let depth = DepthMap {
+            width,
+            height,
+            data: image.depth,
+        };
+        let out = deproject_polyline(
+            &traced,
+            &depth,
+            cfg.hole_window as usize,
+            image.depth_scale_m,
+            |pixel, depth_m| intrinsics.deproject(pixel, depth_m),
+        );
+        if out.pixels.is_empty() {
+            return Err(DetectError::NoEdge);
+        }
+        Ok(AcuteEdge {
+            pixels: out.pixels,
+            points_camera: out.points,
+            dropped_pixels: out.dropped,
+            starts_at_border,
+            ends_at_border,
+            canny_thresholds,
+        })
+    })?
+}

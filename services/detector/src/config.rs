@@ -1,0 +1,110 @@
+//! Detector tuning parameters.
+
+use serde::Deserialize;
+
+use crate::DetectError;
+
+/// Parameters of [`crate::detect_acute`]. Missing fields deserialize to the defaults.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default)]
+pub struct DetectorConfig {
+    /// Auto-Canny sigma: thresholds are (1 ± sigma) · median grey value.
+    pub canny_sigma: f64,
+    /// Gaussian blur kernel size before Canny: odd and positive, or 0 for no blur.
+    pub blur_kernel: i32,
+    /// Radius (px, square window) searched for the nearest-to-camera valid depth of a pixel.
+    pub hole_window: u32,
+    /// A turn sharper than this (degrees, over 8 px windows) ends the traced edge at a corner.
+    pub corner_angle_deg: f64,
+    /// Traced polylines shorter than this are rejected.
+    pub min_edge_pixels: usize,
+    /// A polyline end within this many pixels of the image border is flagged as "at border".
+    pub border_margin_px: u32,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            canny_sigma: 0.33,
+            blur_kernel: 3,
+            hole_window: 3,
+            corner_angle_deg: 55.0,
+            min_edge_pixels: 30,
+            border_margin_px: 3,
+        }
+    }
+}
+
+impl DetectorConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), DetectError> {
+        let bad = |msg: String| Err(DetectError::BadConfig(msg));
+        if !(self.canny_sigma.is_finite() && (0.0..=1.0).contains(&self.canny_sigma)) {
+            return bad(format!("canny_sigma {} is not in [0, 1]", self.canny_sigma));
+        }
+        if self.blur_kernel < 0 || (self.blur_kernel > 0 && self.blur_kernel % 2 == 0) {
+            return bad(format!(
+                "blur_kernel {} must be 0 (no blur) or odd and positive",
+                self.blur_kernel
+            ));
+        }
+        if !(self.corner_angle_deg > 0.0 && self.corner_angle_deg <= 180.0) {
+            return bad(format!(
+                "corner_angle_deg {} is not in (0, 180]",
+                self.corner_angle_deg
+            ));
+        }
+        if self.min_edge_pixels == 0 {
+            return bad("min_edge_pixels must be at least 1".to_string());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid() {
+        DetectorConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let cases = [
+            (
+                DetectorConfig {
+                    blur_kernel: 4,
+                    ..Default::default()
+                },
+                "blur_kernel",
+            ),
+            (
+                DetectorConfig {
+                    canny_sigma: -0.1,
+                    ..Default::default()
+                },
+                "canny_sigma",
+            ),
+            (
+                DetectorConfig {
+                    corner_angle_deg: 0.0,
+                    ..Default::default()
+                },
+                "corner_angle_deg",
+            ),
+            (
+                DetectorConfig {
+                    min_edge_pixels: 0,
+                    ..Default::default()
+                },
+                "min_edge_pixels",
+            ),
+        ];
+        for (cfg, field) in cases {
+            let msg = cfg.validate().unwrap_err().to_string();
+            assert!(msg.contains(field), "{msg}");
+        }
+    }
+}

@@ -1,0 +1,154 @@
+//! Depth lookup for edge pixels and their deprojection.
+//!
+//! A silhouette edge pixel may lie on the background side of the boundary or on a hole
+//! (depth 0), so a pixel takes the nearest-to-camera valid depth in a small window around it:
+//! the occluding, foreground side.
+
+use nalgebra::Point3;
+
+/// A row-major depth image in sensor units (0 = no data).
+pub(crate) struct DepthMap<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub data: &'a [u16],
+}
+
+impl DepthMap<'_> {
+    /// Smallest non-zero depth within the square window of `radius` around (u, v).
+    pub fn foreground_depth(&self, u: usize, v: usize, radius: usize) -> Option<u16> {
+        let (u0, u1) = (u.saturating_sub(radius), (u + radius).min(self.width - 1));
+        let (v0, v1) = (v.saturating_sub(radius), (v + radius).min(self.height - 1));
+        (v0..=v1)
+            .flat_map(|y| self.data[y * self.width + u0..=y * self.width + u1].iter())
+            .copied()
+            .filter(|&d| d != 0)
+            .min()
+    }
+}
+
+/// Pixels that got a depth, their points, and how many pixels had none.
+pub(crate) struct Deprojected {
+    pub pixels: Vec<[u32; 2]>,
+    pub points: Vec<Point3<f64>>,
+    pub dropped: usize,
+}
+
+/// Deprojects each pixel with its foreground depth (`depth * scale` metres) through
+/// `deproject(pixel, depth_m)`; pixels without a valid depth in the window are dropped.
+pub(crate) fn deproject_polyline(
+    pixels: &[[u32; 2]],
+    depth: &DepthMap,
+    radius: usize,
+    scale: f64,
+    deproject: impl Fn([f64; 2], f64) -> Point3<f64>,
+) -> Deprojected {
+    let mut out = Deprojected {
+        pixels: Vec::with_capacity(pixels.len()),
+        points: Vec::with_capacity(pixels.len()),
+        dropped: 0,
+    };
+    for &[u, v] in pixels {
+        match depth.foreground_depth(u as usize, v as usize, radius) {
+            Some(d) => {
+                out.pixels.push([u, v]);
+                out.points
+                    .push(deproject([u as f64, v as f64], d as f64 * scale));
+            }
+            None => out.dropped += 1,
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: usize = 40;
+    const H: usize = 30;
+
+    /// Plain pinhole, independent of the optics crate.
+    fn pinhole(p: [f64; 2], z: f64) -> Point3<f64> {
+        Point3::new((p[0] - 20.0) / 100.0 * z, (p[1] - 15.0) / 100.0 * z, z)
+    }
+
+    /// Foreground plane at 500 units for v < 15, background at 900 below.
+    fn step_depth() -> Vec<u16> {
+        (0..W * H)
+            .map(|i| if i / W < 15 { 500 } else { 900 })
+            .collect()
+    }
+
+    #[test]
+    fn background_side_pixels_take_the_foreground_depth() {
+        let data = step_depth();
+        let map = DepthMap {
+            width: W,
+            height: H,
+            data: &data,
+        };
+        // Two rows below the boundary, on the background: the window reaches the foreground.
+        assert_eq!(map.foreground_depth(10, 16, 3), Some(500));
+        // Too far for the window: background depth.
+        assert_eq!(map.foreground_depth(10, 19, 3), Some(900));
+        let out = deproject_polyline(&[[10, 16]], &map, 3, 0.001, pinhole);
+        assert_eq!(out.dropped, 0);
+        let p = out.points[0];
+        assert!((p.z - 0.5).abs() < 1e-12);
+        assert!((p.x - (10.0 - 20.0) / 100.0 * 0.5).abs() < 1e-12);
+        assert!((p.y - (16.0 - 15.0) / 100.0 * 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn hole_at_the_edge_takes_nearby_foreground_depth() {
+        let mut data = step_depth();
+        // A 3x3 hole centred on (20, 14), the foreground side of the boundary.
+        for v in 13..=15 {
+            for u in 19..=21 {
+                data[v * W + u] = 0;
+            }
+        }
+        let map = DepthMap {
+            width: W,
+            height: H,
+            data: &data,
+        };
+        assert_eq!(map.foreground_depth(20, 14, 0), None);
+        assert_eq!(map.foreground_depth(20, 14, 3), Some(500));
+        let out = deproject_polyline(&[[20, 14]], &map, 3, 0.001, pinhole);
+        assert_eq!(out.pixels, vec![[20, 14]]);
+        assert!((out.points[0].z - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn all_zero_window_drops_the_pixel() {
+        let mut data = step_depth();
+        for v in 0..10 {
+            for u in 0..10 {
+                data[v * W + u] = 0;
+            }
+        }
+        let map = DepthMap {
+            width: W,
+            height: H,
+            data: &data,
+        };
+        // (3, 3) with radius 3 sees only the hole; (8, 3) reaches u = 10.
+        let out = deproject_polyline(&[[3, 3], [8, 3], [0, 0]], &map, 3, 0.001, pinhole);
+        assert_eq!(out.dropped, 2);
+        assert_eq!(out.pixels, vec![[8, 3]]);
+        assert_eq!(out.points.len(), 1);
+    }
+
+    #[test]
+    fn window_is_clipped_at_the_image_corner() {
+        let data = step_depth();
+        let map = DepthMap {
+            width: W,
+            height: H,
+            data: &data,
+        };
+        assert_eq!(map.foreground_depth(W - 1, H - 1, 5), Some(900));
+        assert_eq!(map.foreground_depth(0, 0, 100), Some(500));
+    }
+}

@@ -1,0 +1,13 @@
+//! Generates the message types from the single source of truth in `proto/edgetrace/v1`.
+
+fn main() -> std::io::Result<()> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../proto");
+    let files: Vec<_> = ["common", "camera", "detector", "arm", "trace"]
+        .iter()
+        .map(|name| root.join(format!("edgetrace/v1/{name}.proto")))
+        .collect();
+    for file in &files {
+        println!("cargo:rerun-if-changed={}", file.display());
+    }
+    prost_build::Config::new().compile_protos(&files, &[root])
+}

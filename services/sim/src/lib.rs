@@ -1,0 +1,20 @@
+//! Simulation for edgetrace: workpiece scenes with their true edges (world frame, z up,
+//! metres), a ray-cast RGB-D renderer that sees them through librealsense-style intrinsics,
+//! and the accuracy metrics (RMS, max, coverage) every trace is judged by.
+
+mod accuracy;
+mod catalog;
+mod error;
+mod polyline;
+mod profile;
+mod ray;
+mod render;
+mod scene;
+mod shading;
+mod shapes;
+
+pub use accuracy::{Accuracy, accuracy};
+pub use catalog::{scene_by_name, scene_names};
+pub use error::SimError;
+pub use render::{RenderedFrame, render};
+pub use scene::Scene;

@@ -1,0 +1,43 @@
+//! A scene: surfaces with albedos, the lighting, and the workpiece's true edge.
+
+use nalgebra::Point3;
+
+use crate::ray::{Hit, Ray};
+use crate::shading::{Albedo, Lighting};
+use crate::shapes::Shape;
+
+/// One primitive with its colour.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Surface {
+    pub shape: Shape,
+    pub albedo: Albedo,
+}
+
+/// A simulated cell's surroundings and workpiece, world frame (z up, metres).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    pub(crate) name: String,
+    pub(crate) surfaces: Vec<Surface>,
+    pub(crate) lighting: Lighting,
+    pub(crate) ground_truth: Option<Vec<Point3<f64>>>,
+}
+
+impl Scene {
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The true edge the job should trace, world frame, ordered in trace direction, sampled
+    /// every <= 1 mm. None for scenes without one.
+    pub fn ground_truth(&self) -> Option<&[Point3<f64>]> {
+        self.ground_truth.as_deref()
+    }
+
+    /// Nearest surface hit by the ray, with that surface's albedo.
+    pub(crate) fn trace(&self, ray: &Ray) -> Option<(Hit, &Albedo)> {
+        self.surfaces
+            .iter()
+            .filter_map(|s| s.shape.intersect(ray).map(|h| (h, &s.albedo)))
+            .min_by(|a, b| a.0.t.total_cmp(&b.0.t))
+    }
+}
