@@ -1,1 +1,81 @@
-fn main() {}
+//! `edgetrace`: runs any edgetrace service by subcommand, and `edgetrace demo`, which starts a
+//! simulated cell's four services and the gateway as separate processes, submits a trace job
+//! over HTTP, shows its progress and prints (and draws) the result.
+
+mod demo;
+mod plot;
+mod summary;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "edgetrace",
+    version,
+    about = "Finds and traces workpiece edges with an eye-in-hand depth camera"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Camera service: publishes intrinsics and RGB-D frames stamped with the camera pose.
+    Camera(ServiceArgs),
+    /// Detector service: finds the edge in each frame, publishes EdgeObservation.
+    Detector(ServiceArgs),
+    /// Kinematics service: FK/IK, reach checks and the cell's trace loop.
+    Kinematics(ServiceArgs),
+    /// Arm driver service: executes trajectories within limits, publishes arm state.
+    ArmDriver(ServiceArgs),
+    /// HTTP gateway: REST jobs, SQLite job store.
+    Gateway(ServiceArgs),
+    /// Runs a simulated cell and the gateway, traces an edge end to end, prints the result.
+    Demo(demo::DemoArgs),
+}
+
+#[derive(clap::Args)]
+struct ServiceArgs {
+    /// The cell file (gateway: the gateway file).
+    #[arg(long, short)]
+    config: PathBuf,
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+#[tokio::main]
+async fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let outcome = match cli.command {
+        Command::Demo(args) => demo::run(args).await,
+        service => {
+            init_logging();
+            let ran = match service {
+                Command::Camera(a) => edgetrace_camera::service::run(&a.config).await,
+                Command::Detector(a) => edgetrace_detector::service::run(&a.config).await,
+                Command::Kinematics(a) => edgetrace_kinematics::service::run(&a.config).await,
+                Command::ArmDriver(a) => edgetrace_arm_driver::service::run(&a.config).await,
+                Command::Gateway(a) => edgetrace_gateway::run(&a.config).await,
+                Command::Demo(_) => unreachable!("handled above"),
+            };
+            ran.map(|()| true)
+        }
+    };
+    match outcome {
+        Ok(true) => std::process::ExitCode::SUCCESS,
+        Ok(false) => std::process::ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}

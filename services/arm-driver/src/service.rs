@@ -4,8 +4,8 @@ use crate::sim_arm::{Motion, SimArm};
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, keys};
 use edgetrace_kinematics::robot::RobotModel;
-use edgetrace_proto::v1::{ArmCommand, ArmState, ArmStatus, arm_command::Command};
 use edgetrace_proto::pose_from_isometry;
+use edgetrace_proto::v1::{ArmCommand, ArmState, ArmStatus, arm_command::Command};
 use serde::Deserialize;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -53,7 +53,11 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     if let Some(v) = robot.limit_violation(&initial) {
         anyhow::bail!("[arm] initial_joints_deg: {v}");
     }
-    anyhow::ensure!(initial.len() == robot.dof(), "[arm] initial_joints_deg needs {} values", robot.dof());
+    anyhow::ensure!(
+        initial.len() == robot.dof(),
+        "[arm] initial_joints_deg needs {} values",
+        robot.dof()
+    );
     let mut arm = SimArm::new(robot, initial, config.watchdog_s);
 
     let bus = Bus::open(&common.bus, &common.cell).await?;
@@ -61,7 +65,9 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let commands = bus
         .subscribe::<ArmCommand>(keys::arm_command(&common.cell))
         .await?;
-    let state_out = bus.publisher::<ArmState>(keys::arm_state(&common.cell)).await?;
+    let state_out = bus
+        .publisher::<ArmState>(keys::arm_state(&common.cell))
+        .await?;
     let header = Header::new(&common.cell);
     tracing::info!(cell = %common.cell, "arm driver (simulated {}) running", arm.robot().name);
 
@@ -91,7 +97,9 @@ fn apply(arm: &mut SimArm, command: ArmCommand, now: f64) {
                 .map(|p| (p.time_from_start_s, p.positions))
                 .collect();
             match arm.start(t.trajectory_id, &points, now) {
-                Ok(()) => tracing::debug!(id = t.trajectory_id, n = points.len(), "trajectory started"),
+                Ok(()) => {
+                    tracing::debug!(id = t.trajectory_id, n = points.len(), "trajectory started")
+                }
                 Err(e) => tracing::warn!("rejected trajectory {}: {e}", t.trajectory_id),
             }
         }
@@ -124,4 +132,3 @@ fn state_message(arm: &SimArm, header: &Header) -> anyhow::Result<ArmState> {
         rejected_commands: arm.rejected(),
     })
 }
-

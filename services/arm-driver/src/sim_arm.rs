@@ -20,7 +20,9 @@ pub enum Rejection {
     },
     #[error("point {point} is not finite")]
     NotFinite { point: usize },
-    #[error("point {point}: joint {joint} at {value:.4} rad is outside its limits [{lower:.4}, {upper:.4}]")]
+    #[error(
+        "point {point}: joint {joint} at {value:.4} rad is outside its limits [{lower:.4}, {upper:.4}]"
+    )]
     OutOfLimits {
         point: usize,
         joint: usize,
@@ -115,7 +117,12 @@ impl SimArm {
     }
 
     /// Starts a trajectory (replacing any motion in progress) or refuses it, counting the refusal.
-    pub fn start(&mut self, id: u64, points: &[(f64, Vec<f64>)], now: f64) -> Result<(), Rejection> {
+    pub fn start(
+        &mut self,
+        id: u64,
+        points: &[(f64, Vec<f64>)],
+        now: f64,
+    ) -> Result<(), Rejection> {
         match self.validate(id, points) {
             Ok(()) => {
                 let mut all = vec![(0.0, self.positions.clone())];
@@ -133,6 +140,7 @@ impl SimArm {
             }
             Err(rejection) => {
                 self.rejected += 1;
+                self.last_trajectory_id = id;
                 if self.motion != Motion::Moving {
                     self.motion = Motion::Refused;
                 }
@@ -294,7 +302,11 @@ mod tests {
             Err(Rejection::TimeNotIncreasing { point: 1, .. })
         ));
         assert_eq!(arm.rejected(), 4);
-        assert_eq!(arm.positions(), start.as_slice(), "a refused command moved the arm");
+        assert_eq!(
+            arm.positions(),
+            start.as_slice(),
+            "a refused command moved the arm"
+        );
         assert_eq!(arm.motion(), Motion::Refused);
     }
 
@@ -310,7 +322,11 @@ mod tests {
         assert_eq!(arm.motion(), Motion::Watchdog);
         assert_eq!(arm.positions(), before.as_slice());
         arm.step(1.0);
-        assert_eq!(arm.positions(), before.as_slice(), "moved after the watchdog fired");
+        assert_eq!(
+            arm.positions(),
+            before.as_slice(),
+            "moved after the watchdog fired"
+        );
     }
 
     #[test]

@@ -10,6 +10,9 @@ pub mod keys;
 mod session;
 
 pub use config::{BusConfig, ConfigError};
-pub use session::{
-    Bus, BusError, Header, LiveToken, Publisher, Queryable, Query, Subscriber,
-};
+/// A subscription that keeps every message, in order.
+pub type Every<M> = Subscriber<M, zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+/// A subscription that keeps only the newest message.
+pub type Latest<M> = Subscriber<M, zenoh::handlers::RingChannelHandler<zenoh::sample::Sample>>;
+
+pub use session::{Bus, BusError, Header, LiveToken, Publisher, Query, Queryable, Subscriber};

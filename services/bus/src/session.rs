@@ -108,7 +108,10 @@ impl Bus {
     }
 
     /// The (cell, service) pairs currently alive on the bus.
-    pub async fn alive_services(&self, timeout: Duration) -> Result<Vec<(String, String)>, BusError> {
+    pub async fn alive_services(
+        &self,
+        timeout: Duration,
+    ) -> Result<Vec<(String, String)>, BusError> {
         let replies = self
             .session
             .liveliness()
@@ -135,11 +138,7 @@ impl Bus {
     }
 
     pub async fn publisher<M: Message>(&self, key: String) -> Result<Publisher<M>, BusError> {
-        let publisher = self
-            .session
-            .declare_publisher(key)
-            .await
-            .map_err(zerr)?;
+        let publisher = self.session.declare_publisher(key).await.map_err(zerr)?;
         Ok(Publisher {
             publisher,
             _message: PhantomData,
@@ -187,13 +186,10 @@ impl Bus {
             .timeout(timeout)
             .await
             .map_err(zerr)?;
-        let reply = replies
-            .recv_async()
-            .await
-            .map_err(|_| BusError::NoReply {
-                key: key.clone(),
-                timeout,
-            })?;
+        let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
+            key: key.clone(),
+            timeout,
+        })?;
         match reply.result() {
             Ok(sample) => R::decode(&*sample.payload().to_bytes()).map_err(|e| BusError::Decode {
                 kind: "reply",
@@ -252,7 +248,11 @@ pub struct Subscriber<M, H> {
 }
 
 impl<M: Message + Default, H> Subscriber<M, H> {
-    fn new(subscriber: zenoh::pubsub::Subscriber<H>, key: String, decode_errors: Arc<AtomicU64>) -> Self {
+    fn new(
+        subscriber: zenoh::pubsub::Subscriber<H>,
+        key: String,
+        decode_errors: Arc<AtomicU64>,
+    ) -> Self {
         Self {
             subscriber,
             key,
@@ -338,7 +338,10 @@ impl Queryable {
                 .recv_async()
                 .await
                 .map_err(|_| BusError::Closed(self.key.clone()))?;
-            let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+            let bytes = query
+                .payload()
+                .map(|p| p.to_bytes().into_owned())
+                .unwrap_or_default();
             match Q::decode(&*bytes) {
                 Ok(request) => return Ok(Query { request, query }),
                 Err(e) => {

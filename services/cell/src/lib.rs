@@ -92,10 +92,12 @@ fn read_table(path: &Path) -> Result<toml::Table, CellConfigError> {
         path: path.to_path_buf(),
         source,
     })?;
-    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| CellConfigError::Parse {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| CellConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
     if let Some(unknown) = table.keys().find(|k| !SECTIONS.contains(&k.as_str())) {
         return Err(CellConfigError::UnknownSection {
             path: path.to_path_buf(),

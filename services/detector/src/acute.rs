@@ -4,7 +4,7 @@ use edgetrace_optics::Intrinsics;
 use nalgebra::Point3;
 
 use crate::canny::with_edge_map;
-use crate::depth::{DepthMap, deproject_polyline};
+use crate::depth::{DepthMap, deproject_polyline, near_edges};
 use crate::trace::{EdgeMap, trace_acute};
 use crate::{DetectError, DetectorConfig, ImageView};
 
@@ -26,7 +26,8 @@ pub struct AcuteEdge {
     pub canny_thresholds: (f64, f64),
 }
 
-/// Finds the acute edge in `image`: the edge starting at the left-most Canny edge pixel,
+/// Finds the acute edge in `image`: the edge starting at the left-most Canny edge pixel
+/// within `cfg.max_depth_m`,
 /// followed to a sharp corner or its end, each pixel deprojected with the nearest-to-camera
 /// valid depth within `cfg.hole_window`.
 ///
@@ -50,11 +51,18 @@ pub fn detect_acute(
         .validate()
         .map_err(|e| DetectError::BadFrame(format!("invalid intrinsics: {e}")))?;
     let (width, height) = (image.width as usize, image.height as usize);
+    let depth = DepthMap {
+        width,
+        height,
+        data: image.depth,
+    };
+    let max_depth = (cfg.max_depth_m / image.depth_scale_m).min(u16::MAX as f64) as u16;
     with_edge_map(image, cfg, |edges, canny_thresholds| {
+        let near = near_edges(edges, &depth, cfg.hole_window as usize, max_depth);
         let map = EdgeMap {
             width,
             height,
-            data: edges,
+            data: &near,
         };
         let traced = trace_acute(&map, cfg.corner_angle_deg, cfg.min_edge_pixels)
             .ok_or(DetectError::NoEdge)?;
@@ -65,11 +73,6 @@ pub fn detect_acute(
         };
         let starts_at_border = traced.first().is_some_and(at_border);
         let ends_at_border = traced.last().is_some_and(at_border);
-        let depth = DepthMap {
-            width,
-            height,
-            data: image.depth,
-        };
         let out = deproject_polyline(
             &traced,
             &depth,

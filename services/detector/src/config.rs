@@ -20,6 +20,10 @@ pub struct DetectorConfig {
     pub min_edge_pixels: usize,
     /// A polyline end within this many pixels of the image border is flagged as "at border".
     pub border_margin_px: u32,
+    /// Edge pixels whose foreground depth is beyond this (metres) are not the workpiece's:
+    /// background edges such as a far wall meeting the floor are ignored. Also the depth range
+    /// where a D435 is accurate enough to trace by.
+    pub max_depth_m: f64,
 }
 
 impl Default for DetectorConfig {
@@ -31,6 +35,7 @@ impl Default for DetectorConfig {
             corner_angle_deg: 55.0,
             min_edge_pixels: 30,
             border_margin_px: 3,
+            max_depth_m: 1.5,
         }
     }
 }
@@ -54,6 +59,9 @@ impl DetectorConfig {
                 self.corner_angle_deg
             ));
         }
+        if !(self.max_depth_m.is_finite() && self.max_depth_m > 0.0) {
+            return bad(format!("max_depth_m {} must be > 0", self.max_depth_m));
+        }
         if self.min_edge_pixels == 0 {
             return bad("min_edge_pixels must be at least 1".to_string());
         }
@@ -68,6 +76,20 @@ mod tests {
     #[test]
     fn default_is_valid() {
         DetectorConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn missing_fields_take_defaults() {
+        let cfg: DetectorConfig =
+            serde_json::from_str(r#"{"canny_sigma": 0.5, "hole_window": 5}"#).unwrap();
+        assert_eq!(
+            cfg,
+            DetectorConfig {
+                canny_sigma: 0.5,
+                hole_window: 5,
+                ..Default::default()
+            }
+        );
     }
 
     #[test]

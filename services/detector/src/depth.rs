@@ -26,6 +26,24 @@ impl DepthMap<'_> {
     }
 }
 
+/// A copy of the edge map without the edge pixels whose foreground depth (see
+/// [`DepthMap::foreground_depth`]) is missing or beyond `max_depth` sensor units.
+pub(crate) fn near_edges(edges: &[u8], depth: &DepthMap, radius: usize, max_depth: u16) -> Vec<u8> {
+    let mut near = edges.to_vec();
+    for (i, e) in near.iter_mut().enumerate() {
+        if *e != 0 {
+            let (u, v) = (i % depth.width, i / depth.width);
+            if depth
+                .foreground_depth(u, v, radius)
+                .is_none_or(|d| d > max_depth)
+            {
+                *e = 0;
+            }
+        }
+    }
+    near
+}
+
 /// Pixels that got a depth, their points, and how many pixels had none.
 pub(crate) struct Deprojected {
     pub pixels: Vec<[u32; 2]>,
@@ -118,6 +136,34 @@ mod tests {
         let out = deproject_polyline(&[[20, 14]], &map, 3, 0.001, pinhole);
         assert_eq!(out.pixels, vec![[20, 14]]);
         assert!((out.points[0].z - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn far_edges_are_removed_and_near_ones_kept() {
+        // Left half at 500 units, right half at 3000 units; edges in both halves and at a hole.
+        let (w, h) = (20, 4);
+        let mut data = vec![500u16; w * h];
+        for v in 0..h {
+            for u in 10..w {
+                data[v * w + u] = 3000;
+            }
+        }
+        data[w + 2] = 0;
+        let depth = DepthMap {
+            width: w,
+            height: h,
+            data: &data,
+        };
+        let mut edges = vec![0u8; w * h];
+        for i in [w + 2, w + 5, w + 15, 2 * w + 18] {
+            edges[i] = 255;
+        }
+        let near = near_edges(&edges, &depth, 1, 1500);
+        assert_eq!(near[w + 2], 255, "a hole next to near depth is kept");
+        assert_eq!(near[w + 5], 255);
+        assert_eq!(near[w + 15], 0);
+        assert_eq!(near[2 * w + 18], 0);
+        assert_eq!(near.iter().filter(|&&e| e != 0).count(), 2);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! at a sharp corner), and every polyline pixel is deprojected with the nearest-to-camera valid
 //! depth around it into a 3D point in the camera optical frame.
 //!
-//! Everything here is a pure function on image buffers; no I/O.
+//! Everything but [`service`] (the bus loop) is a pure function on image buffers.
 
 pub mod acute;
 pub mod canny;
@@ -13,6 +13,7 @@ pub mod config;
 mod depth;
 pub mod error;
 pub mod frame;
+pub mod service;
 mod trace;
 
 pub use acute::{AcuteEdge, detect_acute};

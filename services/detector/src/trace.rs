@@ -293,8 +293,19 @@ mod tests {
     }
 
     #[test]
-    fn start_in_the_middle_of_a_vertical_line_goes_up_then_right() {
-        // An L rotated: the left-most column is a vertical run whose top pixel is the start.
+    fn start_at_an_apex_prefers_the_upper_branch() {
+        // A '<': both branches head right at 45 degrees; the upper one (the top edge) wins.
+        let mut c = Canvas::new(200, 200);
+        c.line([10, 100], [90, 20]);
+        c.line([11, 101], [90, 180]);
+        let poly = c.trace().unwrap();
+        assert_eq!(poly[0], [10, 100]);
+        assert_eq!(*poly.last().unwrap(), [90, 20]);
+    }
+
+    #[test]
+    fn start_with_two_directions_prefers_right() {
+        // An upside-down L: the left-most column is a vertical run whose top pixel is the start.
         let mut c = Canvas::new(200, 100);
         c.line([10, 20], [10, 60]);
         c.line([11, 20], [190, 20]);

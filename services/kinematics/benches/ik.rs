@@ -13,6 +13,9 @@ fn bench_ik(c: &mut Criterion) {
     let target = robot.forward(&q).expect("six joints");
     let near: Vec<f64> = q.iter().map(|v| v + 0.02).collect();
     let home = robot.home();
+    // Time successful solves only.
+    assert!(solve(&robot, &target, &near, &opts).is_ok());
+    assert!(solve(&robot, &target, &home, &opts).is_ok());
     c.bench_function("ik_mover6_near_seed", |b| {
         b.iter(|| solve(&robot, black_box(&target), black_box(&near), &opts))
     });

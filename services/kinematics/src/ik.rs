@@ -42,7 +42,9 @@ pub struct IkOptions {
     /// Iterations per start (the seed, and each restart).
     pub max_iterations: usize,
     /// Extra pseudo-random starts within the limits, tried when the seed's
-    /// descent fails; the generator is seeded with a constant.
+    /// descent fails; the generator is seeded with a constant. With the
+    /// default 32, about 0.1 % of reachable Mover6 poses fail from a random
+    /// seed (0 % from a seed within 0.1 rad).
     pub restarts: usize,
 }
 
@@ -52,7 +54,7 @@ impl Default for IkOptions {
             position_tolerance_m: 1e-5,
             orientation_tolerance_rad: 1e-4,
             max_iterations: 100,
-            restarts: 8,
+            restarts: 32,
         }
     }
 }
@@ -314,41 +316,203 @@ impl<'a> Descent<'a> {
 }
 
 #[cfg(test)]
-mod scratch {
+mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 
+    fn random_q(robot: &RobotModel, rng: &mut StdRng) -> Vec<f64> {
+        robot
+            .joints
+            .iter()
+            .map(|j| rng.random_range(j.lower..=j.upper))
+            .collect()
+    }
+
+    /// Asserts `q` is within limits and puts the flange on `target`.
+    fn assert_solves(robot: &RobotModel, target: &Isometry3<f64>, q: &[f64], opts: &IkOptions) {
+        assert_eq!(robot.limit_violation(q), None, "{q:?}");
+        let reached = robot.forward(q).unwrap();
+        let dp = (reached.translation.vector - target.translation.vector).norm();
+        let dr = reached.rotation.angle_to(&target.rotation);
+        assert!(
+            dp <= opts.position_tolerance_m * 1.0001,
+            "position error {dp}"
+        );
+        assert!(
+            dr <= opts.orientation_tolerance_rad * 1.0001,
+            "orientation error {dr}"
+        );
+    }
+
     #[test]
-    fn explore() {
+    fn round_trips_from_perturbed_seeds() {
         let robot = RobotModel::mover6();
-        let mut rng = StdRng::seed_from_u64(1);
-        for r in [8, 32] {
-        let opts = IkOptions { restarts: r, ..IkOptions::default() };
-        let mut fails = 0;
-        let n = 2000;
-        for _ in 0..n {
-            let q: Vec<f64> = robot.joints.iter().map(|j| rng.random_range(j.lower..=j.upper)).collect();
-            let t = robot.forward(&q).unwrap();
-            let seed: Vec<f64> = robot.joints.iter().map(|j| rng.random_range(j.lower..=j.upper)).collect();
-            if solve(&robot, &t, &seed, &opts).is_err() { fails += 1; }
-        }
-        println!("far r={r}: {fails}/{n} fail");
-        }
         let opts = IkOptions::default();
-        let rot = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2);
-        for x in [0.40] {
-            for iz in [0, 4] {
-                let z = 0.17 + 0.025 * iz as f64;
-                let mut prev = robot.home();
-                for iy in 0..13 {
-                    let y = -0.30 + 0.05 * iy as f64;
-                    let t = Isometry3::from_parts(Translation3::new(x - 0.10, y, z), rot);
-                    let q = solve(&robot, &t, &prev, &opts).unwrap();
-                    println!("y {y:.2} z {z:.3}: {:?} d {:.3}", q.iter().map(|v| v.to_degrees().round()).collect::<Vec<_>>(), joint_distance(&q, &prev));
-                    prev = q;
+        let mut rng = StdRng::seed_from_u64(11);
+        for _ in 0..500 {
+            let q = random_q(&robot, &mut rng);
+            let target = robot.forward(&q).unwrap();
+            let seed: Vec<f64> = q.iter().map(|v| v + rng.random_range(-0.1..0.1)).collect();
+            let sol = solve(&robot, &target, &seed, &opts)
+                .unwrap_or_else(|e| panic!("{e} for q = {q:?}"));
+            assert_solves(&robot, &target, &sol, &opts);
+        }
+    }
+
+    #[test]
+    fn far_seeds_mostly_solve_and_solutions_are_valid() {
+        let robot = RobotModel::mover6();
+        let opts = IkOptions::default();
+        let mut rng = StdRng::seed_from_u64(12);
+        let n = 200;
+        let mut solved = 0;
+        for _ in 0..n {
+            let target = robot.forward(&random_q(&robot, &mut rng)).unwrap();
+            let seed = random_q(&robot, &mut rng);
+            if let Ok(sol) = solve(&robot, &target, &seed, &opts) {
+                assert_solves(&robot, &target, &sol, &opts);
+                solved += 1;
+            }
+        }
+        assert!(solved >= n - 2, "only {solved}/{n} solved");
+    }
+
+    #[test]
+    fn from_home_to_a_far_pose() {
+        let robot = RobotModel::mover6();
+        let opts = IkOptions::default();
+        let q = [-1.8, 0.8, 0.9, 1.5, -0.9, -1.2];
+        let target = robot.forward(&q).unwrap();
+        let sol = solve(&robot, &target, &robot.home(), &opts).unwrap();
+        assert_solves(&robot, &target, &sol, &opts);
+    }
+
+    #[test]
+    fn exact_seed_is_returned_and_seed_outside_limits_is_clamped() {
+        let robot = RobotModel::mover6();
+        let opts = IkOptions::default();
+        let q = vec![0.2, 0.1, -0.3, 0.4, 0.5, -0.6];
+        let target = robot.forward(&q).unwrap();
+        assert_eq!(solve(&robot, &target, &q, &opts).unwrap(), q);
+        let sol = solve(&robot, &target, &[10.0; 6], &opts).unwrap();
+        assert_solves(&robot, &target, &sol, &opts);
+    }
+
+    #[test]
+    fn far_target_is_unreachable() {
+        let robot = RobotModel::mover6();
+        let target = Isometry3::translation(1.0, 0.0, robot.shoulder().z);
+        match solve(&robot, &target, &robot.home(), &IkOptions::default()) {
+            Err(IkError::Unreachable {
+                distance_m,
+                reach_m,
+            }) => {
+                assert!((distance_m - 1.0).abs() < 1e-12);
+                assert_eq!(reach_m, robot.max_reach());
+            }
+            other => panic!("expected Unreachable, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn impossible_orientation_has_no_solution() {
+        // 0.3 m in front of the base, flange z pointing back at the base: the
+        // position is within reach but the joint limits forbid the pose.
+        let robot = RobotModel::mover6();
+        let p = Translation3::new(0.30, 0.0, 0.30);
+        let back =
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::FRAC_PI_2);
+        assert!((back * Vector3::z() + Vector3::x()).norm() < 1e-12);
+        let target = Isometry3::from_parts(p, back);
+        assert!(check_reach(&robot, &Point3::from(p.vector)).is_ok());
+        let opts = IkOptions {
+            restarts: 100,
+            ..IkOptions::default()
+        };
+        match solve(&robot, &target, &robot.home(), &opts) {
+            Err(IkError::NoSolution {
+                best_position_error_m,
+                best_orientation_error_rad,
+            }) => {
+                assert!(
+                    best_position_error_m.is_finite() && best_orientation_error_rad.is_finite()
+                );
+                assert!(
+                    best_position_error_m > opts.position_tolerance_m
+                        || best_orientation_error_rad > opts.orientation_tolerance_rad
+                );
+            }
+            other => panic!("expected NoSolution, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn bad_input() {
+        let robot = RobotModel::mover6();
+        let opts = IkOptions::default();
+        let target = robot.forward(&robot.home()).unwrap();
+        let bad =
+            |r: Result<Vec<f64>, IkError>| assert!(matches!(r, Err(IkError::BadInput(_))), "{r:?}");
+        bad(solve(&robot, &target, &[0.0; 5], &opts));
+        bad(solve(&robot, &target, &[0.0; 7], &opts));
+        bad(solve(
+            &robot,
+            &target,
+            &[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0],
+            &opts,
+        ));
+        let nan_target = Isometry3::translation(f64::NAN, 0.0, 0.3);
+        bad(solve(&robot, &nan_target, &robot.home(), &opts));
+        let zero_tol = IkOptions {
+            position_tolerance_m: 0.0,
+            ..IkOptions::default()
+        };
+        bad(solve(&robot, &target, &robot.home(), &zero_tol));
+    }
+
+    /// The default cell: tool 0.10 m along flange z, pointing along base +x
+    /// (flange z = +x, flange x = -z), tool point at x = 0.40 m over
+    /// y ∈ [-0.30, 0.30] (13 points), z ∈ [0.17, 0.27] (5 rows). Each row is
+    /// swept in y from the previous solution (the first from home) and must
+    /// stay on one wrist branch, moving no joint more than 25° per 5 cm.
+    #[test]
+    fn default_cell_grid_is_reachable_with_continuity() {
+        let robot = RobotModel::mover6();
+        let opts = IkOptions::default();
+        let tool = Isometry3::translation(0.0, 0.0, 0.10);
+        let along_x =
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2);
+        assert!((along_x * Vector3::z() - Vector3::x()).norm() < 1e-12);
+        assert!((along_x * Vector3::x() + Vector3::z()).norm() < 1e-12);
+        for iz in 0..5 {
+            let z = 0.17 + 0.025 * f64::from(iz);
+            let mut prev: Option<Vec<f64>> = None;
+            for iy in 0..13 {
+                let y = -0.30 + 0.05 * f64::from(iy);
+                let t_base_tool = Isometry3::from_parts(Translation3::new(0.40, y, z), along_x);
+                let target = t_base_tool * tool.inverse();
+                let seed = prev.clone().unwrap_or_else(|| robot.home());
+                let q = solve(&robot, &target, &seed, &opts)
+                    .unwrap_or_else(|e| panic!("tool at (0.40, {y:.2}, {z:.3}): {e}"));
+                assert_solves(&robot, &target, &q, &opts);
+                let tool_p = (robot.forward(&q).unwrap() * tool).translation.vector;
+                assert!((tool_p - Vector3::new(0.40, y, z)).norm() < 1.1e-5);
+                // One wrist branch: joint5 bent the same way throughout.
+                assert!(q[4] < -0.3, "wrist flip at y {y:.2} z {z:.3}: {q:?}");
+                if let Some(p) = &prev {
+                    let jump = q
+                        .iter()
+                        .zip(p)
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0, f64::max);
+                    assert!(
+                        jump < 25f64.to_radians(),
+                        "jump {jump} rad at y {y:.2} z {z:.3}"
+                    );
                 }
+                prev = Some(q);
             }
         }
     }

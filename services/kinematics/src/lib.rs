@@ -1,10 +1,13 @@
-//! Robot kinematics for edgetrace cells: URDF-style serial-chain models
-//! ([`robot`]), damped-least-squares inverse kinematics ([`ik`]) and the
-//! paper's reachability check ([`reach`]).
+//! The kinematics service of a cell: URDF-style serial-chain models ([`robot`]),
+//! damped-least-squares inverse kinematics ([`ik`]), the paper's reachability check
+//! ([`reach`]), edge-path geometry ([`path`]) and motion planning along an edge ([`plan`]) —
+//! all pure logic — and the cell's trace loop on the bus ([`service`]).
 //!
-//! All lengths are metres, all angles radians, all poses `T_<to>_<from>`
-//! isometries; nothing here does I/O.
+//! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
 pub mod ik;
+pub mod path;
+pub mod plan;
 pub mod reach;
 pub mod robot;
+pub mod service;

@@ -22,12 +22,15 @@
 //!   URDF, so they are used here as URDF joint limits unchanged.
 //!
 //! Differences noted in the CPR sources: the URDF declares every joint
-//! `continuous` with `velocity="30"` (no limits, one speed for all); CPRog's
-//! own kinematic model (`StandardSixAxisPlus`) uses `A3Offset = 90°` (its
-//! own zero for A3, not the URDF's: at URDF q = 0 the upper arm is vertical
-//! and the forearm horizontal along +x) and `lx6 = 75 mm` from the wrist to
-//! its tool point where the URDF has 55 mm to the flange. This model follows
-//! the URDF for angles and lengths.
+//! `continuous` with `velocity="30"` (no limits, one speed for all). CPRog's
+//! own kinematic model (`StandardSixAxisPlus`: lz0 130, lz1 62.5, lx2 190,
+//! lz3 60, lx4 290, lx6 75 mm) matches the URDF except `lx6 = 75 mm` from the
+//! wrist to its tool point where the URDF has 55 mm to the flange; its
+//! `ManufacturerJointConfig` has every `AnDir = 1` and `A3Offset = 90°`, an
+//! offset of CPRog's own A3 zero inside its kinematic model. The ROS driver
+//! applies the same degree limits with no offset to the URDF joint angles
+//! (at URDF q = 0 the upper arm is vertical and the forearm and flange point
+//! along base +x), so this model follows the URDF for angles and lengths.
 
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use thiserror::Error;
@@ -53,6 +56,11 @@ pub enum KinematicsError {
     },
 }
 
+/// A robot model name that is not built in.
+#[derive(Debug, thiserror::Error)]
+#[error("unknown robot model {0:?}; built in: \"mover6\"")]
+pub struct UnknownRobot(pub String);
+
 /// The first joint limit a configuration violates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LimitViolation {
@@ -64,6 +72,19 @@ pub struct LimitViolation {
     pub lower: f64,
     /// The joint's upper limit (rad).
     pub upper: f64,
+}
+
+impl std::fmt::Display for LimitViolation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "joint {} at {:.2} deg is outside its limits [{:.2}, {:.2}] deg",
+            self.joint + 1,
+            self.value.to_degrees(),
+            self.lower.to_degrees(),
+            self.upper.to_degrees()
+        )
+    }
 }
 
 /// One revolute joint, as a URDF `<joint type="revolute">`.
@@ -338,6 +359,14 @@ impl RobotModel {
     }
 
     /// A safe mid-range configuration: the middle of every joint's limits.
+    /// A built-in model by name (the `model` field of a cell's `[robot]` section).
+    pub fn by_name(name: &str) -> Result<Self, UnknownRobot> {
+        match name {
+            "mover6" => Ok(Self::mover6()),
+            other => Err(UnknownRobot(other.to_string())),
+        }
+    }
+
     pub fn home(&self) -> Vec<f64> {
         self.joints
             .iter()

@@ -123,7 +123,8 @@ mod tests {
     #[test]
     fn validate_rejects_bad_intrinsics() {
         let good = Intrinsics::d435_848x480();
-        let cases: Vec<(Intrinsics, fn(&OpticsError) -> bool)> = vec![
+        type Expect = fn(&OpticsError) -> bool;
+        let cases: Vec<(Intrinsics, Expect)> = vec![
             (
                 Intrinsics {
                     width: 0,

@@ -16,7 +16,7 @@ impl Intrinsics {
     /// undistorted point; `InverseBrownConrady` applies the closed-form forward distortion with
     /// tangential terms from the radially scaled point, as librealsense does.
     pub fn project(&self, point: &Point3<f64>) -> Option<[f64; 2]> {
-        if !(point.z > 0.0) {
+        if point.z.is_nan() || point.z <= 0.0 {
             return None;
         }
         let (x, y) = (point.x / point.z, point.y / point.z);
@@ -98,14 +98,14 @@ mod tests {
         assert!(worst_round_trip(&k) < 1e-9);
     }
 
-    /// Ten fixed-point iterations leave a small residual that grows towards the corners, where
-    /// r^2 is about 1.3 for the D435; librealsense gets the same (in f32, about 1e-4 px
-    /// worse). Measured here: ~2e-3 px worst case.
+    /// Ten fixed-point iterations leave a residual that grows towards the corners (r^2 about
+    /// 1.3 for the D435). With these coefficients it is ~3e-11 px in f64 (measured);
+    /// librealsense, in f32, is limited to ~1e-4 px by rounding instead.
     #[test]
     fn round_trip_brown_conrady_across_image() {
         let k = camera(DistortionModel::BrownConrady, COEFFS);
         let worst = worst_round_trip(&k);
-        assert!(worst < 0.02, "worst round trip error {worst} px");
+        assert!(worst < 1e-6, "worst round trip error {worst} px");
         let centre = k.project(&k.deproject([421.4, 240.9], 1.0)).unwrap();
         assert!(pixel_error(centre, [421.4, 240.9]) < 1e-9);
     }
@@ -114,7 +114,7 @@ mod tests {
     fn round_trip_inverse_brown_conrady_across_image() {
         let k = camera(DistortionModel::InverseBrownConrady, COEFFS);
         let worst = worst_round_trip(&k);
-        assert!(worst < 0.02, "worst round trip error {worst} px");
+        assert!(worst < 1e-6, "worst round trip error {worst} px");
     }
 
     #[test]

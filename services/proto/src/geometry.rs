@@ -4,7 +4,11 @@ use crate::v1::{Pose, Vec3};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
 
 pub fn vec3_from_point(p: &Point3<f64>) -> Vec3 {
-    Vec3 { x: p.x, y: p.y, z: p.z }
+    Vec3 {
+        x: p.x,
+        y: p.y,
+        z: p.z,
+    }
 }
 
 pub fn point_from_vec3(v: &Vec3) -> Point3<f64> {

@@ -8,4 +8,4 @@ pub mod v1 {
 
 mod geometry;
 
-pub use geometry::{pose_from_isometry, isometry_from_pose, point_from_vec3, vec3_from_point};
+pub use geometry::{isometry_from_pose, point_from_vec3, pose_from_isometry, vec3_from_point};

@@ -79,7 +79,7 @@ fn aerostructure() -> Scene {
         Point3::new(AERO_FRONT_X, y, top.height(y))
     });
     let plate = Shape::profiled_plate(
-        Isometry3::translation(AERO_FRONT_X, 0.0, 0.0),
+        &Isometry3::translation(AERO_FRONT_X, 0.0, 0.0),
         AERO_THICKNESS,
         [-AERO_HALF_SPAN, AERO_HALF_SPAN],
         AERO_BOTTOM,
@@ -167,10 +167,7 @@ fn lighting() -> Lighting {
 fn axis_box(min: [f64; 3], max: [f64; 3]) -> Shape {
     let (min, max) = (Vector3::from(min), Vector3::from(max));
     let centre = (min + max) / 2.0;
-    Shape::OrientedBox {
-        pose: Translation3::from(centre).into(),
-        half_extents: (max - min) / 2.0,
-    }
+    Shape::oriented_box(&Translation3::from(centre).into(), (max - min) / 2.0)
 }
 
 /// Points `edge(y)` for y from `from` to `to`, every `TRUTH_STEP` or slightly less.

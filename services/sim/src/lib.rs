@@ -16,5 +16,6 @@ mod shapes;
 pub use accuracy::{Accuracy, accuracy};
 pub use catalog::{scene_by_name, scene_names};
 pub use error::SimError;
+pub use polyline::distance_to_polyline;
 pub use render::{RenderedFrame, render};
 pub use scene::Scene;

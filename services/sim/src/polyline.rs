@@ -16,7 +16,7 @@ pub(crate) fn distance_to_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f
 
 /// Distance from `p` to the polyline through `points` (a single point counts as a polyline).
 /// `points` must not be empty.
-pub(crate) fn distance_to_polyline(p: &Point3<f64>, points: &[Point3<f64>]) -> f64 {
+pub fn distance_to_polyline(p: &Point3<f64>, points: &[Point3<f64>]) -> f64 {
     if let [only] = points {
         return (p - only).norm();
     }

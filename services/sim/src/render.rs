@@ -1,8 +1,14 @@
-//! Ray-cast RGB-D rendering of a scene through librealsense-style intrinsics: 2x2
-//! supersampled colour and centre-ray depth in millimetres, rows split across threads.
+//! Ray-cast RGB-D rendering of a scene through librealsense-style intrinsics: anti-aliased
+//! colour and centre-ray depth in millimetres, rows split across threads.
+//!
+//! Colour is a 5-tap filter: the pixel-centre ray (weight 1/2, the same ray gives the depth)
+//! and the four pixel corners (1/8 each), each corner shared by four pixels. A corner is
+//! ray-cast only where the four pixel centres around it disagree (different surface or
+//! normal); elsewhere it lies on the same flat, evenly shaded face and takes their colour.
+//! So a frame costs about one ray per pixel plus a few along edges.
 
 use edgetrace_optics::Intrinsics;
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
 use crate::ray::Ray;
 use crate::scene::Scene;
@@ -11,8 +17,9 @@ use crate::scene::Scene;
 const MAX_DEPTH_M: f64 = 6.0;
 /// Colour where a ray hits nothing.
 const BACKGROUND: [f64; 3] = [0.0; 3];
-/// Sub-pixel offsets of the 2x2 colour samples.
-const SUBSAMPLES: [[f64; 2]; 4] = [[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]];
+/// Colour weights of the centre ray and of each corner ray.
+const CENTRE_WEIGHT: f64 = 0.5;
+const CORNER_WEIGHT: f64 = 0.125;
 
 /// One rendered RGB-D frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,7 +48,8 @@ pub fn render(
     let camera = Camera {
         scene,
         intrinsics,
-        pose: t_world_camera,
+        origin: t_world_camera.translation.vector.into(),
+        rotation: t_world_camera.rotation.to_rotation_matrix().into_inner(),
     };
     if w > 0 {
         let chunks = color_rgb
@@ -75,30 +83,102 @@ pub fn render(
 struct Camera<'a> {
     scene: &'a Scene,
     intrinsics: &'a Intrinsics,
-    pose: &'a Isometry3<f64>,
+    origin: Point3<f64>,
+    rotation: Matrix3<f64>,
+}
+
+/// What a pixel-centre ray saw.
+#[derive(Clone, Copy)]
+struct Sample {
+    surface: Option<usize>,
+    normal: Vector3<f64>,
+    depth: f64,
+    colour: [f64; 3],
 }
 
 impl Camera<'_> {
     /// Renders consecutive rows starting at `first_row` into the given buffers.
     fn render_rows(&self, first_row: usize, width: usize, color: &mut [u8], depth: &mut [u16]) {
+        let rows = depth.len() / width;
+        let height = self.intrinsics.height as usize;
+        // Centre samples of the chunk's rows plus one row either side (inside the image).
+        let lo = first_row.saturating_sub(1);
+        let hi = (first_row + rows + 1).min(height);
+        let centres: Vec<Sample> = (lo..hi)
+            .flat_map(|v| (0..width).map(move |u| (u, v)))
+            .map(|(u, v)| self.centre_sample(u as f64, v as f64))
+            .collect();
+        let centre = |u: usize, v: usize| &centres[(v - lo) * width + u];
+        // Corner row k lies at v = k - 0.5, between centre rows k - 1 and k.
+        let corner_row = |k: usize| -> Vec<[f64; 3]> {
+            let (above, below) = (k.saturating_sub(1), k.min(height - 1));
+            (0..=width)
+                .map(|i| {
+                    let (left, right) = (i.saturating_sub(1), i.min(width - 1));
+                    let around = [
+                        centre(left, above),
+                        centre(right, above),
+                        centre(left, below),
+                        centre(right, below),
+                    ];
+                    self.corner_colour(i as f64 - 0.5, k as f64 - 0.5, around)
+                })
+                .collect()
+        };
+        let mut upper = corner_row(first_row);
         for (r, (crow, drow)) in color
             .chunks_mut(width * 3)
             .zip(depth.chunks_mut(width))
             .enumerate()
         {
-            let v = (first_row + r) as f64;
+            let v = first_row + r;
+            let lower = corner_row(v + 1);
             for (u, (rgb, d)) in crow.chunks_mut(3).zip(drow.iter_mut()).enumerate() {
-                let u = u as f64;
-                *d = self.depth_at(u, v);
-                let mut sum = [0.0; 3];
-                for [du, dv] in SUBSAMPLES {
-                    let c = self.color_at(u + du, v + dv);
-                    sum.iter_mut().zip(c).for_each(|(s, c)| *s += c);
-                }
-                for (out, s) in rgb.iter_mut().zip(sum) {
-                    *out = (s / SUBSAMPLES.len() as f64).round().clamp(0.0, 255.0) as u8;
+                let s = centre(u, v);
+                *d = if s.depth <= MAX_DEPTH_M {
+                    (s.depth * 1000.0).round().min(65535.0) as u16
+                } else {
+                    0
+                };
+                for (c, out) in rgb.iter_mut().enumerate() {
+                    let corners = upper[u][c] + upper[u + 1][c] + lower[u][c] + lower[u + 1][c];
+                    let value = CENTRE_WEIGHT * s.colour[c] + CORNER_WEIGHT * corners;
+                    *out = value.round().clamp(0.0, 255.0) as u8;
                 }
             }
+            upper = lower;
+        }
+    }
+
+    fn centre_sample(&self, u: f64, v: f64) -> Sample {
+        match self.scene.trace(&self.ray(u, v)) {
+            Some((i, hit)) => Sample {
+                surface: Some(i),
+                normal: hit.normal,
+                depth: hit.t,
+                colour: self.scene.shade(i, &hit),
+            },
+            None => Sample {
+                surface: None,
+                normal: Vector3::zeros(),
+                depth: f64::INFINITY,
+                colour: BACKGROUND,
+            },
+        }
+    }
+
+    /// Colour at a pixel corner given the four pixel centres around it.
+    fn corner_colour(&self, u: f64, v: f64, around: [&Sample; 4]) -> [f64; 3] {
+        let first = around[0];
+        let uniform = around[1..]
+            .iter()
+            .all(|s| s.surface == first.surface && s.normal == first.normal);
+        if uniform {
+            return first.colour;
+        }
+        match self.scene.trace(&self.ray(u, v)) {
+            Some((i, hit)) => self.scene.shade(i, &hit),
+            None => BACKGROUND,
         }
     }
 
@@ -106,22 +186,8 @@ impl Camera<'_> {
     fn ray(&self, u: f64, v: f64) -> Ray {
         let dir = self.intrinsics.deproject([u, v], 1.0).coords;
         Ray {
-            origin: self.pose.translation.vector.into(),
-            dir: self.pose.rotation * Vector3::new(dir.x, dir.y, 1.0),
-        }
-    }
-
-    fn depth_at(&self, u: f64, v: f64) -> u16 {
-        match self.scene.trace(&self.ray(u, v)) {
-            Some((hit, _)) if hit.t <= MAX_DEPTH_M => (hit.t * 1000.0).round().min(65535.0) as u16,
-            _ => 0,
-        }
-    }
-
-    fn color_at(&self, u: f64, v: f64) -> [f64; 3] {
-        match self.scene.trace(&self.ray(u, v)) {
-            Some((hit, albedo)) => self.scene.lighting.shade(albedo, &hit.normal),
-            None => BACKGROUND,
+            origin: self.origin,
+            dir: self.rotation * Vector3::new(dir.x, dir.y, 1.0),
         }
     }
 }
@@ -130,7 +196,7 @@ impl Camera<'_> {
 mod tests {
     use super::*;
     use crate::scene_by_name;
-    use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion};
+    use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
 
     /// Camera at `position` looking along world +x, image right = world -y, image down = -z,
     /// then turned by `yaw` about world z.
@@ -257,7 +323,7 @@ mod tests {
         let k = Intrinsics::d435_at(85, 48);
         // Looking straight up from 1 m: the centre ray never meets the wall; rays leaning
         // slightly towards +x meet it farther than 6 m.
-        let up = Matrix3::from_columns(&[Vector3::y(), Vector3::x(), Vector3::z()]);
+        let up = Matrix3::from_columns(&[-Vector3::y(), Vector3::x(), Vector3::z()]);
         let pose = Isometry3::from_parts(
             Translation3::new(0.0, 0.0, 1.0),
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(up)),
@@ -270,18 +336,5 @@ mod tests {
         let (c, d) = pixel(&f, 42, 30);
         assert_eq!(d, 0);
         assert!(c[2] > 0, "far wall still has colour");
-    }
-
-    #[test]
-    fn render_time_probe() {
-        let scene = scene_by_name("aerostructure-600").unwrap();
-        let k = Intrinsics::d435_848x480();
-        let pose = looking_along_x([0.2, 0.0, 0.2], 0.1);
-        for _ in 0..5 {
-            let t = std::time::Instant::now();
-            let f = render(&scene, &k, &pose);
-            eprintln!("render {:?} ({})", t.elapsed(), f.depth_mm[1000]);
-        }
-        let _ = Point3::<f64>::origin();
     }
 }

@@ -33,11 +33,18 @@ impl Scene {
         self.ground_truth.as_deref()
     }
 
-    /// Nearest surface hit by the ray, with that surface's albedo.
-    pub(crate) fn trace(&self, ray: &Ray) -> Option<(Hit, &Albedo)> {
+    /// Nearest surface hit by the ray: its index in `surfaces` and the hit.
+    pub(crate) fn trace(&self, ray: &Ray) -> Option<(usize, Hit)> {
         self.surfaces
             .iter()
-            .filter_map(|s| s.shape.intersect(ray).map(|h| (h, &s.albedo)))
-            .min_by(|a, b| a.0.t.total_cmp(&b.0.t))
+            .enumerate()
+            .filter_map(|(i, s)| s.shape.intersect(ray).map(|h| (i, h)))
+            .min_by(|a, b| a.1.t.total_cmp(&b.1.t))
+    }
+
+    /// Shaded colour of a hit on surface `index`.
+    pub(crate) fn shade(&self, index: usize, hit: &Hit) -> [f64; 3] {
+        self.lighting
+            .shade(&self.surfaces[index].albedo, &hit.normal)
     }
 }

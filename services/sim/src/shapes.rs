@@ -1,7 +1,7 @@
 //! Scene primitives and their ray intersections: an infinite plane, an oriented box and a
 //! profiled plate (a thin plate whose top edge height follows a [`HeightProfile`]).
 
-use nalgebra::{Isometry3, Point3, Unit, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Unit, Vector3};
 
 use crate::profile::HeightProfile;
 use crate::ray::{Hit, Ray, T_MIN};
@@ -22,16 +22,16 @@ pub(crate) enum Shape {
         point: Point3<f64>,
         normal: Unit<Vector3<f64>>,
     },
-    /// Box centred on `pose`'s origin with the given half extents along its local axes.
+    /// Box centred on its placement's origin with the given half extents along its local axes.
     OrientedBox {
-        pose: Isometry3<f64>,
+        placement: Placement,
         half_extents: Vector3<f64>,
     },
-    /// Plate in local coordinates (mapped to the world by `pose`): front face x = 0 (facing
+    /// Plate in local coordinates (mapped to the world by `placement`): front face x = 0 (facing
     /// -x), back face x = `thickness`, y over `y_range`, from z = `bottom` up to z = `top(y)`.
     /// `top_max` bounds `top` over `y_range`.
     ProfiledPlate {
-        pose: Isometry3<f64>,
+        placement: Placement,
         thickness: f64,
         y_range: [f64; 2],
         bottom: f64,
@@ -40,18 +40,75 @@ pub(crate) enum Shape {
     },
 }
 
+/// A rigid placement kept as a rotation matrix (cheaper per ray than a quaternion), with a
+/// world-space bounding sphere of the local box `min..max` for a division-free early reject.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Placement {
+    rotation: Matrix3<f64>,
+    translation: Vector3<f64>,
+    bound_centre: Point3<f64>,
+    bound_radius2: f64,
+}
+
+impl Placement {
+    fn new(pose: &Isometry3<f64>, min: &Vector3<f64>, max: &Vector3<f64>) -> Self {
+        let centre = Point3::from((min + max) / 2.0);
+        Self {
+            rotation: pose.rotation.to_rotation_matrix().into_inner(),
+            translation: pose.translation.vector,
+            bound_centre: pose * centre,
+            bound_radius2: ((max - min) / 2.0).norm_squared() * (1.0 + 1e-9),
+        }
+    }
+
+    /// False only if the ray (t > 0) certainly misses the bounding sphere.
+    fn may_hit(&self, ray: &Ray) -> bool {
+        let oc = self.bound_centre - ray.origin;
+        let b = oc.dot(&ray.dir);
+        let c = oc.norm_squared() - self.bound_radius2;
+        (b >= 0.0 || c <= 0.0) && b * b >= ray.dir.norm_squared() * c
+    }
+
+    fn ray_to_local(&self, ray: &Ray) -> Ray {
+        Ray {
+            origin: Point3::from(
+                self.rotation
+                    .tr_mul(&(ray.origin.coords - self.translation)),
+            ),
+            dir: self.rotation.tr_mul(&ray.dir),
+        }
+    }
+
+    fn hit_to_world(&self, hit: Hit) -> Hit {
+        Hit {
+            t: hit.t,
+            normal: self.rotation * hit.normal,
+        }
+    }
+}
+
 impl Shape {
+    /// A box centred on `pose`'s origin.
+    pub fn oriented_box(pose: &Isometry3<f64>, half_extents: Vector3<f64>) -> Self {
+        Shape::OrientedBox {
+            placement: Placement::new(pose, &-half_extents, &half_extents),
+            half_extents,
+        }
+    }
+
     /// The plate primitive, with its height bound precomputed. `y_range` is `[low, high]`.
     pub fn profiled_plate(
-        pose: Isometry3<f64>,
+        pose: &Isometry3<f64>,
         thickness: f64,
         y_range: [f64; 2],
         bottom: f64,
         top: HeightProfile,
     ) -> Self {
         let top_max = top.max_over(y_range[0], y_range[1]);
+        let min = Vector3::new(0.0, y_range[0], bottom);
+        let max = Vector3::new(thickness, y_range[1], top_max);
         Shape::ProfiledPlate {
-            pose,
+            placement: Placement::new(pose, &min, &max),
             thickness,
             y_range,
             bottom,
@@ -64,39 +121,35 @@ impl Shape {
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
         match self {
             Shape::Plane { point, normal } => intersect_plane(ray, point, normal),
-            Shape::OrientedBox { pose, half_extents } => {
-                let local = to_local(pose, ray);
-                let (t, _, n) = slab(&local, &(-half_extents), half_extents)?;
-                Some(Hit {
-                    t,
-                    normal: pose.rotation * n,
-                })
+            Shape::OrientedBox {
+                placement,
+                half_extents,
+            } => {
+                if !placement.may_hit(ray) {
+                    return None;
+                }
+                let local = placement.ray_to_local(ray);
+                let (t, _, normal) = slab(&local, &(-half_extents), half_extents)?;
+                Some(placement.hit_to_world(Hit { t, normal }))
             }
             Shape::ProfiledPlate {
-                pose,
+                placement,
                 thickness,
                 y_range,
                 bottom,
                 top,
                 top_max,
             } => {
-                let local = to_local(pose, ray);
+                if !placement.may_hit(ray) {
+                    return None;
+                }
+                let local = placement.ray_to_local(ray);
                 let min = Vector3::new(0.0, y_range[0], *bottom);
                 let max = Vector3::new(*thickness, y_range[1], *top_max);
                 let hit = intersect_plate(&local, &min, &max, top)?;
-                Some(Hit {
-                    t: hit.t,
-                    normal: pose.rotation * hit.normal,
-                })
+                Some(placement.hit_to_world(hit))
             }
         }
-    }
-}
-
-fn to_local(pose: &Isometry3<f64>, ray: &Ray) -> Ray {
-    Ray {
-        origin: pose.inverse_transform_point(&ray.origin),
-        dir: pose.inverse_transform_vector(&ray.dir),
     }
 }
 
@@ -125,7 +178,8 @@ fn slab(ray: &Ray, min: &Vector3<f64>, max: &Vector3<f64>) -> Option<(f64, f64, 
             }
             continue;
         }
-        let (a, b) = ((min[axis] - o) / d, (max[axis] - o) / d);
+        let inv = 1.0 / d;
+        let (a, b) = ((min[axis] - o) * inv, (max[axis] - o) * inv);
         let (near, far) = if a < b { (a, b) } else { (b, a) };
         if near > t0 {
             t0 = near;
@@ -196,7 +250,7 @@ mod tests {
 
     fn plate() -> Shape {
         Shape::profiled_plate(
-            Isometry3::from_parts(Translation3::new(0.5, 0.0, 0.0), Default::default()),
+            &Isometry3::from_parts(Translation3::new(0.5, 0.0, 0.0), Default::default()),
             0.003,
             [-0.3, 0.3],
             0.05,
@@ -237,10 +291,10 @@ mod tests {
     #[test]
     fn oriented_box_faces() {
         let rot = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3);
-        let b = Shape::OrientedBox {
-            pose: Isometry3::from_parts(Translation3::new(1.0, 0.0, 0.0), rot),
-            half_extents: Vector3::new(0.1, 0.2, 0.3),
-        };
+        let b = Shape::oriented_box(
+            &Isometry3::from_parts(Translation3::new(1.0, 0.0, 0.0), rot),
+            Vector3::new(0.1, 0.2, 0.3),
+        );
         let hit = b
             .intersect(&ray([1.0, 0.0, 1.0], [0.0, 0.0, -1.0]))
             .unwrap();

@@ -1,0 +1,63 @@
+//! Frame sources. A source captures colour with depth aligned to it; the service stamps the
+//! pose. The simulated source ray-casts a scene from the pose the eye-in-hand camera has now.
+
+use edgetrace_optics::Intrinsics;
+use edgetrace_sim::{RenderedFrame, Scene};
+use nalgebra::{Isometry3, Point3};
+
+/// One capture: row-major RGB8 and depth in `depth_scale_m` units (0 = no data).
+pub struct Capture {
+    pub color_rgb: Vec<u8>,
+    pub depth: Vec<u16>,
+}
+
+pub trait FrameSource: Send {
+    /// Intrinsics of the colour stream (depth is aligned to it).
+    fn intrinsics(&self) -> &Intrinsics;
+    /// Metres per depth unit.
+    fn depth_scale_m(&self) -> f64;
+    /// "sim:<scene>", "realsense:<serial>", ...
+    fn describe(&self) -> String;
+    /// The scene's true edge in world frame, when the source knows it.
+    fn ground_truth(&self) -> Option<(&str, &[Point3<f64>])>;
+    /// Captures a frame; `t_world_camera` is where the camera is (used by simulated sources).
+    fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> Capture;
+}
+
+/// A simulated D435 looking at a scene with known ground truth.
+pub struct SimSource {
+    scene: Scene,
+    intrinsics: Intrinsics,
+}
+
+impl SimSource {
+    pub fn new(scene: Scene, intrinsics: Intrinsics) -> Self {
+        Self { scene, intrinsics }
+    }
+}
+
+impl FrameSource for SimSource {
+    fn intrinsics(&self) -> &Intrinsics {
+        &self.intrinsics
+    }
+    fn depth_scale_m(&self) -> f64 {
+        0.001
+    }
+    fn describe(&self) -> String {
+        format!("sim:{}", self.scene.name())
+    }
+    fn ground_truth(&self) -> Option<(&str, &[Point3<f64>])> {
+        self.scene.ground_truth().map(|g| (self.scene.name(), g))
+    }
+    fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> Capture {
+        let RenderedFrame {
+            color_rgb,
+            depth_mm,
+            ..
+        } = edgetrace_sim::render(&self.scene, &self.intrinsics, t_world_camera);
+        Capture {
+            color_rgb,
+            depth: depth_mm,
+        }
+    }
+}

@@ -1,0 +1,148 @@
+//! The detector's bus loop: takes the newest frame, finds the edge in it, and publishes the
+//! EdgeObservation with camera-frame and base-frame points. A frame that cannot be used (wrong
+//! sizes, no intrinsics yet, a malformed pose) is reported on the same key with `error` set,
+//! so the cell's trace loop learns why nothing was seen.
+
+use crate::{DetectorConfig, ImageView, detect_acute};
+use anyhow::Context;
+use edgetrace_bus::{Bus, keys};
+use edgetrace_optics::{DistortionModel, Intrinsics};
+use edgetrace_proto::v1::{self, CameraInfo, EdgeObservation, Pixel, RgbdFrame};
+use edgetrace_proto::{isometry_from_pose, vec3_from_point};
+use std::path::Path;
+use std::time::Instant;
+
+/// Intrinsics from the wire, checked.
+pub fn intrinsics_from_info(info: &CameraInfo) -> Result<Intrinsics, String> {
+    let model = match v1::DistortionModel::try_from(info.model) {
+        Ok(v1::DistortionModel::None) => DistortionModel::None,
+        Ok(v1::DistortionModel::BrownConrady) => DistortionModel::BrownConrady,
+        Ok(v1::DistortionModel::InverseBrownConrady) => DistortionModel::InverseBrownConrady,
+        _ => {
+            return Err(format!(
+                "camera info has an unknown distortion model {}",
+                info.model
+            ));
+        }
+    };
+    let coeffs: [f64; 5] = info.coeffs.as_slice().try_into().map_err(|_| {
+        format!(
+            "camera info has {} distortion coefficients, not 5",
+            info.coeffs.len()
+        )
+    })?;
+    let intrinsics = Intrinsics {
+        width: info.width,
+        height: info.height,
+        fx: info.fx,
+        fy: info.fy,
+        ppx: info.ppx,
+        ppy: info.ppy,
+        model,
+        coeffs,
+    };
+    intrinsics
+        .validate()
+        .map_err(|e| format!("camera info: {e}"))?;
+    Ok(intrinsics)
+}
+
+/// Runs the acute detector on one frame and maps the edge into the base frame.
+pub fn observe(
+    frame: &RgbdFrame,
+    intrinsics: &Intrinsics,
+    config: &DetectorConfig,
+) -> EdgeObservation {
+    let started = Instant::now();
+    let mut observation = EdgeObservation {
+        header: frame.header.clone(),
+        method: "acute".into(),
+        t_base_camera: frame.t_base_camera,
+        ..Default::default()
+    };
+    let result = (|| -> Result<(), String> {
+        let t_base_camera = frame
+            .t_base_camera
+            .as_ref()
+            .and_then(isometry_from_pose)
+            .ok_or("frame has no valid camera pose")?;
+        if frame.depth_u16le.len() % 2 != 0 {
+            return Err(format!(
+                "depth has an odd byte count {}",
+                frame.depth_u16le.len()
+            ));
+        }
+        let depth: Vec<u16> = frame
+            .depth_u16le
+            .chunks_exact(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        let image = ImageView {
+            width: frame.width,
+            height: frame.height,
+            color_rgb: &frame.color_rgb8,
+            depth: &depth,
+            depth_scale_m: frame.depth_scale_m,
+        };
+        let edge = detect_acute(&image, intrinsics, config).map_err(|e| e.to_string())?;
+        observation.pixels = edge.pixels.iter().map(|&[u, v]| Pixel { u, v }).collect();
+        observation.points_camera = edge.points_camera.iter().map(vec3_from_point).collect();
+        observation.points_base = edge
+            .points_camera
+            .iter()
+            .map(|p| vec3_from_point(&(t_base_camera * p)))
+            .collect();
+        observation.starts_at_border = edge.starts_at_border;
+        observation.ends_at_border = edge.ends_at_border;
+        observation.dropped_pixels = edge.dropped_pixels as u32;
+        Ok(())
+    })();
+    if let Err(e) = result {
+        observation.error = e;
+    }
+    observation.detect_seconds = started.elapsed().as_secs_f64();
+    observation
+}
+
+pub async fn run(config_path: &Path) -> anyhow::Result<()> {
+    let common = edgetrace_cell::load_common(config_path)?;
+    let config: DetectorConfig = edgetrace_cell::section(config_path, "detector")?;
+    let bus = Bus::open(&common.bus, &common.cell).await?;
+    let _alive = bus.announce("detector").await?;
+    let info = bus
+        .subscribe_latest::<CameraInfo>(keys::camera_info(&common.cell))
+        .await?;
+    let frames = bus
+        .subscribe_latest::<RgbdFrame>(keys::camera_frame(&common.cell))
+        .await?;
+    let edges = bus
+        .publisher::<EdgeObservation>(keys::detector_edge(&common.cell))
+        .await?;
+    tracing::info!(cell = %common.cell, "detector running");
+
+    let mut intrinsics: Option<Intrinsics> = None;
+    loop {
+        tokio::select! {
+            message = info.recv() => {
+                let message = message.context("camera info subscription")?;
+                match intrinsics_from_info(&message) {
+                    Ok(k) => intrinsics = Some(k),
+                    Err(e) => tracing::warn!("{e}"),
+                }
+            }
+            frame = frames.recv() => {
+                let frame = frame.context("frame subscription")?;
+                let Some(k) = intrinsics.clone() else {
+                    tracing::debug!("frame before camera info: skipped");
+                    continue;
+                };
+                let config = config.clone();
+                let observation = tokio::task::spawn_blocking(move || observe(&frame, &k, &config)).await?;
+                if !observation.error.is_empty() {
+                    tracing::debug!("no edge: {}", observation.error);
+                }
+                edges.put(&observation).await?;
+            }
+        }
+    }
+}

@@ -1,0 +1,97 @@
+//! What a finished job reports: the traced points in world frame, accuracy against the scene's
+//! ground truth when the scene has one, and timing. RMS and max are the distances of the traced
+//! edge points (tool points less the stand-off) to the true edge; coverage is the fraction of
+//! the true edge's length within [`COVERAGE_TOLERANCE_M`] of the traced path.
+
+use edgetrace_proto::point_from_vec3;
+use edgetrace_proto::v1::{GroundTruth, TraceResult};
+use nalgebra::Point3;
+use serde_json::{Value, json};
+
+/// A true edge point counts as covered when the traced path passes this close, metres.
+pub const COVERAGE_TOLERANCE_M: f64 = 0.005;
+
+/// Accuracy of a trace against the truth, or why it cannot be scored (e.g. nothing traced).
+pub fn accuracy(traced: &[Point3<f64>], truth: &GroundTruth) -> Result<Value, String> {
+    let truth: Vec<Point3<f64>> = truth.edge_world.iter().map(point_from_vec3).collect();
+    let a =
+        edgetrace_sim::accuracy(traced, &truth, COVERAGE_TOLERANCE_M).map_err(|e| e.to_string())?;
+    Ok(json!({
+        "rms_mm": a.rms_mm,
+        "max_mm": a.max_mm,
+        "coverage": a.coverage,
+        "points": a.points,
+        "coverage_tolerance_mm": COVERAGE_TOLERANCE_M * 1e3,
+    }))
+}
+
+/// The `result` object of a job.
+pub fn result_json(result: &TraceResult, truth: Option<&GroundTruth>) -> Value {
+    let traced: Vec<Point3<f64>> = result.traced_world.iter().map(point_from_vec3).collect();
+    let accuracy = match truth {
+        None => Value::Null,
+        Some(truth) => accuracy(&traced, truth).unwrap_or_else(|e| json!({ "error": e })),
+    };
+    json!({
+        "success": result.success,
+        "reason": result.reason,
+        "points": traced.len(),
+        "traced_points_world": traced.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
+        "ground_truth_world": truth.map(|t| t.edge_world.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>()),
+        "scene": truth.map(|t| t.scene.clone()),
+        "accuracy": accuracy,
+        "timing": {
+            "time_to_first_motion_s": result.time_to_first_motion_s,
+            "time_to_edge_motion_s": result.time_to_edge_motion_s,
+            "total_time_s": result.total_time_s,
+        },
+        "observations": result.observations,
+        "rejected_commands": result.rejected_commands,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use edgetrace_proto::v1::Vec3;
+
+    fn line(offset_z: f64) -> Vec<Vec3> {
+        (0..=100)
+            .map(|i| Vec3 {
+                x: 0.5,
+                y: 0.3 - i as f64 * 0.006,
+                z: 0.2 + offset_z,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn scores_a_trace_against_the_truth() {
+        let truth = GroundTruth {
+            scene: "line".into(),
+            edge_world: line(0.0),
+            ..Default::default()
+        };
+        let result = TraceResult {
+            success: true,
+            traced_world: line(0.001),
+            ..Default::default()
+        };
+        let json = result_json(&result, Some(&truth));
+        let rms = json["accuracy"]["rms_mm"].as_f64().unwrap();
+        assert!((rms - 1.0).abs() < 1e-6, "{rms}");
+        assert!(json["accuracy"]["coverage"].as_f64().unwrap() > 0.99);
+        assert_eq!(json["points"], 101);
+    }
+
+    #[test]
+    fn no_truth_means_no_accuracy_and_an_empty_trace_says_why() {
+        let result = TraceResult::default();
+        assert!(result_json(&result, None)["accuracy"].is_null());
+        let truth = GroundTruth {
+            edge_world: line(0.0),
+            ..Default::default()
+        };
+        assert!(result_json(&result, Some(&truth))["accuracy"]["error"].is_string());
+    }
+}

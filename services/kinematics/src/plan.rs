@@ -1,0 +1,273 @@
+//! Planning the tool's motion along an edge: a tool pose for each edge point (at the stand-off,
+//! keeping the tool orientation of the observation pose), the paper's eq. 1 reach check and
+//! inverse kinematics for each, and a joint trajectory timed for a steady tool speed within every
+//! joint's speed limit. Pure logic: no bus, no clock.
+
+use crate::ik::{self, IkOptions};
+use crate::reach::check_reach;
+use crate::robot::RobotModel;
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+use serde::Deserialize;
+use thiserror::Error;
+
+/// The `[trace]` section of the cell file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TraceSettings {
+    /// Distance from the tool point back from the edge along the tool axis, metres.
+    pub standoff_m: f64,
+    /// Tool speed along the edge, m/s.
+    pub tool_speed_m_s: f64,
+    /// Spacing of trajectory waypoints along the edge, metres.
+    pub waypoint_spacing_m: f64,
+    /// Longest stretch traced before the edge is observed again, metres.
+    pub segment_length_m: f64,
+    /// When the edge runs out of view, stop this far short of where it leaves the image, metres.
+    pub view_margin_m: f64,
+    /// Fraction of each joint's speed limit used for moves between poses.
+    pub joint_speed_fraction: f64,
+    /// Where the tool goes to look for the edge: T_base_tool, translation (m) and rpy (rad).
+    pub observation_tool_pose: edgetrace_cell::Transform,
+    /// An observation must contain the tool's current edge point within this distance, metres.
+    pub max_relocation_m: f64,
+    /// Give up after this many segments (a guard against an edge that never ends).
+    pub max_segments: u32,
+}
+
+impl Default for TraceSettings {
+    fn default() -> Self {
+        Self {
+            standoff_m: 0.10,
+            tool_speed_m_s: 0.04,
+            waypoint_spacing_m: 0.005,
+            segment_length_m: 0.12,
+            view_margin_m: 0.03,
+            joint_speed_fraction: 0.8,
+            observation_tool_pose: edgetrace_cell::Transform {
+                xyz: [0.40, 0.15, 0.22],
+                rpy: [0.0, std::f64::consts::FRAC_PI_2, 0.0],
+            },
+            max_relocation_m: 0.02,
+            max_segments: 100,
+        }
+    }
+}
+
+impl TraceSettings {
+    /// Checks every field is usable, naming the first that is not.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("standoff_m", self.standoff_m),
+            ("tool_speed_m_s", self.tool_speed_m_s),
+            ("waypoint_spacing_m", self.waypoint_spacing_m),
+            ("segment_length_m", self.segment_length_m),
+            ("max_relocation_m", self.max_relocation_m),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("[trace] {name} must be > 0, got {value}"));
+            }
+        }
+        if !(self.view_margin_m.is_finite() && self.view_margin_m >= 0.0) {
+            return Err(format!(
+                "[trace] view_margin_m must be >= 0, got {}",
+                self.view_margin_m
+            ));
+        }
+        if !(self.joint_speed_fraction > 0.0 && self.joint_speed_fraction <= 1.0) {
+            return Err(format!(
+                "[trace] joint_speed_fraction must be in (0, 1], got {}",
+                self.joint_speed_fraction
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum PlanError {
+    #[error(
+        "edge point ({:.3}, {:.3}, {:.3}) m is out of reach: the flange would be {distance_m:.3} m from the shoulder, the arm reaches {reach_m:.3} m",
+        point.x, point.y, point.z
+    )]
+    OutOfReach {
+        point: Point3<f64>,
+        distance_m: f64,
+        reach_m: f64,
+    },
+    #[error("no joint solution for edge point ({:.3}, {:.3}, {:.3}) m: {reason}", point.x, point.y, point.z)]
+    NoSolution { point: Point3<f64>, reason: String },
+    #[error("the segment to plan has no points")]
+    EmptyPath,
+}
+
+/// What one cell needs to turn edge points into joint motion.
+pub struct ToolGeometry<'a> {
+    pub robot: &'a RobotModel,
+    /// T_flange_tool: the tool point; the tool axis is its +z, pointing at the surface.
+    pub t_flange_tool: Isometry3<f64>,
+    /// The tool's orientation in base frame while tracing.
+    pub tool_rotation: UnitQuaternion<f64>,
+    pub standoff_m: f64,
+}
+
+impl ToolGeometry<'_> {
+    /// T_base_flange that puts the tool `standoff_m` short of `edge_point` along the tool axis.
+    pub fn flange_target(&self, edge_point: &Point3<f64>) -> Isometry3<f64> {
+        let axis = self.tool_rotation * nalgebra::Vector3::z();
+        let tool_point = edge_point - axis * self.standoff_m;
+        let t_base_tool =
+            Isometry3::from_parts(Translation3::from(tool_point.coords), self.tool_rotation);
+        t_base_tool * self.t_flange_tool.inverse()
+    }
+
+    /// The edge point the tool points at with joints `q`: tool point plus the stand-off along its axis.
+    pub fn edge_point_at(&self, q: &[f64]) -> Option<Point3<f64>> {
+        let t_base_tool = self.robot.forward(q).ok()? * self.t_flange_tool;
+        let axis = t_base_tool.rotation * nalgebra::Vector3::z();
+        Some(Point3::from(t_base_tool.translation.vector) + axis * self.standoff_m)
+    }
+
+    /// Reach check (eq. 1) then IK for one edge point.
+    pub fn solve(&self, edge_point: &Point3<f64>, seed: &[f64]) -> Result<Vec<f64>, PlanError> {
+        let target = self.flange_target(edge_point);
+        check_reach(self.robot, &Point3::from(target.translation.vector)).map_err(|e| match e {
+            crate::reach::ReachError::OutOfReach {
+                distance_m,
+                reach_m,
+            } => PlanError::OutOfReach {
+                point: *edge_point,
+                distance_m,
+                reach_m,
+            },
+        })?;
+        ik::solve(self.robot, &target, seed, &IkOptions::default()).map_err(|e| {
+            PlanError::NoSolution {
+                point: *edge_point,
+                reason: e.to_string(),
+            }
+        })
+    }
+}
+
+/// Shortest time for a joint-space move with every joint at most at `fraction` of its speed limit.
+pub fn joint_move_time(robot: &RobotModel, from: &[f64], to: &[f64], fraction: f64) -> f64 {
+    robot
+        .joints
+        .iter()
+        .zip(from.iter().zip(to))
+        .map(|(j, (a, b))| (b - a).abs() / (j.max_velocity * fraction))
+        .fold(0.0, f64::max)
+}
+
+/// Moves between poses take at least this long, seconds, so a tiny move is not a jerk.
+const MIN_MOVE_S: f64 = 0.3;
+
+/// A planned stretch of edge: a joint move to its first point, then the tool along it.
+#[derive(Debug, Clone)]
+pub struct Segment {
+    /// Duration of the move from the current joints to the first edge point, and its joints.
+    pub approach: (f64, Vec<f64>),
+    /// (time from the first edge point, joints) for the rest of the edge points.
+    pub along: Vec<(f64, Vec<f64>)>,
+    /// Why the segment stops before the end of the path asked for, if it does.
+    pub cut_short: Option<PlanError>,
+}
+
+/// Plans the tool along `path` (edge points, base frame) starting from joints `start`. The
+/// first point must be reachable; past it, the segment ends at the first point that is not,
+/// with the reason in `cut_short`.
+pub fn plan_segment(
+    geometry: &ToolGeometry,
+    start: &[f64],
+    path: &[Point3<f64>],
+    settings: &TraceSettings,
+) -> Result<Segment, PlanError> {
+    let first = path.first().ok_or(PlanError::EmptyPath)?;
+    let q0 = geometry.solve(first, start)?;
+    let approach_s =
+        joint_move_time(geometry.robot, start, &q0, settings.joint_speed_fraction).max(MIN_MOVE_S);
+    let mut previous = q0.clone();
+    let mut time = 0.0;
+    let mut along = Vec::new();
+    let mut cut_short = None;
+    for pair in path.windows(2) {
+        let q = match geometry.solve(&pair[1], &previous) {
+            Ok(q) => q,
+            Err(e) => {
+                cut_short = Some(e);
+                break;
+            }
+        };
+        let steady = (pair[1] - pair[0]).norm() / settings.tool_speed_m_s;
+        time += joint_move_time(geometry.robot, &previous, &q, 0.95).max(steady);
+        along.push((time, q.clone()));
+        previous = q;
+    }
+    Ok(Segment {
+        approach: (approach_s, q0),
+        along,
+        cut_short,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::RobotModel;
+
+    fn geometry(robot: &RobotModel) -> ToolGeometry<'_> {
+        let settings = TraceSettings::default();
+        ToolGeometry {
+            robot,
+            t_flange_tool: Isometry3::translation(0.0, 0.0, 0.10),
+            tool_rotation: settings.observation_tool_pose.isometry().rotation,
+            standoff_m: settings.standoff_m,
+        }
+    }
+
+    #[test]
+    fn a_planned_segment_puts_the_tool_on_the_edge_at_the_set_speed() {
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let settings = TraceSettings::default();
+        let path: Vec<Point3<f64>> = (0..=20)
+            .map(|i| Point3::new(0.50, 0.10 - i as f64 * 0.005, 0.22 + 0.0005 * i as f64))
+            .collect();
+        let segment = plan_segment(&g, &robot.home(), &path, &settings).unwrap();
+        assert!(segment.cut_short.is_none());
+        assert_eq!(segment.along.len(), 20);
+        let reached = g.edge_point_at(&segment.approach.1).unwrap();
+        assert!((reached - path[0]).norm() < 1e-4, "{reached}");
+        for ((_, q), p) in segment.along.iter().zip(&path[1..]) {
+            assert!((g.edge_point_at(q).unwrap() - p).norm() < 1e-4);
+            assert!(robot.limit_violation(q).is_none());
+        }
+        let speed = crate::path::length(&path) / segment.along.last().unwrap().0;
+        assert!(speed <= settings.tool_speed_m_s * 1.0001, "{speed}");
+        assert!(speed > settings.tool_speed_m_s * 0.8, "{speed}");
+    }
+
+    #[test]
+    fn an_unreachable_first_point_fails_and_a_later_one_cuts_the_segment() {
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let settings = TraceSettings::default();
+        let far = Point3::new(1.5, 0.0, 0.2);
+        assert!(matches!(
+            plan_segment(&g, &robot.home(), &[far], &settings),
+            Err(PlanError::OutOfReach { .. })
+        ));
+        let path = [
+            Point3::new(0.5, 0.0, 0.22),
+            Point3::new(0.5, -0.005, 0.22),
+            far,
+        ];
+        let segment = plan_segment(&g, &robot.home(), &path, &settings).unwrap();
+        assert_eq!(segment.along.len(), 1);
+        assert!(matches!(
+            segment.cut_short,
+            Some(PlanError::OutOfReach { .. })
+        ));
+    }
+}

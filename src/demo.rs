@@ -1,0 +1,289 @@
+//! `edgetrace demo`: one simulated cell and the gateway as separate processes on loopback (Zenoh
+//! peer mode, SQLite job store), a trace job over HTTP with its progress shown, a result table,
+//! and a PNG of the traced edge against the ground truth.
+
+use crate::{plot, summary};
+use anyhow::{Context, bail};
+use serde_json::{Value, json};
+use std::io::Write;
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    /// Print the result as one JSON object on stdout (progress goes to stderr).
+    #[arg(long)]
+    json: bool,
+    /// Keep everything running after the job until interrupted.
+    #[arg(long)]
+    serve: bool,
+    /// Scene to trace.
+    #[arg(long, default_value = "aerostructure-600")]
+    scene: String,
+    /// Where configs, logs, the job store and the plot go.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Camera frame rate, Hz.
+    #[arg(long, default_value_t = 15.0)]
+    camera_rate_hz: f64,
+}
+
+const CELL: &str = "cell-1";
+const SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
+const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
+const JOB_TIMEOUT: Duration = Duration::from_secs(600);
+
+/// The processes the demo started; all are killed when this is dropped.
+struct Processes(Vec<(String, Child)>);
+
+impl Processes {
+    fn spawn(&mut self, service: &str, config: &Path, logs: &Path) -> anyhow::Result<()> {
+        let log = std::fs::File::create(logs.join(format!("{service}.log")))?;
+        let child = Command::new(std::env::current_exe()?)
+            .args([service, "--config"])
+            .arg(config)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("starting {service}"))?;
+        self.0.push((service.to_string(), child));
+        Ok(())
+    }
+
+    /// Fails naming the first process that has exited.
+    fn check_alive(&mut self, logs: &Path) -> anyhow::Result<()> {
+        for (name, child) in &mut self.0 {
+            if let Some(status) = child.try_wait()? {
+                let log =
+                    std::fs::read_to_string(logs.join(format!("{name}.log"))).unwrap_or_default();
+                let tail: Vec<&str> = log.lines().rev().take(15).collect();
+                let tail: Vec<&str> = tail.into_iter().rev().collect();
+                bail!(
+                    "{name} exited ({status}); the end of its log:\n{}",
+                    tail.join("\n")
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Processes {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+/// The cell file of the demo's simulated Mover6 cell.
+pub fn cell_config(zenoh_port: u16, scene: &str, camera_rate_hz: f64) -> String {
+    format!(
+        r#"# A simulated Mover6 with an eye-in-hand D435, looking along +x at the workpiece.
+cell = "{CELL}"
+
+[bus]
+connect = ["tcp/127.0.0.1:{zenoh_port}"]
+listen = ["tcp/127.0.0.1:0"]
+
+[robot]
+model = "mover6"
+# The tool: 100 mm along the flange axis. The camera: 50 mm below the tool axis, looking along it.
+t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
+t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
+
+[camera]
+source = "sim"
+scene = "{scene}"
+rate_hz = {camera_rate_hz}
+
+[trace]
+standoff_m = 0.10
+tool_speed_m_s = 0.04
+"#
+    )
+}
+
+fn gateway_config(http_port: u16, zenoh_port: u16, store: &Path) -> String {
+    format!(
+        r#"[http]
+listen = "127.0.0.1:{http_port}"
+
+[store]
+path = "{}"
+
+[bus]
+listen = ["tcp/127.0.0.1:{zenoh_port}"]
+"#,
+        store.display()
+    )
+}
+
+pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
+    let started = Instant::now();
+    edgetrace_sim::scene_by_name(&args.scene).map_err(|e| anyhow::anyhow!("--scene: {e}"))?;
+    let logs = args.out.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let store = args.out.join("jobs.db");
+    for stale in ["jobs.db", "jobs.db-wal", "jobs.db-shm"] {
+        let _ = std::fs::remove_file(args.out.join(stale));
+    }
+    let (http_port, zenoh_port) = (free_port()?, free_port()?);
+    let cell_file = args.out.join("cell-1.toml");
+    let gateway_file = args.out.join("gateway.toml");
+    std::fs::write(
+        &cell_file,
+        cell_config(zenoh_port, &args.scene, args.camera_rate_hz),
+    )?;
+    std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store))?;
+
+    let say = |line: String| {
+        let mut err = std::io::stderr();
+        let _ = writeln!(err, "{line}");
+    };
+    let mut processes = Processes(Vec::new());
+    processes.spawn("gateway", &gateway_file, &logs)?;
+    for service in SERVICES {
+        processes.spawn(service, &cell_file, &logs)?;
+    }
+    say(format!(
+        "started gateway and {CELL} ({}) as separate processes; logs in {}",
+        SERVICES.join(", "),
+        logs.display()
+    ));
+
+    let base = format!("http://127.0.0.1:{http_port}");
+    let http = reqwest::Client::builder()
+        .timeout(Duration::from_secs(10))
+        .build()?;
+    wait_for_cell(&http, &base, &mut processes, &logs).await?;
+    say(format!(
+        "{CELL} is ready ({:.1} s)",
+        started.elapsed().as_secs_f64()
+    ));
+
+    let response = http
+        .post(format!("{base}/v1/jobs"))
+        .json(&json!({ "cell": CELL, "mode": "acute" }))
+        .send()
+        .await?;
+    let status = response.status();
+    let job: Value = response.json().await?;
+    if !status.is_success() {
+        bail!("the gateway refused the job ({status}): {job}");
+    }
+    let id = job["id"].as_str().context("job without an id")?.to_string();
+    say(format!("job {id} submitted"));
+
+    let job = follow_job(&http, &base, &id, &mut processes, &logs).await?;
+    let png = args.out.join("trace.png");
+    let drawn = plot::draw_trace(&job, &png);
+    if let Err(e) = &drawn {
+        say(format!("could not draw {}: {e:#}", png.display()));
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let succeeded = job["state"] == "succeeded";
+    if args.json {
+        let result = &job["result"];
+        let out = json!({
+            "job_id": id,
+            "state": job["state"],
+            "error": job["error"],
+            "accuracy": result["accuracy"],
+            "points": result["points"],
+            "timing": {
+                "time_to_first_motion_s": result["timing"]["time_to_first_motion_s"],
+                "time_to_edge_motion_s": result["timing"]["time_to_edge_motion_s"],
+                "total_time_s": result["timing"]["total_time_s"],
+                "demo_wall_time_s": wall,
+            },
+            "rejected_commands": result["rejected_commands"],
+            "plot": drawn.is_ok().then(|| png.display().to_string()),
+        });
+        println!("{out}");
+    } else {
+        println!("{}", summary::table(&job, wall));
+        if drawn.is_ok() {
+            println!("plot: {}", png.display());
+        }
+    }
+    if args.serve {
+        say(format!(
+            "serving until interrupted (Ctrl-C):\n  gateway  {base}\n  zenoh    tcp/127.0.0.1:{zenoh_port}"
+        ));
+        tokio::signal::ctrl_c().await?;
+    }
+    drop(processes);
+    Ok(succeeded)
+}
+
+async fn wait_for_cell(
+    http: &reqwest::Client,
+    base: &str,
+    processes: &mut Processes,
+    logs: &Path,
+) -> anyhow::Result<()> {
+    let deadline = Instant::now() + STARTUP_TIMEOUT;
+    loop {
+        processes.check_alive(logs)?;
+        if let Ok(response) = http.get(format!("{base}/v1/cells")).send().await
+            && let Ok(cells) = response.json::<Value>().await
+            && cells["cells"]
+                .as_array()
+                .is_some_and(|c| c.iter().any(|c| c["id"] == CELL && c["ready"] == true))
+        {
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "{CELL} was not ready within {} s; see {}",
+                STARTUP_TIMEOUT.as_secs(),
+                logs.display()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+async fn follow_job(
+    http: &reqwest::Client,
+    base: &str,
+    id: &str,
+    processes: &mut Processes,
+    logs: &Path,
+) -> anyhow::Result<Value> {
+    let deadline = Instant::now() + JOB_TIMEOUT;
+    let mut last_line = String::new();
+    loop {
+        processes.check_alive(logs)?;
+        let job: Value = http
+            .get(format!("{base}/v1/jobs/{id}"))
+            .send()
+            .await?
+            .json()
+            .await?;
+        let line = summary::progress_line(&job);
+        if line != last_line {
+            eprintln!("{line}");
+            last_line = line;
+        }
+        if matches!(
+            job["state"].as_str(),
+            Some("succeeded" | "failed" | "cancelled")
+        ) {
+            return Ok(job);
+        }
+        if Instant::now() > deadline {
+            bail!("job {id} did not finish within {} s", JOB_TIMEOUT.as_secs());
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+}
