@@ -23,6 +23,8 @@ pub struct CameraConfig {
     pub source: String,
     /// Scene for the simulated source.
     pub scene: String,
+    /// Where the simulated scene stands in the world (T_world_scene).
+    pub t_world_scene: edgetrace_cell::Transform,
     /// Frames per second to publish.
     pub rate_hz: f64,
     pub width: u32,
@@ -34,6 +36,7 @@ impl Default for CameraConfig {
         Self {
             source: "sim".into(),
             scene: "aerostructure-600".into(),
+            t_world_scene: edgetrace_cell::Transform::default(),
             rate_hz: 30.0,
             width: 848,
             height: 480,
@@ -80,7 +83,11 @@ fn open_source(config: &CameraConfig) -> anyhow::Result<Box<dyn FrameSource>> {
             intrinsics
                 .validate()
                 .map_err(|e| anyhow::anyhow!("[camera] width/height: {e}"))?;
-            Ok(Box::new(SimSource::new(scene, intrinsics)))
+            Ok(Box::new(SimSource::new(
+                scene,
+                intrinsics,
+                config.t_world_scene.isometry(),
+            )))
         }
         other => anyhow::bail!(
             "[camera] source {other:?} is not available in this build; valid: \"sim\""

@@ -24,15 +24,26 @@ pub trait FrameSource: Send {
     fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> Capture;
 }
 
-/// A simulated D435 looking at a scene with known ground truth.
+/// A simulated D435 looking at a scene with known ground truth, placed in the world at
+/// `t_world_scene` (scenes are modelled in their own frame).
 pub struct SimSource {
     scene: Scene,
     intrinsics: Intrinsics,
+    t_world_scene: Isometry3<f64>,
+    truth_world: Option<Vec<Point3<f64>>>,
 }
 
 impl SimSource {
-    pub fn new(scene: Scene, intrinsics: Intrinsics) -> Self {
-        Self { scene, intrinsics }
+    pub fn new(scene: Scene, intrinsics: Intrinsics, t_world_scene: Isometry3<f64>) -> Self {
+        let truth_world = scene
+            .ground_truth()
+            .map(|truth| truth.iter().map(|p| t_world_scene * p).collect());
+        Self {
+            scene,
+            intrinsics,
+            t_world_scene,
+            truth_world,
+        }
     }
 }
 
@@ -47,14 +58,18 @@ impl FrameSource for SimSource {
         format!("sim:{}", self.scene.name())
     }
     fn ground_truth(&self) -> Option<(&str, &[Point3<f64>])> {
-        self.scene.ground_truth().map(|g| (self.scene.name(), g))
+        self.truth_world.as_deref().map(|g| (self.scene.name(), g))
     }
     fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> Capture {
         let RenderedFrame {
             color_rgb,
             depth_mm,
             ..
-        } = edgetrace_sim::render(&self.scene, &self.intrinsics, t_world_camera);
+        } = edgetrace_sim::render(
+            &self.scene,
+            &self.intrinsics,
+            &(self.t_world_scene.inverse() * t_world_camera),
+        );
         Capture {
             color_rgb,
             depth: depth_mm,

@@ -9,6 +9,7 @@
 use crate::runner::Runner;
 use crate::store::JobStore;
 use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
 use axum::extract::{DefaultBodyLimit, Path, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
@@ -129,7 +130,11 @@ pub fn parse_job_request(body: &[u8]) -> Result<JobRequest, ApiError> {
     Ok(JobRequest { cell, mode })
 }
 
-async fn create_job(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
+async fn create_job(
+    State(state): State<AppState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    let body = body.map_err(|e| ApiError::new(e.status(), e.body_text()))?;
     let request = parse_job_request(&body)?;
     let cells = state.runner.cells().await.map_err(ApiError::internal)?;
     let Some((_, services)) = cells.iter().find(|(cell, _)| *cell == request.cell) else {

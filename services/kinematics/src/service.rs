@@ -221,7 +221,7 @@ async fn run_trace(
     let t_base_tool = settings.observation_tool_pose.isometry();
     let look = t_base_tool * cell.t_flange_tool.inverse();
     crate::reach::check_reach(&cell.robot, &Point3::from(look.translation.vector))
-        .map_err(|e| format!("observation pose: {e}"))?;
+        .map_err(|e| format!("observation pose is out of reach (eq. 1): {e}"))?;
     let q_look = crate::ik::solve(&cell.robot, &look, &q, &Default::default())
         .map_err(|e| format!("observation pose: {e}"))?;
     let duration =

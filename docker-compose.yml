@@ -1,0 +1,67 @@
+# Two simulated Mover6 cells and the gateway, all talking through one zenohd router.
+#   docker compose up --build
+# See deploy/README.md.
+name: edgetrace
+
+# Shared by every edgetrace container: one image, the config dir read-only, the router first.
+x-edgetrace: &edgetrace
+  image: edgetrace:local
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+  restart: unless-stopped
+  depends_on:
+    - router
+  volumes:
+    - ./deploy/config:/etc/edgetrace:ro
+  environment:
+    RUST_LOG: info,zenoh=warn
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2
+    restart: unless-stopped
+    command: ["-c", "/etc/edgetrace/zenohd.json5"]
+    volumes:
+      - ./deploy/config:/etc/edgetrace:ro
+    ports:
+      # Published so that cells outside this stack (real robots) can connect.
+      - "7447:7447"
+
+  gateway:
+    <<: *edgetrace
+    command: [gateway, --config, /etc/edgetrace/gateway.toml]
+    ports:
+      - "8080:8080"
+    volumes:
+      - ./deploy/config:/etc/edgetrace:ro
+      - jobs:/var/lib/edgetrace
+
+  cell-1-camera:
+    <<: *edgetrace
+    command: [camera, --config, /etc/edgetrace/cell-1.toml]
+  cell-1-detector:
+    <<: *edgetrace
+    command: [detector, --config, /etc/edgetrace/cell-1.toml]
+  cell-1-kinematics:
+    <<: *edgetrace
+    command: [kinematics, --config, /etc/edgetrace/cell-1.toml]
+  cell-1-arm-driver:
+    <<: *edgetrace
+    command: [arm-driver, --config, /etc/edgetrace/cell-1.toml]
+
+  cell-2-camera:
+    <<: *edgetrace
+    command: [camera, --config, /etc/edgetrace/cell-2.toml]
+  cell-2-detector:
+    <<: *edgetrace
+    command: [detector, --config, /etc/edgetrace/cell-2.toml]
+  cell-2-kinematics:
+    <<: *edgetrace
+    command: [kinematics, --config, /etc/edgetrace/cell-2.toml]
+  cell-2-arm-driver:
+    <<: *edgetrace
+    command: [arm-driver, --config, /etc/edgetrace/cell-2.toml]
+
+volumes:
+  jobs:

@@ -1,0 +1,172 @@
+//! Shared by the end-to-end tests: runs `edgetrace demo --serve` as a real process tree (gateway
+//! and a simulated cell, Zenoh peers on loopback) and talks to it over HTTP and Zenoh.
+
+#![allow(dead_code)] // each test binary uses part of this
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub const BIN: &str = env!("CARGO_BIN_EXE_edgetrace");
+
+/// A running `edgetrace demo --serve`; killed (with its children) on drop.
+pub struct Served {
+    child: Child,
+    pub gateway: String,
+    pub zenoh: String,
+    pub out: tempfile::TempDir,
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        // SIGINT lets the demo stop its children; kill it if it does not go.
+        let _ = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if matches!(self.child.try_wait(), Ok(Some(_))) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Starts the demo in serve mode and waits for its first job to finish and the endpoints to be printed.
+pub fn serve_demo() -> Served {
+    let out = tempfile::tempdir().unwrap();
+    let mut child = Command::new(BIN)
+        .args(["demo", "--serve", "--out"])
+        .arg(out.path())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting edgetrace demo --serve");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("[demo] {line}");
+            let _ = tx.send(line);
+        }
+    });
+    let (mut gateway, mut zenoh) = (None, None);
+    let deadline = Instant::now() + Duration::from_secs(240);
+    while gateway.is_none() || zenoh.is_none() {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let line = rx
+            .recv_timeout(left)
+            .expect("demo --serve did not print its endpoints in time");
+        let line = line.trim();
+        if let Some(url) = line.strip_prefix("gateway") {
+            gateway = Some(url.trim().to_string());
+        }
+        if let Some(endpoint) = line.strip_prefix("zenoh") {
+            zenoh = Some(endpoint.trim().to_string());
+        }
+    }
+    Served {
+        child,
+        gateway: gateway.unwrap(),
+        zenoh: zenoh.unwrap(),
+        out,
+    }
+}
+
+pub fn http() -> reqwest::Client {
+    reqwest::Client::builder()
+        .timeout(Duration::from_secs(10))
+        .build()
+        .unwrap()
+}
+
+/// POSTs a raw body to /v1/jobs; returns the status and the JSON answer.
+pub async fn post_job(base: &str, body: &str) -> (u16, Value) {
+    let response = http()
+        .post(format!("{base}/v1/jobs"))
+        .header("content-type", "application/json")
+        .body(body.to_string())
+        .send()
+        .await
+        .unwrap();
+    let status = response.status().as_u16();
+    (status, response.json().await.unwrap())
+}
+
+/// Polls a job until it ends.
+pub async fn wait_for_job(base: &str, id: &str, timeout: Duration) -> Value {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let job: Value = http()
+            .get(format!("{base}/v1/jobs/{id}"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if matches!(
+            job["state"].as_str(),
+            Some("succeeded" | "failed" | "cancelled")
+        ) {
+            return job;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "job {id} did not end in time: {job}"
+        );
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+}
+
+/// Waits until the gateway lists `cell` with all its services.
+pub async fn wait_for_cell(base: &str, cell: &str, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Ok(response) = http().get(format!("{base}/v1/cells")).send().await
+            && let Ok(cells) = response.json::<Value>().await
+            && cells["cells"]
+                .as_array()
+                .is_some_and(|c| c.iter().any(|c| c["id"] == cell && c["ready"] == true))
+        {
+            return;
+        }
+        assert!(Instant::now() < deadline, "cell {cell} not ready in time");
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+}
+
+/// Starts one service process of a cell.
+pub fn spawn_service(service: &str, config: &Path, log: &Path) -> Child {
+    let log = std::fs::File::create(log).unwrap();
+    Command::new(BIN)
+        .args([service, "--config"])
+        .arg(config)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap()
+}
+
+/// Kills the processes on drop.
+pub struct Children(pub Vec<Child>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for child in &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+pub fn path_in(dir: &tempfile::TempDir, name: &str) -> PathBuf {
+    dir.path().join(name)
+}
