@@ -125,7 +125,7 @@ fn deserialize<T: DeserializeOwned>(
 /// Loads the common part of a cell file and checks the cell id and bus config.
 pub fn load_common(path: &Path) -> Result<CellCommon, CellConfigError> {
     let mut table = read_table(path)?;
-    table.retain(|k, _| ["cell", "bus", "robot"].contains(&k.as_ref()));
+    table.retain(|k, _| ["cell", "bus", "robot"].contains(&k));
     let common: CellCommon = deserialize(path, "cell", toml::Value::Table(table))?;
     let section_error = |section: &str, message: String| CellConfigError::Section {
         path: path.to_path_buf(),

@@ -27,7 +27,8 @@ impl DepthMap<'_> {
 }
 
 /// A copy of the edge map without the edge pixels whose foreground depth (see
-/// [`DepthMap::foreground_depth`]) is missing or beyond `max_depth` sensor units.
+/// [`DepthMap::foreground_depth`]) is beyond `max_depth` sensor units. Pixels with no depth at
+/// all stay: a hole must not cut an edge in two (they are dropped, and counted, when deprojected).
 pub(crate) fn near_edges(edges: &[u8], depth: &DepthMap, radius: usize, max_depth: u16) -> Vec<u8> {
     let mut near = edges.to_vec();
     for (i, e) in near.iter_mut().enumerate() {
@@ -35,7 +36,7 @@ pub(crate) fn near_edges(edges: &[u8], depth: &DepthMap, radius: usize, max_dept
             let (u, v) = (i % depth.width, i / depth.width);
             if depth
                 .foreground_depth(u, v, radius)
-                .is_none_or(|d| d > max_depth)
+                .is_some_and(|d| d > max_depth)
             {
                 *e = 0;
             }
@@ -149,21 +150,25 @@ mod tests {
             }
         }
         data[w + 2] = 0;
+        for v in 0..h {
+            data[v * w + 7] = 0; // a column with no depth at all
+        }
         let depth = DepthMap {
             width: w,
             height: h,
             data: &data,
         };
         let mut edges = vec![0u8; w * h];
-        for i in [w + 2, w + 5, w + 15, 2 * w + 18] {
+        for i in [w + 2, w + 5, w + 7, w + 15, 2 * w + 18] {
             edges[i] = 255;
         }
         let near = near_edges(&edges, &depth, 1, 1500);
         assert_eq!(near[w + 2], 255, "a hole next to near depth is kept");
         assert_eq!(near[w + 5], 255);
+        assert_eq!(near[w + 7], 255, "a pixel with no depth around it is kept");
         assert_eq!(near[w + 15], 0);
         assert_eq!(near[2 * w + 18], 0);
-        assert_eq!(near.iter().filter(|&&e| e != 0).count(), 2);
+        assert_eq!(near.iter().filter(|&&e| e != 0).count(), 3);
     }
 
     #[test]

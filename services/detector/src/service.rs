@@ -66,7 +66,7 @@ pub fn observe(
             .as_ref()
             .and_then(isometry_from_pose)
             .ok_or("frame has no valid camera pose")?;
-        if frame.depth_u16le.len() % 2 != 0 {
+        if !frame.depth_u16le.len().is_multiple_of(2) {
             return Err(format!(
                 "depth has an odd byte count {}",
                 frame.depth_u16le.len()

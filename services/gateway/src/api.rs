@@ -32,6 +32,7 @@ pub struct AppState {
 }
 
 /// An error response.
+#[derive(Debug)]
 pub struct ApiError {
     status: StatusCode,
     message: String,

@@ -28,6 +28,8 @@ const OBSERVATION_TIMEOUT: Duration = Duration::from_secs(5);
 const OBSERVATION_RETRIES: usize = 5;
 /// Keep-alives sent to the arm driver while a motion runs.
 const KEEP_ALIVE_PERIOD: Duration = Duration::from_millis(100);
+/// Traced points closer than this to the previous one are not recorded, metres.
+const MIN_RECORD_SPACING_M: f64 = 0.0005;
 /// Smoothing of the pixel staircase: neighbours averaged each side.
 const SMOOTHING_HALF_WINDOW: usize = 4;
 
@@ -417,15 +419,16 @@ async fn execute(
                     continue;
                 }
                 let status = ArmStatus::try_from(state.status).unwrap_or(ArmStatus::Unspecified);
-                if record && matches!(status, ArmStatus::Moving | ArmStatus::Idle) {
-                    if let Some(p) = geometry.edge_point_at(&state.positions) {
-                        let far_enough = progress
-                            .traced_base
-                            .last()
-                            .is_none_or(|last| (p - last).norm() >= 0.0005);
-                        if far_enough {
-                            progress.traced_base.push(p);
-                        }
+                if record
+                    && matches!(status, ArmStatus::Moving | ArmStatus::Idle)
+                    && let Some(p) = geometry.edge_point_at(&state.positions)
+                {
+                    let far_enough = progress
+                        .traced_base
+                        .last()
+                        .is_none_or(|last| (p - last).norm() >= MIN_RECORD_SPACING_M);
+                    if far_enough {
+                        progress.traced_base.push(p);
                     }
                 }
                 match status {

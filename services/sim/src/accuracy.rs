@@ -87,7 +87,8 @@ fn coverage(traced: &[Point3<f64>], truth: &[Point3<f64>], tol: f64) -> f64 {
         total += len;
     }
     if total > 0.0 {
-        covered / total
+        // Summing piece lengths can exceed the total by rounding.
+        (covered / total).min(1.0)
     } else if within_polyline(&truth[0], traced, tol, &mut hint) {
         1.0
     } else {

@@ -1,0 +1,33 @@
+# The two commands a newcomer needs: `make demo` and `make test`. Both install what they need.
+# One cargo profile (release) serves the demo, the tests and the benchmarks, so nothing is
+# built twice.
+
+CARGO ?= cargo
+export CARGO_TERM_COLOR ?= never
+
+.PHONY: demo test deps build lint bench clean
+
+deps:
+	@bash scripts/install-deps.sh
+
+build: deps
+	$(CARGO) build --release --bin edgetrace
+
+## A simulated Mover6 cell traces the 600 mm aerostructure edge end to end; prints the result.
+demo: build
+	./target/release/edgetrace demo
+
+## Every test: unit tests of each crate and the end-to-end tests over real processes.
+test: deps
+	$(CARGO) test --release --workspace
+
+lint: deps
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
+
+bench: deps
+	$(CARGO) bench -p edgetrace-kinematics --bench ik
+
+clean:
+	$(CARGO) clean
+	rm -rf out
