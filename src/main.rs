@@ -1,8 +1,10 @@
 //! `edgetrace`: runs any edgetrace service by subcommand, and `edgetrace demo`, which starts a
 //! simulated cell's four services and the gateway as separate processes, submits a trace job
-//! over HTTP, shows its progress and prints (and draws) the result.
+//! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
+//! paper's experiments in simulation.
 
 mod demo;
+mod evaluate;
 mod plot;
 mod summary;
 
@@ -34,6 +36,8 @@ enum Command {
     Gateway(ServiceArgs),
     /// Runs a simulated cell and the gateway, traces an edge end to end, prints the result.
     Demo(demo::DemoArgs),
+    /// Runs the paper's experiments in simulation and prints paper vs edgetrace, with plots.
+    Eval(evaluate::EvalArgs),
 }
 
 #[derive(clap::Args)]
@@ -57,6 +61,7 @@ async fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let outcome = match cli.command {
         Command::Demo(args) => demo::run(args).await,
+        Command::Eval(args) => evaluate::run(args),
         service => {
             init_logging();
             let ran = match service {
@@ -65,7 +70,7 @@ async fn main() -> std::process::ExitCode {
                 Command::Kinematics(a) => edgetrace_kinematics::service::run(&a.config).await,
                 Command::ArmDriver(a) => edgetrace_arm_driver::service::run(&a.config).await,
                 Command::Gateway(a) => edgetrace_gateway::run(&a.config).await,
-                Command::Demo(_) => unreachable!("handled above"),
+                Command::Demo(_) | Command::Eval(_) => unreachable!("handled above"),
             };
             ran.map(|()| true)
         }

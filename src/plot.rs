@@ -1,15 +1,12 @@
 //! The demo's picture: the traced edge against the ground truth (height along the edge), and
 //! each traced point's error, as a PNG.
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use edgetrace_sim::distance_to_polyline;
 use nalgebra::{Point3, Vector3};
 use plotters::prelude::*;
 use serde_json::Value;
 use std::path::Path;
-use std::sync::Once;
-
-const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 
 fn points(value: &Value) -> Vec<Point3<f64>> {
     value
@@ -22,19 +19,6 @@ fn points(value: &Value) -> Vec<Point3<f64>> {
         .unwrap_or_default()
 }
 
-fn register_font() -> anyhow::Result<()> {
-    static ONCE: Once = Once::new();
-    let bytes = std::fs::read(FONT)
-        .with_context(|| format!("reading the font {FONT} (apt package fonts-dejavu-core)"))?;
-    let mut result = Ok(());
-    ONCE.call_once(|| {
-        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-        result = plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-            .map_err(|_| anyhow::anyhow!("{FONT} is not a usable font"));
-    });
-    result
-}
-
 /// Draws the job's traced points against its ground truth into `png`.
 pub fn draw_trace(job: &Value, png: &Path) -> anyhow::Result<()> {
     let result = &job["result"];
@@ -43,7 +27,7 @@ pub fn draw_trace(job: &Value, png: &Path) -> anyhow::Result<()> {
     if truth.len() < 2 {
         bail!("the job has no ground truth to draw against");
     }
-    register_font()?;
+    edgetrace_eval::plot::ensure_font()?;
     // Horizontal axis: distance along the edge's chord; vertical: height.
     let origin = truth[0];
     let chord = truth[truth.len() - 1] - origin;

@@ -1,10 +1,12 @@
 //! Simulation for edgetrace: workpiece scenes with their true edges (world frame, z up,
 //! metres), a ray-cast RGB-D renderer that sees them through librealsense-style intrinsics,
-//! and the accuracy metrics (RMS, max, coverage) every trace is judged by.
+//! optional D435-style depth noise and Gaussian colour noise, and the accuracy metrics (RMS,
+//! max, coverage) every trace is judged by.
 
 mod accuracy;
 mod catalog;
 mod error;
+mod noise;
 mod polyline;
 mod profile;
 mod ray;
@@ -14,8 +16,9 @@ mod shading;
 mod shapes;
 
 pub use accuracy::{Accuracy, accuracy};
-pub use catalog::{scene_by_name, scene_names};
+pub use catalog::{scene_by_name, scene_names, target_scene};
 pub use error::SimError;
+pub use noise::{ColorNoise, DepthNoise, NoiseModel, render_noisy};
 pub use polyline::distance_to_polyline;
 pub use render::{RenderedFrame, render};
 pub use scene::Scene;

@@ -32,17 +32,56 @@ pub struct RenderedFrame {
     pub depth_mm: Vec<u16>,
 }
 
+/// Exact geometry seen by one pixel-centre ray, for the noise models.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PixelGeometry {
+    /// Camera-frame z of the hit (m); infinite where the ray hits nothing.
+    pub depth_m: f64,
+    /// |cos| of the angle between the viewing ray and the surface normal (0 where no hit).
+    pub cos_incidence: f64,
+}
+
 /// Ray-cast colour and depth of the scene seen by a camera with these intrinsics at pose
 /// T_world_camera (camera optical frame: x right, y down, z forward). Ray through pixel (u,v)
-/// = intrinsics.deproject([u,v], 1.0) direction.
+/// = `intrinsics.deproject([u, v], 1.0)` direction.
 pub fn render(
     scene: &Scene,
     intrinsics: &Intrinsics,
     t_world_camera: &Isometry3<f64>,
 ) -> RenderedFrame {
+    render_frame(scene, intrinsics, t_world_camera, false).0
+}
+
+/// Like [`render`], also returning each pixel's exact [`PixelGeometry`] (row-major).
+pub(crate) fn render_with_geometry(
+    scene: &Scene,
+    intrinsics: &Intrinsics,
+    t_world_camera: &Isometry3<f64>,
+) -> (RenderedFrame, Vec<PixelGeometry>) {
+    render_frame(scene, intrinsics, t_world_camera, true)
+}
+
+/// The renderer; the geometry buffer is empty unless `with_geometry`.
+fn render_frame(
+    scene: &Scene,
+    intrinsics: &Intrinsics,
+    t_world_camera: &Isometry3<f64>,
+    with_geometry: bool,
+) -> (RenderedFrame, Vec<PixelGeometry>) {
     let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
     let mut color_rgb = vec![0u8; w * h * 3];
     let mut depth_mm = vec![0u16; w * h];
+    let mut geometry = if with_geometry {
+        vec![
+            PixelGeometry {
+                depth_m: f64::INFINITY,
+                cos_incidence: 0.0,
+            };
+            w * h
+        ]
+    } else {
+        Vec::new()
+    };
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let rows_per_chunk = h.div_ceil(threads * 4).max(1);
     let camera = Camera {
@@ -55,6 +94,12 @@ pub fn render(
         let chunks = color_rgb
             .chunks_mut(rows_per_chunk * w * 3)
             .zip(depth_mm.chunks_mut(rows_per_chunk * w))
+            .zip(
+                geometry
+                    .chunks_mut(rows_per_chunk * w)
+                    .map(Some)
+                    .chain(std::iter::repeat_with(|| None)),
+            )
             .enumerate();
         let next = std::sync::Mutex::new(chunks);
         std::thread::scope(|s| {
@@ -62,21 +107,22 @@ pub fn render(
                 s.spawn(|| {
                     loop {
                         let job = next.lock().map(|mut it| it.next()).ok().flatten();
-                        let Some((i, (color, depth))) = job else {
+                        let Some((i, ((color, depth), geometry))) = job else {
                             break;
                         };
-                        camera.render_rows(i * rows_per_chunk, w, color, depth);
+                        camera.render_rows(i * rows_per_chunk, w, color, depth, geometry);
                     }
                 });
             }
         });
     }
-    RenderedFrame {
+    let frame = RenderedFrame {
         width: intrinsics.width,
         height: intrinsics.height,
         color_rgb,
         depth_mm,
-    }
+    };
+    (frame, geometry)
 }
 
 /// What one rendering thread needs.
@@ -93,12 +139,21 @@ struct Sample {
     surface: Option<usize>,
     normal: Vector3<f64>,
     depth: f64,
+    /// |cos| of the angle between the ray and the normal.
+    cos_incidence: f64,
     colour: [f64; 3],
 }
 
 impl Camera<'_> {
     /// Renders consecutive rows starting at `first_row` into the given buffers.
-    fn render_rows(&self, first_row: usize, width: usize, color: &mut [u8], depth: &mut [u16]) {
+    fn render_rows(
+        &self,
+        first_row: usize,
+        width: usize,
+        color: &mut [u8],
+        depth: &mut [u16],
+        mut geometry: Option<&mut [PixelGeometry]>,
+    ) {
         let rows = depth.len() / width;
         let height = self.intrinsics.height as usize;
         // Centre samples of the chunk's rows plus one row either side (inside the image).
@@ -135,6 +190,12 @@ impl Camera<'_> {
             let lower = corner_row(v + 1);
             for (u, (rgb, d)) in crow.chunks_mut(3).zip(drow.iter_mut()).enumerate() {
                 let s = centre(u, v);
+                if let Some(g) = geometry.as_deref_mut() {
+                    g[r * width + u] = PixelGeometry {
+                        depth_m: s.depth,
+                        cos_incidence: s.cos_incidence,
+                    };
+                }
                 *d = if s.depth <= MAX_DEPTH_M {
                     (s.depth * 1000.0).round().min(65535.0) as u16
                 } else {
@@ -151,17 +212,20 @@ impl Camera<'_> {
     }
 
     fn centre_sample(&self, u: f64, v: f64) -> Sample {
-        match self.scene.trace(&self.ray(u, v)) {
+        let ray = self.ray(u, v);
+        match self.scene.trace(&ray) {
             Some((i, hit)) => Sample {
                 surface: Some(i),
                 normal: hit.normal,
                 depth: hit.t,
+                cos_incidence: (hit.normal.dot(&ray.dir) / ray.dir.norm()).abs(),
                 colour: self.scene.shade(i, &hit),
             },
             None => Sample {
                 surface: None,
                 normal: Vector3::zeros(),
                 depth: f64::INFINITY,
+                cos_incidence: 0.0,
                 colour: BACKGROUND,
             },
         }

@@ -1,5 +1,7 @@
-//! Scene primitives and their ray intersections: an infinite plane, an oriented box and a
-//! profiled plate (a thin plate whose top edge height follows a [`HeightProfile`]).
+//! Scene primitives and their ray intersections: an infinite plane, an oriented box, a
+//! profiled plate (a thin plate whose top edge height follows a [`HeightProfile`]) and a
+//! cylindrical sector (a solid or a curved sheet cut from a cylinder: half-cylinders, bent
+//! boards).
 
 use nalgebra::{Isometry3, Matrix3, Point3, Unit, Vector3};
 
@@ -13,6 +15,8 @@ const TOP_SEARCH_STEP: f64 = 0.002;
 const TOP_SEARCH_MAX_STEPS: usize = 4096;
 /// Bisection iterations refining a top-surface hit (2 mm / 2^24 is far below 1 µm).
 const TOP_BISECTIONS: usize = 24;
+/// Slack (m, rad) when testing whether a candidate hit lies on a sector's boundary.
+const SECTOR_EPS: f64 = 1e-9;
 
 /// A solid or surface the renderer can hit.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,6 +41,17 @@ pub(crate) enum Shape {
         bottom: f64,
         top: HeightProfile,
         top_max: f64,
+    },
+    /// Solid in local coordinates (mapped to the world by `placement`) between the cylinders of
+    /// radius `radii[0]` (0 for a solid cylinder) and `radii[1]` about the local z axis, at
+    /// azimuths `start..start + span` (radians from local +x towards +y, span <= 2π) and
+    /// heights `z_range`.
+    Sector {
+        placement: Placement,
+        radii: [f64; 2],
+        start: f64,
+        span: f64,
+        z_range: [f64; 2],
     },
 }
 
@@ -117,6 +132,28 @@ impl Shape {
         }
     }
 
+    /// The sector primitive; see [`Shape::Sector`].
+    pub fn sector(
+        pose: &Isometry3<f64>,
+        radii: [f64; 2],
+        start: f64,
+        span: f64,
+        z_range: [f64; 2],
+    ) -> Self {
+        let r = radii[1];
+        Shape::Sector {
+            placement: Placement::new(
+                pose,
+                &Vector3::new(-r, -r, z_range[0]),
+                &Vector3::new(r, r, z_range[1]),
+            ),
+            radii,
+            start,
+            span,
+            z_range,
+        }
+    }
+
     /// Nearest hit with `t > T_MIN`, if any.
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
         match self {
@@ -149,7 +186,119 @@ impl Shape {
                 let hit = intersect_plate(&local, &min, &max, top)?;
                 Some(placement.hit_to_world(hit))
             }
+            Shape::Sector {
+                placement,
+                radii,
+                start,
+                span,
+                z_range,
+            } => {
+                if !placement.may_hit(ray) {
+                    return None;
+                }
+                let local = placement.ray_to_local(ray);
+                let sector = SectorBounds {
+                    radii: *radii,
+                    start: *start,
+                    span: *span,
+                    z_range: *z_range,
+                };
+                Some(placement.hit_to_world(sector.intersect(&local)?))
+            }
         }
+    }
+}
+
+/// A sector's bounds in its local frame.
+struct SectorBounds {
+    radii: [f64; 2],
+    start: f64,
+    span: f64,
+    z_range: [f64; 2],
+}
+
+impl SectorBounds {
+    fn in_azimuth(&self, x: f64, y: f64) -> bool {
+        let rel = (y.atan2(x) - self.start).rem_euclid(std::f64::consts::TAU);
+        rel <= self.span + SECTOR_EPS || rel >= std::f64::consts::TAU - SECTOR_EPS
+    }
+
+    fn in_radius(&self, x: f64, y: f64) -> bool {
+        let r2 = x * x + y * y;
+        let (lo, hi) = (self.radii[0] - SECTOR_EPS, self.radii[1] + SECTOR_EPS);
+        r2 >= lo.max(0.0).powi(2) && r2 <= hi * hi
+    }
+
+    fn in_height(&self, z: f64) -> bool {
+        z >= self.z_range[0] - SECTOR_EPS && z <= self.z_range[1] + SECTOR_EPS
+    }
+
+    /// Nearest boundary crossing: the ray's entry into the solid from outside. Each bounding
+    /// surface (outer and inner cylinder, bottom and top, the two end half-planes) is tried
+    /// and a crossing counts if it lies within the other bounds.
+    fn intersect(&self, ray: &Ray) -> Option<Hit> {
+        let (o, d) = (ray.origin, ray.dir);
+        let mut best: Option<Hit> = None;
+        let mut consider = |t: f64, normal: Vector3<f64>| {
+            if t > T_MIN && best.is_none_or(|b| t < b.t) {
+                best = Some(Hit { t, normal });
+            }
+        };
+        // Cylinders: |(o + t d).xy| = r; outward normal away from the axis on the outer one,
+        // towards it on the inner one.
+        let a = d.x * d.x + d.y * d.y;
+        if a > 0.0 {
+            for (r, sign) in [(self.radii[1], 1.0), (self.radii[0], -1.0)] {
+                if r <= 0.0 {
+                    continue;
+                }
+                let b = o.x * d.x + o.y * d.y;
+                let c = o.x * o.x + o.y * o.y - r * r;
+                let disc = b * b - a * c;
+                if disc < 0.0 {
+                    continue;
+                }
+                let root = disc.sqrt();
+                for t in [(-b - root) / a, (-b + root) / a] {
+                    let p = ray.at(t);
+                    if self.in_height(p.z) && self.in_azimuth(p.x, p.y) {
+                        consider(t, Vector3::new(p.x, p.y, 0.0) * (sign / r));
+                    }
+                }
+            }
+        }
+        // Bottom and top.
+        if d.z != 0.0 {
+            for (z, nz) in [(self.z_range[0], -1.0), (self.z_range[1], 1.0)] {
+                let t = (z - o.z) / d.z;
+                let p = ray.at(t);
+                if self.in_radius(p.x, p.y) && self.in_azimuth(p.x, p.y) {
+                    consider(t, Vector3::new(0.0, 0.0, nz));
+                }
+            }
+        }
+        // End half-planes at the first and last azimuth, unless the sector is a full turn.
+        if self.span < std::f64::consts::TAU {
+            for (phi, side) in [(self.start, -1.0), (self.start + self.span, 1.0)] {
+                let (dir_x, dir_y) = (phi.cos(), phi.sin());
+                // Plane through the axis, normal (-sin, cos): +side points out of the solid.
+                let (nx, ny) = (-dir_y, dir_x);
+                let denom = nx * d.x + ny * d.y;
+                if denom == 0.0 {
+                    continue;
+                }
+                let t = -(nx * o.x + ny * o.y) / denom;
+                let p = ray.at(t);
+                let along = p.x * dir_x + p.y * dir_y;
+                if along >= self.radii[0] - SECTOR_EPS
+                    && along <= self.radii[1] + SECTOR_EPS
+                    && self.in_height(p.z)
+                {
+                    consider(t, Vector3::new(nx, ny, 0.0) * side);
+                }
+            }
+        }
+        best
     }
 }
 
@@ -240,6 +389,7 @@ mod tests {
     use super::*;
     use crate::profile::Bump;
     use nalgebra::Translation3;
+    use std::f64::consts::{FRAC_PI_2, PI};
 
     fn ray(o: [f64; 3], d: [f64; 3]) -> Ray {
         Ray {
@@ -342,5 +492,91 @@ mod tests {
         // At y = 0 the bump's slope cancels nothing: dz/dy = 0.1.
         let expected = Vector3::new(0.0, -0.1, 1.0).normalize();
         assert!((hit.normal - expected).norm() < 1e-9);
+    }
+
+    #[test]
+    fn half_cylinder_curved_and_flat_faces() {
+        // Axis along world y at (1, 0, 0.5) (local z -> world -y, local y -> world z), the
+        // half above z = 0.5.
+        let pose = Isometry3::from_parts(
+            Translation3::new(1.0, 0.0, 0.5),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), FRAC_PI_2),
+        );
+        let c = Shape::sector(&pose, [0.0, 0.25], 0.0, PI, [-0.5, 0.5]);
+        // Horizontal ray at height 0.5 + 0.15 meets the curve at x = 1 - 0.2.
+        let hit = c
+            .intersect(&ray([0.0, 0.1, 0.65], [1.0, 0.0, 0.0]))
+            .unwrap();
+        assert!((hit.t - 0.8).abs() < 1e-12);
+        assert!((hit.normal - Vector3::new(-0.8, 0.0, 0.6)).norm() < 1e-12);
+        // From below: the flat face z = 0.5.
+        let hit = c.intersect(&ray([1.1, 0.0, 0.0], [0.0, 0.0, 1.0])).unwrap();
+        assert!((hit.t - 0.5).abs() < 1e-12 && (hit.normal + Vector3::z()).norm() < 1e-12);
+        // Below the flat face, past the end cap and over the top: misses.
+        assert!(
+            c.intersect(&ray([0.0, 0.0, 0.45], [1.0, 0.0, 0.0]))
+                .is_none()
+        );
+        assert!(
+            c.intersect(&ray([0.0, 0.6, 0.6], [1.0, 0.0, 0.0]))
+                .is_none()
+        );
+        assert!(
+            c.intersect(&ray([0.0, 0.0, 0.76], [1.0, 0.0, 0.0]))
+                .is_none()
+        );
+        // Along the axis direction: the end cap at y = 0.5.
+        let hit = c
+            .intersect(&ray([1.0, 2.0, 0.6], [0.0, -1.0, 0.0]))
+            .unwrap();
+        assert!((hit.t - 1.5).abs() < 1e-12 && (hit.normal - Vector3::y()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn curved_sheet_outer_inner_and_ends() {
+        // A 10 mm sheet on radius 1 around (2, 0), azimuths 180° ± 30°, z 0..0.3.
+        let sheet = Shape::sector(
+            &Isometry3::translation(2.0, 0.0, 0.0),
+            [0.99, 1.0],
+            PI - PI / 6.0,
+            PI / 3.0,
+            [0.0, 0.3],
+        );
+        let hit = sheet
+            .intersect(&ray([0.0, 0.0, 0.1], [1.0, 0.0, 0.0]))
+            .unwrap();
+        assert!((hit.t - 1.0).abs() < 1e-12 && (hit.normal + Vector3::x()).norm() < 1e-12);
+        // From the axis outwards the inner face is met first, its normal towards the axis.
+        let hit = sheet
+            .intersect(&ray([2.0, 0.0, 0.1], [-1.0, 0.0, 0.0]))
+            .unwrap();
+        assert!((hit.t - 0.99).abs() < 1e-12 && (hit.normal - Vector3::x()).norm() < 1e-12);
+        // Beyond the 30° ends and above the top: misses.
+        assert!(
+            sheet
+                .intersect(&ray([0.0, 0.6, 0.1], [1.0, 0.0, 0.0]))
+                .is_none()
+        );
+        assert!(
+            sheet
+                .intersect(&ray([0.0, 0.0, 0.31], [1.0, 0.0, 0.0]))
+                .is_none()
+        );
+        // Down onto the top edge.
+        let hit = sheet
+            .intersect(&ray([1.005, 0.0, 1.0], [0.0, 0.0, -1.0]))
+            .unwrap();
+        assert!((hit.t - 0.7).abs() < 1e-12 && (hit.normal - Vector3::z()).norm() < 1e-12);
+        // Along the sheet's end plane at 150°, seen edge-on from outside: the end face.
+        let (s, c) = (PI / 6.0).sin_cos();
+        let end = Point3::new(2.0 - 0.995 * c, 0.995 * s, 0.1);
+        let tangent = Vector3::new(-s, -c, 0.0);
+        let hit = sheet
+            .intersect(&Ray {
+                origin: end - tangent * 0.5,
+                dir: tangent,
+            })
+            .unwrap();
+        assert!((hit.t - 0.5).abs() < 1e-9 && (hit.normal + tangent).norm() < 1e-9);
     }
 }

@@ -1,0 +1,32 @@
+//! The paper's experiments (Clift et al. 2022, sections 3 and 4) as reproducible simulated
+//! scenarios. Each experiment measures edgetrace against the scene's ground truth and gives one
+//! or more [`Row`]s: the experiment, the paper's figure, ours, our target, and whether we met it.
+//! `edgetrace eval` runs them, shows progress, prints the table and writes plots.
+
+pub mod deprojection;
+pub mod fusion;
+pub mod noise;
+pub mod plot;
+pub mod report;
+pub mod rig;
+
+pub use report::{Row, markdown};
+
+use std::path::PathBuf;
+
+/// What to run and where plots go.
+pub struct EvalOptions {
+    /// A subset small enough for CI.
+    pub quick: bool,
+    /// Folder for the PNG plots.
+    pub out: PathBuf,
+}
+
+/// Runs every experiment, reporting each step to `progress`.
+pub fn run_all(options: &EvalOptions, progress: &dyn Fn(&str)) -> anyhow::Result<Vec<Row>> {
+    std::fs::create_dir_all(&options.out)?;
+    let mut rows = Vec::new();
+    rows.extend(deprojection::run(options, progress)?);
+    rows.extend(noise::run(options, progress)?);
+    Ok(rows)
+}
