@@ -13,7 +13,8 @@ fn quick_eval_passes_every_row_and_writes_plots() {
         .output()
         .expect("running edgetrace eval");
     let stderr = String::from_utf8_lossy(&run.stderr);
-    let rows: Value = serde_json::from_slice(&run.stdout).unwrap_or_else(|e| panic!("{e}: {stderr}"));
+    let rows: Value =
+        serde_json::from_slice(&run.stdout).unwrap_or_else(|e| panic!("{e}: {stderr}"));
     let rows = rows.as_array().expect("a JSON array of rows");
     assert!(rows.len() >= 3, "{rows:?}");
     for row in rows {
@@ -23,8 +24,15 @@ fn quick_eval_passes_every_row_and_writes_plots() {
         assert_eq!(row["pass"], true, "{row}");
     }
     assert!(run.status.success(), "{stderr}");
-    assert!(stderr.contains("noise experiment"), "progress shown: {stderr}");
-    for png in ["deprojection-1000mm.png", "deprojection-600mm.png", "noise.png"] {
+    assert!(
+        stderr.contains("noise experiment"),
+        "progress shown: {stderr}"
+    );
+    for png in [
+        "deprojection-1000mm.png",
+        "deprojection-600mm.png",
+        "noise.png",
+    ] {
         let bytes = std::fs::read(out.path().join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
         assert_eq!(&bytes[1..4], b"PNG", "{png}");
     }

@@ -3,6 +3,7 @@
 //! stamped with T_base_camera at capture, `camera/info` every second, and serves the scene's
 //! ground truth on `camera/ground_truth` when the source knows it.
 
+use crate::replay::ReplaySource;
 use crate::source::{FrameSource, SimSource};
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, keys};
@@ -11,7 +12,7 @@ use edgetrace_proto::v1::{self, ArmState, CameraInfo, GroundTruth, RgbdFrame};
 use edgetrace_proto::{isometry_from_pose, pose_from_isometry, vec3_from_point};
 use nalgebra::Isometry3;
 use serde::Deserialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -19,16 +20,23 @@ use std::time::Duration;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
-    /// "sim" (a RealSense backend needs the SDK and a device).
+    /// "sim", "replay" (a recorded folder, see `replay_dir`) or "realsense" (a live D435; needs
+    /// a build with the `realsense` cargo feature and librealsense2).
     pub source: String,
     /// Scene for the simulated source.
     pub scene: String,
     /// Where the simulated scene stands in the world (T_world_scene).
     pub t_world_scene: edgetrace_cell::Transform,
-    /// Frames per second to publish.
+    /// Frames per second to publish (a replay loops through its frames at this rate).
     pub rate_hz: f64,
+    /// Image size of the simulated and the live source; a replay has its recording's size.
     pub width: u32,
     pub height: u32,
+    /// Folder the "replay" source plays (color_NNN.png, depth_NNN.png, intrinsics.json); a
+    /// relative path is taken from the cell file's folder.
+    pub replay_dir: PathBuf,
+    /// Serial number of the RealSense to open; empty: the first one found.
+    pub serial: String,
 }
 
 impl Default for CameraConfig {
@@ -40,6 +48,8 @@ impl Default for CameraConfig {
             rate_hz: 30.0,
             width: 848,
             height: 480,
+            replay_dir: PathBuf::new(),
+            serial: String::new(),
         }
     }
 }
@@ -69,7 +79,15 @@ fn camera_info(source: &dyn FrameSource, header: &Header) -> CameraInfo {
     }
 }
 
-fn open_source(config: &CameraConfig) -> anyhow::Result<Box<dyn FrameSource>> {
+/// Sources this build can open.
+const SOURCES: &str = if cfg!(feature = "realsense") {
+    "\"sim\", \"replay\", \"realsense\""
+} else {
+    "\"sim\", \"replay\""
+};
+
+/// Opens the configured source; relative paths are taken from `config_dir`.
+fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<dyn FrameSource>> {
     anyhow::ensure!(
         config.rate_hz > 0.0 && config.rate_hz <= 90.0,
         "[camera] rate_hz must be within (0, 90], got {}",
@@ -89,16 +107,41 @@ fn open_source(config: &CameraConfig) -> anyhow::Result<Box<dyn FrameSource>> {
                 config.t_world_scene.isometry(),
             )))
         }
-        other => anyhow::bail!(
-            "[camera] source {other:?} is not available in this build; valid: \"sim\""
+        "replay" => {
+            anyhow::ensure!(
+                !config.replay_dir.as_os_str().is_empty(),
+                "[camera] source \"replay\" needs replay_dir"
+            );
+            let dir = config_dir.join(&config.replay_dir);
+            let source = ReplaySource::open(&dir).context("[camera] replay_dir")?;
+            Ok(Box::new(source))
+        }
+        #[cfg(feature = "realsense")]
+        "realsense" => {
+            let serial = (!config.serial.is_empty()).then_some(config.serial.as_str());
+            let source = crate::realsense::RealSenseSource::open(
+                serial,
+                config.width,
+                config.height,
+                config.rate_hz,
+            )
+            .context("[camera] realsense")?;
+            Ok(Box::new(source))
+        }
+        #[cfg(not(feature = "realsense"))]
+        "realsense" => anyhow::bail!(
+            "[camera] source \"realsense\" needs a build with the `realsense` cargo feature \
+             (and librealsense2); valid here: {SOURCES}"
         ),
+        other => anyhow::bail!("[camera] unknown source {other:?}; valid: {SOURCES}"),
     }
 }
 
 pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
     let config: CameraConfig = edgetrace_cell::section(config_path, "camera")?;
-    let source = open_source(&config)?;
+    let config_dir = config_path.parent().unwrap_or(Path::new("."));
+    let source = open_source(&config, config_dir)?;
     let t_world_base = common.robot.t_world_base.isometry();
     let t_flange_camera = common.robot.t_flange_camera.isometry();
 
@@ -148,10 +191,16 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                     let mut source = source.lock().unwrap();
                     let capture = source.capture(&(t_world_base * t_base_camera));
                     let k = source.intrinsics();
-                    (capture, k.width, k.height, source.depth_scale_m())
+                    capture.map(|c| (c, k.width, k.height, source.depth_scale_m()))
                 })
                 .await?;
-                let (capture, width, height, depth_scale_m) = capture;
+                let (capture, width, height, depth_scale_m) = match capture {
+                    Ok(capture) => capture,
+                    Err(e) => {
+                        tracing::warn!("no frame: {e:#}");
+                        continue;
+                    }
+                };
                 let frame = RgbdFrame {
                     header: Some(frame_header.next(stamp)),
                     width,
@@ -202,4 +251,54 @@ async fn serve_ground_truth(
         }
     });
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(source: &str) -> CameraConfig {
+        CameraConfig {
+            source: source.into(),
+            ..CameraConfig::default()
+        }
+    }
+
+    fn open_err(config: &CameraConfig) -> String {
+        let err = open_source(config, Path::new("."))
+            .err()
+            .expect("bad config accepted");
+        format!("{err:#}")
+    }
+
+    #[test]
+    fn replay_dir_is_taken_from_the_config_folder() {
+        let config = CameraConfig {
+            replay_dir: "../../../shared/data/realsense-d435-office".into(),
+            ..config("replay")
+        };
+        let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
+        assert!(source.describe().starts_with("replay:"));
+        let info = camera_info(source.as_ref(), &Header::new("test"));
+        assert_eq!((info.width, info.height), (640, 480));
+        assert_eq!(info.model, v1::DistortionModel::BrownConrady as i32);
+    }
+
+    #[test]
+    fn unusable_sources_are_explained() {
+        assert!(open_err(&config("replay")).contains("needs replay_dir"));
+        let missing = CameraConfig {
+            replay_dir: "/nonexistent/recording".into(),
+            ..config("replay")
+        };
+        let e = open_err(&missing);
+        assert!(
+            e.contains("[camera] replay_dir") && e.contains("/nonexistent/recording"),
+            "{e}"
+        );
+        let e = open_err(&config("kinect"));
+        assert!(e.contains("\"kinect\"") && e.contains("\"replay\""), "{e}");
+        #[cfg(not(feature = "realsense"))]
+        assert!(open_err(&config("realsense")).contains("`realsense` cargo feature"));
+    }
 }

@@ -1,11 +1,14 @@
 //! Frame sources. A source captures colour with depth aligned to it; the service stamps the
-//! pose. The simulated source ray-casts a scene from the pose the eye-in-hand camera has now.
+//! pose. The simulated source ray-casts a scene from the pose the eye-in-hand camera has now;
+//! [`crate::replay`] plays a recording and, with the `realsense` feature, `crate::realsense`
+//! streams a live D435.
 
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{RenderedFrame, Scene};
 use nalgebra::{Isometry3, Point3};
 
 /// One capture: row-major RGB8 and depth in `depth_scale_m` units (0 = no data).
+#[derive(Debug, Clone)]
 pub struct Capture {
     pub color_rgb: Vec<u8>,
     pub depth: Vec<u16>,
@@ -21,7 +24,8 @@ pub trait FrameSource: Send {
     /// The scene's true edge in world frame, when the source knows it.
     fn ground_truth(&self) -> Option<(&str, &[Point3<f64>])>;
     /// Captures a frame; `t_world_camera` is where the camera is (used by simulated sources).
-    fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> Capture;
+    /// Fails when a device delivers no usable frame.
+    fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> anyhow::Result<Capture>;
 }
 
 /// A simulated D435 looking at a scene with known ground truth, placed in the world at
@@ -60,7 +64,7 @@ impl FrameSource for SimSource {
     fn ground_truth(&self) -> Option<(&str, &[Point3<f64>])> {
         self.truth_world.as_deref().map(|g| (self.scene.name(), g))
     }
-    fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> Capture {
+    fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> anyhow::Result<Capture> {
         let RenderedFrame {
             color_rgb,
             depth_mm,
@@ -70,9 +74,9 @@ impl FrameSource for SimSource {
             &self.intrinsics,
             &(self.t_world_scene.inverse() * t_world_camera),
         );
-        Capture {
+        Ok(Capture {
             color_rgb,
             depth: depth_mm,
-        }
+        })
     }
 }

@@ -27,7 +27,8 @@ pub struct AcuteEdge {
 }
 
 /// Finds the acute edge in `image`: the edge starting at the left-most Canny edge pixel
-/// within `cfg.max_depth_m`,
+/// within `cfg.max_depth_m` (and, with `cfg.silhouette_only`, near an occluding depth
+/// boundary, so that a crease between two visible faces is not taken for the outline),
 /// followed to a sharp corner or its end, each pixel deprojected with the nearest-to-camera
 /// valid depth within `cfg.hole_window`.
 ///
@@ -58,7 +59,14 @@ pub fn detect_acute(
     };
     let max_depth = (cfg.max_depth_m / image.depth_scale_m).min(u16::MAX as f64) as u16;
     with_edge_map(image, cfg, |edges, canny_thresholds| {
-        let near = near_edges(edges, &depth, cfg.hole_window as usize, max_depth);
+        let silhouette = cfg.silhouette_only.then_some(cfg.silhouette_jump_frac);
+        let near = near_edges(
+            edges,
+            &depth,
+            cfg.hole_window as usize,
+            max_depth,
+            silhouette,
+        );
         let map = EdgeMap {
             width,
             height,

@@ -24,6 +24,14 @@ pub struct DetectorConfig {
     /// background edges such as a far wall meeting the floor are ignored. Also the depth range
     /// where a D435 is accurate enough to trace by.
     pub max_depth_m: f64,
+    /// Keep only edge pixels near an occluding depth boundary: within `hole_window` of them the
+    /// farthest valid depth exceeds the nearest by more than `silhouette_jump_frac` of it (or
+    /// the window mixes valid depth and holes, which silhouettes often cast). The workpiece's
+    /// outline has such a jump; a crease between two of its visible faces does not. Off by
+    /// default: it needs depth aligned to colour (the real office recording's is not).
+    pub silhouette_only: bool,
+    /// Relative depth jump that makes an occluding boundary (see `silhouette_only`).
+    pub silhouette_jump_frac: f64,
 }
 
 impl Default for DetectorConfig {
@@ -36,6 +44,8 @@ impl Default for DetectorConfig {
             min_edge_pixels: 30,
             border_margin_px: 3,
             max_depth_m: 1.5,
+            silhouette_only: false,
+            silhouette_jump_frac: 0.1,
         }
     }
 }
@@ -61,6 +71,12 @@ impl DetectorConfig {
         }
         if !(self.max_depth_m.is_finite() && self.max_depth_m > 0.0) {
             return bad(format!("max_depth_m {} must be > 0", self.max_depth_m));
+        }
+        if !(self.silhouette_jump_frac.is_finite() && self.silhouette_jump_frac > 0.0) {
+            return bad(format!(
+                "silhouette_jump_frac {} must be > 0",
+                self.silhouette_jump_frac
+            ));
         }
         if self.min_edge_pixels == 0 {
             return bad("min_edge_pixels must be at least 1".to_string());
@@ -122,6 +138,13 @@ mod tests {
                     ..Default::default()
                 },
                 "min_edge_pixels",
+            ),
+            (
+                DetectorConfig {
+                    silhouette_jump_frac: 0.0,
+                    ..Default::default()
+                },
+                "silhouette_jump_frac",
             ),
         ];
         for (cfg, field) in cases {

@@ -26,18 +26,49 @@ impl DepthMap<'_> {
     }
 }
 
+/// Nearest and farthest non-zero depth within the square window of `radius` around (u, v),
+/// and whether the window also holds pixels without depth.
+fn window_range(depth: &DepthMap, u: usize, v: usize, radius: usize) -> (Option<(u16, u16)>, bool) {
+    let (u0, u1) = (u.saturating_sub(radius), (u + radius).min(depth.width - 1));
+    let (v0, v1) = (v.saturating_sub(radius), (v + radius).min(depth.height - 1));
+    let (mut lo, mut hi, mut holes) = (u16::MAX, 0u16, false);
+    for y in v0..=v1 {
+        for &d in &depth.data[y * depth.width + u0..=y * depth.width + u1] {
+            if d == 0 {
+                holes = true;
+            } else {
+                lo = lo.min(d);
+                hi = hi.max(d);
+            }
+        }
+    }
+    ((hi > 0).then_some((lo, hi)), holes)
+}
+
 /// A copy of the edge map without the edge pixels whose foreground depth (see
 /// [`DepthMap::foreground_depth`]) is beyond `max_depth` sensor units. Pixels with no depth at
 /// all stay: a hole must not cut an edge in two (they are dropped, and counted, when deprojected).
-pub(crate) fn near_edges(edges: &[u8], depth: &DepthMap, radius: usize, max_depth: u16) -> Vec<u8> {
+///
+/// With `silhouette_jump` = Some(frac), edge pixels with depth are also dropped unless their
+/// window is at an occluding boundary: its farthest depth exceeds the nearest by more than
+/// `frac` of the nearest, or it mixes depth and holes.
+pub(crate) fn near_edges(
+    edges: &[u8],
+    depth: &DepthMap,
+    radius: usize,
+    max_depth: u16,
+    silhouette_jump: Option<f64>,
+) -> Vec<u8> {
     let mut near = edges.to_vec();
     for (i, e) in near.iter_mut().enumerate() {
         if *e != 0 {
             let (u, v) = (i % depth.width, i / depth.width);
-            if depth
-                .foreground_depth(u, v, radius)
-                .is_some_and(|d| d > max_depth)
-            {
+            let (range, holes) = window_range(depth, u, v, radius);
+            let Some((lo, hi)) = range else {
+                continue;
+            };
+            let occluding = |frac: f64| holes || f64::from(hi) > f64::from(lo) * (1.0 + frac);
+            if lo > max_depth || silhouette_jump.is_some_and(|frac| !occluding(frac)) {
                 *e = 0;
             }
         }
@@ -162,7 +193,7 @@ mod tests {
         for i in [w + 2, w + 5, w + 7, w + 15, 2 * w + 18] {
             edges[i] = 255;
         }
-        let near = near_edges(&edges, &depth, 1, 1500);
+        let near = near_edges(&edges, &depth, 1, 1500, None);
         assert_eq!(near[w + 2], 255, "a hole next to near depth is kept");
         assert_eq!(near[w + 5], 255);
         assert_eq!(near[w + 7], 255, "a pixel with no depth around it is kept");
@@ -201,5 +232,35 @@ mod tests {
         };
         assert_eq!(map.foreground_depth(W - 1, H - 1, 5), Some(900));
         assert_eq!(map.foreground_depth(0, 0, 100), Some(500));
+    }
+
+    #[test]
+    fn silhouette_keeps_jumps_and_holes_but_not_creases() {
+        // Columns 0..10 at 500 rising to 540 across 10..20 (a crease at u = 10), then a jump
+        // to 2000 at u = 20, and a hole at u = 30..32.
+        let (w, h) = (40, 5);
+        let data: Vec<u16> = (0..w * h)
+            .map(|i| match i % w {
+                u if u < 10 => 500,
+                u if u < 20 => 500 + 4 * (u as u16 - 10),
+                u if (30..32).contains(&u) => 0,
+                _ => 2000,
+            })
+            .collect();
+        let depth = DepthMap {
+            width: w,
+            height: h,
+            data: &data,
+        };
+        let mut edges = vec![0u8; w * h];
+        for u in [10, 19, 20, 30] {
+            edges[2 * w + u] = 255;
+        }
+        let near = near_edges(&edges, &depth, 2, 5000, Some(0.1));
+        assert_eq!(near[2 * w + 10], 0, "crease");
+        assert_eq!(near[2 * w + 19], 255, "near side of the jump");
+        assert_eq!(near[2 * w + 20], 255, "far side of the jump");
+        assert_eq!(near[2 * w + 30], 255, "next to a hole");
+        assert_eq!(near_edges(&edges, &depth, 2, 5000, None), edges);
     }
 }

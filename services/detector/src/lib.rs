@@ -1,9 +1,14 @@
-//! Acute-edge detection for edgetrace (Clift et al. 2022, section 2.3.1).
+//! Edge detection for edgetrace (Clift et al. 2022, sections 2.3.1 and 2.3.2).
 //!
+//! Acute edges:
 //! A colour + depth frame goes through auto-thresholded Canny, the edge is followed from the
 //! left-most edge pixel into an ordered polyline (skipping a workpiece's vertical side, stopping
 //! at a sharp corner), and every polyline pixel is deprojected with the nearest-to-camera valid
-//! depth around it into a 3D point in the camera optical frame.
+//! depth around it into a 3D point in the camera optical frame. Optionally only edge pixels
+//! at occluding depth boundaries are kept, so the outline wins over creases between faces.
+//!
+//! Obtuse edges ([`obtuse`]): where a robustly fitted flat face starts to curve, located per
+//! column by a hinged-quadratic fit and smoothed across columns.
 //!
 //! Everything but [`service`] (the bus loop) is a pure function on image buffers.
 
@@ -13,6 +18,9 @@ pub mod config;
 mod depth;
 pub mod error;
 pub mod frame;
+mod hinge;
+pub mod obtuse;
+mod plane;
 pub mod service;
 mod trace;
 
@@ -21,3 +29,4 @@ pub use canny::auto_canny_thresholds;
 pub use config::DetectorConfig;
 pub use error::DetectError;
 pub use frame::ImageView;
+pub use obtuse::{ObtuseConfig, ObtuseEdge, detect_obtuse};

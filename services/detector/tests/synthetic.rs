@@ -227,3 +227,78 @@ fn bad_frames_name_the_problem() {
     };
     assert!(bad(scale, &intr).contains("depth_scale_m"));
 }
+
+/// A box seen from above and to the left: its front face (grey 200) in rows 250..400 at
+/// 0.5 m, its top face (grey 150) above, a parallelogram leaning right (0.2 px per row) up to row 150 and
+/// receding to 0.7 m, continuous in depth with the front face across the crease at row 250;
+/// the background (grey 40) at 1.5 m.
+fn box_with_top_face() -> (Vec<u8>, Vec<u16>) {
+    let mut color = Vec::with_capacity((W * H * 3) as usize);
+    let mut depth = Vec::with_capacity((W * H) as usize);
+    for v in 0..H {
+        for u in 0..W {
+            let (u, vf) = (u as f64, v as f64);
+            let front = (200.0..650.0).contains(&u) && (250.0..400.0).contains(&vf);
+            let shift = (250.0 - vf) * 0.2;
+            let top = (150.0..250.0).contains(&vf) && (200.0 + shift..650.0 + shift).contains(&u);
+            let (grey, d) = if front {
+                (200, 500.0)
+            } else if top {
+                (150, 500.0 + (250.0 - vf) * 2.0)
+            } else {
+                (40, 1500.0)
+            };
+            color.extend_from_slice(&[grey, grey, grey]);
+            depth.push(d as u16);
+        }
+    }
+    (color, depth)
+}
+
+#[test]
+fn silhouette_cue_traces_the_outline_not_the_crease() {
+    let (color, depth) = box_with_top_face();
+    let view = ImageView {
+        width: W,
+        height: H,
+        color_rgb: &color,
+        depth: &depth,
+        depth_scale_m: 0.001,
+    };
+    let intr = Intrinsics::d435_848x480();
+    let with_cue = DetectorConfig {
+        silhouette_only: true,
+        ..Default::default()
+    };
+    let edge = detect_acute(&view, &intr, &with_cue).unwrap();
+    // The outline: up the top face's leaning left side (Canny rounds its corner with the top
+    // edge, so the trace may turn there without a corner stop), then along the top edge.
+    let last = *edge.pixels.last().unwrap();
+    assert!(
+        last[0].abs_diff(669) <= 3 && last[1].abs_diff(150) <= 3,
+        "{last:?}"
+    );
+    assert_left_to_right(&edge.pixels);
+    let top: Vec<[u32; 2]> = edge
+        .pixels
+        .iter()
+        .filter(|p| (230..660).contains(&p[0]))
+        .copied()
+        .collect();
+    assert!(top.len() >= 420, "{}", top.len());
+    assert_on_curve(&top, |_| 150.0, 1.5);
+    let side = |u: f64| 250.0 - (u - 200.0) * 5.0;
+    let leaning: Vec<[u32; 2]> = edge.pixels.iter().filter(|p| p[0] < 218).copied().collect();
+    assert_on_curve(&leaning, side, 3.0);
+    assert!(
+        edge.pixels.iter().all(|p| p[1] < 245 || p[0] < 205),
+        "crease traced"
+    );
+    assert!(
+        edge.points_camera
+            .iter()
+            .zip(&edge.pixels)
+            .filter(|(_, px)| px[0] >= 230)
+            .all(|(p, _)| (p.z - 0.7).abs() < 0.01)
+    );
+}

@@ -6,6 +6,7 @@
 pub mod deprojection;
 pub mod fusion;
 pub mod noise;
+pub mod obtuse;
 pub mod plot;
 pub mod report;
 pub mod rig;
@@ -28,5 +29,6 @@ pub fn run_all(options: &EvalOptions, progress: &dyn Fn(&str)) -> anyhow::Result
     let mut rows = Vec::new();
     rows.extend(deprojection::run(options, progress)?);
     rows.extend(noise::run(options, progress)?);
+    rows.extend(obtuse::run(options, progress)?);
     Ok(rows)
 }

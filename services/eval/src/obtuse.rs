@@ -29,7 +29,10 @@ const SETUPS: [(&str, &str, f64, &str); 3] = [
 pub fn measure(scene: &str, distance_m: f64, seed: u64) -> anyhow::Result<edgetrace_sim::Accuracy> {
     let scene = scene_by_name(scene)?;
     let intrinsics = Intrinsics::d435_848x480();
-    let pose = camera_looking(Point3::new(FACE_X_M - distance_m, 0.0, CAMERA_HEIGHT_M), Vector3::x());
+    let pose = camera_looking(
+        Point3::new(FACE_X_M - distance_m, 0.0, CAMERA_HEIGHT_M),
+        Vector3::x(),
+    );
     let frame = render_noisy(&scene, &intrinsics, &pose, &NoiseModel::d435(), seed);
     let view = ImageView {
         width: frame.width,
@@ -47,13 +50,20 @@ pub fn measure(scene: &str, distance_m: f64, seed: u64) -> anyhow::Result<edgetr
 }
 
 pub fn run(options: &EvalOptions, progress: &dyn Fn(&str)) -> anyhow::Result<Vec<Row>> {
-    let setups = if options.quick { &SETUPS[..1] } else { &SETUPS[..] };
+    let setups = if options.quick {
+        &SETUPS[..1]
+    } else {
+        &SETUPS[..]
+    };
     let mut rows = Vec::new();
     for (i, (name, scene, distance, paper)) in setups.iter().enumerate() {
         progress(&format!("obtuse edge {name}"));
         let (ours, pass) = match measure(scene, *distance, i as u64 + 1) {
             Ok(a) => (
-                format!("RMS {:.2} mm, max {:.2} mm, {} points", a.rms_mm, a.max_mm, a.points),
+                format!(
+                    "RMS {:.2} mm, max {:.2} mm, {} points",
+                    a.rms_mm, a.max_mm, a.points
+                ),
                 a.rms_mm <= TARGET_MM,
             ),
             Err(e) => (format!("failed: {e}"), false),

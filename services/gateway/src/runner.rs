@@ -162,14 +162,20 @@ impl Runner {
             }
         };
         // The last progress report may arrive after the result: record the end as final.
-        let last = self.store.get(&job.id).map_err(store_error)?.and_then(|j| j.progress);
+        let last = self
+            .store
+            .get(&job.id)
+            .map_err(store_error)?
+            .and_then(|j| j.progress);
         let mut done = last.unwrap_or_else(|| json!({}));
         done["phase"] = json!(if result.success { "done" } else { "failed" });
         if result.success {
             done["fraction"] = json!(1.0);
         }
         done["observations"] = json!(result.observations);
-        self.store.set_progress(&job.id, &done).map_err(store_error)?;
+        self.store
+            .set_progress(&job.id, &done)
+            .map_err(store_error)?;
         let truth: Option<GroundTruth> = self
             .bus
             .query(
