@@ -28,6 +28,9 @@ pub struct DemoArgs {
     /// Camera frame rate, Hz.
     #[arg(long, default_value_t = 15.0)]
     camera_rate_hz: f64,
+    /// Simulate the D435's depth noise (off: a noise-free camera).
+    #[arg(long)]
+    depth_noise: bool,
 }
 
 const CELL: &str = "cell-1";
@@ -85,7 +88,7 @@ fn free_port() -> anyhow::Result<u16> {
 }
 
 /// The cell file of the demo's simulated Mover6 cell.
-pub fn cell_config(zenoh_port: u16, scene: &str, camera_rate_hz: f64) -> String {
+pub fn cell_config(zenoh_port: u16, scene: &str, camera_rate_hz: f64, noise: &str) -> String {
     format!(
         r#"# A simulated Mover6 with an eye-in-hand D435, looking along +x at the workpiece.
 cell = "{CELL}"
@@ -104,6 +107,7 @@ t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.570796326794896
 source = "sim"
 scene = "{scene}"
 rate_hz = {camera_rate_hz}
+noise = "{noise}"
 
 [trace]
 standoff_m = 0.10
@@ -139,9 +143,10 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     let (http_port, zenoh_port) = (free_port()?, free_port()?);
     let cell_file = args.out.join("cell-1.toml");
     let gateway_file = args.out.join("gateway.toml");
+    let noise = if args.depth_noise { "d435" } else { "none" };
     std::fs::write(
         &cell_file,
-        cell_config(zenoh_port, &args.scene, args.camera_rate_hz),
+        cell_config(zenoh_port, &args.scene, args.camera_rate_hz, noise),
     )?;
     std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store))?;
 

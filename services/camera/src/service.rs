@@ -10,6 +10,7 @@ use edgetrace_bus::{Bus, Header, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use edgetrace_proto::v1::{self, ArmState, CameraInfo, GroundTruth, RgbdFrame};
 use edgetrace_proto::{isometry_from_pose, pose_from_isometry, vec3_from_point};
+use edgetrace_sim::NoiseModel;
 use nalgebra::Isometry3;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -27,6 +28,9 @@ pub struct CameraConfig {
     pub scene: String,
     /// Where the simulated scene stands in the world (T_world_scene).
     pub t_world_scene: edgetrace_cell::Transform,
+    /// Sensor noise of the simulated source: "none" or "d435" (depth noise as the D435's:
+    /// RMS z² · 0.08 / (f · 50 mm), no depth at occluding edges and grazing angles).
+    pub noise: String,
     /// Frames per second to publish (a replay loops through its frames at this rate).
     pub rate_hz: f64,
     /// Image size of the simulated and the live source; a replay has its recording's size.
@@ -45,6 +49,7 @@ impl Default for CameraConfig {
             source: "sim".into(),
             scene: "aerostructure-600".into(),
             t_world_scene: edgetrace_cell::Transform::default(),
+            noise: "none".into(),
             rate_hz: 30.0,
             width: 848,
             height: 480,
@@ -101,10 +106,18 @@ fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<d
             intrinsics
                 .validate()
                 .map_err(|e| anyhow::anyhow!("[camera] width/height: {e}"))?;
+            let noise = match config.noise.as_str() {
+                "none" => NoiseModel::none(),
+                "d435" => NoiseModel::d435(),
+                other => anyhow::bail!(
+                    "[camera] noise {other:?} is not a noise model; valid: \"none\", \"d435\""
+                ),
+            };
             Ok(Box::new(SimSource::new(
                 scene,
                 intrinsics,
                 config.t_world_scene.isometry(),
+                noise,
             )))
         }
         "replay" => {

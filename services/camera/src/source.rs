@@ -4,7 +4,7 @@
 //! streams a live D435.
 
 use edgetrace_optics::Intrinsics;
-use edgetrace_sim::{RenderedFrame, Scene};
+use edgetrace_sim::{NoiseModel, RenderedFrame, Scene};
 use nalgebra::{Isometry3, Point3};
 
 /// One capture: row-major RGB8 and depth in `depth_scale_m` units (0 = no data).
@@ -29,16 +29,24 @@ pub trait FrameSource: Send {
 }
 
 /// A simulated D435 looking at a scene with known ground truth, placed in the world at
-/// `t_world_scene` (scenes are modelled in their own frame).
+/// `t_world_scene` (scenes are modelled in their own frame), with sensor noise drawn afresh for
+/// every frame.
 pub struct SimSource {
     scene: Scene,
     intrinsics: Intrinsics,
     t_world_scene: Isometry3<f64>,
     truth_world: Option<Vec<Point3<f64>>>,
+    noise: NoiseModel,
+    frames: u64,
 }
 
 impl SimSource {
-    pub fn new(scene: Scene, intrinsics: Intrinsics, t_world_scene: Isometry3<f64>) -> Self {
+    pub fn new(
+        scene: Scene,
+        intrinsics: Intrinsics,
+        t_world_scene: Isometry3<f64>,
+        noise: NoiseModel,
+    ) -> Self {
         let truth_world = scene
             .ground_truth()
             .map(|truth| truth.iter().map(|p| t_world_scene * p).collect());
@@ -47,6 +55,8 @@ impl SimSource {
             intrinsics,
             t_world_scene,
             truth_world,
+            noise,
+            frames: 0,
         }
     }
 }
@@ -69,11 +79,14 @@ impl FrameSource for SimSource {
             color_rgb,
             depth_mm,
             ..
-        } = edgetrace_sim::render(
+        } = edgetrace_sim::render_noisy(
             &self.scene,
             &self.intrinsics,
             &(self.t_world_scene.inverse() * t_world_camera),
+            &self.noise,
+            self.frames,
         );
+        self.frames += 1;
         Ok(Capture {
             color_rgb,
             depth: depth_mm,

@@ -1,8 +1,10 @@
 //! Depth lookup for edge pixels and their deprojection.
 //!
 //! A silhouette edge pixel may lie on the background side of the boundary or on a hole
-//! (depth 0), so a pixel takes the nearest-to-camera valid depth in a small window around it:
-//! the occluding, foreground side.
+//! (depth 0), so a pixel takes the depth of the nearest-to-camera surface in a small window
+//! around it: the occluding, foreground side. Not the single nearest value, which with sensor
+//! noise is biased towards the camera (the low tail of many samples), but the median of the
+//! values within [`FOREGROUND_BAND`] of the nearest.
 
 use nalgebra::Point3;
 
@@ -13,16 +15,26 @@ pub(crate) struct DepthMap<'a> {
     pub data: &'a [u16],
 }
 
+/// Depths within this fraction of the nearest one in a window belong to the same, foreground
+/// surface (a D435's noise is well under 1 % of the depth at working range).
+pub(crate) const FOREGROUND_BAND: f64 = 0.03;
+
 impl DepthMap<'_> {
-    /// Smallest non-zero depth within the square window of `radius` around (u, v).
+    /// Depth of the foreground surface within the square window of `radius` around (u, v): the
+    /// median of the non-zero depths within [`FOREGROUND_BAND`] of the smallest one.
     pub fn foreground_depth(&self, u: usize, v: usize, radius: usize) -> Option<u16> {
         let (u0, u1) = (u.saturating_sub(radius), (u + radius).min(self.width - 1));
         let (v0, v1) = (v.saturating_sub(radius), (v + radius).min(self.height - 1));
-        (v0..=v1)
+        let mut values: Vec<u16> = (v0..=v1)
             .flat_map(|y| self.data[y * self.width + u0..=y * self.width + u1].iter())
             .copied()
             .filter(|&d| d != 0)
-            .min()
+            .collect();
+        let nearest = *values.iter().min()?;
+        let limit = nearest as f64 * (1.0 + FOREGROUND_BAND);
+        values.retain(|&d| d as f64 <= limit);
+        let middle = values.len() / 2;
+        Some(*values.select_nth_unstable(middle).1)
     }
 }
 
@@ -127,6 +139,34 @@ mod tests {
         (0..W * H)
             .map(|i| if i / W < 15 { 500 } else { 900 })
             .collect()
+    }
+
+    #[test]
+    fn noisy_foreground_depth_is_not_pulled_towards_the_camera() {
+        // A face at 700 units with +-4 units of alternating noise, a background at 1500 beside it.
+        let (w, h) = (9, 9);
+        let data: Vec<u16> = (0..w * h)
+            .map(|i| {
+                let (u, v) = (i % w, i / w);
+                if u >= 6 {
+                    1500
+                } else if (u + v) % 2 == 0 {
+                    696
+                } else {
+                    704
+                }
+            })
+            .collect();
+        let map = DepthMap {
+            width: w,
+            height: h,
+            data: &data,
+        };
+        let d = map.foreground_depth(5, 4, 3).unwrap();
+        assert!(
+            (696..=704).contains(&d) && d != 696,
+            "{d}: the nearest sample, not the surface"
+        );
     }
 
     #[test]

@@ -45,7 +45,6 @@ impl EdgeMap<'_> {
 
 struct Segment {
     pixels: Vec<Px>,
-    ended_at_corner: bool,
 }
 
 /// Traces the acute edge: returns the ordered polyline (u, v) or `None` when no traced edge
@@ -60,9 +59,17 @@ pub(crate) fn trace_acute(
     for _ in 0..MAX_START_ATTEMPTS {
         let start = leftmost_free(map, &visited)?;
         let mut seg = follow(map, &mut visited, start, corner_cos);
-        if seg.ended_at_corner && is_side(&seg.pixels, map.height) {
-            let corner = *seg.pixels.last().expect("a segment holds its start");
-            seg = follow(map, &mut visited, corner, corner_cos);
+        if is_side(&seg.pixels) {
+            // A workpiece's side seen before its top edge: the edge we trace runs on from its
+            // top end (whether a corner was detected there or the side just stops). If nothing
+            // runs on, the vertical edge is all there is, and it is the edge.
+            let side = std::mem::take(&mut seg.pixels);
+            let end = *side.last().expect("a segment holds its start");
+            seg = follow(map, &mut visited, end, corner_cos);
+            if seg.pixels.len() < min_len {
+                reject(map, &mut visited, &seg.pixels);
+                seg.pixels = side;
+            }
         }
         if seg.pixels.len() >= min_len {
             return Some(
@@ -90,15 +97,16 @@ fn leftmost_free(map: &EdgeMap, visited: &[bool]) -> Option<Px> {
     best
 }
 
-/// A mostly vertical stretch shorter than half the image height.
-fn is_side(pixels: &[Px], height: usize) -> bool {
+/// A mostly vertical stretch: a workpiece's side, never the edge traced (which runs left to
+/// right).
+fn is_side(pixels: &[Px]) -> bool {
     let extent = |axis: usize| {
         let (lo, hi) = pixels.iter().fold((i64::MAX, i64::MIN), |(lo, hi), p| {
             (lo.min(p[axis]), hi.max(p[axis]))
         });
         hi - lo
     };
-    extent(1) > extent(0) && pixels.len() * 2 < height
+    extent(1) > extent(0)
 }
 
 /// Marks a rejected stretch and its neighbours so later starts skip it.
@@ -127,10 +135,7 @@ fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Se
             (direction(&pixels), STEP_MIN_COS)
         };
         let Some(next) = next_pixel(map, visited, last, dir, min_cos) else {
-            return Segment {
-                pixels,
-                ended_at_corner: false,
-            };
+            return Segment { pixels };
         };
         if let Some(i) = map.index(next) {
             visited[i] = true;
@@ -142,10 +147,7 @@ fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Se
                     visited[i] = false;
                 }
             }
-            return Segment {
-                pixels,
-                ended_at_corner: true,
-            };
+            return Segment { pixels };
         }
     }
 }
@@ -394,7 +396,7 @@ mod tests {
 
     #[test]
     fn long_vertical_edge_is_kept() {
-        // A vertical edge taller than half the image is the edge itself.
+        // A lone vertical edge, with nothing running on from its top, is the edge itself.
         let mut c = Canvas::new(100, 200);
         c.line([40, 10], [40, 190]);
         let poly = c.trace().unwrap();

@@ -3,10 +3,12 @@
 //! or more [`Row`]s: the experiment, the paper's figure, ours, our target, and whether we met it.
 //! `edgetrace eval` runs them, shows progress, prints the table and writes plots.
 
+pub mod acute_robustness;
 pub mod deprojection;
 pub mod fusion;
 pub mod noise;
 pub mod obtuse;
+pub mod physical;
 pub mod plot;
 pub mod report;
 pub mod rig;
@@ -16,19 +18,23 @@ pub use report::{Row, markdown};
 use std::path::PathBuf;
 
 /// What to run and where plots go.
-pub struct EvalOptions {
+pub struct EvalOptions<'a> {
     /// A subset small enough for CI.
     pub quick: bool,
     /// Folder for the PNG plots.
     pub out: PathBuf,
+    /// Runs a whole simulated cell on a scene, for the end-to-end rows; none skips them.
+    pub tracer: Option<physical::Tracer<'a>>,
 }
 
 /// Runs every experiment, reporting each step to `progress`.
 pub fn run_all(options: &EvalOptions, progress: &dyn Fn(&str)) -> anyhow::Result<Vec<Row>> {
     std::fs::create_dir_all(&options.out)?;
     let mut rows = Vec::new();
+    rows.extend(acute_robustness::run(options, progress)?);
     rows.extend(deprojection::run(options, progress)?);
     rows.extend(noise::run(options, progress)?);
     rows.extend(obtuse::run(options, progress)?);
+    rows.extend(physical::run(options, progress)?);
     Ok(rows)
 }

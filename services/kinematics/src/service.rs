@@ -252,6 +252,15 @@ async fn run_trace(
     for _ in 0..settings.max_segments {
         let observation = observe(cell, clock::now_ns(), cancelled).await?;
         progress.observations += 1;
+        tracing::info!(
+            points = observation.points_base.len(),
+            first = ?observation.pixels.first().map(|p| (p.u, p.v)),
+            last = ?observation.pixels.last().map(|p| (p.u, p.v)),
+            starts_at_border = observation.starts_at_border,
+            ends_at_border = observation.ends_at_border,
+            frame = observation.header.as_ref().map_or(0, |h| h.sequence),
+            "observation"
+        );
         let seen: Vec<Point3<f64>> = observation
             .points_base
             .iter()

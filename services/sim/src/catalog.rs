@@ -3,7 +3,9 @@
 //! aerostructure and a 1 m x 0.5 m panel; the 1 m simulated aerostructure of its noise
 //! experiments (section 3.2); the cuboid with a semi-cylinder on top of its obtuse-edge
 //! experiments (section 3.3), square on and turned 30°; and the concave Perspex cutout and
-//! the curved MDF sheet of its tracing experiments (section 3.4).
+//! the curved MDF sheet of its tracing experiments (section 3.4). Beyond the paper: the 1 x 0.5 m
+//! workpiece as a 0.3 m deep box whose side faces show from off-centre views (its section 4.2.1
+//! misses), and a small block with a rounded front-top edge for end-to-end obtuse tracing.
 
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -22,6 +24,8 @@ const CUBOID_CYLINDER: &str = "cuboid-cylinder";
 const CUBOID_CYLINDER_30: &str = "cuboid-cylinder-30";
 const PERSPEX: &str = "perspex-400";
 const MDF: &str = "mdf-curved";
+const BOX: &str = "box-1000x500x300";
+const ROUNDED_BLOCK: &str = "rounded-block-500";
 const NAMES: &[&str] = &[
     AEROSTRUCTURE,
     PANEL,
@@ -30,6 +34,8 @@ const NAMES: &[&str] = &[
     CUBOID_CYLINDER_30,
     PERSPEX,
     MDF,
+    BOX,
+    ROUNDED_BLOCK,
 ];
 
 /// Ground-truth sampling interval (m).
@@ -84,14 +90,31 @@ const MDF_HALF_CHORD: f64 = 0.30;
 const MDF_TOP: f64 = 0.25;
 const MDF_ALBEDO: Albedo = [165.0, 125.0, 90.0];
 
+/// Box workpiece: front face plane, depth along +x, half width, height. Its faces differ in
+/// shade through the lighting (top brightest, the -y side darkest).
+const BOX_FRONT_X: f64 = 0.60;
+const BOX_DEPTH: f64 = 0.30;
+const BOX_HALF_WIDTH: f64 = 0.50;
+const BOX_HEIGHT: f64 = 0.50;
+const BOX_ALBEDO: Albedo = [215.0, 205.0, 185.0];
+
+/// Rounded block: front face plane, half width, height of the flat front, radius of the
+/// quarter-cylinder rounding the front-top edge, back face plane.
+const RB_FRONT_X: f64 = 0.50;
+const RB_HALF_WIDTH: f64 = 0.25;
+const RB_FLAT_TOP: f64 = 0.20;
+const RB_RADIUS: f64 = 0.06;
+const RB_BACK_X: f64 = 0.80;
+const RB_ALBEDO: Albedo = [190.0, 180.0, 170.0];
+
 /// Valid scene names; the first is the default.
 pub fn scene_names() -> &'static [&'static str] {
     NAMES
 }
 
 /// Builds the named scene: "aerostructure-600" (the default), "panel-1000x500",
-/// "aerostructure-1000", "cuboid-cylinder", "cuboid-cylinder-30", "perspex-400" or
-/// "mdf-curved".
+/// "aerostructure-1000", "cuboid-cylinder", "cuboid-cylinder-30", "perspex-400",
+/// "mdf-curved", "box-1000x500x300" or "rounded-block-500".
 pub fn scene_by_name(name: &str) -> Result<Scene, SimError> {
     match name {
         AEROSTRUCTURE => Ok(aerostructure()),
@@ -104,6 +127,8 @@ pub fn scene_by_name(name: &str) -> Result<Scene, SimError> {
         )),
         PERSPEX => Ok(perspex()),
         MDF => Ok(mdf_curved()),
+        BOX => Ok(solid_box()),
+        ROUNDED_BLOCK => Ok(rounded_block()),
         _ => Err(SimError::UnknownScene {
             name: name.to_owned(),
             valid: NAMES.join(", "),
@@ -344,6 +369,71 @@ fn panel() -> Scene {
     }
 }
 
+/// The 1 x 0.5 m workpiece as a solid box 0.3 m deep: front face x = 0.6, y in ±0.5, z 0..0.5,
+/// back at x = 0.9; the true edge is the front top edge, from +y to -y.
+fn solid_box() -> Scene {
+    let truth = sample_line(BOX_HALF_WIDTH, -BOX_HALF_WIDTH, |y| {
+        Point3::new(BOX_FRONT_X, y, BOX_HEIGHT)
+    });
+    let solid = axis_box(
+        [BOX_FRONT_X, -BOX_HALF_WIDTH, 0.0],
+        [BOX_FRONT_X + BOX_DEPTH, BOX_HALF_WIDTH, BOX_HEIGHT],
+    );
+    let mut surfaces = room();
+    surfaces.push(Surface {
+        shape: solid,
+        albedo: BOX_ALBEDO,
+    });
+    Scene {
+        name: BOX.to_owned(),
+        surfaces,
+        lighting: lighting(),
+        ground_truth: Some(truth),
+    }
+}
+
+/// A block 0.5 m wide: flat front face x = 0.5 from the floor up to z = 0.2, a quarter-cylinder
+/// of radius 0.06 (axis along y at x = 0.56, z = 0.2) rounding it into the flat top z = 0.26,
+/// back at x = 0.8; the true edge is where the front face starts to curve, from +y to -y.
+fn rounded_block() -> Scene {
+    let truth = sample_line(RB_HALF_WIDTH, -RB_HALF_WIDTH, |y| {
+        Point3::new(RB_FRONT_X, y, RB_FLAT_TOP)
+    });
+    let axis_x = RB_FRONT_X + RB_RADIUS;
+    let lower = axis_box(
+        [RB_FRONT_X, -RB_HALF_WIDTH, 0.0],
+        [RB_BACK_X, RB_HALF_WIDTH, RB_FLAT_TOP],
+    );
+    let upper = axis_box(
+        [axis_x, -RB_HALF_WIDTH, RB_FLAT_TOP],
+        [RB_BACK_X, RB_HALF_WIDTH, RB_FLAT_TOP + RB_RADIUS],
+    );
+    // Sector axis (local z) along -y; local x = world x, local y = world z, so azimuths π/2..π
+    // run from the top (+z) round to the front (-x).
+    let axis = Isometry3::from_parts(
+        Translation3::new(axis_x, 0.0, RB_FLAT_TOP),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), FRAC_PI_2),
+    );
+    let rounding = Shape::sector(
+        &axis,
+        [0.0, RB_RADIUS],
+        FRAC_PI_2,
+        FRAC_PI_2,
+        [-RB_HALF_WIDTH, RB_HALF_WIDTH],
+    );
+    let mut surfaces = room();
+    surfaces.extend([lower, upper, rounding].map(|shape| Surface {
+        shape,
+        albedo: RB_ALBEDO,
+    }));
+    Scene {
+        name: ROUNDED_BLOCK.to_owned(),
+        surfaces,
+        lighting: lighting(),
+        ground_truth: Some(truth),
+    }
+}
+
 /// A small, 0.5 mm thin square target facing -x with its front face centred on `centre`, alone
 /// in space (no floor, no wall: every pixel with depth is the target, the background is black).
 /// For deprojection experiments.
@@ -418,7 +508,7 @@ mod tests {
 
     #[test]
     fn names_resolve_and_unknown_lists_valid_ones() {
-        assert_eq!(scene_names().len(), 7);
+        assert_eq!(scene_names().len(), 9);
         for name in scene_names() {
             assert_eq!(scene_by_name(name).unwrap().name(), *name);
         }
@@ -706,5 +796,96 @@ mod tests {
             }
             assert!(checked > 20, "{name}: {checked}");
         }
+    }
+    #[test]
+    fn box_truth_render_and_side_faces() {
+        let scene = scene_by_name(BOX).unwrap();
+        let truth = scene.ground_truth().unwrap();
+        check_truth(truth, (1.0 - 1e-9, 1.0 + 1e-9));
+        assert_eq!(truth[0], Point3::new(0.6, 0.5, 0.5));
+        assert_eq!(truth[truth.len() - 1], Point3::new(0.6, -0.5, 0.5));
+        // From in front, below the top: the front face's depth, the edge's jump.
+        let pose = looking_along_x(Point3::new(0.0, 0.05, 0.3), 0.1);
+        check_centre_depth(BOX, &pose, |o, d| {
+            plane_t(o, d, &Point3::new(0.6, 0.0, 0.0), &Vector3::x())
+        });
+        let checked = check_acute_edge(BOX, &looking_along_x(Point3::new(0.0, 0.0, 0.35), 0.0));
+        assert!(checked > 40, "{checked}");
+        // From off to +y, below the top: the +y side face is seen beside the front, 0.3 m deep,
+        // in a different shade.
+        let k = Intrinsics::d435_848x480();
+        let pose = looking_along_x(Point3::new(0.0, 0.9, 0.35), 0.0);
+        let f = render(&scene, &k, &pose);
+        let pixel = |p: Point3<f64>| {
+            let [u, v] = k.project(&pose.inverse_transform_point(&p)).unwrap();
+            (u.round() as usize, v.round() as usize)
+        };
+        let (us, vs) = pixel(Point3::new(0.75, 0.5, 0.25));
+        let side = seen(&k, &pose, &f, us, vs);
+        assert!(
+            (side.y - 0.5).abs() < 0.002 && (side.x - 0.75).abs() < 0.01,
+            "{side}"
+        );
+        let (uf, vf) = pixel(Point3::new(0.6, 0.4, 0.25));
+        let front = seen(&k, &pose, &f, uf, vf);
+        assert!((front.x - 0.6).abs() < 0.002, "{front}");
+        let c = |u: usize, v: usize| f.color_rgb[3 * (v * 848 + u)];
+        assert!(c(us, vs).abs_diff(c(uf, vf)) > 20);
+        // The top face, seen from above, is lit differently from the front.
+        let pose = looking_along_x(Point3::new(-0.6, 0.0, 0.9), 0.0);
+        let f = render(&scene, &k, &pose);
+        let (ut, vt) = {
+            let [u, v] = k
+                .project(&pose.inverse_transform_point(&Point3::new(0.75, 0.0, 0.5)))
+                .unwrap();
+            (u.round() as usize, v.round() as usize)
+        };
+        assert!((seen(&k, &pose, &f, ut, vt).z - 0.5).abs() < 0.002);
+        let (ub, vb) = {
+            let [u, v] = k
+                .project(&pose.inverse_transform_point(&Point3::new(0.6, 0.0, 0.3)))
+                .unwrap();
+            (u.round() as usize, v.round() as usize)
+        };
+        assert!((seen(&k, &pose, &f, ub, vb).x - 0.6).abs() < 0.002);
+        let c = |u: usize, v: usize| f.color_rgb[3 * (v * 848 + u)];
+        assert!(c(ut, vt).abs_diff(c(ub, vb)) > 20);
+    }
+
+    #[test]
+    fn rounded_block_truth_and_curve_start() {
+        let scene = scene_by_name(ROUNDED_BLOCK).unwrap();
+        let truth = scene.ground_truth().unwrap();
+        check_truth(truth, (0.5 - 1e-9, 0.5 + 1e-9));
+        assert_eq!(truth[0], Point3::new(0.5, 0.25, 0.2));
+        assert_eq!(truth[truth.len() - 1], Point3::new(0.5, -0.25, 0.2));
+        let pose = looking_along_x(Point3::new(0.1, 0.0, 0.2), 0.0);
+        check_centre_depth(ROUNDED_BLOCK, &pose, |o, d| {
+            plane_t(o, d, &Point3::new(0.5, 0.0, 0.0), &Vector3::x())
+        });
+        // Seen points: flat front below the truth, on the quarter-cylinder above it (on the
+        // circle about the axis), flat top beyond it.
+        let k = Intrinsics::d435_848x480();
+        let pose = looking_along_x(Point3::new(0.1, 0.05, 0.35), 0.0);
+        let f = render(&scene, &k, &pose);
+        let at = |p: Point3<f64>| {
+            let [u, v] = k.project(&pose.inverse_transform_point(&p)).unwrap();
+            seen(&k, &pose, &f, u.round() as usize, v.round() as usize)
+        };
+        let below = at(Point3::new(0.5, 0.0, 0.15));
+        assert!((below.x - 0.5).abs() < 0.002, "{below}");
+        let a = 60_f64.to_radians();
+        let on_arc = at(Point3::new(
+            0.56 - 0.06 * a.cos(),
+            0.0,
+            0.2 + 0.06 * a.sin(),
+        ));
+        let r = ((on_arc.x - 0.56).powi(2) + (on_arc.z - 0.2).powi(2)).sqrt();
+        assert!(
+            (r - 0.06).abs() < 0.002 && on_arc.x > 0.5 && on_arc.z > 0.2,
+            "{on_arc}"
+        );
+        let top = at(Point3::new(0.7, 0.0, 0.26));
+        assert!((top.z - 0.26).abs() < 0.002, "{top}");
     }
 }
