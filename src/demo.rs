@@ -31,6 +31,9 @@ pub struct DemoArgs {
     /// Simulate the D435's depth noise (off: a noise-free camera).
     #[arg(long)]
     depth_noise: bool,
+    /// The trace mode: "acute" (sharp edges) or "obtuse" (where a flat face starts to curve).
+    #[arg(long, default_value = "acute")]
+    mode: String,
 }
 
 const CELL: &str = "cell-1";
@@ -177,7 +180,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
 
     let response = http
         .post(format!("{base}/v1/jobs"))
-        .json(&json!({ "cell": CELL, "mode": "acute" }))
+        .json(&json!({ "cell": CELL, "mode": args.mode }))
         .send()
         .await?;
     let status = response.status();

@@ -4,7 +4,7 @@
 use edgetrace_arm_driver::service::ArmConfig;
 use edgetrace_bus::BusConfig;
 use edgetrace_camera::service::CameraConfig;
-use edgetrace_detector::DetectorConfig;
+use edgetrace_detector::service::DetectorSection;
 use edgetrace_gateway::config::GatewayConfig;
 use edgetrace_kinematics::plan::TraceSettings;
 use std::path::{Path, PathBuf};
@@ -74,10 +74,13 @@ fn cell_files_load() {
             panic!("{}: [camera] scene: {e}", path.display());
         }
 
-        let detector: DetectorConfig =
+        let detector: DetectorSection =
             edgetrace_cell::section(path, "detector").unwrap_or_else(|e| panic!("{e}"));
-        if let Err(e) = detector.validate() {
+        if let Err(e) = detector.acute.validate() {
             panic!("{}: [detector] {e}", path.display());
+        }
+        if let Err(e) = detector.obtuse.validate() {
+            panic!("{}: [detector.obtuse] {e}", path.display());
         }
 
         let trace: TraceSettings =

@@ -5,6 +5,7 @@
 //! edgetrace/cell/{cell}/camera/frame       RgbdFrame
 //! edgetrace/cell/{cell}/camera/ground_truth  queryable: GroundTruth (simulated scenes only)
 //! edgetrace/cell/{cell}/detector/edge      EdgeObservation
+//! edgetrace/cell/{cell}/detector/method    queryable: DetectorMethod -> TraceStartReply
 //! edgetrace/cell/{cell}/arm/state          ArmState
 //! edgetrace/cell/{cell}/arm/command        ArmCommand (trajectory | stop | keep-alive)
 //! edgetrace/cell/{cell}/trace/start        queryable: TraceStart -> TraceStartReply
@@ -57,6 +58,9 @@ pub fn ground_truth(cell: &str) -> String {
 }
 pub fn detector_edge(cell: &str) -> String {
     cell_key(cell, "detector/edge")
+}
+pub fn detector_method(cell: &str) -> String {
+    cell_key(cell, "detector/method")
 }
 pub fn arm_state(cell: &str) -> String {
     cell_key(cell, "arm/state")

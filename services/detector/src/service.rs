@@ -1,16 +1,58 @@
-//! The detector's bus loop: takes the newest frame, finds the edge in it, and publishes the
+//! The detector's bus loop: takes the newest frame, finds the edge in it with the method the
+//! cell's trace asked for on `detector/method` (acute until asked), and publishes the
 //! EdgeObservation with camera-frame and base-frame points. A frame that cannot be used (wrong
 //! sizes, no intrinsics yet, a malformed pose) is reported on the same key with `error` set,
 //! so the cell's trace loop learns why nothing was seen.
 
-use crate::{DetectorConfig, ImageView, detect_acute};
+use crate::{DetectorConfig, ImageView, ObtuseConfig, detect_acute, detect_obtuse};
 use anyhow::Context;
 use edgetrace_bus::{Bus, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
-use edgetrace_proto::v1::{self, CameraInfo, EdgeObservation, Pixel, RgbdFrame};
+use edgetrace_proto::v1::{
+    self, CameraInfo, DetectorMethod, EdgeObservation, Pixel, RgbdFrame, TraceStartReply,
+};
 use edgetrace_proto::{isometry_from_pose, vec3_from_point};
+use serde::Deserialize;
 use std::path::Path;
 use std::time::Instant;
+
+/// The `[detector]` section: the acute method's parameters, and the obtuse method's under
+/// `[detector.obtuse]`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct DetectorSection {
+    #[serde(flatten)]
+    pub acute: DetectorConfig,
+    pub obtuse: ObtuseConfig,
+}
+
+/// Which edge the detector looks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Sharp edges: colour edges (Canny) with depth.
+    Acute,
+    /// Rounded edges: where a flat face starts to curve, from depth.
+    Obtuse,
+}
+
+impl Method {
+    pub fn parse(name: &str) -> Result<Self, String> {
+        match name {
+            "acute" => Ok(Self::Acute),
+            "obtuse" => Ok(Self::Obtuse),
+            other => Err(format!(
+                "method {other:?} is not known; valid: \"acute\", \"obtuse\""
+            )),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Acute => "acute",
+            Self::Obtuse => "obtuse",
+        }
+    }
+}
 
 /// Intrinsics from the wire, checked.
 pub fn intrinsics_from_info(info: &CameraInfo) -> Result<Intrinsics, String> {
@@ -47,16 +89,17 @@ pub fn intrinsics_from_info(info: &CameraInfo) -> Result<Intrinsics, String> {
     Ok(intrinsics)
 }
 
-/// Runs the acute detector on one frame and maps the edge into the base frame.
+/// Runs the detector's `method` on one frame and maps the edge into the base frame.
 pub fn observe(
     frame: &RgbdFrame,
     intrinsics: &Intrinsics,
-    config: &DetectorConfig,
+    config: &DetectorSection,
+    method: Method,
 ) -> EdgeObservation {
     let started = Instant::now();
     let mut observation = EdgeObservation {
         header: frame.header.clone(),
-        method: "acute".into(),
+        method: method.name().into(),
         t_base_camera: frame.t_base_camera,
         ..Default::default()
     };
@@ -84,17 +127,48 @@ pub fn observe(
             depth: &depth,
             depth_scale_m: frame.depth_scale_m,
         };
-        let edge = detect_acute(&image, intrinsics, config).map_err(|e| e.to_string())?;
-        observation.pixels = edge.pixels.iter().map(|&[u, v]| Pixel { u, v }).collect();
-        observation.points_camera = edge.points_camera.iter().map(vec3_from_point).collect();
-        observation.points_base = edge
-            .points_camera
+        let (pixels, points, starts_at_border, ends_at_border, dropped) = match method {
+            Method::Acute => {
+                let edge =
+                    detect_acute(&image, intrinsics, &config.acute).map_err(|e| e.to_string())?;
+                let pixels = edge.pixels.iter().map(|&[u, v]| Pixel { u, v }).collect();
+                (
+                    pixels,
+                    edge.points_camera,
+                    edge.starts_at_border,
+                    edge.ends_at_border,
+                    edge.dropped_pixels,
+                )
+            }
+            Method::Obtuse => {
+                let edge =
+                    detect_obtuse(&image, intrinsics, &config.obtuse).map_err(|e| e.to_string())?;
+                let pixels = edge
+                    .pixels
+                    .iter()
+                    .map(|&[u, v]| Pixel {
+                        u: u.round() as u32,
+                        v: v.round() as u32,
+                    })
+                    .collect();
+                (
+                    pixels,
+                    edge.points_camera,
+                    edge.starts_at_border,
+                    edge.ends_at_border,
+                    0,
+                )
+            }
+        };
+        observation.pixels = pixels;
+        observation.points_camera = points.iter().map(vec3_from_point).collect();
+        observation.points_base = points
             .iter()
             .map(|p| vec3_from_point(&(t_base_camera * p)))
             .collect();
-        observation.starts_at_border = edge.starts_at_border;
-        observation.ends_at_border = edge.ends_at_border;
-        observation.dropped_pixels = edge.dropped_pixels as u32;
+        observation.starts_at_border = starts_at_border;
+        observation.ends_at_border = ends_at_border;
+        observation.dropped_pixels = dropped as u32;
         Ok(())
     })();
     if let Err(e) = result {
@@ -106,7 +180,9 @@ pub fn observe(
 
 pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
-    let config: DetectorConfig = edgetrace_cell::section(config_path, "detector")?;
+    let config: DetectorSection = edgetrace_cell::section(config_path, "detector")?;
+    config.acute.validate()?;
+    config.obtuse.validate()?;
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("detector").await?;
     let info = bus
@@ -118,11 +194,25 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let edges = bus
         .publisher::<EdgeObservation>(keys::detector_edge(&common.cell))
         .await?;
+    let method_queries = bus.queryable(keys::detector_method(&common.cell)).await?;
+    let mut method = Method::Acute;
     tracing::info!(cell = %common.cell, "detector running");
 
     let mut intrinsics: Option<Intrinsics> = None;
     loop {
         tokio::select! {
+            query = method_queries.recv::<DetectorMethod>() => {
+                let query = query.context("detector/method queryable")?;
+                let reply = match Method::parse(&query.request.method) {
+                    Ok(m) => {
+                        method = m;
+                        tracing::info!("detecting {} edges", m.name());
+                        TraceStartReply { accepted: true, reason: String::new() }
+                    }
+                    Err(reason) => TraceStartReply { accepted: false, reason },
+                };
+                query.reply(&reply).await?;
+            }
             message = info.recv() => {
                 let message = message.context("camera info subscription")?;
                 match intrinsics_from_info(&message) {
@@ -137,7 +227,8 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                     continue;
                 };
                 let config = config.clone();
-                let observation = tokio::task::spawn_blocking(move || observe(&frame, &k, &config)).await?;
+                let observation =
+                    tokio::task::spawn_blocking(move || observe(&frame, &k, &config, method)).await?;
                 if !observation.error.is_empty() {
                     tracing::debug!("no edge: {}", observation.error);
                 }

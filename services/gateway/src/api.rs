@@ -21,7 +21,7 @@ use std::sync::Arc;
 /// Largest request body accepted, bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
 /// Trace modes a job may ask for.
-pub const MODES: &[&str] = &["acute"];
+pub const MODES: &[&str] = &["acute", "obtuse"];
 /// Services a cell needs alive to take a job.
 pub const CELL_SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
 

@@ -10,8 +10,8 @@ use crate::robot::RobotModel;
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
 use edgetrace_proto::v1::{
-    ArmCommand, ArmState, ArmStatus, EdgeObservation, JointTrajectory, KeepAlive, Stop,
-    TraceCancel, TraceProgress, TraceResult, TraceStart, TraceStartReply, TrajectoryPoint,
+    ArmCommand, ArmState, ArmStatus, DetectorMethod, EdgeObservation, JointTrajectory, KeepAlive,
+    Stop, TraceCancel, TraceProgress, TraceResult, TraceStart, TraceStartReply, TrajectoryPoint,
     arm_command::Command,
 };
 use edgetrace_proto::{point_from_vec3, pose_from_isometry, vec3_from_point};
@@ -22,6 +22,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use tokio::sync::{Mutex, watch};
 
+/// Trace modes: the detector method that finds the edge.
+const MODES: &[&str] = &["acute", "obtuse"];
 /// How long to wait for the detector to report on a fresh frame.
 const OBSERVATION_TIMEOUT: Duration = Duration::from_secs(5);
 /// Observations with an error tolerated in a row before the trace gives up.
@@ -34,6 +36,7 @@ const MIN_RECORD_SPACING_M: f64 = 0.0005;
 const SMOOTHING_HALF_WINDOW: usize = 4;
 
 struct Cell {
+    bus: Bus,
     robot: RobotModel,
     settings: TraceSettings,
     t_world_base: Isometry3<f64>,
@@ -66,6 +69,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         }
     });
     let cell = Arc::new(Cell {
+        bus: bus.clone(),
         robot,
         settings,
         t_world_base: common.robot.t_world_base.isometry(),
@@ -126,10 +130,11 @@ async fn accept(
     if request.job_id.is_empty() {
         return refuse("job_id is empty".into());
     }
-    if request.mode != "acute" {
+    if !MODES.contains(&request.mode.as_str()) {
         return refuse(format!(
-            "mode {:?} is not supported by this cell; supported: \"acute\"",
-            request.mode
+            "mode {:?} is not supported by this cell; supported: {}",
+            request.mode,
+            MODES.join(", ")
         ));
     }
     let mut guard = running.lock().await;
@@ -141,7 +146,7 @@ async fn accept(
     drop(guard);
     let (cell, running, results) = (cell.clone(), running.clone(), results.clone());
     tokio::spawn(async move {
-        let result = trace(&cell, &request.job_id, cancelled).await;
+        let result = trace(&cell, &request.job_id, &request.mode, cancelled).await;
         if !result.success {
             tracing::warn!(job = %request.job_id, "trace failed: {}", result.reason);
         }
@@ -166,7 +171,12 @@ struct Progress {
     observations: u32,
 }
 
-async fn trace(cell: &Cell, job: &str, cancelled: watch::Receiver<bool>) -> TraceResult {
+async fn trace(
+    cell: &Cell,
+    job: &str,
+    mode: &str,
+    cancelled: watch::Receiver<bool>,
+) -> TraceResult {
     let mut progress = Progress {
         started: Instant::now(),
         first_motion: None,
@@ -174,7 +184,7 @@ async fn trace(cell: &Cell, job: &str, cancelled: watch::Receiver<bool>) -> Trac
         traced_base: Vec::new(),
         observations: 0,
     };
-    let outcome = run_trace(cell, job, &cancelled, &mut progress).await;
+    let outcome = run_trace(cell, job, mode, &cancelled, &mut progress).await;
     let rejected = cell
         .arm_state
         .borrow()
@@ -207,6 +217,7 @@ async fn trace(cell: &Cell, job: &str, cancelled: watch::Receiver<bool>) -> Trac
 async fn run_trace(
     cell: &Cell,
     job: &str,
+    mode: &str,
     cancelled: &watch::Receiver<bool>,
     progress: &mut Progress,
 ) -> Result<(), String> {
@@ -218,6 +229,23 @@ async fn run_trace(
         standoff_m: settings.standoff_m,
     };
     let mut q = current_joints(cell).await?;
+    let method: TraceStartReply = cell
+        .bus
+        .query(
+            keys::detector_method(cell.bus.cell()),
+            &DetectorMethod {
+                method: mode.to_string(),
+            },
+            Duration::from_secs(5),
+        )
+        .await
+        .map_err(|e| format!("the detector did not take the {mode} method: {e}"))?;
+    if !method.accepted {
+        return Err(format!(
+            "the detector refused the {mode} method: {}",
+            method.reason
+        ));
+    }
 
     // 1. The observation pose, checked for reach before the arm moves at all.
     let t_base_tool = settings.observation_tool_pose.isometry();
@@ -250,7 +278,7 @@ async fn run_trace(
     // 2. Observe, trace a segment, observe again, until the edge ends in view.
     let mut here: Option<Point3<f64>> = None;
     for _ in 0..settings.max_segments {
-        let observation = observe(cell, clock::now_ns(), cancelled).await?;
+        let observation = observe(cell, mode, clock::now_ns(), cancelled).await?;
         progress.observations += 1;
         tracing::info!(
             points = observation.points_base.len(),
@@ -351,9 +379,10 @@ async fn current_joints(cell: &Cell) -> Result<Vec<f64>, String> {
     Ok(positions)
 }
 
-/// The first edge observation of a frame captured after `after_ns`.
+/// The first edge observation by `method` of a frame captured after `after_ns`.
 async fn observe(
     cell: &Cell,
+    method: &str,
     after_ns: u64,
     cancelled: &watch::Receiver<bool>,
 ) -> Result<EdgeObservation, String> {
@@ -378,7 +407,7 @@ async fn observe(
             })?
             .map_err(|e| e.to_string())?;
         let stamp = observation.header.as_ref().map_or(0, |h| h.stamp_ns);
-        if stamp <= after_ns {
+        if stamp <= after_ns || observation.method != method {
             continue;
         }
         if observation.error.is_empty() && observation.points_base.len() >= 2 {
