@@ -27,6 +27,7 @@ lint: deps
 
 bench: deps
 	$(CARGO) bench -p edgetrace-kinematics --bench ik
+	$(CARGO) bench -p edgetrace-detector --bench detect
 
 clean:
 	$(CARGO) clean

@@ -274,31 +274,34 @@ impl<M: Message + Default, H> Subscriber<M, H> {
     }
 }
 
-impl<M: Message + Default> Subscriber<M, FifoChannelHandler<Sample>> {
-    /// The next message that decodes.
-    pub async fn recv(&self) -> Result<M, BusError> {
-        loop {
-            let sample = self
-                .subscriber
-                .recv_async()
-                .await
-                .map_err(|_| BusError::Closed(self.key.clone()))?;
-            if let Some(message) = self.decode(&sample) {
-                return Ok(message);
-            }
-        }
+/// The two ways a subscription keeps samples: every one in order, or only the newest.
+pub trait SampleChannel {
+    /// The next sample; `None` when the subscription is closed.
+    fn next(&self) -> impl std::future::Future<Output = Option<Sample>> + Send;
+}
+
+impl SampleChannel for FifoChannelHandler<Sample> {
+    async fn next(&self) -> Option<Sample> {
+        self.recv_async().await.ok()
     }
 }
 
-impl<M: Message + Default> Subscriber<M, RingChannelHandler<Sample>> {
-    /// The newest message that decodes.
+impl SampleChannel for RingChannelHandler<Sample> {
+    async fn next(&self) -> Option<Sample> {
+        self.recv_async().await.ok()
+    }
+}
+
+impl<M: Message + Default, H: SampleChannel> Subscriber<M, H> {
+    /// The next message that decodes (with a latest-only subscription: the newest).
     pub async fn recv(&self) -> Result<M, BusError> {
         loop {
             let sample = self
                 .subscriber
-                .recv_async()
+                .handler()
+                .next()
                 .await
-                .map_err(|_| BusError::Closed(self.key.clone()))?;
+                .ok_or_else(|| BusError::Closed(self.key.clone()))?;
             if let Some(message) = self.decode(&sample) {
                 return Ok(message);
             }

@@ -41,16 +41,7 @@ pub fn detect_acute(
     cfg: &DetectorConfig,
 ) -> Result<AcuteEdge, DetectError> {
     cfg.validate()?;
-    image.validate()?;
-    if (intrinsics.width, intrinsics.height) != (image.width, image.height) {
-        return Err(DetectError::BadFrame(format!(
-            "frame is {}x{} but the intrinsics are for {}x{}",
-            image.width, image.height, intrinsics.width, intrinsics.height
-        )));
-    }
-    intrinsics
-        .validate()
-        .map_err(|e| DetectError::BadFrame(format!("invalid intrinsics: {e}")))?;
+    image.validate_with(intrinsics)?;
     let (width, height) = (image.width as usize, image.height as usize);
     let depth = DepthMap {
         width,

@@ -1,6 +1,7 @@
 //! A borrowed colour + depth frame.
 
 use crate::DetectError;
+use edgetrace_optics::Intrinsics;
 
 /// One RGB-D frame, borrowed. Colour and depth must be pixel-aligned and the same size.
 #[derive(Debug, Clone, Copy)]
@@ -18,6 +19,20 @@ pub struct ImageView<'a> {
 }
 
 impl ImageView<'_> {
+    /// [`Self::validate`], and that `intrinsics` are valid and for a frame of this size.
+    pub fn validate_with(&self, intrinsics: &Intrinsics) -> Result<(), DetectError> {
+        self.validate()?;
+        if (intrinsics.width, intrinsics.height) != (self.width, self.height) {
+            return Err(DetectError::BadFrame(format!(
+                "frame is {}x{} but the intrinsics are for {}x{}",
+                self.width, self.height, intrinsics.width, intrinsics.height
+            )));
+        }
+        intrinsics
+            .validate()
+            .map_err(|e| DetectError::BadFrame(format!("invalid intrinsics: {e}")))
+    }
+
     /// Checks sizes, buffer lengths and the depth scale; the error names what is wrong.
     pub fn validate(&self) -> Result<(), DetectError> {
         let bad = |msg: String| Err(DetectError::BadFrame(msg));

@@ -178,16 +178,7 @@ pub fn detect_obtuse(
     cfg: &ObtuseConfig,
 ) -> Result<ObtuseEdge, DetectError> {
     cfg.validate()?;
-    image.validate()?;
-    if (intrinsics.width, intrinsics.height) != (image.width, image.height) {
-        return Err(DetectError::BadFrame(format!(
-            "frame is {}x{} but the intrinsics are for {}x{}",
-            image.width, image.height, intrinsics.width, intrinsics.height
-        )));
-    }
-    intrinsics
-        .validate()
-        .map_err(|e| DetectError::BadFrame(format!("invalid intrinsics: {e}")))?;
+    image.validate_with(intrinsics)?;
     let cloud = Cloud {
         width: image.width as usize,
         height: image.height as usize,

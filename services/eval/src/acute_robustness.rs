@@ -21,7 +21,7 @@
 
 use crate::rig::camera_looking;
 use crate::{EvalOptions, Row, plot};
-use edgetrace_detector::{DetectorConfig, ImageView, detect_acute};
+use edgetrace_detector::{DetectorConfig, detect_acute};
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{NoiseModel, distance_to_polyline, render_noisy, scene_by_name};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -184,13 +184,7 @@ pub fn measure(placement: Placement, seed: u64) -> anyhow::Result<PlacementResul
     let k = Intrinsics::d435_848x480();
     let pose = placement.pose();
     let frame = render_noisy(&scene, &k, &pose, &NoiseModel::d435(), seed);
-    let view = ImageView {
-        width: frame.width,
-        height: frame.height,
-        color_rgb: &frame.color_rgb,
-        depth: &frame.depth_mm,
-        depth_scale_m: 0.001,
-    };
+    let view = crate::rig::view(&frame);
     let outline = top_outline(placement.lateral_m);
     let expected_edge = visible_outline(&k, &pose, &outline);
     let expected_first = expected_edge.first().copied();

@@ -10,7 +10,7 @@
 use crate::fusion::{colour_noise_sigma, fuse};
 use crate::rig::camera_looking;
 use crate::{EvalOptions, Row, plot};
-use edgetrace_detector::{DetectorConfig, ImageView, detect_acute};
+use edgetrace_detector::{DetectorConfig, detect_acute};
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{NoiseModel, Scene, render_noisy, scene_by_name};
 use nalgebra::{Point3, Vector3};
@@ -66,13 +66,7 @@ pub fn measure(scene: &Scene, mean: f64, variance: f64, seed: u64) -> anyhow::Re
         blur_kernel: blur_for_sigma(sigma),
         ..DetectorConfig::default()
     };
-    let view = ImageView {
-        width: fused.width,
-        height: fused.height,
-        color_rgb: &fused.color_rgb,
-        depth: &fused.depth_mm,
-        depth_scale_m: 0.001,
-    };
+    let view = crate::rig::view(&fused);
     let truth = scene
         .ground_truth()
         .ok_or_else(|| anyhow::anyhow!("{} has no ground truth", scene.name()))?;

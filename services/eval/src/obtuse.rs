@@ -6,7 +6,7 @@
 
 use crate::rig::camera_looking;
 use crate::{EvalOptions, Row};
-use edgetrace_detector::{ImageView, ObtuseConfig, detect_obtuse};
+use edgetrace_detector::{ObtuseConfig, detect_obtuse};
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{NoiseModel, render_noisy, scene_by_name};
 use nalgebra::{Point3, Vector3};
@@ -34,13 +34,7 @@ pub fn measure(scene: &str, distance_m: f64, seed: u64) -> anyhow::Result<edgetr
         Vector3::x(),
     );
     let frame = render_noisy(&scene, &intrinsics, &pose, &NoiseModel::d435(), seed);
-    let view = ImageView {
-        width: frame.width,
-        height: frame.height,
-        color_rgb: &frame.color_rgb,
-        depth: &frame.depth_mm,
-        depth_scale_m: 0.001,
-    };
+    let view = crate::rig::view(&frame);
     let edge = detect_obtuse(&view, &intrinsics, &ObtuseConfig::default())?;
     let world: Vec<Point3<f64>> = edge.points_camera.iter().map(|p| pose * p).collect();
     let truth = scene

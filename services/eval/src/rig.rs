@@ -1,5 +1,7 @@
 //! The simulated camera rig of the experiments: where the camera stands and what it sees.
 
+use edgetrace_detector::ImageView;
+use edgetrace_sim::RenderedFrame;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// T_world_camera for a camera at `position` looking along `forward` (horizontal), image-down
@@ -13,6 +15,17 @@ pub fn camera_looking(position: Point3<f64>, forward: Vector3<f64>) -> Isometry3
         Translation3::from(position.coords),
         UnitQuaternion::from_rotation_matrix(&rotation),
     )
+}
+
+/// A rendered frame as the detector's input (the simulator's depth is in millimetres).
+pub fn view(frame: &RenderedFrame) -> ImageView<'_> {
+    ImageView {
+        width: frame.width,
+        height: frame.height,
+        color_rgb: &frame.color_rgb,
+        depth: &frame.depth_mm,
+        depth_scale_m: 0.001,
+    }
 }
 
 #[cfg(test)]
