@@ -5,11 +5,11 @@
 //! edgetrace/cell/{cell}/camera/frame       RgbdFrame
 //! edgetrace/cell/{cell}/camera/ground_truth  queryable: GroundTruth (simulated scenes only)
 //! edgetrace/cell/{cell}/detector/edge      EdgeObservation
-//! edgetrace/cell/{cell}/detector/method    queryable: DetectorMethod -> TraceStartReply
+//! edgetrace/cell/{cell}/detector/method    queryable: DetectorMethod -> Ack
 //! edgetrace/cell/{cell}/arm/state          ArmState
 //! edgetrace/cell/{cell}/arm/command        ArmCommand (trajectory | stop | keep-alive)
-//! edgetrace/cell/{cell}/trace/start        queryable: TraceStart -> TraceStartReply
-//! edgetrace/cell/{cell}/trace/cancel       queryable: TraceCancel -> TraceStartReply
+//! edgetrace/cell/{cell}/trace/start        queryable: TraceStart -> Ack
+//! edgetrace/cell/{cell}/trace/cancel       queryable: TraceCancel -> Ack
 //! edgetrace/cell/{cell}/trace/progress     TraceProgress
 //! edgetrace/cell/{cell}/trace/result       TraceResult
 //! edgetrace/cell/{cell}/alive/{service}    liveliness token per running service

@@ -9,7 +9,7 @@ use anyhow::Context;
 use edgetrace_bus::{Bus, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use edgetrace_proto::v1::{
-    self, CameraInfo, DetectorMethod, EdgeObservation, Pixel, RgbdFrame, TraceStartReply,
+    self, Ack, CameraInfo, DetectorMethod, EdgeObservation, Pixel, RgbdFrame,
 };
 use edgetrace_proto::{isometry_from_pose, vec3_from_point};
 use serde::Deserialize;
@@ -207,9 +207,9 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                     Ok(m) => {
                         method = m;
                         tracing::info!("detecting {} edges", m.name());
-                        TraceStartReply { accepted: true, reason: String::new() }
+                        Ack { accepted: true, reason: String::new() }
                     }
-                    Err(reason) => TraceStartReply { accepted: false, reason },
+                    Err(reason) => Ack { accepted: false, reason },
                 };
                 query.reply(&reply).await?;
             }

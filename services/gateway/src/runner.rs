@@ -6,9 +6,7 @@
 use crate::report;
 use crate::store::{Job, JobState, JobStore};
 use edgetrace_bus::{Bus, keys};
-use edgetrace_proto::v1::{
-    GroundTruth, Header, TraceProgress, TraceResult, TraceStart, TraceStartReply,
-};
+use edgetrace_proto::v1::{Ack, GroundTruth, Header, TraceProgress, TraceResult, TraceStart};
 use serde_json::json;
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
@@ -123,7 +121,7 @@ impl Runner {
             job_id: job.id.clone(),
             mode: job.mode.clone(),
         };
-        let reply: TraceStartReply = self
+        let reply: Ack = self
             .bus
             .query(keys::trace_start(&job.cell), &request, START_TIMEOUT)
             .await

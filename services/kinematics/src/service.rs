@@ -10,8 +10,8 @@ use crate::robot::RobotModel;
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
 use edgetrace_proto::v1::{
-    ArmCommand, ArmState, ArmStatus, DetectorMethod, EdgeObservation, JointTrajectory, KeepAlive,
-    Stop, TraceCancel, TraceProgress, TraceResult, TraceStart, TraceStartReply, TrajectoryPoint,
+    Ack, ArmCommand, ArmState, ArmStatus, DetectorMethod, EdgeObservation, JointTrajectory,
+    KeepAlive, Stop, TraceCancel, TraceProgress, TraceResult, TraceStart, TrajectoryPoint,
     arm_command::Command,
 };
 use edgetrace_proto::{point_from_vec3, pose_from_isometry, vec3_from_point};
@@ -103,9 +103,9 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                 let reply = match guard.as_ref() {
                     Some((job, switch)) if *job == query.request.job_id => {
                         switch.send_replace(true);
-                        TraceStartReply { accepted: true, reason: String::new() }
+                        Ack { accepted: true, reason: String::new() }
                     }
-                    _ => TraceStartReply {
+                    _ => Ack {
                         accepted: false,
                         reason: format!("job {} is not running on this cell", query.request.job_id),
                     },
@@ -122,8 +122,8 @@ async fn accept(
     running: &Running,
     results: &Arc<Publisher<TraceResult>>,
     request: TraceStart,
-) -> TraceStartReply {
-    let refuse = |reason: String| TraceStartReply {
+) -> Ack {
+    let refuse = |reason: String| Ack {
         accepted: false,
         reason,
     };
@@ -155,7 +155,7 @@ async fn accept(
         }
         *running.lock().await = None;
     });
-    TraceStartReply {
+    Ack {
         accepted: true,
         reason: String::new(),
     }
@@ -229,7 +229,7 @@ async fn run_trace(
         standoff_m: settings.standoff_m,
     };
     let mut q = current_joints(cell).await?;
-    let method: TraceStartReply = cell
+    let method: Ack = cell
         .bus
         .query(
             keys::detector_method(cell.bus.cell()),
