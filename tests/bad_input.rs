@@ -199,14 +199,7 @@ async fn bad_input_is_refused_survived_and_reported() {
     assert_eq!(job["state"], "succeeded", "{job}");
     assert!(job["result"]["accuracy"]["rms_mm"].as_f64().unwrap() <= 2.0);
     assert!(job["result"]["rejected_commands"].as_u64().unwrap() >= 2);
-    let jobs: serde_json::Value = http()
-        .get(format!("{base}/v1/jobs"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let jobs = get_json(&base, "/v1/jobs").await;
     assert_eq!(
         jobs["jobs"].as_array().unwrap().len(),
         3,

@@ -99,18 +99,23 @@ pub async fn post_job(base: &str, body: &str) -> (u16, Value) {
     (status, response.json().await.unwrap())
 }
 
+/// GETs a path of the gateway as JSON.
+pub async fn get_json(base: &str, path: &str) -> Value {
+    http()
+        .get(format!("{base}{path}"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
 /// Polls a job until it ends.
 pub async fn wait_for_job(base: &str, id: &str, timeout: Duration) -> Value {
     let deadline = Instant::now() + timeout;
     loop {
-        let job: Value = http()
-            .get(format!("{base}/v1/jobs/{id}"))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let job = get_json(base, &format!("/v1/jobs/{id}")).await;
         if matches!(
             job["state"].as_str(),
             Some("succeeded" | "failed" | "cancelled")
