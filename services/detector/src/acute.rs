@@ -4,7 +4,7 @@ use edgetrace_optics::Intrinsics;
 use nalgebra::Point3;
 
 use crate::canny::with_edge_map;
-use crate::depth::{DepthMap, deproject_polyline, near_edges};
+use crate::depth::{DepthMap, add_occluding_boundaries, deproject_polyline, near_edges};
 use crate::trace::{EdgeMap, trace_acute};
 use crate::{DetectError, DetectorConfig, ImageView};
 
@@ -51,13 +51,16 @@ pub fn detect_acute(
     let max_depth = (cfg.max_depth_m / image.depth_scale_m).min(u16::MAX as f64) as u16;
     with_edge_map(image, cfg, |edges, canny_thresholds| {
         let silhouette = cfg.silhouette_only.then_some(cfg.silhouette_jump_frac);
-        let near = near_edges(
+        let mut near = near_edges(
             edges,
             &depth,
             cfg.hole_window as usize,
             max_depth,
             silhouette,
         );
+        if let Some(frac) = silhouette {
+            add_occluding_boundaries(&mut near, &depth, frac, max_depth);
+        }
         let map = EdgeMap {
             width,
             height,

@@ -27,8 +27,10 @@ pub struct DetectorConfig {
     /// Keep only edge pixels near an occluding depth boundary: within `hole_window` of them the
     /// farthest valid depth exceeds the nearest by more than `silhouette_jump_frac` of it (or
     /// the window mixes valid depth and holes, which silhouettes often cast). The workpiece's
-    /// outline has such a jump; a crease between two of its visible faces does not. Off by
-    /// default: it needs depth aligned to colour (the real office recording's is not).
+    /// outline has such a jump; a crease between two of its visible faces does not. The
+    /// occluding boundaries themselves are added as edges too, so an outline is found even
+    /// where its colour matches the background. Off by default: it needs depth aligned to
+    /// colour (the real office recording's is not).
     pub silhouette_only: bool,
     /// Relative depth jump that makes an occluding boundary (see `silhouette_only`).
     pub silhouette_jump_frac: f64,

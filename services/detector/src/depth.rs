@@ -88,6 +88,41 @@ pub(crate) fn near_edges(
     near
 }
 
+/// Marks in `edges` the occluding depth boundaries: the near pixel of every pair of
+/// 4-neighbours whose depths differ by more than `frac` of the nearer (within `max_depth`).
+/// The workpiece's outline is such a boundary even where its colour matches the background.
+pub(crate) fn add_occluding_boundaries(
+    edges: &mut [u8],
+    depth: &DepthMap,
+    frac: f64,
+    max_depth: u16,
+) {
+    let (w, h) = (depth.width, depth.height);
+    let jump = |near: u16, far: u16| {
+        near != 0 && near <= max_depth && f64::from(far) > f64::from(near) * (1.0 + frac)
+    };
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let d = depth.data[i];
+            for j in [(u + 1 < w).then_some(i + 1), (v + 1 < h).then_some(i + w)]
+                .into_iter()
+                .flatten()
+            {
+                let n = depth.data[j];
+                if n == 0 || d == 0 {
+                    continue;
+                }
+                if jump(d, n) {
+                    edges[i] = 255;
+                } else if jump(n, d) {
+                    edges[j] = 255;
+                }
+            }
+        }
+    }
+}
+
 /// Pixels that got a depth, their points, and how many pixels had none.
 pub(crate) struct Deprojected {
     pub pixels: Vec<[u32; 2]>,
@@ -272,6 +307,32 @@ mod tests {
         };
         assert_eq!(map.foreground_depth(W - 1, H - 1, 5), Some(900));
         assert_eq!(map.foreground_depth(0, 0, 100), Some(500));
+    }
+
+    #[test]
+    fn occluding_boundaries_mark_the_near_side_of_a_jump() {
+        // Near face (500) on the left, far wall (1500) on the right, a hole in the far part.
+        let (w, h) = (6, 2);
+        let data = vec![
+            500, 500, 500, 1500, 0, 1500, 500, 500, 500, 1500, 1500, 1500,
+        ];
+        let depth = DepthMap {
+            width: w,
+            height: h,
+            data: &data,
+        };
+        let mut edges = vec![0u8; w * h];
+        add_occluding_boundaries(&mut edges, &depth, 0.1, 1000);
+        let marked: Vec<usize> = (0..w * h).filter(|&i| edges[i] != 0).collect();
+        assert_eq!(
+            marked,
+            vec![2, w + 2],
+            "only the near pixel next to the jump"
+        );
+        // Beyond max_depth nothing counts as a workpiece boundary.
+        let mut edges = vec![0u8; w * h];
+        add_occluding_boundaries(&mut edges, &depth, 0.1, 400);
+        assert!(edges.iter().all(|&e| e == 0));
     }
 
     #[test]

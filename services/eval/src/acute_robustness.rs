@@ -13,11 +13,12 @@
 //! be found (not the crease between the front and a side face). The workpiece moving is done by
 //! moving the camera instead.
 //!
-//! The detector runs with `silhouette_only` (only colour edges at an occluding depth boundary
-//! count, so a crease between two visible faces, having no depth jump, is never taken for the
-//! outline) and a 30° corner angle instead of 55°: where a side face shows beyond the front's
-//! right end, the outline turns by only 30–50° in the image onto the side face's top edge, and
-//! 55° let the trace run on round it.
+//! The detector runs with `silhouette_only`: occluding depth boundaries are added to the colour
+//! edges (the outline is found even where a side face is as dark as the wall behind it) and
+//! colour edges away from a depth boundary are dropped (a crease between two visible faces,
+//! having no depth jump, is never taken for the outline). Its corner angle is 45° instead of
+//! 55°: where the outline reaches a side face's far end it turns down that face's back edge by
+//! only 50–60° in the image, and 55° let the trace run on round it.
 
 use crate::rig::camera_looking;
 use crate::{EvalOptions, Row, plot};
@@ -173,7 +174,7 @@ fn covered_fraction(expected: &[[f64; 2]], detected: &[[u32; 2]]) -> f64 {
 pub fn detector_config() -> DetectorConfig {
     DetectorConfig {
         silhouette_only: true,
-        corner_angle_deg: 30.0,
+        corner_angle_deg: 45.0,
         ..DetectorConfig::default()
     }
 }
