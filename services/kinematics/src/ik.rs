@@ -14,8 +14,8 @@
 //! limits are tried.
 
 use nalgebra::{Isometry3, Matrix6, Matrix6xX, Point3, Vector6};
+use rand::SeedableRng;
 use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
 use thiserror::Error;
 
 use crate::reach::{ReachError, check_reach};
@@ -132,11 +132,7 @@ pub fn solve(
     let mut rng = StdRng::seed_from_u64(RESTART_SEED);
     let mut nearest: Option<(f64, Vec<f64>)> = None;
     for _ in 0..opts.restarts {
-        let start = robot
-            .joints
-            .iter()
-            .map(|j| rng.random_range(j.lower..=j.upper))
-            .collect();
+        let start = robot.random_configuration(&mut rng);
         if let Some(q) = descent.run(start) {
             let d = joint_distance(&q, seed);
             if nearest.as_ref().is_none_or(|(best, _)| d < *best) {
@@ -322,14 +318,6 @@ mod tests {
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 
-    fn random_q(robot: &RobotModel, rng: &mut StdRng) -> Vec<f64> {
-        robot
-            .joints
-            .iter()
-            .map(|j| rng.random_range(j.lower..=j.upper))
-            .collect()
-    }
-
     /// Asserts `q` is within limits and puts the flange on `target`.
     fn assert_solves(robot: &RobotModel, target: &Isometry3<f64>, q: &[f64], opts: &IkOptions) {
         assert_eq!(robot.limit_violation(q), None, "{q:?}");
@@ -352,7 +340,7 @@ mod tests {
         let opts = IkOptions::default();
         let mut rng = StdRng::seed_from_u64(11);
         for _ in 0..500 {
-            let q = random_q(&robot, &mut rng);
+            let q = robot.random_configuration(&mut rng);
             let target = robot.forward(&q).unwrap();
             let seed: Vec<f64> = q.iter().map(|v| v + rng.random_range(-0.1..0.1)).collect();
             let sol = solve(&robot, &target, &seed, &opts)
@@ -369,8 +357,10 @@ mod tests {
         let n = 200;
         let mut solved = 0;
         for _ in 0..n {
-            let target = robot.forward(&random_q(&robot, &mut rng)).unwrap();
-            let seed = random_q(&robot, &mut rng);
+            let target = robot
+                .forward(&robot.random_configuration(&mut rng))
+                .unwrap();
+            let seed = robot.random_configuration(&mut rng);
             if let Ok(sol) = solve(&robot, &target, &seed, &opts) {
                 assert_solves(&robot, &target, &sol, &opts);
                 solved += 1;

@@ -367,6 +367,14 @@ impl RobotModel {
         }
     }
 
+    /// A configuration drawn uniformly within every joint's limits.
+    pub fn random_configuration(&self, rng: &mut impl rand::Rng) -> Vec<f64> {
+        self.joints
+            .iter()
+            .map(|j| rng.random_range(j.lower..=j.upper))
+            .collect()
+    }
+
     pub fn home(&self) -> Vec<f64> {
         self.joints
             .iter()
@@ -431,14 +439,6 @@ mod tests {
     fn assert_close(iso: &Isometry3<f64>, m: &Matrix4<f64>, tol: f64) {
         let diff = (iso.to_homogeneous() - m).abs().max();
         assert!(diff < tol, "FK differs by {diff}:\n{iso}\nvs\n{m}");
-    }
-
-    fn random_q(robot: &RobotModel, rng: &mut StdRng) -> Vec<f64> {
-        robot
-            .joints
-            .iter()
-            .map(|j| rng.random_range(j.lower..=j.upper))
-            .collect()
     }
 
     #[test]
@@ -575,7 +575,7 @@ mod tests {
         // An upper bound everywhere...
         let mut rng = StdRng::seed_from_u64(3);
         for _ in 0..2000 {
-            let q = random_q(&robot, &mut rng);
+            let q = robot.random_configuration(&mut rng);
             let p = Point3::from(robot.forward(&q).unwrap().translation.vector);
             assert!((p - robot.shoulder()).norm() <= robot.max_reach() + 1e-12);
         }
