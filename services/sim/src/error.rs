@@ -18,4 +18,7 @@ pub enum SimError {
     /// A traced or true point has a NaN or infinite coordinate.
     #[error("{which} point {index} is not finite")]
     NonFinitePoint { which: &'static str, index: usize },
+    /// A calibration target that cannot be built.
+    #[error("checkerboard: {0}")]
+    BadTarget(String),
 }

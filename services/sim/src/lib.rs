@@ -1,10 +1,11 @@
 //! Simulation for edgetrace: workpiece scenes with their true edges (world frame, z up,
 //! metres), a ray-cast RGB-D renderer that sees them through librealsense-style intrinsics,
 //! optional D435-style depth noise and Gaussian colour noise, and the accuracy metrics (RMS,
-//! max, coverage) every trace is judged by.
+//! max, coverage) every trace is judged by; and a checkerboard target for hand-eye calibration.
 
 mod accuracy;
 mod catalog;
+mod checkerboard;
 mod error;
 mod noise;
 mod polyline;
@@ -17,6 +18,7 @@ mod shapes;
 
 pub use accuracy::{Accuracy, accuracy};
 pub use catalog::{scene_by_name, scene_names, target_scene};
+pub use checkerboard::{Checkerboard, render_checkerboard};
 pub use error::SimError;
 pub use noise::{ColorNoise, DepthNoise, NoiseModel, render_noisy};
 pub use polyline::distance_to_polyline;
