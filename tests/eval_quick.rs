@@ -1,7 +1,5 @@
 //! `edgetrace eval --quick --json`, as CI runs it: the rows have the fields the issue names,
-//! every experiment that issue 3 has met passes, and the plots are written. Acute detection
-//! robustness with side faces visible is not met yet (7 of 10; see the issue's notes): its row
-//! is checked for its content and its failure is reported, not asserted away.
+//! every row passes, the exit status says so, and the plots are written.
 
 use serde_json::Value;
 use std::process::Command;
@@ -19,31 +17,19 @@ fn quick_eval_passes_every_row_and_writes_plots() {
         serde_json::from_slice(&run.stdout).unwrap_or_else(|e| panic!("{e}: {stderr}"));
     let rows = rows.as_array().expect("a JSON array of rows");
     assert!(rows.len() >= 3, "{rows:?}");
-    let mut unmet = 0;
     for row in rows {
         for field in ["experiment", "paper", "ours", "target"] {
             assert!(row[field].is_string(), "{field} missing in {row}");
         }
-        if row["experiment"]
-            .as_str()
-            .unwrap()
-            .starts_with("Acute detection robustness")
-        {
-            unmet += usize::from(row["pass"] != true);
-            continue;
-        }
         assert_eq!(row["pass"], true, "{row}");
     }
-    assert_eq!(
-        run.status.success(),
-        unmet == 0,
-        "the exit status says whether every row passed: {stderr}"
-    );
+    assert!(run.status.success(), "every row passed: {stderr}");
     assert!(
         stderr.contains("noise experiment"),
         "progress shown: {stderr}"
     );
     for png in [
+        "acute-robustness.png",
         "deprojection-1000mm.png",
         "deprojection-600mm.png",
         "noise.png",

@@ -16,6 +16,8 @@ const MAX_GAP_RING: i64 = 3;
 const GAP_MIN_COS: f64 = 0.7;
 /// A direct neighbour may be at most slightly behind perpendicular to the current direction.
 const STEP_MIN_COS: f64 = -0.1;
+/// Longest spur (px) left behind when an edge dead-ends and continues from an earlier pixel.
+const MAX_SPUR: usize = 4;
 /// How many start pixels are tried before giving up.
 const MAX_START_ATTEMPTS: usize = 8;
 /// Direction preferred at a start pixel: right (+u), and up rather than down on a tie.
@@ -134,8 +136,15 @@ fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Se
         } else {
             (direction(&pixels), STEP_MIN_COS)
         };
-        let Some(next) = next_pixel(map, visited, last, dir, min_cos) else {
-            return Segment { pixels };
+        let next = match next_pixel(map, visited, last, dir, min_cos) {
+            Some(next) => next,
+            None => match past_spur(map, visited, &pixels) {
+                Some((keep, next)) => {
+                    pixels.truncate(keep);
+                    next
+                }
+                None => return Segment { pixels },
+            },
         };
         if let Some(i) = map.index(next) {
             visited[i] = true;
@@ -150,6 +159,23 @@ fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Se
             return Segment { pixels };
         }
     }
+}
+
+/// At a dead end, whether the edge went astray into a short spur (Canny leaves them where two
+/// edges meet): dropping up to [`MAX_SPUR`] last pixels, does the edge continue from an
+/// earlier pixel in that pixel's direction, across a gap of up to 2 px? Returns how many
+/// pixels to keep and the pixel that continues the edge.
+fn past_spur(map: &EdgeMap, visited: &[bool], pixels: &[Px]) -> Option<(usize, Px)> {
+    (1..=MAX_SPUR).find_map(|dropped| {
+        let keep = pixels.len().checked_sub(dropped)?;
+        if keep < 2 {
+            return None;
+        }
+        let kept = &pixels[..keep];
+        let at = kept[keep - 1];
+        let next = next_pixel(map, visited, at, direction(kept), GAP_MIN_COS)?;
+        Some((keep, next))
+    })
 }
 
 /// Unit direction over the last `DIR_WINDOW` pixels (at least two pixels).
@@ -347,6 +373,32 @@ mod tests {
         c.line([63, 25], [199, 25]); // 3 px gap
         let poly = c.trace().unwrap();
         assert_eq!(*poly.last().unwrap(), [59, 25]);
+    }
+
+    #[test]
+    fn a_spur_at_a_bend_is_left_behind_and_the_edge_followed_on() {
+        // Where an edge bends, Canny may leave a 3 px stub leading off it, the bend's next stretch
+        // starting two pixels on: the trace follows the stub, dead-ends, and carries on along
+        // the bend from before the stub.
+        let mut c = Canvas::new(300, 200);
+        c.line([0, 50], [100, 50]);
+        c.line([100, 51], [100, 53]);
+        c.line([102, 51], [250, 110]);
+        let poly = c.trace().unwrap();
+        assert_eq!(*poly.last().unwrap(), [250, 110]);
+        assert!(!poly.contains(&[100, 53]), "the stub's end stays out");
+        assert_monotonic_u(&poly);
+    }
+
+    #[test]
+    fn a_dead_end_without_a_continuation_still_ends_the_edge() {
+        let mut c = Canvas::new(300, 200);
+        c.line([0, 50], [100, 50]);
+        c.line([100, 51], [100, 53]);
+        // An unrelated edge 10 px on is not a continuation.
+        c.line([110, 50], [250, 50]);
+        let poly = c.trace().unwrap();
+        assert!(poly.iter().all(|p| p[0] <= 100), "jumped a 10 px gap");
     }
 
     #[test]
