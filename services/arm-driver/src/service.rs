@@ -45,7 +45,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         "[arm] watchdog_s must be > 0, got {}",
         config.watchdog_s
     );
-    let robot = RobotModel::by_name(&common.robot.model)?;
+    let robot = RobotModel::for_cell(&common.robot)?;
     let initial = match &config.initial_joints_deg {
         Some(deg) => deg.iter().map(|d| d.to_radians()).collect(),
         None => robot.home(),

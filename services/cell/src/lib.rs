@@ -61,9 +61,14 @@ impl Transform {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotPlacement {
-    /// Robot model name, e.g. "mover6".
-    #[serde(default = "default_model")]
-    pub model: String,
+    /// Built-in robot model name, e.g. "mover6" (the default when neither this nor `urdf` is
+    /// given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    /// A URDF file describing the arm, relative to the cell file (made absolute by
+    /// [`load_common`]). Exclusive with `model`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub urdf: Option<PathBuf>,
     /// T_world_base: the robot base in the fleet's world frame.
     #[serde(default)]
     pub t_world_base: Transform,
@@ -73,8 +78,27 @@ pub struct RobotPlacement {
     pub t_flange_tool: Transform,
 }
 
-fn default_model() -> String {
-    "mover6".into()
+/// The built-in model used when a cell names none.
+pub const DEFAULT_MODEL: &str = "mover6";
+
+/// Where a cell's robot model comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotSource<'a> {
+    /// A model built into edgetrace, by name.
+    Builtin(&'a str),
+    /// A URDF file.
+    Urdf(&'a Path),
+}
+
+impl RobotPlacement {
+    /// The robot model to load: the URDF if one is given, else the named (or default) model.
+    pub fn source(&self) -> RobotSource<'_> {
+        match (&self.urdf, &self.model) {
+            (Some(path), _) => RobotSource::Urdf(path),
+            (None, Some(name)) => RobotSource::Builtin(name),
+            (None, None) => RobotSource::Builtin(DEFAULT_MODEL),
+        }
+    }
 }
 
 /// What every service of the cell shares.
@@ -126,7 +150,7 @@ fn deserialize<T: DeserializeOwned>(
 pub fn load_common(path: &Path) -> Result<CellCommon, CellConfigError> {
     let mut table = read_table(path)?;
     table.retain(|k, _| ["cell", "bus", "robot"].contains(&k));
-    let common: CellCommon = deserialize(path, "cell", toml::Value::Table(table))?;
+    let mut common: CellCommon = deserialize(path, "cell", toml::Value::Table(table))?;
     let section_error = |section: &str, message: String| CellConfigError::Section {
         path: path.to_path_buf(),
         section: section.to_string(),
@@ -138,6 +162,17 @@ pub fn load_common(path: &Path) -> Result<CellCommon, CellConfigError> {
         .bus
         .validate()
         .map_err(|e| section_error("bus", e.to_string()))?;
+    if common.robot.model.is_some() && common.robot.urdf.is_some() {
+        return Err(section_error(
+            "robot",
+            "give either `model` or `urdf`, not both".to_string(),
+        ));
+    }
+    if let Some(urdf) = &mut common.robot.urdf
+        && urdf.is_relative()
+    {
+        *urdf = path.parent().unwrap_or(Path::new("")).join(&*urdf);
+    }
     Ok(common)
 }
 
@@ -186,7 +221,7 @@ rate_hz = 100.0
         let f = file(GOOD);
         let common = load_common(f.path()).unwrap();
         assert_eq!(common.cell, "cell-1");
-        assert_eq!(common.robot.model, "mover6");
+        assert_eq!(common.robot.source(), RobotSource::Builtin("mover6"));
         assert_eq!(common.bus.connect, vec!["tcp/127.0.0.1:7447".to_string()]);
         let arm: Arm = section(f.path(), "arm").unwrap();
         assert_eq!(arm.rate_hz, 100.0);
@@ -210,6 +245,37 @@ rate_hz = 100.0
             .unwrap_err()
             .to_string();
         assert!(err.contains("/nonexistent/cell.toml"), "{err}");
+    }
+
+    #[test]
+    fn robot_from_a_model_name_or_a_urdf_beside_the_cell_file() {
+        let f = file(&GOOD.replace("[robot]", "[robot]\nmodel = \"other\""));
+        let common = load_common(f.path()).unwrap();
+        assert_eq!(common.robot.source(), RobotSource::Builtin("other"));
+
+        let dir = tempfile::tempdir().unwrap();
+        let cell = dir.path().join("cell.toml");
+        let text = GOOD.replace("[robot]", "[robot]\nurdf = \"robots/arm.urdf\"");
+        std::fs::write(&cell, &text).unwrap();
+        let common = load_common(&cell).unwrap();
+        let expected = dir.path().join("robots/arm.urdf");
+        assert_eq!(common.robot.source(), RobotSource::Urdf(&expected));
+
+        let absolute = GOOD.replace("[robot]", "[robot]\nurdf = \"/opt/arm.urdf\"");
+        std::fs::write(&cell, absolute).unwrap();
+        let common = load_common(&cell).unwrap();
+        assert_eq!(
+            common.robot.source(),
+            RobotSource::Urdf(Path::new("/opt/arm.urdf"))
+        );
+
+        let both = text.replace("[robot]", "[robot]\nmodel = \"mover6\"");
+        std::fs::write(&cell, both).unwrap();
+        let err = load_common(&cell).unwrap_err().to_string();
+        assert!(
+            err.contains("[robot]") && err.contains("model") && err.contains("urdf"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -19,7 +19,7 @@ use rand::rngs::StdRng;
 use thiserror::Error;
 
 use crate::reach::{ReachError, check_reach};
-use crate::robot::RobotModel;
+use crate::robot::{LimitViolation, RobotModel};
 
 /// Metres per radian when position and orientation errors are combined.
 pub const ORIENTATION_WEIGHT_M: f64 = 0.1;
@@ -73,11 +73,17 @@ pub enum IkError {
         /// The arm's maximum reach (m).
         reach_m: f64,
     },
-    /// No start converged within the limits; the closest attempt's errors.
+    /// The arm reaches the pose only outside its joint limits: a descent without
+    /// limits converged, to a configuration with this violation.
+    #[error("the pose needs a joint outside its limits: {0}")]
+    JointLimit(LimitViolation),
+    /// No start converged, with or without the limits; the closest attempt's errors.
     #[error(
-        "no solution within limits (best: {best_position_error_m:.3e} m, {best_orientation_error_rad:.3e} rad)"
+        "no convergence from {starts} starts (best: {best_position_error_m:.3e} m, {best_orientation_error_rad:.3e} rad)"
     )]
-    NoSolution {
+    NoConvergence {
+        /// Starts tried (the seed and the restarts).
+        starts: usize,
         /// Flange position error of the best attempt (m).
         best_position_error_m: f64,
         /// Flange orientation error of the best attempt (rad).
@@ -85,14 +91,23 @@ pub enum IkError {
     },
 }
 
+/// A seed's solution that moves some joint more than this from the seed (rad) may have left
+/// the seed's branch: the restarts are tried too, and the nearest solution wins.
+const BRANCH_JUMP_RAD: f64 = 0.5;
+
 /// Joint angles that put the flange at `target` (`T_base_flange`) within the
 /// tolerances and the joint limits.
 ///
-/// The descent starts from `seed` (clamped into the limits). If it converges,
-/// that solution is returned: a local descent stays on the seed's branch,
-/// which keeps consecutive solves of a path continuous. Otherwise every
-/// restart is tried and the converged solution nearest to `seed` (Euclidean
-/// joint-space distance) is returned.
+/// The descent starts from `seed` (clamped into the limits). If it converges
+/// close to the seed (no joint moved more than [`BRANCH_JUMP_RAD`]), that
+/// solution is returned: a local descent stays on the seed's branch, which
+/// keeps consecutive solves of a path continuous. Otherwise every restart is
+/// tried and the converged solution nearest to `seed` (Euclidean joint-space
+/// distance) is returned. Joints whose range spans more than a turn are
+/// wrapped by whole turns towards the seed (within limits) before comparing.
+///
+/// Failures say why: [`IkError::Unreachable`] (eq. 1), [`IkError::JointLimit`]
+/// (solvable only outside the limits), [`IkError::NoConvergence`].
 pub fn solve(
     robot: &RobotModel,
     target: &Isometry3<f64>,
@@ -123,27 +138,69 @@ pub fn solve(
         },
     )?;
 
-    let mut descent = Descent::new(robot, target, opts);
+    let mut descent = Descent::new(robot, target, opts, true);
     let mut start = seed.to_vec();
     robot.clamp_to_limits(&mut start);
-    if let Some(q) = descent.run(start) {
-        return Ok(q);
+    let mut nearest: Option<(f64, Vec<f64>)> = None;
+    let mut consider = |mut q: Vec<f64>| {
+        wrap_towards(robot, &mut q, seed);
+        let d = joint_distance(&q, seed);
+        if nearest.as_ref().is_none_or(|(best, _)| d < *best) {
+            nearest = Some((d, q));
+        }
+    };
+    if let Some(q) = descent.run(start.clone()) {
+        if max_joint_change(&q, seed) <= BRANCH_JUMP_RAD {
+            return Ok(q);
+        }
+        consider(q);
     }
     let mut rng = StdRng::seed_from_u64(RESTART_SEED);
-    let mut nearest: Option<(f64, Vec<f64>)> = None;
     for _ in 0..opts.restarts {
-        let start = robot.random_configuration(&mut rng);
-        if let Some(q) = descent.run(start) {
-            let d = joint_distance(&q, seed);
-            if nearest.as_ref().is_none_or(|(best, _)| d < *best) {
-                nearest = Some((d, q));
-            }
+        if let Some(q) = descent.run(robot.random_configuration(&mut rng)) {
+            consider(q);
         }
     }
-    nearest.map(|(_, q)| q).ok_or(IkError::NoSolution {
+    if let Some((_, q)) = nearest {
+        return Ok(q);
+    }
+    // Nothing within the limits: does the pose exist outside them?
+    let mut free = Descent::new(robot, target, opts, false);
+    let mut rng = StdRng::seed_from_u64(RESTART_SEED);
+    let starts = std::iter::once(start)
+        .chain((0..opts.restarts.min(8)).map(|_| robot.random_configuration(&mut rng)));
+    for start in starts {
+        if let Some(q) = free.run(start)
+            && let Some(violation) = robot.limit_violation(&q)
+        {
+            return Err(IkError::JointLimit(violation));
+        }
+    }
+    Err(IkError::NoConvergence {
+        starts: opts.restarts + 1,
         best_position_error_m: descent.best.position_m,
         best_orientation_error_rad: descent.best.orientation_rad,
     })
+}
+
+/// Shifts each joint of `q` by whole turns towards `reference` while it stays within limits.
+fn wrap_towards(robot: &RobotModel, q: &mut [f64], reference: &[f64]) {
+    use std::f64::consts::TAU;
+    for ((j, qi), r) in robot.joints.iter().zip(q.iter_mut()).zip(reference) {
+        let turns = ((*r - *qi) / TAU).round();
+        let shifted = *qi + turns * TAU;
+        if turns != 0.0 && j.within_limits(shifted) {
+            *qi = shifted;
+        }
+    }
+}
+
+/// Largest change of any one joint between `a` and `b` (rad).
+pub fn max_joint_change(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 /// Euclidean distance between two joint vectors (rad).
@@ -197,10 +254,17 @@ struct Descent<'a> {
     active: Matrix6xX<f64>,
     /// The lowest-cost error seen in any start.
     best: PoseError,
+    /// Whether steps are kept within the joint limits.
+    limited: bool,
 }
 
 impl<'a> Descent<'a> {
-    fn new(robot: &'a RobotModel, target: &'a Isometry3<f64>, opts: &'a IkOptions) -> Self {
+    fn new(
+        robot: &'a RobotModel,
+        target: &'a Isometry3<f64>,
+        opts: &'a IkOptions,
+        limited: bool,
+    ) -> Self {
         Self {
             robot,
             target,
@@ -213,6 +277,7 @@ impl<'a> Descent<'a> {
                 position_m: f64::INFINITY,
                 orientation_rad: f64::INFINITY,
             },
+            limited,
         }
     }
 
@@ -254,8 +319,8 @@ impl<'a> Descent<'a> {
         let mut dq = self.damped_step(e, lambda)?;
         let mut dropped = false;
         for (i, joint) in self.robot.joints.iter().enumerate() {
-            let pushed_out =
-                (q[i] <= joint.lower && dq[i] < 0.0) || (q[i] >= joint.upper && dq[i] > 0.0);
+            let pushed_out = self.limited
+                && ((q[i] <= joint.lower && dq[i] < 0.0) || (q[i] >= joint.upper && dq[i] > 0.0));
             if pushed_out {
                 self.active.column_mut(i).fill(0.0);
                 dropped = true;
@@ -271,7 +336,9 @@ impl<'a> Descent<'a> {
             1.0
         };
         let mut next: Vec<f64> = q.iter().zip(&dq).map(|(qi, d)| qi + scale * d).collect();
-        self.robot.clamp_to_limits(&mut next);
+        if self.limited {
+            self.robot.clamp_to_limits(&mut next);
+        }
         Some(next)
     }
 
@@ -407,7 +474,7 @@ mod tests {
     }
 
     #[test]
-    fn impossible_orientation_has_no_solution() {
+    fn a_pose_beyond_the_limits_is_reported_as_a_joint_limit() {
         // 0.3 m in front of the base, flange z pointing back at the base: the
         // position is within reach but the joint limits forbid the pose.
         let robot = RobotModel::mover6();
@@ -422,10 +489,32 @@ mod tests {
             ..IkOptions::default()
         };
         match solve(&robot, &target, &robot.home(), &opts) {
-            Err(IkError::NoSolution {
+            Err(e @ IkError::JointLimit(v)) => {
+                let j = &robot.joints[v.joint];
+                assert!(!j.within_limits(v.value), "{v}");
+                assert_eq!((v.lower, v.upper), (j.lower, j.upper));
+                assert!(e.to_string().contains("outside its limits"), "{e}");
+            }
+            other => panic!("expected JointLimit, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn too_few_iterations_is_no_convergence() {
+        let robot = RobotModel::mover6();
+        let target = robot.forward(&[-1.8, 0.8, 0.9, 1.5, -0.9, -1.2]).unwrap();
+        let opts = IkOptions {
+            max_iterations: 1,
+            restarts: 3,
+            ..IkOptions::default()
+        };
+        match solve(&robot, &target, &robot.home(), &opts) {
+            Err(IkError::NoConvergence {
+                starts,
                 best_position_error_m,
                 best_orientation_error_rad,
             }) => {
+                assert_eq!(starts, 4);
                 assert!(
                     best_position_error_m.is_finite() && best_orientation_error_rad.is_finite()
                 );
@@ -434,7 +523,7 @@ mod tests {
                         || best_orientation_error_rad > opts.orientation_tolerance_rad
                 );
             }
-            other => panic!("expected NoSolution, got {other:?}"),
+            other => panic!("expected NoConvergence, got {other:?}"),
         }
     }
 

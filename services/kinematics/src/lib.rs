@@ -1,4 +1,5 @@
-//! The kinematics service of a cell: URDF-style serial-chain models ([`robot`]),
+//! The kinematics service of a cell: serial-chain models ([`robot`], built in or loaded from a
+//! URDF by [`urdf`]),
 //! damped-least-squares inverse kinematics ([`ik`]), the paper's reachability check
 //! ([`reach`]), edge-path geometry ([`path`]) and motion planning along an edge ([`plan`]) —
 //! all pure logic — and the cell's trace loop on the bus ([`service`]).
@@ -11,3 +12,4 @@ pub mod plan;
 pub mod reach;
 pub mod robot;
 pub mod service;
+pub mod urdf;

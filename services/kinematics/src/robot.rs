@@ -1,5 +1,7 @@
-//! URDF-style serial robot models: revolute joints with origins, axes, limits
-//! and speed limits, forward kinematics, joint frames and limit checks.
+//! Serial robot models as a URDF describes them: revolute joints with origins, axes,
+//! limits and speed limits; forward kinematics, joint frames and limit checks; the
+//! built-in CPR Mover6, and the model a cell file names (built in, or a URDF loaded by
+//! [`crate::urdf`]).
 //!
 //! # CPR Mover6
 //!
@@ -56,10 +58,16 @@ pub enum KinematicsError {
     },
 }
 
-/// A robot model name that is not built in.
-#[derive(Debug, thiserror::Error)]
-#[error("unknown robot model {0:?}; built in: \"mover6\"")]
-pub struct UnknownRobot(pub String);
+/// Why a cell's robot model cannot be had.
+#[derive(Debug, Error)]
+pub enum RobotError {
+    /// A model name that is not built in.
+    #[error("unknown robot model {0:?}; built in: \"mover6\" (or give `urdf = \"<file>\"`)")]
+    Unknown(String),
+    /// A URDF that cannot be loaded.
+    #[error(transparent)]
+    Urdf(#[from] crate::urdf::UrdfError),
+}
 
 /// The first joint limit a configuration violates.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -358,12 +366,19 @@ impl RobotModel {
         total + link.norm()
     }
 
-    /// A safe mid-range configuration: the middle of every joint's limits.
     /// A built-in model by name (the `model` field of a cell's `[robot]` section).
-    pub fn by_name(name: &str) -> Result<Self, UnknownRobot> {
+    pub fn by_name(name: &str) -> Result<Self, RobotError> {
         match name {
             "mover6" => Ok(Self::mover6()),
-            other => Err(UnknownRobot(other.to_string())),
+            other => Err(RobotError::Unknown(other.to_string())),
+        }
+    }
+
+    /// The model a cell's `[robot]` section names: its URDF, or a built-in model.
+    pub fn for_cell(placement: &edgetrace_cell::RobotPlacement) -> Result<Self, RobotError> {
+        match placement.source() {
+            edgetrace_cell::RobotSource::Builtin(name) => Self::by_name(name),
+            edgetrace_cell::RobotSource::Urdf(path) => Ok(crate::urdf::load(path)?),
         }
     }
 
@@ -375,6 +390,7 @@ impl RobotModel {
             .collect()
     }
 
+    /// A safe mid-range configuration: the middle of every joint's limits.
     pub fn home(&self) -> Vec<f64> {
         self.joints
             .iter()

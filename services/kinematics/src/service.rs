@@ -56,7 +56,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
     let settings: TraceSettings = edgetrace_cell::section(config_path, "trace")?;
     settings.validate().map_err(anyhow::Error::msg)?;
-    let robot = RobotModel::by_name(&common.robot.model)?;
+    let robot = RobotModel::for_cell(&common.robot)?;
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("kinematics").await?;
     let cell_id = common.cell.clone();
