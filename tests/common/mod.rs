@@ -175,3 +175,123 @@ impl Drop for Children {
 pub fn path_in(dir: &tempfile::TempDir, name: &str) -> PathBuf {
     dir.path().join(name)
 }
+
+/// A free loopback TCP port.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The services of a cell.
+pub const CELL_SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
+
+/// A simulated Mover6 cell tracing the 600 mm aerostructure edge; the service listens on
+/// `listen` and connects to the `connect` ports (Zenoh peers on loopback).
+pub fn sim_cell_config(cell: &str, listen: u16, connect: &[u16]) -> String {
+    let connect: Vec<String> = connect
+        .iter()
+        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
+        .collect();
+    format!(
+        r#"cell = "{cell}"
+[bus]
+connect = [{}]
+listen = ["tcp/127.0.0.1:{listen}"]
+[robot]
+model = "mover6"
+t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
+t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
+[camera]
+source = "sim"
+scene = "aerostructure-600"
+rate_hz = 10.0
+[trace]
+standoff_m = 0.10
+tool_speed_m_s = 0.04
+"#,
+        connect.join(", ")
+    )
+}
+
+/// Starts a simulated cell's four services as separate processes, each listening on its own
+/// fixed port and connecting to `peers`; returns them and their ports.
+pub fn start_sim_cell(dir: &Path, cell: &str, peers: &[u16]) -> (Children, Vec<u16>) {
+    let ports: Vec<u16> = CELL_SERVICES.iter().map(|_| free_port()).collect();
+    let children = CELL_SERVICES
+        .iter()
+        .zip(&ports)
+        .map(|(service, port)| {
+            let config = dir.join(format!("{cell}-{service}.toml"));
+            std::fs::write(&config, sim_cell_config(cell, *port, peers)).unwrap();
+            spawn_service(service, &config, &dir.join(format!("{cell}-{service}.log")))
+        })
+        .collect();
+    (Children(children), ports)
+}
+
+/// A gateway config: HTTP on `http`, Zenoh listening on `zenoh` and connecting to `connect`,
+/// the job store at `store`, and the API token from `token_env` if given.
+pub fn gateway_config(
+    http: u16,
+    zenoh: u16,
+    connect: &[u16],
+    store: &Path,
+    token_env: Option<&str>,
+) -> String {
+    let connect: Vec<String> = connect
+        .iter()
+        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
+        .collect();
+    let auth = token_env
+        .map(|var| format!("[auth]\ntoken_env = \"{var}\"\n"))
+        .unwrap_or_default();
+    format!(
+        "[http]\nlisten = \"127.0.0.1:{http}\"\n[store]\npath = \"{}\"\n[bus]\nlisten = [\"tcp/127.0.0.1:{zenoh}\"]\nconnect = [{}]\n{auth}",
+        store.display(),
+        connect.join(", ")
+    )
+}
+
+/// Starts the gateway process with `config` and extra environment variables; logs to `log`
+/// (appended, so a restarted gateway's log follows the first one's).
+pub fn spawn_gateway(config: &Path, log: &Path, env: &[(&str, &str)]) -> Child {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .unwrap();
+    let mut command = Command::new(BIN);
+    command
+        .args(["gateway", "--config"])
+        .arg(config)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log);
+    for (k, v) in env {
+        command.env(k, v);
+    }
+    command.spawn().unwrap()
+}
+
+/// Polls a job until `done` holds for it.
+pub async fn wait_for_job_state(
+    base: &str,
+    id: &str,
+    timeout: Duration,
+    done: impl Fn(&Value) -> bool,
+) -> Value {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Ok(response) = http().get(format!("{base}/v1/jobs/{id}")).send().await
+            && let Ok(job) = response.json::<Value>().await
+            && done(&job)
+        {
+            return job;
+        }
+        assert!(Instant::now() < deadline, "job {id} did not get there in time");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}

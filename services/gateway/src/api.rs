@@ -1,89 +1,99 @@
-//! The REST API. Every error is a JSON body `{"error": "...", "field": "..."}` naming what was
-//! wrong; request bodies are limited in size.
-//!
-//! - `POST /v1/jobs` `{"cell": "cell-1", "mode": "acute"}` → 201 with the job
-//! - `GET /v1/jobs/{id}` → the job: state, progress, result
-//! - `GET /v1/jobs` → all jobs, newest first
-//! - `GET /v1/cells` → cells on the bus, from their liveliness tokens
+//! The REST API: routes, shared state, and the job endpoints. Every error is a JSON body (see
+//! [`crate::error`]); request bodies are limited to [`MAX_BODY_BYTES`]; mutating requests need
+//! the bearer token when one is configured ([`crate::auth`]). The routes, their bodies and
+//! errors are described by the OpenAPI document at `/openapi.json` ([`crate::docs`]).
 
+use crate::auth::{self, Auth};
+use crate::error::{self, ApiError, ErrorBody, bad_path, require_json};
+use crate::fleet::Fleet;
 use crate::runner::Runner;
-use crate::store::JobStore;
+use crate::store::{Job, JobState, JobStore};
+use crate::{cells, docs, events, export};
 use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
+use axum::extract::rejection::{BytesRejection, PathRejection};
 use axum::extract::{DefaultBodyLimit, Path, State};
-use axum::http::StatusCode;
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
-use axum::{Json, Router};
-use serde_json::{Value, json};
+use axum::routing::{get, post};
+use axum::{Json, Router, middleware};
+use serde::Serialize;
+use serde_json::Value;
 use std::sync::Arc;
+use std::time::Duration;
+use utoipa::ToSchema;
 
 /// Largest request body accepted, bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
-/// Trace modes a job may ask for.
-pub const MODES: &[&str] = &["acute", "obtuse"];
 /// Services a cell needs alive to take a job.
 pub const CELL_SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
+/// How long a cancel request waits for the job to end before answering 202.
+const CANCEL_WAIT: Duration = Duration::from_secs(15);
 
 #[derive(Clone)]
 pub struct AppState {
     pub store: Arc<JobStore>,
     pub runner: Runner,
+    pub fleet: Fleet,
 }
 
-/// An error response.
-#[derive(Debug)]
-pub struct ApiError {
-    status: StatusCode,
-    message: String,
-    field: Option<&'static str>,
-}
-
-impl ApiError {
-    fn new(status: StatusCode, message: impl Into<String>) -> Self {
-        Self {
-            status,
-            message: message.into(),
-            field: None,
-        }
-    }
-    fn field(status: StatusCode, field: &'static str, message: impl Into<String>) -> Self {
-        Self {
-            status,
-            message: message.into(),
-            field: Some(field),
-        }
-    }
-    fn internal(e: impl std::fmt::Display) -> Self {
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string())
-    }
-}
-
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let body = match self.field {
-            Some(field) => json!({ "error": self.message, "field": field }),
-            None => json!({ "error": self.message }),
-        };
-        (self.status, Json(body)).into_response()
-    }
-}
-
-pub fn router(state: AppState) -> Router {
+pub fn router(state: AppState, auth: Auth) -> Router {
     Router::new()
         .route("/v1/jobs", get(list_jobs).post(create_job))
         .route("/v1/jobs/{id}", get(get_job))
-        .route("/v1/cells", get(list_cells))
-        .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such endpoint") })
+        .route("/v1/jobs/{id}/cancel", post(cancel_job))
+        .route("/v1/jobs/{id}/events", get(events::job_events))
+        .route("/v1/jobs/{id}/result.csv", get(result_csv))
+        .route("/v1/jobs/{id}/result.ply", get(result_ply))
+        .route("/v1/cells", get(cells::list_cells))
+        .route("/v1/cells/{id}/estop", post(cells::estop_cell))
+        .route("/v1/estop", post(cells::estop_fleet))
+        .route("/metrics", get(cells::metrics))
+        .route("/openapi.json", get(docs::openapi_json))
+        .route("/docs", get(docs::docs_page))
+        .fallback(error::not_found)
+        .method_not_allowed_fallback(error::method_not_allowed)
+        .layer(middleware::from_fn_with_state(auth, auth::require_token))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .with_state(state)
 }
 
-/// A validated job request.
-#[derive(Debug, PartialEq)]
+/// The trace modes a job may ask for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TraceMode {
+    /// An acute (sharp) edge, found in the colour image.
+    Acute,
+    /// An obtuse edge, where a flat face starts to curve, found in depth.
+    Obtuse,
+}
+
+impl TraceMode {
+    pub const ALL: [TraceMode; 2] = [Self::Acute, Self::Obtuse];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Acute => "acute",
+            Self::Obtuse => "obtuse",
+        }
+    }
+}
+
+/// A job request: `POST /v1/jobs`.
+#[derive(Debug, PartialEq, ToSchema)]
+#[schema(example = json!({"cell": "cell-1", "mode": "acute"}))]
 pub struct JobRequest {
+    /// The cell to trace on: 1-64 characters from a-z, A-Z, 0-9, '-' and '_'.
+    #[schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64)]
     pub cell: String,
-    pub mode: String,
+    /// The trace mode; "acute" when left out.
+    #[schema(required = false)]
+    pub mode: TraceMode,
+}
+
+/// All jobs, newest first.
+#[derive(Serialize, ToSchema)]
+pub struct JobList {
+    pub jobs: Vec<Job>,
 }
 
 /// Checks a job request body, naming the first field at fault.
@@ -114,28 +124,63 @@ pub fn parse_job_request(body: &[u8]) -> Result<JobRequest, ApiError> {
     };
     edgetrace_bus::keys::validate_name("cell", &cell).map_err(|e| bad("cell", e.to_string()))?;
     let mode = match object.get("mode") {
-        None => "acute".to_string(),
-        Some(Value::String(mode)) if MODES.contains(&mode.as_str()) => mode.clone(),
-        Some(Value::String(mode)) => {
-            return Err(ApiError::field(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "mode",
-                format!(
-                    "mode {mode:?} is not supported; supported: {}",
-                    MODES.join(", ")
-                ),
-            ));
-        }
+        None => TraceMode::Acute,
+        Some(Value::String(mode)) => TraceMode::ALL
+            .into_iter()
+            .find(|m| m.as_str() == mode)
+            .ok_or_else(|| {
+                let supported: Vec<&str> = TraceMode::ALL.iter().map(|m| m.as_str()).collect();
+                ApiError::field(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    "mode",
+                    format!(
+                        "mode {mode:?} is not supported; supported: {}",
+                        supported.join(", ")
+                    ),
+                )
+            })?,
         Some(_) => return Err(bad("mode", "mode must be a string".into())),
     };
     Ok(JobRequest { cell, mode })
 }
 
-async fn create_job(
+/// The id in a path (a job or cell), or a JSON error naming it.
+pub fn path_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiError> {
+    path.map(|Path(id)| id).map_err(|e| bad_path("id", e))
+}
+
+/// The stored job, or a 404 naming the id.
+pub fn find_job(state: &AppState, id: &str) -> Result<Job, ApiError> {
+    state
+        .store
+        .get(id)
+        .map_err(ApiError::internal)?
+        .ok_or_else(|| ApiError::field(StatusCode::NOT_FOUND, "id", format!("no job {id:?}")))
+}
+
+/// Submit a trace job to a cell. The job is queued; it runs when the cell is free.
+#[utoipa::path(
+    post, path = "/v1/jobs", tag = "jobs",
+    request_body = JobRequest,
+    security(("bearer" = [])),
+    responses(
+        (status = 201, description = "The job, queued", body = Job),
+        (status = 400, description = "The body is not a valid job request", body = ErrorBody),
+        (status = 401, description = "Missing or wrong bearer token", body = ErrorBody),
+        (status = 404, description = "No such cell on the bus", body = ErrorBody),
+        (status = 409, description = "The cell is missing services", body = ErrorBody),
+        (status = 413, description = "The body is too large", body = ErrorBody),
+        (status = 415, description = "The body is not declared as JSON", body = ErrorBody),
+        (status = 422, description = "An unsupported mode", body = ErrorBody),
+    )
+)]
+pub async fn create_job(
     State(state): State<AppState>,
+    headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body.map_err(|e| ApiError::new(e.status(), e.body_text()))?;
+    let body = body?;
+    require_json(&headers)?;
     let request = parse_job_request(&body)?;
     let cells = state.runner.cells().await.map_err(ApiError::internal)?;
     let Some((_, services)) = cells.iter().find(|(cell, _)| *cell == request.cell) else {
@@ -168,42 +213,165 @@ async fn create_job(
     }
     let job = state
         .store
-        .create(&request.cell, &request.mode)
+        .create(&request.cell, request.mode.as_str())
         .map_err(ApiError::internal)?;
     state.runner.wake();
     Ok((StatusCode::CREATED, Json(job)).into_response())
 }
 
-async fn get_job(
+/// One job: state, progress, and the result once it ended.
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}", tag = "jobs",
+    params(("id" = String, Path, description = "The job id")),
+    responses(
+        (status = 200, description = "The job", body = Job),
+        (status = 404, description = "No such job", body = ErrorBody),
+    )
+)]
+pub async fn get_job(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Json<Job>, ApiError> {
+    let id = path_id(path)?;
+    Ok(Json(find_job(&state, &id)?))
+}
+
+/// All jobs, newest first.
+#[utoipa::path(
+    get, path = "/v1/jobs", tag = "jobs",
+    responses((status = 200, description = "All jobs", body = JobList))
+)]
+pub async fn list_jobs(State(state): State<AppState>) -> Result<Json<JobList>, ApiError> {
+    let jobs = state.store.list().map_err(ApiError::internal)?;
+    Ok(Json(JobList { jobs }))
+}
+
+/// Cancel a job. A queued job is cancelled at once; a running one is stopped through its cell
+/// (the arm stops) and ends `cancelled` with what it traced so far.
+#[utoipa::path(
+    post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
+    params(("id" = String, Path, description = "The job id")),
+    security(("bearer" = [])),
+    responses(
+        (status = 200, description = "The job, cancelled", body = Job),
+        (status = 202, description = "The cancel was sent; the job has not ended yet", body = Job),
+        (status = 401, description = "Missing or wrong bearer token", body = ErrorBody),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 409, description = "The job already ended", body = ErrorBody),
+    )
+)]
+pub async fn cancel_job(
+    State(state): State<AppState>,
+    path: Result<Path<String>, PathRejection>,
 ) -> Result<Response, ApiError> {
-    match state.store.get(&id).map_err(ApiError::internal)? {
-        Some(job) => Ok(Json(job).into_response()),
-        None => Err(ApiError::field(
-            StatusCode::NOT_FOUND,
-            "id",
-            format!("no job {id:?}"),
-        )),
+    let id = path_id(path)?;
+    let mut events = state.store.subscribe();
+    let job = find_job(&state, &id)?;
+    let reason = "cancelled by request";
+    match job.state {
+        JobState::Queued
+            if state
+                .store
+                .transition(&id, JobState::Queued, JobState::Cancelled, Some(reason))
+                .map_err(ApiError::internal)? => {}
+        s if s.is_terminal() => {
+            return Err(ApiError::field(
+                StatusCode::CONFLICT,
+                "id",
+                format!("job {id} already ended ({})", s.as_str()),
+            ));
+        }
+        // Running (or started just now): the runner stops it through the cell.
+        _ => {
+            if state.runner.cancel(&id, reason) {
+                let ended = tokio::time::timeout(CANCEL_WAIT, async {
+                    while let Ok(event) = events.recv().await {
+                        if let crate::store::JobEvent::State { job_id, state, .. } = event
+                            && job_id == id
+                            && state.is_terminal()
+                        {
+                            return;
+                        }
+                    }
+                })
+                .await;
+                if ended.is_err() {
+                    return Ok((StatusCode::ACCEPTED, Json(find_job(&state, &id)?)).into_response());
+                }
+            }
+        }
     }
+    let job = find_job(&state, &id)?;
+    if !job.state.is_terminal() {
+        return Ok((StatusCode::ACCEPTED, Json(job)).into_response());
+    }
+    if job.state != JobState::Cancelled {
+        return Err(ApiError::field(
+            StatusCode::CONFLICT,
+            "id",
+            format!("job {id} already ended ({})", job.state.as_str()),
+        ));
+    }
+    Ok(Json(job).into_response())
 }
 
-async fn list_jobs(State(state): State<AppState>) -> Result<Response, ApiError> {
-    Ok(Json(json!({ "jobs": state.store.list().map_err(ApiError::internal)? })).into_response())
+fn points_of(
+    state: &AppState,
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Vec<[f64; 3]>, ApiError> {
+    let id = path_id(path)?;
+    let job = find_job(state, &id)?;
+    export::traced_points(job.result.as_ref()).map_err(|e| {
+        ApiError::field(
+            StatusCode::CONFLICT,
+            "id",
+            format!("job {id} ({}): {e}", job.state.as_str()),
+        )
+    })
 }
 
-async fn list_cells(State(state): State<AppState>) -> Result<Response, ApiError> {
-    let cells = state.runner.cells().await.map_err(ApiError::internal)?;
-    let cells: Vec<Value> = cells
-        .into_iter()
-        .map(|(cell, services)| {
-            let ready = CELL_SERVICES
-                .iter()
-                .all(|s| services.iter().any(|have| have == s));
-            json!({ "id": cell, "services": services, "ready": ready })
-        })
-        .collect();
-    Ok(Json(json!({ "cells": cells })).into_response())
+/// The traced points of a job as CSV: `x_m,y_m,z_m`, world frame, in trace order.
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/result.csv", tag = "results",
+    params(("id" = String, Path, description = "The job id")),
+    responses(
+        (status = 200, description = "The traced points", content_type = "text/csv", body = String),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 409, description = "The job has no result yet", body = ErrorBody),
+    )
+)]
+pub async fn result_csv(
+    State(state): State<AppState>,
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Response, ApiError> {
+    let points = points_of(&state, path)?;
+    Ok((
+        [(header::CONTENT_TYPE, "text/csv; charset=utf-8")],
+        export::to_csv(&points),
+    )
+        .into_response())
+}
+
+/// The traced points of a job as an ASCII PLY point cloud, world frame.
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/result.ply", tag = "results",
+    params(("id" = String, Path, description = "The job id")),
+    responses(
+        (status = 200, description = "The traced points", content_type = "application/x-ply", body = String),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 409, description = "The job has no result yet", body = ErrorBody),
+    )
+)]
+pub async fn result_ply(
+    State(state): State<AppState>,
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Response, ApiError> {
+    let points = points_of(&state, path)?;
+    Ok((
+        [(header::CONTENT_TYPE, "application/x-ply")],
+        export::to_ply(&points),
+    )
+        .into_response())
 }
 
 #[cfg(test)]
@@ -212,7 +380,7 @@ mod tests {
 
     fn error_of(body: &str) -> (StatusCode, Option<&'static str>, String) {
         let e = parse_job_request(body.as_bytes()).unwrap_err();
-        (e.status, e.field, e.message)
+        (e.status(), e.field_name(), e.message().to_string())
     }
 
     #[test]
@@ -221,8 +389,14 @@ mod tests {
             parse_job_request(br#"{"cell": "cell-1"}"#).unwrap(),
             JobRequest {
                 cell: "cell-1".into(),
-                mode: "acute".into()
+                mode: TraceMode::Acute
             }
+        );
+        assert_eq!(
+            parse_job_request(br#"{"cell": "c", "mode": "obtuse"}"#)
+                .unwrap()
+                .mode,
+            TraceMode::Obtuse
         );
     }
 

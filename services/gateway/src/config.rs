@@ -1,4 +1,5 @@
-//! The gateway's config file: where it listens, where the job store lives, and the bus.
+//! The gateway's config file: where it listens, where the job store lives, the bus, and where
+//! the API token comes from.
 
 use serde::Deserialize;
 use std::path::Path;
@@ -12,6 +13,19 @@ pub struct GatewayConfig {
     pub store: StoreConfig,
     #[serde(default)]
     pub bus: edgetrace_bus::BusConfig,
+    #[serde(default)]
+    pub auth: AuthConfig,
+}
+
+/// Where the bearer token for mutating requests comes from: an environment variable or a file
+/// (not both). With neither, the gateway runs open (development mode) and says so at start-up.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuthConfig {
+    /// Name of the environment variable holding the token, e.g. "EDGETRACE_TOKEN".
+    pub token_env: Option<String>,
+    /// A file whose content (surrounding whitespace trimmed) is the token.
+    pub token_file: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -1,10 +1,21 @@
-//! The HTTP gateway. It takes trace jobs over REST ([`api`]), keeps every job in an embedded
-//! SQLite file so a restart loses none ([`store`]), runs them on their cells over the bus
-//! ([`runner`]), and scores each traced edge against the scene's ground truth when the scene has
-//! one ([`report`]).
+//! The HTTP gateway. It takes trace jobs over REST ([`api`], described by OpenAPI in [`docs`]),
+//! keeps every job in an embedded SQLite file so a restart loses none ([`store`]), runs them on
+//! their cells over the bus and re-attaches to running ones after a restart ([`runner`]), streams
+//! their progress ([`events`]), exports their points ([`export`]), scores each traced edge
+//! against the scene's ground truth when the scene has one ([`report`]), shows the fleet's health
+//! ([`cells`], [`fleet`]) and metrics ([`metrics`]), and guards mutating requests with a bearer
+//! token ([`auth`]).
 
 pub mod api;
+pub mod auth;
+pub mod cells;
 pub mod config;
+pub mod docs;
+pub mod error;
+pub mod events;
+pub mod export;
+pub mod fleet;
+pub mod metrics;
 pub mod report;
 pub mod runner;
 pub mod store;
@@ -15,15 +26,32 @@ use std::sync::Arc;
 /// Runs the gateway until the process is stopped.
 pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let config = config::GatewayConfig::load(config_path)?;
-    let store = Arc::new(store::JobStore::open(Path::new(&config.store.path))?);
-    let recovered = store.recover_after_restart()?;
-    if recovered > 0 {
-        tracing::warn!("{recovered} job(s) were running when the gateway stopped; marked failed");
+    let auth = auth::Auth::from_config(
+        &config.auth,
+        |name| std::env::var(name).ok(),
+        |path| std::fs::read_to_string(path),
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
+    if auth.is_open() {
+        tracing::warn!(
+            "DEVELOPMENT MODE: no API token configured ([auth] token_env or token_file in {}); anyone who can reach the gateway can submit and cancel jobs and e-stop cells",
+            config_path.display()
+        );
     }
+    let store = Arc::new(store::JobStore::open(Path::new(&config.store.path))?);
     let bus = edgetrace_bus::Bus::open(&config.bus, "gateway").await?;
+    let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
+    fleet.watch(&bus).await?;
     let runner = runner::Runner::new(bus, store.clone());
     tokio::spawn(runner.clone().dispatch_forever());
-    let app = api::router(api::AppState { store, runner });
+    let app = api::router(
+        api::AppState {
+            store,
+            runner,
+            fleet,
+        },
+        auth,
+    );
     let listener = tokio::net::TcpListener::bind(&config.http.listen)
         .await
         .map_err(|e| anyhow::anyhow!("[http] listen {}: {e}", config.http.listen))?;

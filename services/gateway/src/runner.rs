@@ -1,31 +1,84 @@
 //! Runs jobs on their cells over the bus. A dispatcher starts each queued job when its cell is
 //! free (a busy cell queues work), asks the cell's kinematics service to start the trace, records
 //! its progress, and when the result arrives scores it against the scene's ground truth and
-//! stores it.
+//! stores it. A job may be cancelled (through the cell's trace/cancel key) and a cell's arm, or
+//! every arm, stopped at once (e-stop).
+//!
+//! After a gateway restart, jobs the store still has running are re-attached: the runner listens
+//! to the cell again, and a job it hears progress or the result of carries on. One whose cell is
+//! gone, or says nothing of it within [`REATTACH_WINDOW`], fails with that reason.
 
 use crate::report;
 use crate::store::{Job, JobState, JobStore};
 use edgetrace_bus::{Bus, keys};
-use edgetrace_proto::v1::{Ack, GroundTruth, Header, TraceProgress, TraceResult, TraceStart};
-use serde_json::json;
-use std::collections::HashSet;
+use edgetrace_proto::v1::{
+    Ack, ArmCommand, GroundTruth, Header, Stop, TraceCancel, TraceProgress, TraceResult,
+    TraceStart, arm_command::Command,
+};
+use serde_json::{Value, json};
+use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio::sync::Notify;
+use tokio::sync::{Notify, watch};
+use tokio::time::Instant;
 
-/// How long a cell may take to accept a trace.
-const START_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long a cell may take to answer a start or cancel request.
+const REQUEST_TIMEOUT: Duration = Duration::from_secs(5);
 /// How long a trace may run before the gateway gives up on it.
 const TRACE_TIMEOUT: Duration = Duration::from_secs(30 * 60);
 /// How long the liveliness query for the fleet waits for answers.
 const LIVELINESS_TIMEOUT: Duration = Duration::from_millis(500);
+/// After a restart, how long a running job's cell has to show it is still tracing it. The
+/// kinematics service reports progress at least once per segment (a few seconds).
+pub const REATTACH_WINDOW: Duration = Duration::from_secs(15);
+/// After a cancel, how long the cell has to send the (partial) result.
+const CANCEL_GRACE: Duration = Duration::from_secs(10);
+
+/// How a job's run begins: started now, or picked up again after a gateway restart.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Start {
+    Fresh,
+    Resume,
+}
+
+/// How a job ended: the state, its result if the cell sent one, and why (if not succeeded).
+struct Ended {
+    state: JobState,
+    result: Option<Value>,
+    error: Option<String>,
+}
+
+impl Ended {
+    fn failed(reason: String) -> Self {
+        Self {
+            state: JobState::Failed,
+            result: None,
+            error: Some(reason),
+        }
+    }
+}
+
+/// A job being driven: its cell, and the switch that asks it to cancel (with the reason).
+struct Active {
+    cell: String,
+    cancel: watch::Sender<Option<String>>,
+}
 
 #[derive(Clone)]
 pub struct Runner {
     bus: Bus,
     store: Arc<JobStore>,
     busy_cells: Arc<Mutex<HashSet<String>>>,
+    active: Arc<Mutex<HashMap<String, Active>>>,
     wake: Arc<Notify>,
+}
+
+/// Waits until `deadline`, or forever without one.
+async fn until(deadline: Option<Instant>) {
+    match deadline {
+        Some(deadline) => tokio::time::sleep_until(deadline).await,
+        None => std::future::pending().await,
+    }
 }
 
 impl Runner {
@@ -34,6 +87,7 @@ impl Runner {
             bus,
             store,
             busy_cells: Arc::new(Mutex::new(HashSet::new())),
+            active: Arc::new(Mutex::new(HashMap::new())),
             wake: Arc::new(Notify::new()),
         }
     }
@@ -41,6 +95,11 @@ impl Runner {
     /// Tells the dispatcher a job was queued.
     pub fn wake(&self) {
         self.wake.notify_one();
+    }
+
+    /// The bus, for what the API reads off it directly (e.g. decode error counts).
+    pub fn bus(&self) -> &Bus {
+        &self.bus
     }
 
     /// Cells on the bus and the services each has alive.
@@ -60,16 +119,38 @@ impl Runner {
         Ok(cells)
     }
 
-    /// Starts queued jobs whose cells are free, forever.
+    /// The job currently driven on each cell.
+    pub fn current_jobs(&self) -> HashMap<String, String> {
+        self.active
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(job, a)| (a.cell.clone(), job.clone()))
+            .collect()
+    }
+
+    /// Re-attaches jobs left running by a previous gateway, then starts queued jobs whose cells
+    /// are free, forever.
     pub async fn dispatch_forever(self) {
+        match self.store.in_state(JobState::Running) {
+            Ok(jobs) => {
+                for job in jobs {
+                    tracing::warn!(job = %job.id, cell = %job.cell, "job was running when the gateway stopped; re-attaching");
+                    self.busy_cells.lock().unwrap().insert(job.cell.clone());
+                    let runner = self.clone();
+                    tokio::spawn(async move { runner.run_job(job, Start::Resume).await });
+                }
+            }
+            Err(e) => tracing::error!("reading running jobs: {e}"),
+        }
         loop {
-            match self.store.queued() {
+            match self.store.in_state(JobState::Queued) {
                 Ok(jobs) => {
                     for job in jobs {
                         let free = self.busy_cells.lock().unwrap().insert(job.cell.clone());
                         if free {
                             let runner = self.clone();
-                            tokio::spawn(async move { runner.run_job(job).await });
+                            tokio::spawn(async move { runner.run_job(job, Start::Fresh).await });
                         }
                     }
                 }
@@ -79,65 +160,163 @@ impl Runner {
         }
     }
 
-    async fn run_job(&self, job: Job) {
-        let outcome = self.trace(&job).await;
-        let stored = match outcome {
-            Ok((state, result, error)) => {
-                self.store.finish(&job.id, state, &result, error.as_deref())
+    /// Asks a running job to cancel; false if the gateway is not driving it.
+    pub fn cancel(&self, job_id: &str, reason: &str) -> bool {
+        let active = self.active.lock().unwrap();
+        match active.get(job_id) {
+            Some(a) => {
+                a.cancel.send_if_modified(|r| {
+                    let first = r.is_none();
+                    if first {
+                        *r = Some(reason.to_string());
+                    }
+                    first
+                });
+                true
             }
-            Err(reason) => self
-                .store
-                .set_state(&job.id, JobState::Failed, Some(&reason)),
-        };
-        if let Err(e) = stored {
-            tracing::error!(job = %job.id, "storing the job's end: {e}");
+            None => false,
         }
+    }
+
+    /// Publishes an arm Stop on `cell`'s arm command key.
+    pub async fn stop_arm(&self, cell: &str, reason: &str) -> Result<(), String> {
+        keys::validate_name("cell", cell).map_err(|e| e.to_string())?;
+        let publisher = self
+            .bus
+            .publisher::<ArmCommand>(keys::arm_command(cell))
+            .await
+            .map_err(|e| e.to_string())?;
+        let command = ArmCommand {
+            header: Some(edgetrace_bus::Header::new(self.bus.cell()).now()),
+            command: Some(Command::Stop(Stop {
+                reason: reason.to_string(),
+            })),
+        };
+        publisher.put(&command).await.map_err(|e| e.to_string())
+    }
+
+    /// Stops the arms of `cells` at once (all stops sent concurrently), then cancels the jobs
+    /// running on them. Returns the cells whose stop could not be sent (with why) and the jobs
+    /// cancelled.
+    pub async fn estop(
+        &self,
+        cells: &[String],
+        reason: &str,
+    ) -> (Vec<(String, String)>, Vec<String>) {
+        let mut sends = tokio::task::JoinSet::new();
+        for cell in cells {
+            let (runner, cell, reason) = (self.clone(), cell.clone(), reason.to_string());
+            sends.spawn(async move {
+                let sent = runner.stop_arm(&cell, &reason).await;
+                (cell, sent)
+            });
+        }
+        let mut failed = Vec::new();
+        while let Some(joined) = sends.join_next().await {
+            match joined {
+                Ok((_, Ok(()))) => {}
+                Ok((cell, Err(e))) => failed.push((cell, e)),
+                Err(e) => failed.push(("?".into(), e.to_string())),
+            }
+        }
+        let jobs: Vec<String> = self
+            .current_jobs()
+            .into_iter()
+            .filter(|(cell, _)| cells.contains(cell))
+            .map(|(_, job)| job)
+            .collect();
+        let cancelled = jobs
+            .into_iter()
+            .filter(|job| self.cancel(job, reason))
+            .collect();
+        (failed, cancelled)
+    }
+
+    async fn run_job(&self, job: Job, start: Start) {
+        let (cancel, cancelled) = watch::channel(None);
+        self.active.lock().unwrap().insert(
+            job.id.clone(),
+            Active {
+                cell: job.cell.clone(),
+                cancel,
+            },
+        );
+        if let Some(ended) = self.drive(&job, start, cancelled).await {
+            let stored = self.store.finish(
+                &job.id,
+                ended.state,
+                ended.result.as_ref(),
+                ended.error.as_deref(),
+            );
+            if let Err(e) = stored {
+                tracing::error!(job = %job.id, "storing the job's end: {e}");
+            }
+        }
+        self.active.lock().unwrap().remove(&job.id);
         self.busy_cells.lock().unwrap().remove(&job.cell);
         self.wake();
     }
 
-    async fn trace(
+    /// Runs (or resumes) one job to its end; `None` if it was cancelled before it started.
+    async fn drive(
         &self,
         job: &Job,
-    ) -> Result<(JobState, serde_json::Value, Option<String>), String> {
-        let store_error = |e: anyhow::Error| format!("job store: {e}");
-        self.store
-            .set_state(&job.id, JobState::Running, None)
-            .map_err(store_error)?;
-        let bus_error = |e: edgetrace_bus::BusError| e.to_string();
+        start: Start,
+        mut cancelled: watch::Receiver<Option<String>>,
+    ) -> Option<Ended> {
+        if start == Start::Fresh {
+            match self
+                .store
+                .transition(&job.id, JobState::Queued, JobState::Running, None)
+            {
+                Ok(true) => {}
+                Ok(false) => return None,
+                Err(e) => return Some(Ended::failed(format!("job store: {e}"))),
+            }
+        }
+        let bus_error = |e: edgetrace_bus::BusError| Ended::failed(e.to_string());
         // Subscribe before starting, so no report is missed.
-        let progress = self
+        let progress = match self
             .bus
             .subscribe::<TraceProgress>(keys::trace_progress(&job.cell))
             .await
-            .map_err(bus_error)?;
-        let results = self
+        {
+            Ok(s) => s,
+            Err(e) => return Some(bus_error(e)),
+        };
+        let results = match self
             .bus
             .subscribe::<TraceResult>(keys::trace_result(&job.cell))
             .await
-            .map_err(bus_error)?;
-        let request = TraceStart {
-            header: None,
-            job_id: job.id.clone(),
-            mode: job.mode.clone(),
+        {
+            Ok(s) => s,
+            Err(e) => return Some(bus_error(e)),
         };
-        let reply: Ack = self
-            .bus
-            .query(keys::trace_start(&job.cell), &request, START_TIMEOUT)
-            .await
-            .map_err(|e| format!("cell {} did not take the job: {e}", job.cell))?;
-        if !reply.accepted {
-            return Err(format!(
-                "cell {} refused the job: {}",
-                job.cell, reply.reason
-            ));
+        let mut evidence_deadline = None;
+        match start {
+            Start::Fresh => {
+                if let Err(reason) = self.start_trace(job).await {
+                    return Some(Ended::failed(reason));
+                }
+            }
+            Start::Resume => {
+                if let Err(reason) = self.kinematics_alive(&job.cell).await {
+                    return Some(Ended::failed(format!(
+                        "the gateway restarted while this job was running and could not re-attach: {reason}"
+                    )));
+                }
+                evidence_deadline = Some(Instant::now() + REATTACH_WINDOW);
+            }
         }
-        let deadline = tokio::time::Instant::now() + TRACE_TIMEOUT;
+        let trace_deadline = Instant::now() + TRACE_TIMEOUT;
+        let mut cancel_deadline = None;
+        let mut cancel_reason: Option<String> = None;
         let result = loop {
             tokio::select! {
                 report = progress.recv() => {
-                    let report = report.map_err(bus_error)?;
+                    let report = match report { Ok(r) => r, Err(e) => return Some(bus_error(e)) };
                     if report.job_id == job.id {
+                        evidence_deadline = None;
                         let value = json!({
                             "phase": report.phase,
                             "fraction": report.fraction,
@@ -145,35 +324,148 @@ impl Runner {
                             "observations": report.observations,
                             "message": report.message,
                         });
-                        self.store.set_progress(&job.id, &value).map_err(store_error)?;
+                        if let Err(e) = self.store.set_progress(&job.id, &value) {
+                            tracing::error!(job = %job.id, "storing progress: {e}");
+                        }
                     }
                 }
                 result = results.recv() => {
-                    let result = result.map_err(bus_error)?;
+                    let result = match result { Ok(r) => r, Err(e) => return Some(bus_error(e)) };
                     if result.job_id == job.id {
                         break result;
                     }
                 }
-                _ = tokio::time::sleep_until(deadline) => {
-                    return Err(format!("no result from cell {} within {} s", job.cell, TRACE_TIMEOUT.as_secs()));
+                changed = cancelled.changed(), if cancel_reason.is_none() => {
+                    let reason = match changed {
+                        Ok(()) => cancelled.borrow().clone(),
+                        Err(_) => None,
+                    };
+                    let Some(reason) = reason else { continue };
+                    match self.cancel_trace(job).await {
+                        Ok(()) => {}
+                        Err(why) => {
+                            // The cell is not tracing it (or did not answer): nothing more will come.
+                            return Some(Ended {
+                                state: JobState::Cancelled,
+                                result: None,
+                                error: Some(format!("{reason} ({why})")),
+                            });
+                        }
+                    }
+                    cancel_reason = Some(reason);
+                    cancel_deadline = Some(Instant::now() + CANCEL_GRACE);
+                }
+                _ = until(evidence_deadline) => {
+                    return Some(Ended::failed(format!(
+                        "the gateway restarted while this job was running, and cell {} reported nothing of it within {} s: it may have finished or stopped unobserved",
+                        job.cell,
+                        REATTACH_WINDOW.as_secs()
+                    )));
+                }
+                _ = until(cancel_deadline) => {
+                    return Some(Ended {
+                        state: JobState::Cancelled,
+                        result: None,
+                        error: Some(format!("{} (the cell sent no result within {} s)", cancel_reason.clone().unwrap_or_default(), CANCEL_GRACE.as_secs())),
+                    });
+                }
+                _ = tokio::time::sleep_until(trace_deadline) => {
+                    return Some(Ended::failed(format!("no result from cell {} within {} s", job.cell, TRACE_TIMEOUT.as_secs())));
                 }
             }
         };
+        Some(self.conclude(job, result, cancel_reason).await)
+    }
+
+    async fn start_trace(&self, job: &Job) -> Result<(), String> {
+        let request = TraceStart {
+            header: None,
+            job_id: job.id.clone(),
+            mode: job.mode.clone(),
+        };
+        let reply: Ack = self
+            .bus
+            .query(keys::trace_start(&job.cell), &request, REQUEST_TIMEOUT)
+            .await
+            .map_err(|e| format!("cell {} did not take the job: {e}", job.cell))?;
+        if reply.accepted {
+            Ok(())
+        } else {
+            Err(format!(
+                "cell {} refused the job: {}",
+                job.cell, reply.reason
+            ))
+        }
+    }
+
+    /// Asks the cell to cancel the job's trace; the kinematics service stops the arm. If the cell
+    /// does not answer, the arm is stopped directly.
+    async fn cancel_trace(&self, job: &Job) -> Result<(), String> {
+        let request = TraceCancel {
+            job_id: job.id.clone(),
+        };
+        let reply: Result<Ack, _> = self
+            .bus
+            .query(keys::trace_cancel(&job.cell), &request, REQUEST_TIMEOUT)
+            .await;
+        match reply {
+            Ok(ack) if ack.accepted => Ok(()),
+            Ok(ack) => Err(format!("cell {}: {}", job.cell, ack.reason)),
+            Err(e) => {
+                let stopped = self.stop_arm(&job.cell, "job cancelled").await;
+                Err(format!(
+                    "cell {} did not answer the cancel ({e}); arm stop {}",
+                    job.cell,
+                    match stopped {
+                        Ok(()) => "sent".to_string(),
+                        Err(e) => format!("failed: {e}"),
+                    }
+                ))
+            }
+        }
+    }
+
+    async fn kinematics_alive(&self, cell: &str) -> Result<(), String> {
+        let cells = self.cells().await?;
+        let alive = cells
+            .iter()
+            .any(|(c, services)| c == cell && services.iter().any(|s| s == "kinematics"));
+        if alive {
+            Ok(())
+        } else {
+            Err(format!(
+                "cell {cell}'s kinematics service is not on the bus"
+            ))
+        }
+    }
+
+    /// Scores a result that arrived and decides the job's end.
+    async fn conclude(
+        &self,
+        job: &Job,
+        result: TraceResult,
+        cancel_reason: Option<String>,
+    ) -> Ended {
         // The last progress report may arrive after the result: record the end as final.
         let last = self
             .store
             .get(&job.id)
-            .map_err(store_error)?
+            .ok()
+            .flatten()
             .and_then(|j| j.progress);
         let mut done = last.unwrap_or_else(|| json!({}));
-        done["phase"] = json!(if result.success { "done" } else { "failed" });
+        done["phase"] = json!(match (&cancel_reason, result.success) {
+            (Some(_), _) => "cancelled",
+            (None, true) => "done",
+            (None, false) => "failed",
+        });
         if result.success {
             done["fraction"] = json!(1.0);
         }
         done["observations"] = json!(result.observations);
-        self.store
-            .set_progress(&job.id, &done)
-            .map_err(store_error)?;
+        if let Err(e) = self.store.set_progress(&job.id, &done) {
+            tracing::error!(job = %job.id, "storing progress: {e}");
+        }
         let truth: Option<GroundTruth> = self
             .bus
             .query(
@@ -184,10 +476,15 @@ impl Runner {
             .await
             .ok();
         let value = report::result_json(&result, truth.as_ref());
-        Ok(if result.success {
-            (JobState::Succeeded, value, None)
-        } else {
-            (JobState::Failed, value, Some(result.reason))
-        })
+        let (state, error) = match cancel_reason {
+            Some(reason) => (JobState::Cancelled, Some(reason)),
+            None if result.success => (JobState::Succeeded, None),
+            None => (JobState::Failed, Some(result.reason)),
+        };
+        Ended {
+            state,
+            result: Some(value),
+            error,
+        }
     }
 }

@@ -1,14 +1,21 @@
 //! The job store: one SQLite file in WAL mode. Every state change is written before it is
-//! acted on, so a gateway that stops at any moment loses no job; on the next start, jobs that
-//! were running are marked failed with the reason and queued jobs run.
+//! acted on, so a gateway that stops at any moment loses no job: on the next start queued jobs
+//! are still queued and running ones are still marked running, for the runner to re-attach or
+//! fail with the reason. Every write is also announced as a [`JobEvent`] to live subscribers
+//! (the Server-Sent Events stream).
 
 use rusqlite::{Connection, OptionalExtension, params};
 use serde::Serialize;
 use std::path::Path;
 use std::sync::Mutex;
 use std::time::{SystemTime, UNIX_EPOCH};
+use tokio::sync::broadcast;
+use utoipa::ToSchema;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+/// How many events a slow live subscriber may fall behind before it must re-read the store.
+const EVENT_BUFFER: usize = 1024;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum JobState {
     Queued,
@@ -19,7 +26,16 @@ pub enum JobState {
 }
 
 impl JobState {
-    fn as_str(self) -> &'static str {
+    /// Every state, in lifecycle order.
+    pub const ALL: [JobState; 5] = [
+        Self::Queued,
+        Self::Running,
+        Self::Succeeded,
+        Self::Failed,
+        Self::Cancelled,
+    ];
+
+    pub fn as_str(self) -> &'static str {
         match self {
             Self::Queued => "queued",
             Self::Running => "running",
@@ -52,25 +68,53 @@ impl JobState {
 }
 
 /// A job as the API shows it.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct Job {
     pub id: String,
+    /// The cell the job runs on.
     pub cell: String,
+    /// The trace mode: "acute" or "obtuse".
     pub mode: String,
     pub state: JobState,
     /// Milliseconds since the Unix epoch.
     pub created_ms: i64,
     pub updated_ms: i64,
-    /// The latest progress report from the cell.
+    /// The latest progress report from the cell: phase, fraction, traced_length_m,
+    /// observations, message.
     pub progress: Option<serde_json::Value>,
-    /// The result, once the job ended (also for failed jobs that traced part of the edge).
+    /// The result, once the job ended (also for failed or cancelled jobs that traced part of the
+    /// edge): traced_points_world, accuracy, timing.
     pub result: Option<serde_json::Value>,
     /// Why the job failed or was cancelled.
     pub error: Option<String>,
 }
 
+/// A change to a job, announced after it was written.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum JobEvent {
+    State {
+        job_id: String,
+        state: JobState,
+        error: Option<String>,
+    },
+    Progress {
+        job_id: String,
+        progress: serde_json::Value,
+    },
+}
+
+impl JobEvent {
+    pub fn job_id(&self) -> &str {
+        match self {
+            Self::State { job_id, .. } | Self::Progress { job_id, .. } => job_id,
+        }
+    }
+}
+
 pub struct JobStore {
     connection: Mutex<Connection>,
+    events: broadcast::Sender<JobEvent>,
 }
 
 fn now_ms() -> i64 {
@@ -122,7 +166,22 @@ impl JobStore {
         )?;
         Ok(Self {
             connection: Mutex::new(connection),
+            events: broadcast::channel(EVENT_BUFFER).0,
         })
+    }
+
+    /// Every change written from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<JobEvent> {
+        self.events.subscribe()
+    }
+
+    fn announce_state(&self, id: &str, state: JobState, error: Option<&str>) {
+        // No subscriber is not an error.
+        let _ = self.events.send(JobEvent::State {
+            job_id: id.to_string(),
+            state,
+            error: error.map(str::to_string),
+        });
     }
 
     fn with<T>(&self, f: impl FnOnce(&Connection) -> rusqlite::Result<T>) -> anyhow::Result<T> {
@@ -143,6 +202,7 @@ impl JobStore {
                 params![id, cell, mode, now],
             )
         })?;
+        self.announce_state(&id, JobState::Queued, None);
         self.get(&id)?
             .ok_or_else(|| anyhow::anyhow!("job {id} vanished after insert"))
     }
@@ -168,24 +228,49 @@ impl JobStore {
         })
     }
 
-    /// Queued jobs, oldest first.
-    pub fn queued(&self) -> anyhow::Result<Vec<Job>> {
+    /// Jobs in `state`, oldest first.
+    pub fn in_state(&self, state: JobState) -> anyhow::Result<Vec<Job>> {
         self.with(|c| {
             let mut statement = c.prepare(&format!(
-                "SELECT {COLUMNS} FROM jobs WHERE state = 'queued' ORDER BY created_ms, id"
+                "SELECT {COLUMNS} FROM jobs WHERE state = ?1 ORDER BY created_ms, id"
             ))?;
-            statement.query_map([], row_to_job)?.collect()
+            statement.query_map([state.as_str()], row_to_job)?.collect()
         })
     }
 
-    pub fn set_state(&self, id: &str, state: JobState, error: Option<&str>) -> anyhow::Result<()> {
-        self.with(|c| {
+    /// How many jobs are in each state (states with none are left out).
+    pub fn count_by_state(&self) -> anyhow::Result<Vec<(JobState, u64)>> {
+        let counts: Vec<(String, i64)> = self.with(|c| {
+            let mut statement = c.prepare("SELECT state, COUNT(*) FROM jobs GROUP BY state")?;
+            statement
+                .query_map([], |row| Ok((row.get(0)?, row.get(1)?)))?
+                .collect()
+        })?;
+        counts
+            .into_iter()
+            .map(|(state, n)| Ok((JobState::parse(&state)?, n.max(0) as u64)))
+            .collect()
+    }
+
+    /// Moves a job from `from` to `to` only if it is still in `from`; false if it was not (e.g.
+    /// a queued job cancelled just before the dispatcher started it).
+    pub fn transition(
+        &self,
+        id: &str,
+        from: JobState,
+        to: JobState,
+        error: Option<&str>,
+    ) -> anyhow::Result<bool> {
+        let changed = self.with(|c| {
             c.execute(
-                "UPDATE jobs SET state = ?2, error = ?3, updated_ms = ?4 WHERE id = ?1",
-                params![id, state.as_str(), error, now_ms()],
+                "UPDATE jobs SET state = ?3, error = ?4, updated_ms = ?5 WHERE id = ?1 AND state = ?2",
+                params![id, from.as_str(), to.as_str(), error, now_ms()],
             )
         })?;
-        Ok(())
+        if changed > 0 {
+            self.announce_state(id, to, error);
+        }
+        Ok(changed > 0)
     }
 
     pub fn set_progress(&self, id: &str, progress: &serde_json::Value) -> anyhow::Result<()> {
@@ -195,34 +280,35 @@ impl JobStore {
                 params![id, progress.to_string(), now_ms()],
             )
         })?;
+        let _ = self.events.send(JobEvent::Progress {
+            job_id: id.to_string(),
+            progress: progress.clone(),
+        });
         Ok(())
     }
 
-    /// Ends a job with its result, in one write.
+    /// Ends a running job with its state, result (if any) and reason, in one write.
     pub fn finish(
         &self,
         id: &str,
         state: JobState,
-        result: &serde_json::Value,
+        result: Option<&serde_json::Value>,
         error: Option<&str>,
     ) -> anyhow::Result<()> {
         self.with(|c| {
             c.execute(
                 "UPDATE jobs SET state = ?2, result = ?3, error = ?4, updated_ms = ?5 WHERE id = ?1",
-                params![id, state.as_str(), result.to_string(), error, now_ms()],
+                params![
+                    id,
+                    state.as_str(),
+                    result.map(|r| r.to_string()),
+                    error,
+                    now_ms()
+                ],
             )
         })?;
+        self.announce_state(id, state, error);
         Ok(())
-    }
-
-    /// Marks jobs left running by a previous gateway as failed, with the reason; returns how many.
-    pub fn recover_after_restart(&self) -> anyhow::Result<usize> {
-        self.with(|c| {
-            c.execute(
-                "UPDATE jobs SET state = 'failed', error = 'the gateway stopped while this job was running; the cell may have finished it unobserved', updated_ms = ?1 WHERE state = 'running'",
-                [now_ms()],
-            )
-        })
     }
 }
 
@@ -231,7 +317,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn jobs_survive_reopening_and_running_ones_are_failed_with_a_reason() {
+    fn jobs_survive_reopening_in_the_state_they_were_in() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("jobs.db");
         let (queued, running, done) = {
@@ -239,33 +325,82 @@ mod tests {
             let queued = store.create("cell-1", "acute").unwrap();
             let running = store.create("cell-1", "acute").unwrap();
             let done = store.create("cell-2", "acute").unwrap();
-            store
-                .set_state(&running.id, JobState::Running, None)
-                .unwrap();
+            assert!(
+                store
+                    .transition(&running.id, JobState::Queued, JobState::Running, None)
+                    .unwrap()
+            );
             store
                 .finish(
                     &done.id,
                     JobState::Succeeded,
-                    &serde_json::json!({"rms_mm": 1.0}),
+                    Some(&serde_json::json!({"rms_mm": 1.0})),
                     None,
                 )
                 .unwrap();
             (queued, running, done)
         };
         let store = JobStore::open(&path).unwrap();
-        assert_eq!(store.recover_after_restart().unwrap(), 1);
-        assert_eq!(
-            store.get(&queued.id).unwrap().unwrap().state,
-            JobState::Queued
-        );
-        let failed = store.get(&running.id).unwrap().unwrap();
-        assert_eq!(failed.state, JobState::Failed);
-        assert!(failed.error.unwrap().contains("gateway stopped"));
+        let ids = |state| -> Vec<String> {
+            store
+                .in_state(state)
+                .unwrap()
+                .into_iter()
+                .map(|j| j.id)
+                .collect()
+        };
+        assert_eq!(ids(JobState::Queued), vec![queued.id.clone()]);
+        assert_eq!(ids(JobState::Running), vec![running.id.clone()]);
         let done = store.get(&done.id).unwrap().unwrap();
         assert_eq!(done.state, JobState::Succeeded);
         assert_eq!(done.result.unwrap()["rms_mm"], 1.0);
         assert_eq!(store.list().unwrap().len(), 3);
-        assert_eq!(store.queued().unwrap().len(), 1);
+        let mut counts = store.count_by_state().unwrap();
+        counts.sort_by_key(|(s, _)| s.as_str());
+        assert_eq!(
+            counts,
+            vec![
+                (JobState::Queued, 1),
+                (JobState::Running, 1),
+                (JobState::Succeeded, 1)
+            ]
+        );
         assert!(store.get("nope").unwrap().is_none());
+    }
+
+    #[test]
+    fn a_transition_happens_only_from_the_expected_state_and_is_announced() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = JobStore::open(&dir.path().join("jobs.db")).unwrap();
+        let job = store.create("cell-1", "acute").unwrap();
+        let mut events = store.subscribe();
+        let cancelled = Some("cancelled before it started");
+        assert!(
+            store
+                .transition(&job.id, JobState::Queued, JobState::Cancelled, cancelled)
+                .unwrap()
+        );
+        // The dispatcher lost the race: the job must not start.
+        assert!(
+            !store
+                .transition(&job.id, JobState::Queued, JobState::Running, None)
+                .unwrap()
+        );
+        assert_eq!(
+            store.get(&job.id).unwrap().unwrap().state,
+            JobState::Cancelled
+        );
+        assert_eq!(
+            events.try_recv().unwrap(),
+            JobEvent::State {
+                job_id: job.id.clone(),
+                state: JobState::Cancelled,
+                error: cancelled.map(str::to_string),
+            }
+        );
+        assert!(
+            events.try_recv().is_err(),
+            "a failed transition was announced"
+        );
     }
 }

@@ -1,0 +1,107 @@
+//! Nothing lost when the gateway dies: a real gateway process and a simulated cell (separate
+//! processes, Zenoh peers on loopback). The gateway is SIGKILLed while one job traces and another
+//! waits; restarted on the same SQLite file, it re-attaches to the running job, which then
+//! succeeds with its full result, and the queued one, still queued, runs next. A job whose
+//! cell's kinematics died with the gateway fails with the reason instead of being dropped.
+
+mod common;
+
+use common::*;
+use std::time::Duration;
+
+const CELL: &str = "cell-1";
+
+async fn wait_for_http(base: &str) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while http().get(format!("{base}/v1/jobs")).send().await.is_err() {
+        assert!(std::time::Instant::now() < deadline, "gateway did not come up");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+async fn submit(base: &str) -> String {
+    let (status, job) = post_job(base, &format!(r#"{{"cell": "{CELL}"}}"#)).await;
+    assert_eq!(status, 201, "{job}");
+    job["id"].as_str().unwrap().to_string()
+}
+
+/// Waits until the job is moving along the edge (past its first segment's progress report).
+async fn wait_until_tracing(base: &str, id: &str) {
+    wait_for_job_state(base, id, Duration::from_secs(120), |j| {
+        j["state"] == "running" && j["progress"]["phase"] == "moving"
+    })
+    .await;
+}
+
+fn kill(children: &mut Children) {
+    for child in &mut children.0 {
+        child.kill().unwrap(); // SIGKILL: no chance to clean up
+        child.wait().unwrap();
+    }
+    children.0.clear();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_gateway_loses_no_job() {
+    let dir = tempfile::tempdir().unwrap();
+    let (http_port, zenoh_port) = (free_port(), free_port());
+    let (mut cell, cell_ports) = start_sim_cell(dir.path(), CELL, &[zenoh_port]);
+    let config = dir.path().join("gateway.toml");
+    let store = dir.path().join("jobs.db");
+    std::fs::write(
+        &config,
+        gateway_config(http_port, zenoh_port, &cell_ports, &store, None),
+    )
+    .unwrap();
+    let log = dir.path().join("gateway.log");
+    let base = format!("http://127.0.0.1:{http_port}");
+    let mut gateway = Children(vec![spawn_gateway(&config, &log, &[])]);
+    wait_for_cell(&base, CELL, Duration::from_secs(180)).await;
+
+    let running = submit(&base).await;
+    let queued = submit(&base).await;
+    wait_until_tracing(&base, &running).await;
+    kill(&mut gateway);
+
+    // Restarted on the same file: both jobs are still there, in the state they were in.
+    let mut gateway = Children(vec![spawn_gateway(&config, &log, &[])]);
+    wait_for_http(&base).await;
+    let job = get_json(&base, &format!("/v1/jobs/{queued}")).await;
+    assert_eq!(job["state"], "queued", "{job}");
+    let job = get_json(&base, &format!("/v1/jobs/{running}")).await;
+    assert_eq!(job["state"], "running", "{job}");
+
+    // The running job was re-attached: it ends with the cell's full result, scored.
+    let first = wait_for_job(&base, &running, Duration::from_secs(180)).await;
+    assert_eq!(first["state"], "succeeded", "{first}");
+    let accuracy = &first["result"]["accuracy"];
+    assert!(accuracy["coverage"].as_f64().unwrap() >= 0.95, "{accuracy}");
+    assert!(accuracy["rms_mm"].as_f64().unwrap() <= 2.0, "{accuracy}");
+    // The queued job then runs on the freed cell.
+    let second = wait_for_job(&base, &queued, Duration::from_secs(180)).await;
+    assert_eq!(second["state"], "succeeded", "{second}");
+
+    // A running job whose cell's kinematics died with the gateway: failed, with the reason.
+    let orphan = submit(&base).await;
+    wait_until_tracing(&base, &orphan).await;
+    kill(&mut gateway);
+    let kinematics = CELL_SERVICES
+        .iter()
+        .position(|s| *s == "kinematics")
+        .unwrap();
+    cell.0[kinematics].kill().unwrap();
+    cell.0[kinematics].wait().unwrap();
+    // Let the dead peer's liveliness token go before the gateway asks for it.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let _gateway = Children(vec![spawn_gateway(&config, &log, &[])]);
+    wait_for_http(&base).await;
+    let job = wait_for_job(&base, &orphan, Duration::from_secs(60)).await;
+    assert_eq!(job["state"], "failed", "{job}");
+    let error = job["error"].as_str().unwrap();
+    assert!(
+        error.contains("restarted") && error.contains("kinematics"),
+        "{error}"
+    );
+    let jobs = get_json(&base, "/v1/jobs").await;
+    assert_eq!(jobs["jobs"].as_array().unwrap().len(), 3, "{jobs}");
+}
