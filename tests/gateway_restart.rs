@@ -14,7 +14,10 @@ const CELL: &str = "cell-1";
 async fn wait_for_http(base: &str) {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     while http().get(format!("{base}/v1/jobs")).send().await.is_err() {
-        assert!(std::time::Instant::now() < deadline, "gateway did not come up");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "gateway did not come up"
+        );
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
 }

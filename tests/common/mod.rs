@@ -291,7 +291,10 @@ pub async fn wait_for_job_state(
         {
             return job;
         }
-        assert!(Instant::now() < deadline, "job {id} did not get there in time");
+        assert!(
+            Instant::now() < deadline,
+            "job {id} did not get there in time"
+        );
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
 }

@@ -1,0 +1,349 @@
+//! The gateway's API end to end, against a real gateway process with an API token and a
+//! simulated cell (separate processes, Zenoh peers on loopback): mutating requests without the
+//! token are refused with a JSON 401 while reads stay open; the cell's health lists every
+//! service up with the age of its last message; a job's Server-Sent Events run from its state
+//! changes through progress to the result, which the CSV and PLY downloads match point for
+//! point; Prometheus metrics count the job and the detector's frames; a queued job cancels at
+//! once and a running one stops its arm; a fleet-wide e-stop stops the arm and cancels its job.
+
+mod common;
+
+use common::*;
+use edgetrace_bus::{BusConfig, keys};
+use edgetrace_proto::v1::{ArmState, ArmStatus};
+use prost::Message;
+use serde_json::Value;
+use std::time::Duration;
+
+const CELL: &str = "cell-1";
+const TOKEN: &str = "test-token-0123456789abcdef";
+
+fn authed(request: reqwest::RequestBuilder) -> reqwest::RequestBuilder {
+    request.header("authorization", format!("Bearer {TOKEN}"))
+}
+
+async fn send(request: reqwest::RequestBuilder) -> (u16, Value) {
+    let response = request.send().await.unwrap();
+    let status = response.status().as_u16();
+    (status, response.json().await.unwrap())
+}
+
+async fn submit(base: &str) -> String {
+    let (status, job) = send(
+        authed(http().post(format!("{base}/v1/jobs"))).json(&serde_json::json!({ "cell": CELL })),
+    )
+    .await;
+    assert_eq!(status, 201, "{job}");
+    job["id"].as_str().unwrap().to_string()
+}
+
+/// Reads a job's event stream to its end: (event name, data) pairs.
+async fn read_events(base: &str, id: &str) -> Vec<(String, Value)> {
+    // No overall timeout: the stream lasts as long as the job.
+    let client = reqwest::Client::new();
+    let mut response = client
+        .get(format!("{base}/v1/jobs/{id}/events"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 200);
+    let mut text = String::new();
+    let read = async {
+        while let Some(chunk) = response.chunk().await.unwrap() {
+            text.push_str(&String::from_utf8_lossy(&chunk));
+        }
+    };
+    tokio::time::timeout(Duration::from_secs(240), read)
+        .await
+        .expect("the event stream did not end with the job");
+    text.split("\n\n")
+        .filter_map(|block| {
+            let field = |name: &str| {
+                block
+                    .lines()
+                    .find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_string()))
+            };
+            Some((
+                field("event:")?,
+                serde_json::from_str(&field("data:")?).unwrap(),
+            ))
+        })
+        .collect()
+}
+
+async fn arm_states(session: &zenoh::Session, n: usize) -> Vec<ArmState> {
+    let subscriber = session
+        .declare_subscriber(keys::arm_state(CELL))
+        .await
+        .unwrap();
+    let mut states = Vec::new();
+    while states.len() < n {
+        let sample = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
+            .await
+            .expect("no arm state")
+            .unwrap();
+        states.push(ArmState::decode(&*sample.payload().to_bytes()).unwrap());
+    }
+    states
+}
+
+/// The arm is not moving: stopped or idle, and its joints still over a few samples.
+async fn assert_arm_still(session: &zenoh::Session) {
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let states = arm_states(session, 20).await;
+    let (first, last) = (&states[0], &states[states.len() - 1]);
+    assert!(
+        states.iter().all(|s| s.status != ArmStatus::Moving as i32),
+        "the arm still moves: {:?}",
+        last.status
+    );
+    for (a, b) in first.positions.iter().zip(&last.positions) {
+        assert!((a - b).abs() < 1e-6, "a joint moved after the stop");
+    }
+}
+
+fn metric(text: &str, name_and_labels: &str) -> f64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name_and_labels)?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{name_and_labels} not in the metrics"))
+}
+
+async fn wait_until_tracing(base: &str, id: &str) {
+    wait_for_job_state(base, id, Duration::from_secs(120), |j| {
+        j["state"] == "running" && j["progress"]["phase"] == "moving"
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_api_is_secured_live_and_stops_arms() {
+    let dir = tempfile::tempdir().unwrap();
+    let (http_port, zenoh_port) = (free_port(), free_port());
+    let (_cell, cell_ports) = start_sim_cell(dir.path(), CELL, &[zenoh_port]);
+    let config = dir.path().join("gateway.toml");
+    let store = dir.path().join("jobs.db");
+    std::fs::write(
+        &config,
+        gateway_config(
+            http_port,
+            zenoh_port,
+            &cell_ports,
+            &store,
+            Some("EDGETRACE_TEST_TOKEN"),
+        ),
+    )
+    .unwrap();
+    let _gateway = Children(vec![spawn_gateway(
+        &config,
+        &dir.path().join("gateway.log"),
+        &[("EDGETRACE_TEST_TOKEN", TOKEN)],
+    )]);
+    let base = format!("http://127.0.0.1:{http_port}");
+    wait_for_cell(&base, CELL, Duration::from_secs(180)).await;
+
+    // Mutating requests need the token; reads do not.
+    let job = serde_json::json!({ "cell": CELL });
+    for request in [
+        http().post(format!("{base}/v1/jobs")).json(&job),
+        http()
+            .post(format!("{base}/v1/jobs"))
+            .header("authorization", "Bearer not-the-token-0123456789")
+            .json(&job),
+        http().post(format!("{base}/v1/estop")),
+        http().post(format!("{base}/v1/cells/{CELL}/estop")),
+    ] {
+        let (status, body) = send(request).await;
+        assert_eq!(
+            (status, body["field"].as_str()),
+            (401, Some("Authorization")),
+            "{body}"
+        );
+    }
+    assert!(
+        get_json(&base, "/v1/jobs").await["jobs"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+    let doc = get_json(&base, "/openapi.json").await;
+    assert!(doc["paths"]["/v1/jobs/{id}/cancel"]["post"].is_object());
+
+    // Health: every service up, each heard from recently (kinematics is quiet until a job).
+    let heard = |cell: &Value, service: &str| -> Option<(bool, Option<f64>)> {
+        let health = cell["services"]
+            .as_array()?
+            .iter()
+            .find(|s| s["name"] == service)?;
+        Some((health["up"] == true, health["last_message_age_s"].as_f64()))
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let cell = loop {
+        let cells = get_json(&base, "/v1/cells").await;
+        let cell = cells["cells"][0].clone();
+        let all_heard = ["arm-driver", "camera", "detector"]
+            .iter()
+            .all(|s| heard(&cell, s).is_some_and(|(_, age)| age.is_some()));
+        if all_heard {
+            break cell;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "services not heard from: {cell}"
+        );
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    };
+    assert_eq!(
+        (cell["id"].as_str(), cell["ready"].as_bool()),
+        (Some(CELL), Some(true)),
+        "{cell}"
+    );
+    assert!(cell["current_job"].is_null(), "{cell}");
+    for service in CELL_SERVICES {
+        let (up, age) =
+            heard(&cell, service).unwrap_or_else(|| panic!("{service} missing: {cell}"));
+        assert!(up, "{service} down: {cell}");
+        if *service != "kinematics" {
+            let age = age.unwrap();
+            assert!(age < 3.0, "{service} last heard {age} s ago");
+        }
+    }
+
+    // A job, live: state changes, progress, then the result, and the stream ends.
+    let id = submit(&base).await;
+    let events = read_events(&base, &id).await;
+    let names: Vec<&str> = events.iter().map(|(n, _)| n.as_str()).collect();
+    assert!(
+        events
+            .iter()
+            .any(|(n, d)| n == "state" && d["state"] == "running"),
+        "{names:?}"
+    );
+    assert!(names.contains(&"progress"), "{names:?}");
+    let (last, job) = events.last().unwrap();
+    assert_eq!(last, "result", "{names:?}");
+    assert_eq!(job["state"], "succeeded", "{job}");
+    assert_eq!(job, &get_json(&base, &format!("/v1/jobs/{id}")).await);
+
+    // The downloads carry the traced points of the result.
+    let points: Vec<Vec<f64>> =
+        serde_json::from_value(job["result"]["traced_points_world"].clone()).unwrap();
+    assert!(points.len() > 10);
+    let csv = http()
+        .get(format!("{base}/v1/jobs/{id}/result.csv"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows, points);
+    let ply = http()
+        .get(format!("{base}/v1/jobs/{id}/result.ply"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        ply.contains(&format!("element vertex {}\n", points.len())),
+        "{ply:.200}"
+    );
+
+    // Metrics: the job, and the detector's frames with their latency.
+    let metrics = http()
+        .get(format!("{base}/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert_eq!(metric(&metrics, "edgetrace_jobs{state=\"succeeded\"}"), 1.0);
+    let rate = metric(
+        &metrics,
+        &format!("edgetrace_cell_frame_rate_hz{{cell=\"{CELL}\"}}"),
+    );
+    assert!(
+        rate > 1.0 && rate <= 12.0,
+        "frame rate {rate} Hz for a 10 Hz camera"
+    );
+    let detections = metric(
+        &metrics,
+        &format!("edgetrace_detection_latency_seconds_count{{cell=\"{CELL}\"}}"),
+    );
+    assert!(detections > 10.0, "{detections}");
+
+    // Cancel: a queued job at once and it never runs; a running one stops its arm.
+    let session = zenoh::open(
+        BusConfig {
+            connect: vec![format!("tcp/127.0.0.1:{zenoh_port}")],
+            ..Default::default()
+        }
+        .to_zenoh()
+        .unwrap(),
+    )
+    .await
+    .unwrap();
+    let running = submit(&base).await;
+    let queued = submit(&base).await;
+    let (status, job) = send(authed(
+        http().post(format!("{base}/v1/jobs/{queued}/cancel")),
+    ))
+    .await;
+    assert_eq!(
+        (status, job["state"].as_str()),
+        (200, Some("cancelled")),
+        "{job}"
+    );
+    wait_until_tracing(&base, &running).await;
+    let (status, job) = send(authed(
+        reqwest::Client::new().post(format!("{base}/v1/jobs/{running}/cancel")),
+    ))
+    .await;
+    assert_eq!(
+        (status, job["state"].as_str()),
+        (200, Some("cancelled")),
+        "{job}"
+    );
+    assert!(
+        job["error"].as_str().unwrap().contains("cancelled"),
+        "{job}"
+    );
+    assert_arm_still(&session).await;
+    let (status, body) = send(authed(
+        http().post(format!("{base}/v1/jobs/{running}/cancel")),
+    ))
+    .await;
+    assert_eq!(
+        (status, body["field"].as_str()),
+        (409, Some("id")),
+        "{body}"
+    );
+    let job = get_json(&base, &format!("/v1/jobs/{queued}")).await;
+    assert_eq!(
+        job["state"], "cancelled",
+        "the cancelled queued job ran: {job}"
+    );
+
+    // A fleet-wide e-stop stops the arm and cancels the job on it.
+    let tracing = submit(&base).await;
+    wait_until_tracing(&base, &tracing).await;
+    let (status, report) = send(authed(http().post(format!("{base}/v1/estop")))).await;
+    assert_eq!(status, 200, "{report}");
+    assert_eq!(report["stopped"], serde_json::json!([CELL]), "{report}");
+    assert_eq!(
+        report["cancelled_jobs"],
+        serde_json::json!([tracing]),
+        "{report}"
+    );
+    assert_arm_still(&session).await;
+    let job = wait_for_job(&base, &tracing, Duration::from_secs(30)).await;
+    assert_eq!(job["state"], "cancelled", "{job}");
+    assert!(job["error"].as_str().unwrap().contains("e-stop"), "{job}");
+}
