@@ -20,6 +20,7 @@ demo: build
 ## Every test: unit tests of each crate and the end-to-end tests over real processes.
 test: deps
 	$(CARGO) test --release --workspace
+	bash scripts/api-fuzz.sh
 
 lint: deps
 	$(CARGO) fmt --all -- --check

@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# Fuzzes the gateway's HTTP API with schemathesis (4.x) against its own /openapi.json: every
+# response must not be a server error (5xx) and must match the schema the document declares for
+# it. Starts a gateway on loopback with a fresh job store in a temp dir and an API token (so the
+# mutating endpoints are exercised past the auth check), runs a bounded schemathesis, stops the
+# gateway. Idempotent: the venv under ~/.cache is created and schemathesis installed only once.
+#
+#   scripts/api-fuzz.sh            # uses ./target/release/edgetrace (built if missing)
+#   EXAMPLES=50 scripts/api-fuzz.sh
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+venv="${EDGETRACE_FUZZ_VENV:-$HOME/.cache/edgetrace/schemathesis-venv}"
+examples="${EXAMPLES:-25}"
+budget_s="${FUZZ_SECONDS:-60}"
+bin=./target/release/edgetrace
+
+if [ ! -x "$venv/bin/python3" ]; then
+  python3 -m venv "$venv"
+fi
+if ! "$venv/bin/python3" -c "import schemathesis, sys; sys.exit(not schemathesis.__version__.startswith('4.'))" 2>/dev/null; then
+  echo "api-fuzz: installing schemathesis 4.x into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'schemathesis>=4,<5'
+fi
+if [ ! -x "$bin" ]; then
+  "${CARGO:-cargo}" build --release --bin edgetrace
+fi
+
+work="$(mktemp -d)"
+gateway_pid=""
+cleanup() {
+  if [ -n "$gateway_pid" ]; then
+    kill "$gateway_pid" 2>/dev/null || true
+    wait "$gateway_pid" 2>/dev/null || true
+  fi
+  rm -rf "$work"
+}
+trap cleanup EXIT
+
+free_port() {
+  "$venv/bin/python3" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+}
+http_port="$(free_port)"
+zenoh_port="$(free_port)"
+token="fuzz-$("$venv/bin/python3" -c 'import secrets; print(secrets.token_hex(16))')"
+cat >"$work/gateway.toml" <<TOML
+[http]
+listen = "127.0.0.1:$http_port"
+[store]
+path = "$work/jobs.db"
+[bus]
+listen = ["tcp/127.0.0.1:$zenoh_port"]
+[auth]
+token_env = "EDGETRACE_FUZZ_TOKEN"
+TOML
+
+EDGETRACE_FUZZ_TOKEN="$token" "$bin" gateway --config "$work/gateway.toml" >"$work/gateway.log" 2>&1 &
+gateway_pid=$!
+base="http://127.0.0.1:$http_port"
+for _ in $(seq 100); do
+  if "$venv/bin/python3" -c "import urllib.request; urllib.request.urlopen('$base/openapi.json', timeout=1)" 2>/dev/null; then
+    break
+  fi
+  if ! kill -0 "$gateway_pid" 2>/dev/null; then
+    echo "api-fuzz: the gateway exited; its log:" >&2
+    cat "$work/gateway.log" >&2
+    exit 1
+  fi
+  sleep 0.2
+done
+
+echo "api-fuzz: schemathesis against $base/openapi.json (up to $examples examples per operation)" >&2
+status=0
+timeout $((budget_s + 60)) "$venv/bin/st" run "$base/openapi.json" \
+  --checks not_a_server_error,response_schema_conformance \
+  --header "Authorization: Bearer $token" \
+  --max-examples "$examples" \
+  --max-time "$budget_s" \
+  --request-timeout 10 \
+  --seed 1 \
+  --workers 1 || status=$?
+if [ "$status" -ne 0 ]; then
+  echo "api-fuzz: schemathesis failed ($status); the gateway's log:" >&2
+  tail -n 40 "$work/gateway.log" >&2
+fi
+exit "$status"
