@@ -41,6 +41,36 @@ pub struct CameraConfig {
     pub replay_dir: PathBuf,
     /// Serial number of the RealSense to open; empty: the first one found.
     pub serial: String,
+    /// `[camera.sim]`: simulation-only truths the cell itself does not know.
+    pub sim: SimTruth,
+}
+
+/// The `[camera.sim]` section: what the simulated camera really is where it may differ from what
+/// the cell believes, so a wrong belief (and its calibration) can be simulated.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimTruth {
+    /// Where the camera really sits on the flange. Frames are rendered from it but stamped with
+    /// the cell's `[robot] t_flange_camera`; unset, the two are the same.
+    pub true_t_flange_camera: Option<edgetrace_cell::Transform>,
+}
+
+impl CameraConfig {
+    /// The hand-eye transform the frames are rendered from: the simulated truth if set, else
+    /// the cell's `believed` one. Setting a truth for a source that is not simulated is an error.
+    pub fn rendered_t_flange_camera(
+        &self,
+        believed: &edgetrace_cell::Transform,
+    ) -> anyhow::Result<Isometry3<f64>> {
+        match &self.sim.true_t_flange_camera {
+            None => Ok(believed.isometry()),
+            Some(truth) if self.source == "sim" => Ok(truth.isometry()),
+            Some(_) => anyhow::bail!(
+                "[camera.sim] true_t_flange_camera applies to the \"sim\" source only, not {:?}",
+                self.source
+            ),
+        }
+    }
 }
 
 impl Default for CameraConfig {
@@ -55,6 +85,7 @@ impl Default for CameraConfig {
             height: 480,
             replay_dir: PathBuf::new(),
             serial: String::new(),
+            sim: SimTruth::default(),
         }
     }
 }
@@ -157,6 +188,8 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let source = open_source(&config, config_dir)?;
     let t_world_base = common.robot.t_world_base.isometry();
     let t_flange_camera = common.robot.t_flange_camera.isometry();
+    let t_flange_camera_rendered =
+        config.rendered_t_flange_camera(&common.robot.t_flange_camera)?;
 
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("camera").await?;
@@ -198,11 +231,14 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                 // would map every pixel to the wrong place.
                 let Some(t_base_flange) = flange else { continue };
                 let t_base_camera = t_base_flange * t_flange_camera;
+                // Rendered from where the camera really is, stamped with where the cell believes.
+                let t_world_camera_rendered =
+                    t_world_base * t_base_flange * t_flange_camera_rendered;
                 let stamp = edgetrace_bus::clock::now_ns();
                 let source = source.clone();
                 let capture = tokio::task::spawn_blocking(move || {
                     let mut source = source.lock().unwrap();
-                    let capture = source.capture(&(t_world_base * t_base_camera));
+                    let capture = source.capture(&t_world_camera_rendered);
                     let k = source.intrinsics();
                     capture.map(|c| (c, k.width, k.height, source.depth_scale_m()))
                 })
@@ -295,6 +331,39 @@ mod tests {
         let info = camera_info(source.as_ref(), &Header::new("test"));
         assert_eq!((info.width, info.height), (640, 480));
         assert_eq!(info.model, v1::DistortionModel::BrownConrady as i32);
+    }
+
+    #[test]
+    fn simulated_truth_replaces_the_believed_hand_eye_for_rendering_only() {
+        let believed = edgetrace_cell::Transform {
+            xyz: [0.05, 0.0, 0.0],
+            rpy: [0.0, 0.0, -1.5],
+        };
+        let truth = edgetrace_cell::Transform {
+            xyz: [0.06, 0.01, 0.0],
+            rpy: [0.02, 0.0, -1.5],
+        };
+        let unset = config("sim");
+        assert_eq!(
+            unset.rendered_t_flange_camera(&believed).unwrap(),
+            believed.isometry()
+        );
+        let set = CameraConfig {
+            sim: SimTruth {
+                true_t_flange_camera: Some(truth),
+            },
+            ..config("sim")
+        };
+        assert_eq!(
+            set.rendered_t_flange_camera(&believed).unwrap(),
+            truth.isometry()
+        );
+        let replay = CameraConfig {
+            source: "replay".into(),
+            ..set
+        };
+        let e = replay.rendered_t_flange_camera(&believed).unwrap_err();
+        assert!(e.to_string().contains("[camera.sim]"), "{e}");
     }
 
     #[test]

@@ -34,7 +34,7 @@ impl Checkerboard {
     /// A board with `cols` × `rows` inner corners; at least 3 each way, one odd and one even
     /// (so its orientation is unambiguous), and a positive finite square size.
     pub fn new(cols: u32, rows: u32, square_m: f64) -> Result<Self, SimError> {
-        if cols < 3 || rows < 3 || (cols + rows) % 2 == 0 {
+        if cols < 3 || rows < 3 || (cols + rows).is_multiple_of(2) {
             return Err(SimError::BadTarget(format!(
                 "{cols} x {rows} inner corners: need at least 3 each way, one odd and one even"
             )));

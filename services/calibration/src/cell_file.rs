@@ -1,0 +1,164 @@
+//! Writing a calibrated hand-eye transform into the cell file: only `[robot] t_flange_camera`
+//! is rewritten (with `toml_edit`, so comments, order and every other key stay as they were),
+//! after the file is copied to `<file>.bak`; the new text goes to a temporary file beside it and
+//! is renamed over the original, so a crash never leaves half a file.
+
+use edgetrace_cell::Transform;
+use nalgebra::Isometry3;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+use toml_edit::{Array, DocumentMut, InlineTable, Item, Value};
+
+#[derive(Debug, Error)]
+pub enum CellFileError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not TOML: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: has no [robot] section to write t_flange_camera into")]
+    NoRobotSection { path: PathBuf },
+}
+
+/// The cell file's `Transform` (xyz in m, URDF roll-pitch-yaw in rad) of a pose.
+pub fn transform_of(pose: &Isometry3<f64>) -> Transform {
+    let (roll, pitch, yaw) = pose.rotation.euler_angles();
+    let t = pose.translation.vector;
+    Transform {
+        xyz: [t.x, t.y, t.z],
+        rpy: [roll, pitch, yaw],
+    }
+}
+
+/// The file's text with `[robot] t_flange_camera` set to `pose`, everything else unchanged.
+pub fn with_hand_eye(
+    text: &str,
+    path: &Path,
+    pose: &Isometry3<f64>,
+) -> Result<String, CellFileError> {
+    let mut doc: DocumentMut =
+        text.parse()
+            .map_err(|e: toml_edit::TomlError| CellFileError::Parse {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+    let robot = doc
+        .get_mut("robot")
+        .and_then(Item::as_table_like_mut)
+        .ok_or_else(|| CellFileError::NoRobotSection {
+            path: path.to_path_buf(),
+        })?;
+    let Transform { xyz, rpy } = transform_of(pose);
+    let array = |v: [f64; 3]| {
+        // Micrometres and microradians are plenty; the rest is noise.
+        Value::Array(v.iter().map(|x| (x * 1e6).round() / 1e6).collect::<Array>())
+    };
+    let mut table = InlineTable::new();
+    table.insert("xyz", array(xyz));
+    table.insert("rpy", array(rpy));
+    match robot.get_mut("t_flange_camera") {
+        // Keep the old value's surrounding whitespace and comments.
+        Some(Item::Value(old)) => {
+            let decor = old.decor().clone();
+            *old = Value::InlineTable(table);
+            *old.decor_mut() = decor;
+        }
+        _ => {
+            robot.insert("t_flange_camera", Item::Value(Value::InlineTable(table)));
+        }
+    }
+    Ok(doc.to_string())
+}
+
+/// Writes `pose` as the file's hand-eye transform; returns the backup's path.
+pub fn write_hand_eye(path: &Path, pose: &Isometry3<f64>) -> Result<PathBuf, CellFileError> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| CellFileError::Io { path, source }
+    };
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    let updated = with_hand_eye(&text, path, pose)?;
+    let mut backup = path.as_os_str().to_owned();
+    backup.push(".bak");
+    let backup = PathBuf::from(backup);
+    std::fs::copy(path, &backup).map_err(io(&backup))?;
+    let mut temporary = path.as_os_str().to_owned();
+    temporary.push(".tmp");
+    let temporary = PathBuf::from(temporary);
+    std::fs::write(&temporary, updated).map_err(io(&temporary))?;
+    std::fs::rename(&temporary, path).map_err(io(path))?;
+    Ok(backup)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    const CELL: &str = r#"# A cell.
+cell = "cell-1"
+
+[robot]
+model = "mover6"
+# The tool.
+t_flange_tool = { xyz = [0.0, 0.0, 0.10] }
+# The camera: 50 mm below the tool axis.
+t_flange_camera = { xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] } # guessed
+
+[camera]
+source = "sim"
+"#;
+
+    fn pose() -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(0.0512, -0.0031, 0.0007),
+            UnitQuaternion::from_euler_angles(0.01, -0.02, -1.55),
+        )
+    }
+
+    #[test]
+    fn rewrites_only_the_hand_eye_key() {
+        let out = with_hand_eye(CELL, Path::new("cell.toml"), &pose()).unwrap();
+        // Every other line, comments included, is unchanged.
+        let old: Vec<&str> = CELL.lines().collect();
+        let new: Vec<&str> = out.lines().collect();
+        assert_eq!(old.len(), new.len());
+        let changed: Vec<usize> = (0..old.len()).filter(|&i| old[i] != new[i]).collect();
+        assert_eq!(changed.len(), 1, "{out}");
+        assert!(new[changed[0]].starts_with("t_flange_camera = {"), "{out}");
+        assert!(new[changed[0]].ends_with("# guessed"), "{out}");
+        // And it reads back as the pose, through the loader the services use.
+        let f = tempfile::NamedTempFile::new().unwrap();
+        std::fs::write(f.path(), &out).unwrap();
+        let back = edgetrace_cell::load_common(f.path()).unwrap();
+        let read = back.robot.t_flange_camera.isometry();
+        assert!((read.translation.vector - pose().translation.vector).norm() < 1e-6);
+        assert!(read.rotation.angle_to(&pose().rotation) < 1e-5);
+    }
+
+    #[test]
+    fn writes_after_a_backup() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cell-1.toml");
+        std::fs::write(&path, CELL).unwrap();
+        let backup = write_hand_eye(&path, &pose()).unwrap();
+        assert_eq!(std::fs::read_to_string(&backup).unwrap(), CELL);
+        let written = std::fs::read_to_string(&path).unwrap();
+        assert_ne!(written, CELL);
+        assert!(written.contains("# The camera: 50 mm below the tool axis."));
+        assert!(!dir.path().join("cell-1.toml.tmp").exists());
+    }
+
+    #[test]
+    fn bad_files_are_explained() {
+        let p = Path::new("x.toml");
+        let e = with_hand_eye("cell = \"c\"\n", p, &pose()).unwrap_err();
+        assert!(e.to_string().contains("no [robot] section"), "{e}");
+        let e = with_hand_eye("[robot\n", p, &pose()).unwrap_err();
+        assert!(e.to_string().contains("not TOML"), "{e}");
+        let e = write_hand_eye(Path::new("/nonexistent/cell.toml"), &pose()).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/cell.toml"), "{e}");
+    }
+}
