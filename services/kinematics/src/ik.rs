@@ -183,13 +183,21 @@ pub fn solve(
     })
 }
 
-/// Shifts each joint of `q` by whole turns towards `reference` while it stays within limits.
+/// Shifts each joint of `q` by whole turns towards `reference`: to the nearest value a whole
+/// number of turns away that is within limits (or by one turn less, if that one is not).
 fn wrap_towards(robot: &RobotModel, q: &mut [f64], reference: &[f64]) {
     use std::f64::consts::TAU;
     for ((j, qi), r) in robot.joints.iter().zip(q.iter_mut()).zip(reference) {
         let turns = ((*r - *qi) / TAU).round();
-        let shifted = *qi + turns * TAU;
-        if turns != 0.0 && j.within_limits(shifted) {
+        if turns == 0.0 {
+            continue;
+        }
+        if let Some(shifted) = [turns, turns - turns.signum()]
+            .into_iter()
+            .filter(|k| *k != 0.0)
+            .map(|k| *qi + k * TAU)
+            .find(|v| j.within_limits(*v))
+        {
             *qi = shifted;
         }
     }
@@ -414,6 +422,57 @@ mod tests {
                 .unwrap_or_else(|e| panic!("{e} for q = {q:?}"));
             assert_solves(&robot, &target, &sol, &opts);
         }
+    }
+
+    fn ur5e() -> RobotModel {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/robots/ur5e.urdf");
+        crate::urdf::load(&path).unwrap()
+    }
+
+    #[test]
+    fn ur5e_round_trips_and_stays_near_the_seed() {
+        let robot = ur5e();
+        let opts = IkOptions::default();
+        let mut rng = StdRng::seed_from_u64(13);
+        let mut solved = 0;
+        let n = 300;
+        for _ in 0..n {
+            let q = robot.random_configuration(&mut rng);
+            let target = robot.forward(&q).unwrap();
+            let seed: Vec<f64> = q.iter().map(|v| v + rng.random_range(-0.1..0.1)).collect();
+            // Near a singularity (wrist 2 at 0 or π, arm stretched) a pose may not converge.
+            if let Ok(sol) = solve(&robot, &target, &seed, &opts) {
+                assert_solves(&robot, &target, &sol, &opts);
+                // The seed's own branch, not another solution of the pose (or a turn away).
+                assert!(max_joint_change(&sol, &q) < 0.2, "{sol:?} vs {q:?}");
+                solved += 1;
+            }
+        }
+        assert!(solved >= n - 3, "only {solved}/{n} solved");
+    }
+
+    #[test]
+    fn solutions_are_wrapped_by_whole_turns_towards_the_seed_within_limits() {
+        use std::f64::consts::TAU;
+        // The UR5e's joints turn ±2π: a joint a turn away from the seed comes back.
+        let robot = ur5e();
+        let seed = [5.0, -1.2, 1.5, -1.9, -1.6, 0.9];
+        let mut q = vec![5.1 - TAU, -1.2, 1.5 + TAU, -1.9, -1.6, 0.9];
+        wrap_towards(&robot, &mut q, &seed);
+        assert!(
+            max_joint_change(&q, &[5.1, -1.2, 1.5, -1.9, -1.6, 0.9]) < 1e-12,
+            "{q:?}"
+        );
+        // Two turns would leave the limits: one turn is as near as it gets.
+        let mut q = vec![-6.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        wrap_towards(&robot, &mut q, &[6.2, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert!((q[0] - (TAU - 6.0)).abs() < 1e-12, "{q:?}");
+        // The Mover6's joints turn less than a turn: nothing moves.
+        let mover6 = RobotModel::mover6();
+        let mut q = vec![0.1; 6];
+        wrap_towards(&mover6, &mut q, &[0.1 + TAU; 6]);
+        assert_eq!(q, vec![0.1; 6]);
     }
 
     #[test]

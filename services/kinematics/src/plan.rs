@@ -1,12 +1,13 @@
 //! Planning the tool's motion along an edge: a tool pose for each edge point (at the stand-off,
-//! keeping the tool orientation of the observation pose), the paper's eq. 1 reach check and
+//! the tool axis along the surface normal where one is known, else keeping the tool orientation
+//! of the observation pose), the paper's eq. 1 reach check and
 //! inverse kinematics for each, and a joint trajectory timed for a steady tool speed within every
 //! joint's speed limit. Pure logic: no bus, no clock.
 
 use crate::ik::{self, IkOptions};
 use crate::reach::check_reach;
 use crate::robot::RobotModel;
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use thiserror::Error;
 
@@ -106,31 +107,92 @@ pub struct ToolGeometry<'a> {
     pub robot: &'a RobotModel,
     /// T_flange_tool: the tool point; the tool axis is its +z, pointing at the surface.
     pub t_flange_tool: Isometry3<f64>,
-    /// The tool's orientation in base frame while tracing.
+    /// The tool's orientation in base frame while tracing where no surface normal is known,
+    /// and the reference the tool turns from to meet a normal.
     pub tool_rotation: UnitQuaternion<f64>,
     pub standoff_m: f64,
 }
 
 impl ToolGeometry<'_> {
-    /// T_base_flange that puts the tool `standoff_m` short of `edge_point` along the tool axis.
-    pub fn flange_target(&self, edge_point: &Point3<f64>) -> Isometry3<f64> {
-        let axis = self.tool_rotation * nalgebra::Vector3::z();
+    /// The tool orientation for an edge point with surface `normal` (unit, base frame, pointing
+    /// out of the material): the tool axis along `-normal`, reached from [`Self::tool_rotation`]
+    /// by the smallest rotation, so the tool's roll about its axis follows the fixed
+    /// orientation and changes smoothly along an edge. Without a normal (or with a zero or
+    /// non-finite one), the fixed orientation.
+    ///
+    /// A normal facing away from the tool (more than 90° from `-z` of the fixed orientation)
+    /// would put the tool behind the surface: an error.
+    pub fn tool_rotation_for(
+        &self,
+        normal: Option<&Vector3<f64>>,
+    ) -> Result<UnitQuaternion<f64>, String> {
+        let Some(n) = normal
+            .filter(|n| n.iter().all(|v| v.is_finite()))
+            .and_then(|n| n.try_normalize(1e-9))
+        else {
+            return Ok(self.tool_rotation);
+        };
+        let fixed_axis = self.tool_rotation * Vector3::z();
+        let axis = -n;
+        if axis.dot(&fixed_axis) <= 0.0 {
+            return Err(format!(
+                "the surface normal ({:.3}, {:.3}, {:.3}) faces away from the tool",
+                n.x, n.y, n.z
+            ));
+        }
+        let turn = UnitQuaternion::rotation_between(&fixed_axis, &axis)
+            .unwrap_or_else(UnitQuaternion::identity);
+        Ok(turn * self.tool_rotation)
+    }
+
+    /// T_base_flange that puts the tool `standoff_m` short of `edge_point` along a tool axis
+    /// with orientation `tool_rotation`.
+    fn flange_target_oriented(
+        &self,
+        edge_point: &Point3<f64>,
+        tool_rotation: UnitQuaternion<f64>,
+    ) -> Isometry3<f64> {
+        let axis = tool_rotation * Vector3::z();
         let tool_point = edge_point - axis * self.standoff_m;
         let t_base_tool =
-            Isometry3::from_parts(Translation3::from(tool_point.coords), self.tool_rotation);
+            Isometry3::from_parts(Translation3::from(tool_point.coords), tool_rotation);
         t_base_tool * self.t_flange_tool.inverse()
+    }
+
+    /// T_base_flange that puts the tool `standoff_m` short of `edge_point` along the fixed
+    /// tool axis.
+    pub fn flange_target(&self, edge_point: &Point3<f64>) -> Isometry3<f64> {
+        self.flange_target_oriented(edge_point, self.tool_rotation)
     }
 
     /// The edge point the tool points at with joints `q`: tool point plus the stand-off along its axis.
     pub fn edge_point_at(&self, q: &[f64]) -> Option<Point3<f64>> {
         let t_base_tool = self.robot.forward(q).ok()? * self.t_flange_tool;
-        let axis = t_base_tool.rotation * nalgebra::Vector3::z();
+        let axis = t_base_tool.rotation * Vector3::z();
         Some(Point3::from(t_base_tool.translation.vector) + axis * self.standoff_m)
     }
 
-    /// Reach check (eq. 1) then IK for one edge point.
+    /// Reach check (eq. 1) then IK for one edge point, the tool along the fixed axis.
     pub fn solve(&self, edge_point: &Point3<f64>, seed: &[f64]) -> Result<Vec<f64>, PlanError> {
-        let target = self.flange_target(edge_point);
+        self.solve_along(edge_point, None, seed)
+    }
+
+    /// Reach check (eq. 1) then IK for one edge point, the tool axis along `-normal` when a
+    /// normal is given (see [`Self::tool_rotation_for`]), seeded with `seed` (the previous
+    /// point's joints: the solution nearest it is taken, so the wrist does not flip).
+    pub fn solve_along(
+        &self,
+        edge_point: &Point3<f64>,
+        normal: Option<&Vector3<f64>>,
+        seed: &[f64],
+    ) -> Result<Vec<f64>, PlanError> {
+        let rotation = self
+            .tool_rotation_for(normal)
+            .map_err(|reason| PlanError::NoSolution {
+                point: *edge_point,
+                reason,
+            })?;
+        let target = self.flange_target_oriented(edge_point, rotation);
         check_reach(self.robot, &Point3::from(target.translation.vector)).map_err(|e| match e {
             crate::reach::ReachError::OutOfReach {
                 distance_m,
@@ -246,6 +308,85 @@ mod tests {
         let speed = crate::path::length(&path) / segment.along.last().unwrap().0;
         assert!(speed <= settings.tool_speed_m_s * 1.0001, "{speed}");
         assert!(speed > settings.tool_speed_m_s * 0.8, "{speed}");
+    }
+
+    /// A curved edge on a vertical cylinder of radius 0.3 m facing the robot (normals
+    /// horizontal, turning through ±0.4 rad), 5 mm apart, rising 50 mm per radian.
+    fn cylinder_edge(centre_x: f64, z: f64) -> Vec<(Point3<f64>, Vector3<f64>)> {
+        let (radius, n) = (0.3, 48);
+        (0..=n)
+            .map(|i| {
+                let t = -0.4 + 0.8 * f64::from(i) / f64::from(n);
+                let normal = Vector3::new(-t.cos(), t.sin(), 0.0);
+                let p = Point3::new(centre_x, 0.0, z + 0.05 * t) + normal * radius;
+                (p, normal)
+            })
+            .collect()
+    }
+
+    /// Solves every point of `edge` seeded with the previous solution and checks the tool
+    /// pose and that no joint jumps (a wrist flip moves a joint by about π).
+    fn assert_continuous_along(g: &ToolGeometry, edge: &[(Point3<f64>, Vector3<f64>)]) {
+        let mut previous = g.robot.home();
+        let mut largest_step: f64 = 0.0;
+        for (i, (p, n)) in edge.iter().enumerate() {
+            let q = g
+                .solve_along(p, Some(n), &previous)
+                .unwrap_or_else(|e| panic!("point {i}: {e}"));
+            assert!(g.robot.limit_violation(&q).is_none());
+            let t_base_tool = g.robot.forward(&q).unwrap() * g.t_flange_tool;
+            let axis = t_base_tool.rotation * Vector3::z();
+            assert!(
+                axis.angle(&-n) < 2e-4,
+                "point {i}: tool axis {axis} vs normal {n}"
+            );
+            let reached = g.edge_point_at(&q).unwrap();
+            assert!((reached - p).norm() < 3e-5, "point {i}: {reached} vs {p}");
+            if i > 0 {
+                largest_step = largest_step.max(crate::ik::max_joint_change(&q, &previous));
+            }
+            previous = q;
+        }
+        // 5 mm and under 1° of normal per point: a few degrees of any joint at most.
+        assert!(
+            largest_step < 0.1,
+            "a joint moved {largest_step} rad between points"
+        );
+    }
+
+    #[test]
+    fn the_tool_follows_the_normal_along_a_curved_edge_without_a_wrist_flip() {
+        let mover6 = RobotModel::mover6();
+        assert_continuous_along(&geometry(&mover6), &cylinder_edge(0.80, 0.22));
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/robots/ur5e.urdf");
+        let ur5e = crate::urdf::load(&path).unwrap();
+        assert_continuous_along(&geometry(&ur5e), &cylinder_edge(0.95, 0.30));
+    }
+
+    #[test]
+    fn without_a_normal_the_tool_keeps_its_orientation_and_a_reversed_normal_is_refused() {
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        assert_eq!(g.tool_rotation_for(None).unwrap(), g.tool_rotation);
+        assert_eq!(
+            g.tool_rotation_for(Some(&Vector3::zeros())).unwrap(),
+            g.tool_rotation
+        );
+        assert_eq!(
+            g.tool_rotation_for(Some(&Vector3::new(f64::NAN, 0.0, 0.0)))
+                .unwrap(),
+            g.tool_rotation
+        );
+        // The fixed tool looks along +x; a surface facing -x turns it not at all.
+        let facing = g.tool_rotation_for(Some(&-Vector3::x())).unwrap();
+        assert!(facing.angle_to(&g.tool_rotation) < 1e-12);
+        let p = Point3::new(0.5, 0.0, 0.22);
+        let away = g.solve_along(&p, Some(&Vector3::x()), &robot.home());
+        assert!(
+            matches!(&away, Err(PlanError::NoSolution { reason, .. }) if reason.contains("faces away")),
+            "{away:?}"
+        );
     }
 
     #[test]
