@@ -34,6 +34,39 @@ pub struct DemoArgs {
     /// The trace mode: "acute" (sharp edges) or "obtuse" (where a flat face starts to curve).
     #[arg(long, default_value = "acute")]
     mode: String,
+    /// A named scenario, which sets the scene, the depth noise and the cell (overriding
+    /// --scene and --depth-noise): "spar-1500-mobile", a Mover6 on a simulated mobile base
+    /// tracing a 1.5 m spar, past its reach from one place, with the D435's depth noise.
+    #[arg(long)]
+    scenario: Option<String>,
+}
+
+/// What a named scenario sets.
+struct Scenario {
+    scene: &'static str,
+    depth_noise: bool,
+    /// The cell's base placement in world and any further sections of its cell file.
+    robot_placement: &'static str,
+    extra_sections: &'static str,
+}
+
+const SCENARIOS: &[&str] = &["spar-1500-mobile"];
+
+fn scenario(name: &str) -> anyhow::Result<Scenario> {
+    match name {
+        // The spar runs along y from +0.75 to -0.75 m; the base starts with its near end in
+        // view and drives along it twice.
+        "spar-1500-mobile" => Ok(Scenario {
+            scene: "spar-1500",
+            depth_noise: true,
+            robot_placement: "t_world_base = { xyz = [0.0, 0.5, 0.0] }\n",
+            extra_sections: "\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\n",
+        }),
+        other => bail!(
+            "--scenario: unknown scenario {other:?}; valid: {}",
+            SCENARIOS.join(", ")
+        ),
+    }
 }
 
 const CELL: &str = "cell-1";
@@ -90,8 +123,16 @@ fn free_port() -> anyhow::Result<u16> {
     Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
-/// The cell file of the demo's simulated Mover6 cell.
-pub fn cell_config(zenoh_port: u16, scene: &str, camera_rate_hz: f64, noise: &str) -> String {
+/// The cell file of the demo's simulated Mover6 cell: the base placement line (empty: at the
+/// world origin) and any further sections (e.g. a mobile base's) are the scenario's.
+fn cell_config(
+    zenoh_port: u16,
+    scene: &str,
+    camera_rate_hz: f64,
+    noise: &str,
+    robot_placement: &str,
+    extra_sections: &str,
+) -> String {
     format!(
         r#"# A simulated Mover6 with an eye-in-hand D435, looking along +x at the workpiece.
 cell = "{CELL}"
@@ -102,7 +143,7 @@ listen = ["tcp/127.0.0.1:0"]
 
 [robot]
 model = "mover6"
-# The tool: 100 mm along the flange axis. The camera: 50 mm below the tool axis, looking along it.
+{robot_placement}# The tool: 100 mm along the flange axis. The camera: 50 mm below the tool axis, looking along it.
 t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
 t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
 
@@ -114,8 +155,9 @@ noise = "{noise}"
 
 [trace]
 standoff_m = 0.10
-tool_speed_m_s = 0.04
-"#
+tool_speed_m_s = 0.02
+segment_length_m = 0.20
+{extra_sections}"#
     )
 }
 
@@ -136,7 +178,10 @@ listen = ["tcp/127.0.0.1:{zenoh_port}"]
 
 pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     let started = Instant::now();
-    edgetrace_sim::scene_by_name(&args.scene).map_err(|e| anyhow::anyhow!("--scene: {e}"))?;
+    let chosen = args.scenario.as_deref().map(scenario).transpose()?;
+    let scene = chosen.as_ref().map_or(args.scene.as_str(), |s| s.scene);
+    let depth_noise = chosen.as_ref().map_or(args.depth_noise, |s| s.depth_noise);
+    edgetrace_sim::scene_by_name(scene).map_err(|e| anyhow::anyhow!("--scene: {e}"))?;
     let logs = args.out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     let store = args.out.join("jobs.db");
@@ -146,10 +191,17 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     let (http_port, zenoh_port) = (free_port()?, free_port()?);
     let cell_file = args.out.join("cell-1.toml");
     let gateway_file = args.out.join("gateway.toml");
-    let noise = if args.depth_noise { "d435" } else { "none" };
+    let noise = if depth_noise { "d435" } else { "none" };
     std::fs::write(
         &cell_file,
-        cell_config(zenoh_port, &args.scene, args.camera_rate_hz, noise),
+        cell_config(
+            zenoh_port,
+            scene,
+            args.camera_rate_hz,
+            noise,
+            chosen.as_ref().map_or("", |s| s.robot_placement),
+            chosen.as_ref().map_or("", |s| s.extra_sections),
+        ),
     )?;
     std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store))?;
 
@@ -214,6 +266,10 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
                 "demo_wall_time_s": wall,
             },
             "rejected_commands": result["rejected_commands"],
+            "limit_violations": result["limit_violations"],
+            "tool_speed_mm_s": result["tool_speed_mm_s"],
+            "base_moves": result["base_moves"],
+            "scenario": args.scenario,
             "plot": drawn.is_ok().then(|| png.display().to_string()),
         });
         println!("{out}");

@@ -8,6 +8,8 @@
 //! edgetrace/cell/{cell}/detector/method    queryable: DetectorMethod -> Ack
 //! edgetrace/cell/{cell}/arm/state          ArmState
 //! edgetrace/cell/{cell}/arm/command        ArmCommand (trajectory | stop | keep-alive)
+//! edgetrace/cell/{cell}/base/state         BaseState (a simulated mobile base)
+//! edgetrace/cell/{cell}/base/command       BaseCommand
 //! edgetrace/cell/{cell}/trace/start        queryable: TraceStart -> Ack
 //! edgetrace/cell/{cell}/trace/cancel       queryable: TraceCancel -> Ack
 //! edgetrace/cell/{cell}/trace/progress     TraceProgress
@@ -67,6 +69,12 @@ pub fn arm_state(cell: &str) -> String {
 }
 pub fn arm_command(cell: &str) -> String {
     cell_key(cell, "arm/command")
+}
+pub fn base_state(cell: &str) -> String {
+    cell_key(cell, "base/state")
+}
+pub fn base_command(cell: &str) -> String {
+    cell_key(cell, "base/command")
 }
 pub fn trace_start(cell: &str) -> String {
     cell_key(cell, "trace/start")

@@ -11,7 +11,9 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 /// The sections a cell file may have.
-pub const SECTIONS: &[&str] = &["cell", "bus", "robot", "camera", "detector", "trace", "arm"];
+pub const SECTIONS: &[&str] = &[
+    "cell", "bus", "robot", "camera", "detector", "trace", "arm", "base",
+];
 
 #[derive(Debug, Error)]
 pub enum CellConfigError {

@@ -47,6 +47,9 @@ pub fn result_json(result: &TraceResult, truth: Option<&GroundTruth>) -> Value {
         },
         "observations": result.observations,
         "rejected_commands": result.rejected_commands,
+        "limit_violations": result.limit_violations,
+        "tool_speed_mm_s": result.tool_speed_m_s * 1e3,
+        "base_moves": result.base_moves,
     })
 }
 

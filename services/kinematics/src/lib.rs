@@ -1,15 +1,19 @@
 //! The kinematics service of a cell: serial-chain models ([`robot`], built in or loaded from a
 //! URDF by [`urdf`]),
 //! damped-least-squares inverse kinematics ([`ik`]), the paper's reachability check
-//! ([`reach`]), edge-path geometry ([`path`]) and motion planning along an edge ([`plan`]) —
-//! all pure logic — and the cell's trace loop on the bus ([`service`]).
+//! ([`reach`]), edge-path geometry ([`path`]), motion planning along an edge ([`plan`]),
+//! time-parameterised trajectories within velocity and acceleration limits ([`trajectory`]),
+//! a mobile base's moves and the re-acquisition of the edge after one ([`mobile`]) — all pure
+//! logic — and the cell's trace loop on the bus ([`service`]).
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
 pub mod ik;
+pub mod mobile;
 pub mod path;
 pub mod plan;
 pub mod reach;
 pub mod robot;
 pub mod service;
+pub mod trajectory;
 pub mod urdf;

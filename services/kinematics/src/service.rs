@@ -1,18 +1,22 @@
 //! The cell's trace loop on the bus. It serves `trace/start` and `trace/cancel`, and for a job:
 //! moves the camera to the observation pose, takes the edge the detector sees, moves the tool
-//! along it segment by segment, observes again from each new pose (the camera sees further as it
-//! moves), and ends when the edge ends in view, reporting `trace/progress` on the way and one
-//! `trace/result`.
+//! along it segment by segment on trajectories within every joint's velocity and acceleration
+//! limits, observes again from each new pose (the camera sees further as it moves), and ends when
+//! the edge ends in view, reporting `trace/progress` on the way and one `trace/result`. A cell
+//! with a mobile base drives it along the workpiece when the edge leaves the arm's reach, then
+//! re-acquires the edge where the trace left off, correcting the odometry from the match.
 
+use crate::mobile::{self, BaseSettings, Correction, Pose2};
 use crate::path;
-use crate::plan::{self, PlanError, Segment, ToolGeometry, TraceSettings};
+use crate::plan::{PlanError, ToolGeometry, TraceSettings};
 use crate::robot::RobotModel;
+use crate::trajectory;
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
 use edgetrace_proto::v1::{
-    Ack, ArmCommand, ArmState, ArmStatus, DetectorMethod, EdgeObservation, JointTrajectory,
-    KeepAlive, Stop, TraceCancel, TraceProgress, TraceResult, TraceStart, TrajectoryPoint,
-    arm_command::Command,
+    Ack, ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, DetectorMethod,
+    EdgeObservation, JointTrajectory, KeepAlive, PlanarPose, Stop, TraceCancel, TraceProgress,
+    TraceResult, TraceStart, TrajectoryPoint, arm_command::Command,
 };
 use edgetrace_proto::{point_from_vec3, pose_from_isometry, vec3_from_point};
 use nalgebra::{Isometry3, Point3};
@@ -34,9 +38,31 @@ const KEEP_ALIVE_PERIOD: Duration = Duration::from_millis(100);
 const MIN_RECORD_SPACING_M: f64 = 0.0005;
 /// Smoothing of the pixel staircase: neighbours averaged each side.
 const SMOOTHING_HALF_WINDOW: usize = 4;
+/// Length of the traced end a re-acquired edge is registered to, metres.
+const REGISTRATION_TAIL_M: f64 = 0.2;
+/// A motion along the edge is extended when less than this is left of it, seconds.
+const EXTEND_BEFORE_END_S: f64 = 2.5;
+/// How far ahead of the arm's clock a continuation is spliced, seconds: time for it to arrive.
+const SPLICE_LEAD_S: f64 = 0.5;
+/// A splice must leave at least this much of the running trajectory after it (its stop ramp is
+/// 0.4 s at 20 mm/s), seconds.
+const MIN_TIME_AFTER_SPLICE_S: f64 = 0.8;
+/// A continuation shorter than this is not worth splicing, metres.
+const MIN_CONTINUATION_M: f64 = 0.03;
+/// Over this length the continuation's path moves from the tool onto the newly seen edge, metres.
+const JOIN_BLEND_M: f64 = 0.03;
+
+/// A cell's mobile base: its settings, its latest state and its command publisher.
+struct Base {
+    settings: BaseSettings,
+    state: watch::Receiver<Option<BaseState>>,
+    commands: Publisher<BaseCommand>,
+    next_move: AtomicU64,
+}
 
 struct Cell {
     bus: Bus,
+    base: Option<Base>,
     robot: RobotModel,
     settings: TraceSettings,
     t_world_base: Isometry3<f64>,
@@ -57,9 +83,33 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let settings: TraceSettings = edgetrace_cell::section(config_path, "trace")?;
     settings.validate().map_err(anyhow::Error::msg)?;
     let robot = RobotModel::for_cell(&common.robot)?;
+    let base_settings: Option<BaseSettings> = edgetrace_cell::section(config_path, "base")?;
+    if let Some(s) = &base_settings {
+        s.validate().map_err(anyhow::Error::msg)?;
+    }
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("kinematics").await?;
     let cell_id = common.cell.clone();
+    let base = match base_settings {
+        None => None,
+        Some(settings) => {
+            let states = bus
+                .subscribe::<BaseState>(keys::base_state(&cell_id))
+                .await?;
+            let (tx, state) = watch::channel(None);
+            tokio::spawn(async move {
+                while let Ok(s) = states.recv().await {
+                    tx.send_replace(Some(s));
+                }
+            });
+            Some(Base {
+                settings,
+                state,
+                commands: bus.publisher(keys::base_command(&cell_id)).await?,
+                next_move: AtomicU64::new(1),
+            })
+        }
+    };
 
     let states = bus.subscribe::<ArmState>(keys::arm_state(&cell_id)).await?;
     let (state_tx, arm_state) = watch::channel(None);
@@ -70,6 +120,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     });
     let cell = Arc::new(Cell {
         bus: bus.clone(),
+        base,
         robot,
         settings,
         t_world_base: common.robot.t_world_base.isometry(),
@@ -167,8 +218,24 @@ struct Progress {
     first_motion: Option<Instant>,
     /// When the tool first moved along the edge: detection and planning are done by then.
     edge_motion: Option<Instant>,
-    traced_base: Vec<Point3<f64>>,
+    /// The traced edge, world frame (through the base pose estimated when each was recorded).
+    traced_world: Vec<Point3<f64>>,
     observations: u32,
+    /// The best estimate of T_world_base: the fixed placement, or odometry with the corrections
+    /// from re-acquiring the edge after each base move.
+    t_world_base: Isometry3<f64>,
+    /// Time the tool spent moving along the edge, and when it last stopped doing so (None after
+    /// a base move, whose time does not count).
+    edge_time: Duration,
+    last_edge_end: Option<Instant>,
+    /// Arm refusals for a limit when the trace started.
+    violations_before: u64,
+    base_moves: u32,
+}
+
+/// Commands the arm driver refused for a position, velocity or acceleration limit.
+fn limit_refusals(state: &ArmState) -> u64 {
+    state.rejected_position + state.rejected_velocity + state.rejected_acceleration
 }
 
 async fn trace(
@@ -177,31 +244,34 @@ async fn trace(
     mode: &str,
     cancelled: watch::Receiver<bool>,
 ) -> TraceResult {
+    let arm = cell.arm_state.borrow().clone();
     let mut progress = Progress {
         started: Instant::now(),
         first_motion: None,
         edge_motion: None,
-        traced_base: Vec::new(),
+        traced_world: Vec::new(),
         observations: 0,
+        t_world_base: cell.t_world_base,
+        edge_time: Duration::ZERO,
+        last_edge_end: None,
+        violations_before: arm.as_ref().map_or(0, limit_refusals),
+        base_moves: 0,
     };
     let outcome = run_trace(cell, job, mode, &cancelled, &mut progress).await;
-    let rejected = cell
-        .arm_state
-        .borrow()
-        .as_ref()
-        .map_or(0, |s| s.rejected_commands);
+    let arm = cell.arm_state.borrow().clone();
+    let rejected = arm.as_ref().map_or(0, |s| s.rejected_commands);
+    let violations = arm.as_ref().map_or(0, |s| {
+        limit_refusals(s).saturating_sub(progress.violations_before)
+    });
     let elapsed = progress.started.elapsed().as_secs_f64();
+    let edge_time = progress.edge_time.as_secs_f64();
     TraceResult {
         header: Some(cell.header.now()),
         job_id: job.to_string(),
         success: outcome.is_ok(),
         reason: outcome.err().unwrap_or_default(),
-        traced_world: progress
-            .traced_base
-            .iter()
-            .map(|p| vec3_from_point(&(cell.t_world_base * p)))
-            .collect(),
-        t_world_base: Some(pose_from_isometry(&cell.t_world_base)),
+        traced_world: progress.traced_world.iter().map(vec3_from_point).collect(),
+        t_world_base: Some(pose_from_isometry(&progress.t_world_base)),
         time_to_first_motion_s: progress
             .first_motion
             .map_or(0.0, |t| (t - progress.started).as_secs_f64()),
@@ -211,6 +281,13 @@ async fn trace(
         total_time_s: elapsed,
         observations: progress.observations,
         rejected_commands: rejected,
+        limit_violations: violations,
+        tool_speed_m_s: if edge_time > 0.0 {
+            path::length(&progress.traced_world) / edge_time
+        } else {
+            0.0
+        },
+        base_moves: progress.base_moves,
     }
 }
 
@@ -246,6 +323,10 @@ async fn run_trace(
             method.reason
         ));
     }
+    let mut correction = Correction::identity();
+    if cell.base.is_some() {
+        progress.t_world_base = base_estimate(cell, &correction).await?;
+    }
 
     // 1. The observation pose, checked for reach before the arm moves at all.
     let t_base_tool = settings.observation_tool_pose.isometry();
@@ -254,8 +335,6 @@ async fn run_trace(
         .map_err(|e| format!("observation pose is out of reach (eq. 1): {e}"))?;
     let q_look = crate::ik::solve(&cell.robot, &look, &q, &Default::default())
         .map_err(|e| format!("observation pose: {e}"))?;
-    let duration =
-        plan::joint_move_time(&cell.robot, &q, &q_look, settings.joint_speed_fraction).max(0.3);
     publish_progress(
         cell,
         job,
@@ -265,18 +344,13 @@ async fn run_trace(
         "to the observation pose",
     )
     .await;
-    q = execute(
-        cell,
-        &[(duration, q_look)],
-        cancelled,
-        progress,
-        false,
-        &geometry,
-    )
-    .await?;
+    let to_look = trajectory::joint_move(&cell.robot, &q, &q_look, settings.joint_speed_fraction);
+    q = execute(cell, &to_look, cancelled, progress, &geometry).await?;
 
-    // 2. Observe, trace a segment, observe again, until the edge ends in view.
+    // 2. Observe, trace a segment, observe again, until the edge ends in view. When the edge
+    //    leaves the arm's reach, a mobile base moves and the edge is re-acquired.
     let mut here: Option<Point3<f64>> = None;
+    let mut reacquire = false;
     for _ in 0..settings.max_segments {
         let observation = observe(cell, mode, clock::now_ns(), cancelled).await?;
         progress.observations += 1;
@@ -301,6 +375,10 @@ async fn run_trace(
         if seen.len() < 2 {
             return Err("the detector's edge has fewer than two points".into());
         }
+        if reacquire {
+            reacquire = false;
+            here = reacquire_edge(cell, &seen, &mut correction, progress).await?;
+        }
         let ahead = match &here {
             None => seen,
             Some(point) => {
@@ -322,7 +400,7 @@ async fn run_trace(
         };
         if usable < settings.waypoint_spacing_m {
             if !observation.ends_at_border || remaining < settings.waypoint_spacing_m {
-                let total = path::length(&progress.traced_base);
+                let total = path::length(&progress.traced_world);
                 publish_progress(cell, job, "finishing", progress, total, "edge ended").await;
                 return Ok(());
             }
@@ -333,29 +411,238 @@ async fn run_trace(
             &path::truncate(&ahead, usable.min(settings.segment_length_m)),
             settings.waypoint_spacing_m,
         );
-        let segment = plan::plan_segment(&geometry, &q, &stretch, settings)
-            .map_err(|e: PlanError| e.to_string())?;
-        let traced = path::length(&progress.traced_base);
+        let traced = path::length(&progress.traced_world);
+        // Eq. 1 and IK for every point of the stretch before it moves.
+        let plan = match trajectory::along_edge(&geometry, &q, &stretch, settings.tool_speed_m_s) {
+            Ok(plan) => plan,
+            Err(e @ (PlanError::OutOfReach { .. } | PlanError::NoSolution { .. }))
+                if cell.base.is_some() =>
+            {
+                let left_off = here.unwrap_or(stretch[0]);
+                q = move_base(cell, job, &q, &q_look, &left_off, &e, cancelled, progress).await?;
+                reacquire = true;
+                continue;
+            }
+            Err(e) => return Err(e.to_string()),
+        };
         publish_progress(cell, job, "moving", progress, traced + remaining, "tracing").await;
-        let Segment {
-            approach,
-            along,
-            cut_short,
-        } = segment;
-        q = execute(cell, &[approach], cancelled, progress, false, &geometry).await?;
+        let approach =
+            trajectory::joint_move(&cell.robot, &q, &plan.start, settings.joint_speed_fraction);
+        q = execute(cell, &approach, cancelled, progress, &geometry).await?;
         progress.edge_motion.get_or_insert_with(Instant::now);
-        if !along.is_empty() {
-            q = execute(cell, &along, cancelled, progress, true, &geometry).await?;
+        let mut cut_short = plan.cut_short.clone();
+        if !plan.points.is_empty() {
+            let begun = Instant::now();
+            if let Some(end) = progress.last_edge_end {
+                progress.edge_time += begun - end;
+            }
+            let along = Along {
+                mode: mode.to_string(),
+                cruise_m_s: plan.cruise_m_s,
+                cut_short: plan.cut_short.clone(),
+                last: !observation.ends_at_border && usable <= settings.segment_length_m,
+            };
+            let end = follow(
+                cell,
+                plan.start.clone(),
+                plan.points,
+                Some(along),
+                cancelled,
+                progress,
+                &geometry,
+            )
+            .await?;
+            q = end.joints;
+            cut_short = end.cut_short;
+            progress.edge_time += begun.elapsed();
+            progress.last_edge_end = Some(Instant::now());
         }
         here = geometry.edge_point_at(&q);
         if let Some(reason) = cut_short {
-            return Err(format!("stopped after {:.0} mm: {reason}", traced * 1e3));
+            let traced = path::length(&progress.traced_world);
+            match (&cell.base, here) {
+                (Some(_), Some(left_off)) => {
+                    q = move_base(
+                        cell, job, &q, &q_look, &left_off, &reason, cancelled, progress,
+                    )
+                    .await?;
+                    reacquire = true;
+                }
+                _ => return Err(format!("stopped after {:.0} mm: {reason}", traced * 1e3)),
+            }
         }
     }
     Err(format!(
         "the edge did not end within {} segments",
         settings.max_segments
     ))
+}
+
+/// T_world_base from the base's odometry and the corrections so far.
+async fn base_estimate(cell: &Cell, correction: &Correction) -> Result<Isometry3<f64>, String> {
+    let base = cell.base.as_ref().ok_or("this cell has no mobile base")?;
+    let mut state = base.state.clone();
+    let found = tokio::time::timeout(Duration::from_secs(5), state.wait_for(|s| s.is_some()))
+        .await
+        .map_err(|_| "no base state from the base driver within 5 s".to_string())?
+        .map_err(|_| "base state channel closed".to_string())?;
+    let odometry = found
+        .as_ref()
+        .and_then(|s| s.odometry.as_ref())
+        .ok_or("base state without odometry")?;
+    let pose = Pose2 {
+        x: odometry.x,
+        y: odometry.y,
+        theta: odometry.theta,
+    };
+    Ok(correction * pose.isometry(cell.t_world_base.translation.z))
+}
+
+/// Drives the base so that `left_off` (base frame) lands where the arm has most of its reach
+/// ahead, with the tool pointing at where it will be, and waits for the base to arrive.
+#[allow(clippy::too_many_arguments)]
+async fn move_base(
+    cell: &Cell,
+    job: &str,
+    q: &[f64],
+    q_look: &[f64],
+    left_off: &Point3<f64>,
+    why: &PlanError,
+    cancelled: &watch::Receiver<bool>,
+    progress: &mut Progress,
+) -> Result<Vec<f64>, String> {
+    let base = cell.base.as_ref().ok_or("this cell has no mobile base")?;
+    if progress.base_moves >= base.settings.max_moves {
+        return Err(format!(
+            "the edge is still out of reach after {} base moves: {why}",
+            progress.base_moves
+        ));
+    }
+    progress.last_edge_end = None;
+    let traced = path::length(&progress.traced_world);
+    tracing::info!(%why, "moving the base along the workpiece");
+    let known = traced + cell.settings.segment_length_m;
+    publish_progress(cell, job, "moving", progress, known, "moving the base").await;
+    let geometry = ToolGeometry {
+        robot: &cell.robot,
+        t_flange_tool: cell.t_flange_tool,
+        tool_rotation: cell.settings.observation_tool_pose.isometry().rotation,
+        standoff_m: cell.settings.standoff_m,
+    };
+    // Point the tool at where the left-off point will be after the move, so the camera
+    // re-acquires it from the pose the tool had when it traced there.
+    let [x, y] = base.settings.reacquire_at_xy;
+    let target = geometry
+        .solve(&Point3::new(x, y, left_off.z), q)
+        .unwrap_or_else(|_| q_look.to_vec());
+    let to_target =
+        trajectory::joint_move(&cell.robot, q, &target, cell.settings.joint_speed_fraction);
+    let q = execute(cell, &to_target, cancelled, progress, &geometry).await?;
+    let state = base.state.borrow().clone().ok_or("no base state")?;
+    let odometry = state.odometry.ok_or("base state without odometry")?;
+    let goal = mobile::base_goal(
+        &Pose2 {
+            x: odometry.x,
+            y: odometry.y,
+            theta: odometry.theta,
+        },
+        left_off,
+        base.settings.reacquire_at_xy,
+    );
+    let id = base.next_move.fetch_add(1, Ordering::Relaxed);
+    let distance = (goal.x - odometry.x).hypot(goal.y - odometry.y);
+    base.commands
+        .put(&BaseCommand {
+            header: Some(cell.header.now()),
+            move_id: id,
+            goal: Some(PlanarPose {
+                x: goal.x,
+                y: goal.y,
+                theta: goal.theta,
+            }),
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    let limit = Duration::from_secs_f64(
+        10.0 + 2.0 * distance / base.settings.max_speed_m_s
+            + 2.0 * base.settings.max_speed_m_s / base.settings.max_acceleration_m_s2,
+    );
+    let mut states = base.state.clone();
+    let arrived = tokio::time::timeout(
+        limit,
+        states.wait_for(|s| {
+            s.as_ref().is_some_and(|s| {
+                s.move_id == id
+                    && matches!(
+                        BaseStatus::try_from(s.status),
+                        Ok(BaseStatus::Idle | BaseStatus::Fault)
+                    )
+            })
+        }),
+    )
+    .await
+    .map_err(|_| {
+        format!(
+            "base move {id} did not finish within {:.0} s",
+            limit.as_secs_f64()
+        )
+    })?
+    .map_err(|_| "base state channel closed".to_string())?
+    .clone()
+    .ok_or("no base state")?;
+    if BaseStatus::try_from(arrived.status) == Ok(BaseStatus::Fault) {
+        return Err(format!("base: {}", arrived.message));
+    }
+    if *cancelled.borrow() {
+        return Err("cancelled".into());
+    }
+    progress.base_moves += 1;
+    tracing::info!(
+        id,
+        distance_m = distance,
+        traced_mm = traced * 1e3,
+        "base moved; re-acquiring the edge"
+    );
+    Ok(q)
+}
+
+/// After a base move: registers the edge seen now (base frame) to the traced end, corrects the
+/// base pose estimate with the match, and returns where the trace left off in the new base frame
+/// (None when nothing was traced before the move).
+async fn reacquire_edge(
+    cell: &Cell,
+    seen: &[Point3<f64>],
+    correction: &mut Correction,
+    progress: &mut Progress,
+) -> Result<Option<Point3<f64>>, String> {
+    let estimate = base_estimate(cell, correction).await?;
+    progress.t_world_base = estimate;
+    let traced = &progress.traced_world;
+    let Some(end) = traced.last() else {
+        return Ok(None);
+    };
+    let seen_world: Vec<Point3<f64>> = seen.iter().map(|p| estimate * p).collect();
+    let tail_from = traced
+        .iter()
+        .rposition(|p| (p - end).norm() > REGISTRATION_TAIL_M)
+        .unwrap_or(0);
+    let tail = path::resample(&traced[tail_from..], 0.002);
+    match mobile::register(&seen_world, &tail) {
+        Some(fix) => {
+            let shift = (fix * Point3::origin()).coords.norm();
+            tracing::info!(
+                shift_mm = shift * 1e3,
+                "odometry corrected from the re-acquired edge"
+            );
+            *correction = fix * *correction;
+        }
+        None => {
+            tracing::warn!("the re-acquired edge does not overlap the traced end; odometry kept")
+        }
+    }
+    let end = *end;
+    progress.t_world_base = base_estimate(cell, correction).await?;
+    Ok(Some(progress.t_world_base.inverse() * end))
 }
 
 async fn current_joints(cell: &Cell) -> Result<Vec<f64>, String> {
@@ -420,76 +707,310 @@ async fn observe(
     }
 }
 
-/// Sends a trajectory and follows it to its end, keeping the driver's watchdog fed. With
-/// `record`, the edge points the tool passes are appended to the trace.
+/// A trajectory the arm runs, as the commander knows it.
+#[derive(Clone)]
+struct InMotion {
+    id: u64,
+    /// Joints at time 0 of its clock, and its points on that clock.
+    start: Vec<f64>,
+    points: trajectory::Timed,
+}
+
+/// What a motion along the edge needs beyond its trajectory, to record the trace and to extend
+/// the motion while it runs.
+#[derive(Clone)]
+struct Along {
+    mode: String,
+    /// The tool speed held along the edge, m/s.
+    cruise_m_s: f64,
+    /// Why the latest plan stops before the edge does (reach), if it does: it is not extended.
+    cut_short: Option<PlanError>,
+    /// The latest plan runs to where the edge ends in view: it is not extended.
+    last: bool,
+}
+
+/// A continuation spliced onto the running trajectory.
+struct Extension {
+    running: InMotion,
+    along: Along,
+}
+
+/// How a motion along the edge ended: the joints, and why it stopped short, if it did.
+struct AlongEnd {
+    joints: Vec<f64>,
+    cut_short: Option<PlanError>,
+}
+
+/// Sends a joint move and follows it to its end, keeping the driver's watchdog fed.
 async fn execute(
     cell: &Cell,
     points: &[(f64, Vec<f64>)],
     cancelled: &watch::Receiver<bool>,
     progress: &mut Progress,
-    record: bool,
     geometry: &ToolGeometry<'_>,
 ) -> Result<Vec<f64>, String> {
+    let start = current_joints(cell).await?;
+    follow(
+        cell,
+        start,
+        points.to_vec(),
+        None,
+        cancelled,
+        progress,
+        geometry,
+    )
+    .await
+    .map(|end| end.joints)
+}
+
+/// Sends a trajectory and follows it to its end, keeping the driver's watchdog fed. Along the
+/// edge (`along`), it records the edge points the tool passes and, before the running trajectory
+/// ends, observes ahead and splices the continuation onto it, so the tool keeps its speed from
+/// one stretch to the next.
+async fn follow(
+    cell: &Cell,
+    start: Vec<f64>,
+    points: trajectory::Timed,
+    mut along: Option<Along>,
+    cancelled: &watch::Receiver<bool>,
+    progress: &mut Progress,
+    geometry: &ToolGeometry<'_>,
+) -> Result<AlongEnd, String> {
     let id = cell.next_trajectory.fetch_add(1, Ordering::Relaxed);
-    let trajectory = JointTrajectory {
-        trajectory_id: id,
-        points: points
-            .iter()
-            .map(|(t, q)| TrajectoryPoint {
-                positions: q.clone(),
-                time_from_start_s: *t,
-            })
-            .collect(),
-    };
-    send(cell, Command::Trajectory(trajectory)).await?;
+    send(
+        cell,
+        Command::Trajectory(JointTrajectory {
+            trajectory_id: id,
+            points: wire_points(&points),
+            continues_trajectory_id: 0,
+            splice_at_s: 0.0,
+        }),
+    )
+    .await?;
     progress.first_motion.get_or_insert_with(Instant::now);
-    let duration = points.last().map_or(0.0, |p| p.0);
-    let deadline = Instant::now() + Duration::from_secs_f64(duration + 5.0);
+    let mut running = InMotion { id, start, points };
+    // The trajectory a splice was sent for, until the driver shows it took the splice.
+    let mut superseded: Option<(InMotion, Option<Along>)> = None;
+    let mut tried = 0;
+    let mut extension: std::pin::Pin<
+        Box<dyn std::future::Future<Output = Result<Option<Extension>, String>> + Send + '_>,
+    > = Box::pin(std::future::pending());
+    let mut extending = false;
+    let end_of = |r: &InMotion| r.points.last().map_or(0.0, |p| p.0);
+    let mut deadline = Instant::now() + Duration::from_secs_f64(end_of(&running) + 5.0);
     let mut states = cell.arm_state.clone();
-    let mut cancelled = cancelled.clone();
+    let mut cancel = cancelled.clone();
     let mut keep_alive = tokio::time::interval(KEEP_ALIVE_PERIOD);
     loop {
         tokio::select! {
             changed = states.changed() => {
                 changed.map_err(|_| "arm state channel closed".to_string())?;
                 let Some(state) = states.borrow_and_update().clone() else { continue };
-                if state.trajectory_id != id {
+                if state.trajectory_id == running.id {
+                    superseded = None;
+                } else if superseded.as_ref().is_none_or(|(r, _)| r.id != state.trajectory_id) {
                     continue;
                 }
                 let status = ArmStatus::try_from(state.status).unwrap_or(ArmStatus::Unspecified);
-                if record
+                if along.is_some()
                     && matches!(status, ArmStatus::Moving | ArmStatus::Idle)
                     && let Some(p) = geometry.edge_point_at(&state.positions)
                 {
+                    let p = progress.t_world_base * p;
                     let far_enough = progress
-                        .traced_base
+                        .traced_world
                         .last()
                         .is_none_or(|last| (p - last).norm() >= MIN_RECORD_SPACING_M);
                     if far_enough {
-                        progress.traced_base.push(p);
+                        progress.traced_world.push(p);
                     }
                 }
                 match status {
-                    ArmStatus::Idle => return Ok(state.positions),
+                    ArmStatus::Idle => {
+                        // Ended on the superseded trajectory: the driver refused the splice.
+                        let ended = match superseded.take() {
+                            Some((_, a)) if state.trajectory_id != running.id => a,
+                            _ => along.clone(),
+                        };
+                        return Ok(AlongEnd {
+                            joints: state.positions,
+                            cut_short: ended.and_then(|a| a.cut_short),
+                        });
+                    }
                     ArmStatus::Fault | ArmStatus::Watchdog | ArmStatus::Stopped => {
                         return Err(format!("arm: {}", state.message));
                     }
                     _ => {}
                 }
+                let left = end_of(&running) - state.trajectory_time_s;
+                if let Some(a) = &along
+                    && !extending
+                    && superseded.is_none()
+                    && tried != running.id
+                    && state.trajectory_id == running.id
+                    && a.cut_short.is_none()
+                    && !a.last
+                    && left < EXTEND_BEFORE_END_S
+                {
+                    tried = running.id;
+                    extending = true;
+                    extension = Box::pin(extend(
+                        cell,
+                        geometry,
+                        running.clone(),
+                        a.clone(),
+                        cancelled.clone(),
+                    ));
+                }
+            }
+            result = &mut extension, if extending => {
+                extending = false;
+                match result {
+                    Ok(Some(next)) => {
+                        progress.observations += 1;
+                        deadline = Instant::now() + Duration::from_secs_f64(end_of(&next.running) + 5.0);
+                        let old = std::mem::replace(&mut running, next.running);
+                        let old_along = along.replace(next.along);
+                        superseded = Some((old, old_along));
+                    }
+                    Ok(None) => {}
+                    Err(e) => tracing::warn!("no continuation: {e}; the stretch ends"),
+                }
             }
             _ = keep_alive.tick() => {
-                send(cell, Command::KeepAlive(KeepAlive { trajectory_id: id })).await?;
+                send(cell, Command::KeepAlive(KeepAlive { trajectory_id: running.id })).await?;
+                if let Some((old, _)) = &superseded {
+                    send(cell, Command::KeepAlive(KeepAlive { trajectory_id: old.id })).await?;
+                }
             }
-            _ = cancelled.changed() => {
+            _ = cancel.changed() => {
                 send(cell, Command::Stop(Stop { reason: "job cancelled".into() })).await?;
                 return Err("cancelled".into());
             }
             _ = tokio::time::sleep_until(deadline.into()) => {
                 send(cell, Command::Stop(Stop { reason: "motion overran".into() })).await?;
-                return Err(format!("trajectory {id} did not finish within {:.1} s", duration + 5.0));
+                return Err(format!("trajectory {} did not finish in time", running.id));
             }
         }
     }
+}
+
+fn wire_points(points: &[(f64, Vec<f64>)]) -> Vec<TrajectoryPoint> {
+    points
+        .iter()
+        .map(|(t, q)| TrajectoryPoint {
+            positions: q.clone(),
+            time_from_start_s: *t,
+        })
+        .collect()
+}
+
+/// Observes ahead while the tool moves and splices the next stretch onto `running`
+/// [`SPLICE_LEAD_S`] ahead of the arm; `None` when there is nothing to continue with (the edge
+/// ends, the view is lost, the continuation would break a limit), so the running stretch ends.
+async fn extend(
+    cell: &Cell,
+    geometry: &ToolGeometry<'_>,
+    running: InMotion,
+    along: Along,
+    cancelled: watch::Receiver<bool>,
+) -> Result<Option<Extension>, String> {
+    let settings = &cell.settings;
+    let observation = observe(cell, &along.mode, clock::now_ns(), &cancelled).await?;
+    let seen: Vec<Point3<f64>> = observation
+        .points_base
+        .iter()
+        .map(point_from_vec3)
+        .collect();
+    let seen = path::resample(
+        &path::smooth(&seen, SMOOTHING_HALF_WINDOW),
+        settings.waypoint_spacing_m,
+    );
+    let t_now = cell
+        .arm_state
+        .borrow()
+        .as_ref()
+        .filter(|s| s.trajectory_id == running.id)
+        .map(|s| s.trajectory_time_s);
+    let (Some(t_now), true) = (t_now, seen.len() >= 2) else {
+        return Ok(None);
+    };
+    let at = t_now + SPLICE_LEAD_S;
+    if at > running.points.last().map_or(0.0, |p| p.0) - MIN_TIME_AFTER_SPLICE_S {
+        return Ok(None);
+    }
+    let (q_at, v_at, interval_s) = trajectory::state_at(&running.start, &running.points, at);
+    let here = geometry
+        .edge_point_at(&q_at)
+        .ok_or("no forward kinematics at the splice")?;
+    let Some((ahead, off)) = path::ahead_of(&seen, &here) else {
+        return Ok(None);
+    };
+    if off > settings.max_relocation_m {
+        tracing::warn!(
+            off_mm = off * 1e3,
+            "the edge seen ahead is far from the tool"
+        );
+        return Ok(None);
+    }
+    let ahead = trajectory::join_path(&ahead, &here, JOIN_BLEND_M);
+    let remaining = path::length(&ahead);
+    let usable = if observation.ends_at_border {
+        remaining - settings.view_margin_m
+    } else {
+        remaining
+    };
+    if usable < MIN_CONTINUATION_M {
+        return Ok(None);
+    }
+    let stretch = path::resample(
+        &path::truncate(&ahead, usable.min(settings.segment_length_m)),
+        settings.waypoint_spacing_m,
+    );
+    let start = trajectory::StartState {
+        positions: &q_at,
+        velocities: &v_at,
+        interval_s,
+    };
+    let plan = match trajectory::continue_along_edge(geometry, start, &stretch, along.cruise_m_s) {
+        Ok(plan) => plan,
+        Err(e) => {
+            tracing::info!("the stretch ends without a continuation: {e}");
+            return Ok(None);
+        }
+    };
+    let id = cell.next_trajectory.fetch_add(1, Ordering::Relaxed);
+    send(
+        cell,
+        Command::Trajectory(JointTrajectory {
+            trajectory_id: id,
+            points: wire_points(&plan.points),
+            continues_trajectory_id: running.id,
+            splice_at_s: at,
+        }),
+    )
+    .await?;
+    let mut points: trajectory::Timed = running
+        .points
+        .iter()
+        .filter(|p| p.0 < at)
+        .cloned()
+        .collect();
+    points.push((at, q_at));
+    points.extend(plan.points.iter().map(|(t, q)| (at + t, q.clone())));
+    tracing::debug!(id, at, length_m = plan.length_m, "continuation spliced");
+    Ok(Some(Extension {
+        running: InMotion {
+            id,
+            start: running.start,
+            points,
+        },
+        along: Along {
+            cut_short: plan.cut_short,
+            last: !observation.ends_at_border && usable <= settings.segment_length_m,
+            ..along
+        },
+    }))
 }
 
 async fn send(cell: &Cell, command: Command) -> Result<(), String> {
@@ -510,7 +1031,7 @@ async fn publish_progress(
     known_length: f64,
     message: &str,
 ) {
-    let traced = path::length(&progress.traced_base);
+    let traced = path::length(&progress.traced_world);
     let fraction = if known_length > 0.0 {
         (traced / known_length).clamp(0.0, 1.0)
     } else {

@@ -26,6 +26,7 @@ const PERSPEX: &str = "perspex-400";
 const MDF: &str = "mdf-curved";
 const BOX: &str = "box-1000x500x300";
 const ROUNDED_BLOCK: &str = "rounded-block-500";
+const SPAR: &str = "spar-1500";
 const NAMES: &[&str] = &[
     AEROSTRUCTURE,
     PANEL,
@@ -36,6 +37,7 @@ const NAMES: &[&str] = &[
     MDF,
     BOX,
     ROUNDED_BLOCK,
+    SPAR,
 ];
 
 /// Ground-truth sampling interval (m).
@@ -62,6 +64,9 @@ const PANEL_HEIGHT: f64 = 0.50;
 
 /// 1 m aerostructure: half span in y (front face, thickness and bottom as the 600 mm one).
 const AERO_1000_HALF_SPAN: f64 = 0.50;
+/// 1.5 m spar, longer than a Mover6 reaches from one place: half span in y (front face,
+/// thickness and bottom as the aerostructure's).
+const SPAR_HALF_SPAN: f64 = 0.75;
 
 /// Cuboid with a semi-cylinder: front face plane (square-on), width, depth and height of the
 /// cuboid; the cylinder's radius is half the depth.
@@ -114,7 +119,7 @@ pub fn scene_names() -> &'static [&'static str] {
 
 /// Builds the named scene: "aerostructure-600" (the default), "panel-1000x500",
 /// "aerostructure-1000", "cuboid-cylinder", "cuboid-cylinder-30", "perspex-400",
-/// "mdf-curved", "box-1000x500x300" or "rounded-block-500".
+/// "mdf-curved", "box-1000x500x300", "rounded-block-500" or "spar-1500".
 pub fn scene_by_name(name: &str) -> Result<Scene, SimError> {
     match name {
         AEROSTRUCTURE => Ok(aerostructure()),
@@ -129,6 +134,7 @@ pub fn scene_by_name(name: &str) -> Result<Scene, SimError> {
         MDF => Ok(mdf_curved()),
         BOX => Ok(solid_box()),
         ROUNDED_BLOCK => Ok(rounded_block()),
+        SPAR => Ok(spar()),
         _ => Err(SimError::UnknownScene {
             name: name.to_owned(),
             valid: NAMES.join(", "),
@@ -194,6 +200,37 @@ fn aerostructure_1000() -> Scene {
         aerostructure_1000_top(),
         PLYWOOD_ALBEDO,
         &[0.4, 0.0, -0.4],
+    )
+}
+
+/// The 1.5 m spar's top edge, about 0.16..0.25 m: a gentle ramp down towards -y with bumps and
+/// dips of different widths every 0.25 to 0.3 m, slopes under 30 degrees.
+fn spar_top() -> HeightProfile {
+    let bump = |centre, width, amplitude| Bump {
+        centre,
+        width,
+        amplitude,
+    };
+    HeightProfile {
+        base: 0.205,
+        slope: 0.025,
+        bumps: vec![
+            bump(0.55, 0.06, 0.035),
+            bump(0.28, 0.05, -0.03),
+            bump(0.02, 0.07, 0.04),
+            bump(-0.26, 0.05, -0.03),
+            bump(-0.52, 0.06, 0.035),
+        ],
+    }
+}
+
+fn spar() -> Scene {
+    standing_plate(
+        SPAR,
+        SPAR_HALF_SPAN,
+        spar_top(),
+        PLYWOOD_ALBEDO,
+        &[0.6, 0.15, -0.3, -0.6],
     )
 }
 
@@ -700,6 +737,35 @@ mod tests {
             );
         }
         assert!(checked > 40, "{checked}");
+    }
+
+    #[test]
+    fn spar_truth_and_render() {
+        let truth = scene_by_name(SPAR)
+            .unwrap()
+            .ground_truth()
+            .unwrap()
+            .to_vec();
+        check_truth(&truth, (1.5, 1.65));
+        assert_eq!(truth[0].y, 0.75);
+        assert!((truth[truth.len() - 1].y + 0.75).abs() < 1e-12);
+        let (lo, hi) = truth
+            .iter()
+            .fold((1.0_f64, 0.0_f64), |(l, h), p| (l.min(p.z), h.max(p.z)));
+        assert!(
+            lo > 0.15 && hi < 0.26 && hi - lo > 0.06,
+            "top edge spans {lo}..{hi}"
+        );
+        let max_slope = truth
+            .windows(2)
+            .map(|w| ((w[1].z - w[0].z) / (w[1].y - w[0].y)).abs())
+            .fold(0.0, f64::max);
+        assert!(max_slope < 30_f64.to_radians().tan(), "slope {max_slope}");
+        let mut checked = 0;
+        for y in [0.6, 0.2, -0.2, -0.6] {
+            checked += check_acute_edge(SPAR, &looking_along_x(Point3::new(0.2, y, 0.15), 0.0));
+        }
+        assert!(checked > 50, "{checked}");
     }
 
     #[test]

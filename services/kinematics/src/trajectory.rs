@@ -1,0 +1,728 @@
+//! Time-parameterised joint trajectories within every joint's position, velocity and
+//! acceleration limits: a synchronised trapezoidal joint move between two configurations, and
+//! the tool along an edge path with a trapezoidal arc-length profile (a steady tool speed
+//! between the ramps), sampled every [`SAMPLE_S`] with inverse kinematics at each sample. The
+//! same limit check ([`check`]) is used by the planner on its own output and by the arm driver
+//! on every command it receives. Pure logic: no bus, no clock.
+
+use crate::plan::{PlanError, ToolGeometry};
+use crate::robot::{JointSpec, RobotModel};
+use nalgebra::Point3;
+
+/// A joint without a stated acceleration limit may reach its speed limit in this time, seconds.
+pub const TIME_TO_FULL_SPEED_S: f64 = 0.5;
+/// Time between the samples of a planned trajectory, seconds.
+pub const SAMPLE_S: f64 = 0.04;
+/// Acceleration of the tool along the edge at the start and end of a stretch, m/s².
+pub const TOOL_ACCELERATION_M_S2: f64 = 0.05;
+/// Fractions of the velocity and acceleration limits the planner uses, leaving margin for the
+/// sampling of the profile.
+const VELOCITY_FRACTION: f64 = 0.95;
+const ACCELERATION_FRACTION: f64 = 0.85;
+/// Halvings of the tool speed tried before an edge path is given up as too fast for the arm.
+const SPEED_HALVINGS: usize = 8;
+
+/// (time from the trajectory's start, joints): the format the arm driver executes, starting
+/// from where the arm is at time 0 (not included).
+pub type Timed = Vec<(f64, Vec<f64>)>;
+
+/// The acceleration limit of a joint, rad/s²: URDF has none, so it is derived from the speed
+/// limit ([`TIME_TO_FULL_SPEED_S`]).
+pub fn max_acceleration(joint: &JointSpec) -> f64 {
+    joint.max_velocity / TIME_TO_FULL_SPEED_S
+}
+
+/// Which limit a trajectory breaks, and where.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LimitError {
+    #[error(
+        "point {point}: joint {joint} at {value:.4} rad is outside its limits [{lower:.4}, {upper:.4}]"
+    )]
+    Position {
+        point: usize,
+        joint: usize,
+        value: f64,
+        lower: f64,
+        upper: f64,
+    },
+    #[error(
+        "point {point}: joint {joint} would move at {value:.4} rad/s, over its limit {limit:.4} rad/s"
+    )]
+    Velocity {
+        point: usize,
+        joint: usize,
+        value: f64,
+        limit: f64,
+    },
+    #[error(
+        "point {point}: joint {joint} would accelerate at {value:.4} rad/s², over its limit {limit:.4} rad/s²"
+    )]
+    Acceleration {
+        point: usize,
+        joint: usize,
+        value: f64,
+        limit: f64,
+    },
+}
+
+/// Where a trajectory starts: joints, and the velocity of the interval that leads there with
+/// that interval's duration (zero velocity and duration from rest).
+#[derive(Debug, Clone, Copy)]
+pub struct StartState<'a> {
+    pub positions: &'a [f64],
+    pub velocities: &'a [f64],
+    pub interval_s: f64,
+}
+
+/// Checks a trajectory that starts at `start` and moves through `points` (linear interpolation
+/// between them, at rest after the last), allowing `tolerance` (e.g. 1.02) over each limit.
+/// Velocities are those of each interval; accelerations the change between intervals over the
+/// mean of their durations (rest has no duration), so a trapezoid sampled finely reads at its
+/// true acceleration. Times must increase and lengths match (the caller checks).
+pub fn check(
+    robot: &RobotModel,
+    start: StartState,
+    points: &[(f64, Vec<f64>)],
+    tolerance: f64,
+) -> Result<(), LimitError> {
+    let mut previous_q = start.positions;
+    let mut previous_t = 0.0;
+    let mut previous_v = start.velocities.to_vec();
+    let mut previous_dt = start.interval_s;
+    let rest = vec![0.0; robot.dof()];
+    for (point, (t, q)) in points.iter().enumerate() {
+        if let Some(v) = robot.limit_violation(q) {
+            return Err(LimitError::Position {
+                point,
+                joint: v.joint,
+                value: v.value,
+                lower: v.lower,
+                upper: v.upper,
+            });
+        }
+        let dt = t - previous_t;
+        let v: Vec<f64> = q
+            .iter()
+            .zip(previous_q)
+            .map(|(b, a)| (b - a) / dt)
+            .collect();
+        check_step(
+            robot,
+            point,
+            &previous_v,
+            &v,
+            (previous_dt + dt) / 2.0,
+            tolerance,
+        )?;
+        previous_q = q;
+        previous_t = *t;
+        previous_v = v;
+        previous_dt = dt;
+    }
+    check_step(
+        robot,
+        points.len(),
+        &previous_v,
+        &rest,
+        previous_dt / 2.0,
+        tolerance,
+    )
+}
+
+fn check_step(
+    robot: &RobotModel,
+    point: usize,
+    before: &[f64],
+    after: &[f64],
+    dt: f64,
+    tolerance: f64,
+) -> Result<(), LimitError> {
+    for (joint, spec) in robot.joints.iter().enumerate() {
+        let speed = after[joint].abs();
+        if speed > spec.max_velocity * tolerance {
+            return Err(LimitError::Velocity {
+                point,
+                joint,
+                value: speed,
+                limit: spec.max_velocity,
+            });
+        }
+        let change = (after[joint] - before[joint]).abs();
+        let limit = max_acceleration(spec);
+        if change > 0.0 && (dt <= 0.0 || change / dt > limit * tolerance) {
+            return Err(LimitError::Acceleration {
+                point,
+                joint,
+                value: if dt > 0.0 { change / dt } else { f64::INFINITY },
+                limit,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// A trapezoidal profile over `length`: from rest (or already at speed, for a trajectory that
+/// continues a motion), accelerate at `acceleration` to at most `cruise`, hold it, decelerate
+/// to rest at the end.
+#[derive(Debug, Clone, Copy)]
+pub struct Trapezoid {
+    length: f64,
+    peak: f64,
+    acceleration: f64,
+    from_rest: bool,
+}
+
+impl Trapezoid {
+    /// From rest to rest.
+    pub fn new(length: f64, cruise: f64, acceleration: f64) -> Self {
+        Self {
+            length,
+            peak: cruise.min((length * acceleration).sqrt()),
+            acceleration,
+            from_rest: true,
+        }
+    }
+
+    /// Starting at `speed` (no ramp up), to rest; `speed` must be reachable from rest within
+    /// the length: the end ramp is steeper when the length is too short.
+    pub fn at_speed(length: f64, speed: f64, acceleration: f64) -> Self {
+        Self {
+            length,
+            peak: speed,
+            acceleration: acceleration.max(speed * speed / (2.0 * length)),
+            from_rest: false,
+        }
+    }
+
+    /// The speed held between the ramps (lower than asked when the length is too short).
+    pub fn peak(&self) -> f64 {
+        self.peak
+    }
+
+    fn ramp_time(&self) -> f64 {
+        self.peak / self.acceleration
+    }
+
+    fn ramps(&self) -> f64 {
+        if self.from_rest { 2.0 } else { 1.0 }
+    }
+
+    pub fn duration(&self) -> f64 {
+        if self.length <= 0.0 || self.peak <= 0.0 {
+            return 0.0;
+        }
+        let ramp = self.ramp_time();
+        let ramp_length = 0.5 * self.peak * ramp * self.ramps();
+        self.ramps() * ramp + (self.length - ramp_length).max(0.0) / self.peak
+    }
+
+    /// Distance covered at time `t`.
+    pub fn position(&self, t: f64) -> f64 {
+        let total = self.duration();
+        if t <= 0.0 || total == 0.0 {
+            return 0.0;
+        }
+        if t >= total {
+            return self.length;
+        }
+        let ramp = self.ramp_time();
+        let a = self.acceleration;
+        let (cruise_from, covered) = if self.from_rest {
+            (ramp, 0.5 * a * ramp * ramp)
+        } else {
+            (0.0, 0.0)
+        };
+        if t < cruise_from {
+            0.5 * a * t * t
+        } else if t <= total - ramp {
+            covered + self.peak * (t - cruise_from)
+        } else {
+            let left = total - t;
+            self.length - 0.5 * a * left * left
+        }
+    }
+
+    /// Speed at time `t`.
+    pub fn speed(&self, t: f64) -> f64 {
+        let total = self.duration();
+        if t >= total {
+            return 0.0;
+        }
+        let ramp = self.ramp_time();
+        if self.from_rest && t < ramp {
+            self.acceleration * t.max(0.0)
+        } else if t <= total - ramp {
+            self.peak
+        } else {
+            self.acceleration * (total - t)
+        }
+    }
+
+    /// The profile's sample times: every [`SAMPLE_S`] after 0, and its end.
+    fn sample_times(&self) -> Vec<f64> {
+        let total = self.duration();
+        let n = (total / SAMPLE_S).ceil().max(1.0) as usize;
+        (1..=n).map(|i| total * i as f64 / n as f64).collect()
+    }
+}
+
+/// A move from `from` to `to`, every joint on one trapezoidal profile so they start and
+/// arrive together, within `fraction` of every joint's velocity and acceleration limits.
+pub fn joint_move(robot: &RobotModel, from: &[f64], to: &[f64], fraction: f64) -> Timed {
+    let mut cruise = f64::INFINITY;
+    let mut acceleration = f64::INFINITY;
+    for (j, (a, b)) in robot.joints.iter().zip(from.iter().zip(to)) {
+        let d = (b - a).abs();
+        if d > 0.0 {
+            cruise = cruise.min(j.max_velocity * fraction * VELOCITY_FRACTION / d);
+            acceleration =
+                acceleration.min(max_acceleration(j) * fraction * ACCELERATION_FRACTION / d);
+        }
+    }
+    if !cruise.is_finite() {
+        return vec![(SAMPLE_S, to.to_vec())];
+    }
+    let profile = Trapezoid::new(1.0, cruise, acceleration);
+    profile
+        .sample_times()
+        .into_iter()
+        .map(|t| {
+            let s = profile.position(t);
+            (
+                t,
+                from.iter().zip(to).map(|(a, b)| a + s * (b - a)).collect(),
+            )
+        })
+        .collect()
+}
+
+/// The tool along an edge, timed.
+#[derive(Debug, Clone)]
+pub struct EdgeTrajectory {
+    /// Starts at the first edge point (where the approach left the arm).
+    pub points: Timed,
+    /// Joints at the first edge point.
+    pub start: Vec<f64>,
+    /// The tool speed held between the ramps, m/s (the set speed unless the arm is too slow).
+    pub cruise_m_s: f64,
+    /// Length of edge covered, metres.
+    pub length_m: f64,
+    /// Why the trajectory ends before the end of the path asked for, if it does.
+    pub cut_short: Option<PlanError>,
+}
+
+/// Plans the tool along `path` (edge points in base frame, a few mm apart) from `seed` joints:
+/// the reachable prefix of the path (eq. 1 and IK at every point), then a trapezoidal
+/// arc-length profile from rest at `speed` (lowered until every joint keeps within its limits),
+/// sampled every [`SAMPLE_S`] with IK at each sample seeded from the previous one (no wrist
+/// flips).
+pub fn along_edge(
+    geometry: &ToolGeometry,
+    seed: &[f64],
+    path: &[Point3<f64>],
+    speed: f64,
+) -> Result<EdgeTrajectory, PlanError> {
+    let first = path.first().ok_or(PlanError::EmptyPath)?;
+    let start = geometry.solve(first, seed)?;
+    let (reachable, cut_short) = reachable_prefix(geometry, &start, path);
+    let rest = vec![0.0; start.len()];
+    let mut cruise = speed;
+    for _ in 0..SPEED_HALVINGS {
+        let length = crate::path::length(&reachable);
+        let profile = Trapezoid::new(length, cruise, TOOL_ACCELERATION_M_S2);
+        let points = sample_path(geometry, &start, &reachable, &profile)?;
+        let from_rest = StartState {
+            positions: &start,
+            velocities: &rest,
+            interval_s: 0.0,
+        };
+        if check(geometry.robot, from_rest, &points, 1.0).is_ok() {
+            return Ok(EdgeTrajectory {
+                points,
+                start,
+                cruise_m_s: profile.peak(),
+                length_m: length,
+                cut_short,
+            });
+        }
+        cruise /= 2.0;
+    }
+    Err(PlanError::NoSolution {
+        point: *first,
+        reason: format!(
+            "the arm cannot follow this edge within its joint limits even at {:.1} mm/s",
+            cruise * 2e3
+        ),
+    })
+}
+
+/// Plans the tool on along `path` without stopping: the arm is at `start` with the tool at
+/// `path[0]` already moving along the path at `speed`; it holds the speed and comes to rest at
+/// the end of the reachable prefix. Fails (so the caller lets the current motion end instead)
+/// when the continuation would break a limit at the join or after it.
+pub fn continue_along_edge(
+    geometry: &ToolGeometry,
+    start: StartState,
+    path: &[Point3<f64>],
+    speed: f64,
+) -> Result<EdgeTrajectory, PlanError> {
+    let first = path.first().ok_or(PlanError::EmptyPath)?;
+    let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path);
+    let length = crate::path::length(&reachable);
+    let profile = Trapezoid::at_speed(length, speed, TOOL_ACCELERATION_M_S2);
+    let points = sample_path(geometry, start.positions, &reachable, &profile)?;
+    check(geometry.robot, start, &points, 1.0).map_err(|e| PlanError::NoSolution {
+        point: *first,
+        reason: format!("continuing at {:.1} mm/s: {e}", speed * 1e3),
+    })?;
+    Ok(EdgeTrajectory {
+        points,
+        start: start.positions.to_vec(),
+        cruise_m_s: speed,
+        length_m: length,
+        cut_short,
+    })
+}
+
+/// The points of `path` from its first up to the first one eq. 1 or IK rejects, and why.
+fn reachable_prefix(
+    geometry: &ToolGeometry,
+    start: &[f64],
+    path: &[Point3<f64>],
+) -> (Vec<Point3<f64>>, Option<PlanError>) {
+    let mut reachable = vec![path[0]];
+    let mut previous = start.to_vec();
+    for p in &path[1..] {
+        match geometry.solve(p, &previous) {
+            Ok(q) => {
+                previous = q;
+                reachable.push(*p);
+            }
+            Err(e) => return (reachable, Some(e)),
+        }
+    }
+    (reachable, None)
+}
+
+fn sample_path(
+    geometry: &ToolGeometry,
+    start: &[f64],
+    path: &[Point3<f64>],
+    profile: &Trapezoid,
+) -> Result<Timed, PlanError> {
+    let cumulative: Vec<f64> = std::iter::once(0.0)
+        .chain(path.windows(2).scan(0.0, |s, w| {
+            *s += (w[1] - w[0]).norm();
+            Some(*s)
+        }))
+        .collect();
+    if profile.duration() <= 0.0 || path.len() < 2 {
+        return Ok(vec![(SAMPLE_S, start.to_vec())]);
+    }
+    let mut previous = start.to_vec();
+    let mut out = Vec::new();
+    for t in profile.sample_times() {
+        let s = profile.position(t);
+        let i = cumulative
+            .partition_point(|c| *c <= s)
+            .clamp(1, path.len() - 1);
+        let span = cumulative[i] - cumulative[i - 1];
+        let f = if span > 0.0 {
+            ((s - cumulative[i - 1]) / span).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let point = path[i - 1] + (path[i] - path[i - 1]) * f;
+        let q = geometry.solve(&point, &previous)?;
+        out.push((t, q.clone()));
+        previous = q;
+    }
+    Ok(out)
+}
+
+/// `path` moved to start at `from` (where the tool is), the shift fading out linearly over the
+/// first `blend_m` metres, so a continuation planned on a fresh observation (which sees the edge
+/// a little off the one the tool follows) joins the motion without a sideways jump.
+pub fn join_path(path: &[Point3<f64>], from: &Point3<f64>, blend_m: f64) -> Vec<Point3<f64>> {
+    let Some(first) = path.first() else {
+        return Vec::new();
+    };
+    let shift = from - first;
+    let mut along = 0.0;
+    let mut previous = *first;
+    path.iter()
+        .map(|p| {
+            along += (p - previous).norm();
+            previous = *p;
+            p + shift * (1.0 - along / blend_m).max(0.0)
+        })
+        .collect()
+}
+
+/// Joints at time `t` of a trajectory starting at `start` (linear interpolation, as the driver
+/// executes it), with the velocity of the interval `t` falls in and that interval's duration.
+pub fn state_at(start: &[f64], points: &[(f64, Vec<f64>)], t: f64) -> (Vec<f64>, Vec<f64>, f64) {
+    let mut previous = (0.0, start);
+    for (time, q) in points {
+        if t < *time {
+            let dt = time - previous.0;
+            let f = (t - previous.0) / dt;
+            let at = previous
+                .1
+                .iter()
+                .zip(q)
+                .map(|(a, b)| a + f * (b - a))
+                .collect();
+            let v = previous
+                .1
+                .iter()
+                .zip(q)
+                .map(|(a, b)| (b - a) / dt)
+                .collect();
+            return (at, v, dt);
+        }
+        previous = (*time, q);
+    }
+    (previous.1.to_vec(), vec![0.0; start.len()], 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::TraceSettings;
+    use nalgebra::Isometry3;
+
+    fn rest(q: &[f64]) -> StartState<'_> {
+        StartState {
+            positions: q,
+            velocities: &[0.0; 6],
+            interval_s: 0.0,
+        }
+    }
+
+    fn geometry(robot: &RobotModel) -> ToolGeometry<'_> {
+        let settings = TraceSettings::default();
+        ToolGeometry {
+            robot,
+            t_flange_tool: Isometry3::translation(0.0, 0.0, 0.10),
+            tool_rotation: settings.observation_tool_pose.isometry().rotation,
+            standoff_m: settings.standoff_m,
+        }
+    }
+
+    /// Independent of [`check`]: joint velocity and acceleration by finite differences of the
+    /// trajectory sampled at 1 ms (linear interpolation, as the driver executes it).
+    fn sampled_extremes(robot: &RobotModel, start: &[f64], points: &Timed) -> (f64, f64) {
+        let mut all = vec![(0.0, start.to_vec())];
+        all.extend(points.iter().cloned());
+        let end = all.last().unwrap().0;
+        let at = |t: f64| -> Vec<f64> {
+            let i = all
+                .partition_point(|(ti, _)| *ti <= t)
+                .clamp(1, all.len() - 1);
+            let (t0, q0) = &all[i - 1];
+            let (t1, q1) = &all[i];
+            let s = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
+            q0.iter().zip(q1).map(|(a, b)| a + s * (b - a)).collect()
+        };
+        // Velocity ratio to the limit from 1 ms differences; acceleration ratio from velocities
+        // averaged over one sample period, which is how long the driver holds a velocity.
+        let h = 0.001;
+        let (mut v_ratio, mut a_ratio) = (0.0_f64, 0.0_f64);
+        let mut t = 0.0;
+        let window = SAMPLE_S;
+        while t + h <= end + window {
+            let (q0, q1) = (at(t), at(t + h));
+            let w0 = at(t - window / 2.0);
+            let w1 = at(t + window / 2.0);
+            let w2 = at(t + 1.5 * window);
+            for (j, spec) in robot.joints.iter().enumerate() {
+                v_ratio = v_ratio.max(((q1[j] - q0[j]) / h).abs() / spec.max_velocity);
+                let v_a = (w1[j] - w0[j]) / window;
+                let v_b = (w2[j] - w1[j]) / window;
+                a_ratio = a_ratio.max(((v_b - v_a) / window).abs() / max_acceleration(spec));
+            }
+            t += h;
+        }
+        (v_ratio, a_ratio)
+    }
+
+    fn tool_speeds(g: &ToolGeometry, points: &Timed) -> Vec<f64> {
+        points
+            .windows(2)
+            .map(|w| {
+                let a = g.edge_point_at(&w[0].1).unwrap();
+                let b = g.edge_point_at(&w[1].1).unwrap();
+                (b - a).norm() / (w[1].0 - w[0].0)
+            })
+            .collect()
+    }
+
+    fn check_edge(path: &[Point3<f64>], speed: f64) {
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let plan = along_edge(&g, &robot.home(), path, speed).unwrap();
+        assert!(plan.cut_short.is_none());
+        assert_eq!(plan.cruise_m_s, speed);
+        let (v, a) = sampled_extremes(&robot, &plan.start, &plan.points);
+        assert!(v <= 1.0, "velocity at {v:.3} of its limit");
+        assert!(a <= 1.0, "acceleration at {a:.3} of its limit");
+        // Between the ramps (0.4 s each at 20 mm/s), the tool holds the set speed within 5 %.
+        let ramp_samples = (speed / TOOL_ACCELERATION_M_S2 / SAMPLE_S).ceil() as usize + 1;
+        let speeds = tool_speeds(&g, &plan.points);
+        let steady = &speeds[ramp_samples..speeds.len() - ramp_samples];
+        assert!(steady.len() > 50);
+        for s in steady {
+            assert!(
+                (s - speed).abs() < 0.05 * speed,
+                "tool at {:.2} mm/s",
+                s * 1e3
+            );
+        }
+        // And it ends on the path's last point.
+        let end = g.edge_point_at(&plan.points.last().unwrap().1).unwrap();
+        assert!((end - path.last().unwrap()).norm() < 1e-4);
+    }
+
+    #[test]
+    fn a_straight_edge_is_traced_at_a_steady_speed_within_limits() {
+        let path: Vec<Point3<f64>> = (0..=40)
+            .map(|i| Point3::new(0.50, 0.10 - i as f64 * 0.005, 0.20 + 0.0008 * i as f64))
+            .collect();
+        check_edge(&path, 0.02);
+    }
+
+    #[test]
+    fn a_curved_edge_is_traced_at_a_steady_speed_within_limits() {
+        // A bump 25 mm high and 50 mm wide, as on the aerostructure's top edge.
+        let path: Vec<Point3<f64>> = (0..=60)
+            .map(|i| {
+                let y = 0.15 - i as f64 * 0.005;
+                let z = 0.21 + 0.025 * (-((y - 0.0) / 0.05).powi(2)).exp();
+                Point3::new(0.50, y, z)
+            })
+            .collect();
+        check_edge(&crate::path::resample(&path, 0.005), 0.02);
+    }
+
+    #[test]
+    fn a_continuation_spliced_mid_stretch_keeps_the_speed_and_the_limits() {
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let speed = 0.02;
+        let edge: Vec<Point3<f64>> = (0..=60)
+            .map(|i| {
+                let y = 0.15 - i as f64 * 0.005;
+                Point3::new(0.50, y, 0.21 + 0.02 * (-(y / 0.04).powi(2)).exp())
+            })
+            .collect();
+        let first = along_edge(&g, &robot.home(), &edge[..=24], speed).unwrap();
+        // Splice 2 s in, continuing along the whole edge from the point the tool is at then.
+        let at = 2.0;
+        let (q_at, v_at, interval_s) = state_at(&first.start, &first.points, at);
+        let here = g.edge_point_at(&q_at).unwrap();
+        let (ahead, off) = crate::path::ahead_of(&edge, &here).unwrap();
+        assert!(off < 1e-3, "{off}");
+        let start = StartState {
+            positions: &q_at,
+            velocities: &v_at,
+            interval_s,
+        };
+        let next = continue_along_edge(&g, start, &ahead, speed).unwrap();
+        let mut joined: Timed = first.points.iter().filter(|p| p.0 < at).cloned().collect();
+        joined.push((at, q_at.clone()));
+        joined.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
+        let (v, a) = sampled_extremes(&robot, &first.start, &joined);
+        assert!(
+            v <= 1.0 && a <= 1.0,
+            "velocity {v:.3}, acceleration {a:.3} of the limits"
+        );
+        // No slow-down across the join: steady speed from the end of the first ramp until the
+        // final one.
+        let speeds = tool_speeds(&g, &joined);
+        let ramp_samples = (speed / TOOL_ACCELERATION_M_S2 / SAMPLE_S).ceil() as usize + 1;
+        for s in &speeds[ramp_samples..speeds.len() - ramp_samples] {
+            assert!(
+                (s - speed).abs() < 0.05 * speed,
+                "tool at {:.2} mm/s",
+                s * 1e3
+            );
+        }
+        let end = g.edge_point_at(&joined.last().unwrap().1).unwrap();
+        assert!((end - edge.last().unwrap()).norm() < 1e-4);
+    }
+
+    #[test]
+    fn a_joined_path_starts_at_the_tool_and_meets_the_new_edge_after_the_blend() {
+        let path: Vec<Point3<f64>> = (0..=20)
+            .map(|i| Point3::new(0.5, -0.005 * i as f64, 0.2))
+            .collect();
+        let tool = Point3::new(0.501, 0.0, 0.2005);
+        let joined = join_path(&path, &tool, 0.03);
+        assert_eq!(joined[0], tool);
+        assert!((joined[3] - path[3]).norm() < 0.6e-3 && (joined[3] - path[3]).norm() > 0.4e-3);
+        assert_eq!(&joined[6..], &path[6..]);
+    }
+
+    #[test]
+    fn a_joint_move_keeps_every_joint_within_its_limits_and_arrives() {
+        let robot = RobotModel::mover6();
+        let from = robot.home();
+        let mut to = from.clone();
+        to[0] += 0.8;
+        to[2] -= 0.3;
+        to[5] += 1.5;
+        let points = joint_move(&robot, &from, &to, 0.8);
+        assert_eq!(points.last().unwrap().1, to);
+        let (v, a) = sampled_extremes(&robot, &from, &points);
+        assert!(v <= 0.8, "velocity at {v:.3} of its limit");
+        assert!(a <= 0.8, "acceleration at {a:.3} of its limit");
+        assert!(check(&robot, rest(&from), &points, 1.0).is_ok());
+    }
+
+    #[test]
+    fn check_names_the_broken_limit() {
+        let robot = RobotModel::mover6();
+        let from = robot.home();
+        let mut beyond = from.clone();
+        beyond[1] = robot.joints[1].upper + 0.01;
+        assert!(matches!(
+            check(&robot, rest(&from), &[(30.0, beyond)], 1.0),
+            Err(LimitError::Position { joint: 1, .. })
+        ));
+        let mut fast = from.clone();
+        fast[0] += 1.0; // 1 rad in 0.1 s, far over 30 deg/s
+        assert!(matches!(
+            check(&robot, rest(&from), &[(0.1, fast)], 1.0),
+            Err(LimitError::Velocity { joint: 0, .. })
+        ));
+        // Within the speed limit but from rest to 0.5 rad/s in 0.02 s: 50 rad/s².
+        let mut jerk = from.clone();
+        jerk[0] += 0.01;
+        let mut on = jerk.clone();
+        on[0] += 0.2;
+        assert!(matches!(
+            check(&robot, rest(&from), &[(0.02, jerk), (0.42, on)], 1.0),
+            Err(LimitError::Acceleration {
+                joint: 0,
+                point: 0,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn an_unreachable_point_cuts_the_trajectory_where_the_arm_can_still_stop() {
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let mut path: Vec<Point3<f64>> = (0..=20)
+            .map(|i| Point3::new(0.50, 0.05 - i as f64 * 0.005, 0.22))
+            .collect();
+        path.push(Point3::new(1.5, -0.06, 0.22));
+        let plan = along_edge(&g, &robot.home(), &path, 0.02).unwrap();
+        assert!(matches!(plan.cut_short, Some(PlanError::OutOfReach { .. })));
+        let end = g.edge_point_at(&plan.points.last().unwrap().1).unwrap();
+        assert!((end - path[20]).norm() < 1e-4);
+        assert!(check(&robot, rest(&plan.start), &plan.points, 1.0).is_ok());
+    }
+}
