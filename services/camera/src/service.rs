@@ -186,7 +186,8 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let config: CameraConfig = edgetrace_cell::section(config_path, "camera")?;
     let config_dir = config_path.parent().unwrap_or(Path::new("."));
     let source = open_source(&config, config_dir)?;
-    let t_world_base = common.robot.t_world_base.isometry();
+    // A simulated mobile base reports its true pose in each arm state; the renderer follows it.
+    let mut t_world_base = common.robot.t_world_base.isometry();
     let t_flange_camera = common.robot.t_flange_camera.isometry();
     let t_flange_camera_rendered =
         config.rendered_t_flange_camera(&common.robot.t_flange_camera)?;
@@ -217,6 +218,9 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         tokio::select! {
             state = arm_state.recv() => {
                 let state = state.context("arm state subscription")?;
+                if let Some(pose) = state.sim_t_world_base.as_ref().and_then(isometry_from_pose) {
+                    t_world_base = pose;
+                }
                 match state.t_base_flange.as_ref().and_then(isometry_from_pose) {
                     Some(pose) => flange = Some(pose),
                     None => tracing::warn!("arm state without a valid flange pose ignored"),
