@@ -17,7 +17,7 @@ use thiserror::Error;
 pub struct TraceSettings {
     /// Distance from the tool point back from the edge along the tool axis, metres.
     pub standoff_m: f64,
-    /// Tool speed along the edge, m/s.
+    /// Tool speed along the edge, m/s (default 20 mm/s).
     pub tool_speed_m_s: f64,
     /// Spacing of trajectory waypoints along the edge, metres.
     pub waypoint_spacing_m: f64,
@@ -39,7 +39,7 @@ impl Default for TraceSettings {
     fn default() -> Self {
         Self {
             standoff_m: 0.10,
-            tool_speed_m_s: 0.04,
+            tool_speed_m_s: 0.02,
             waypoint_spacing_m: 0.005,
             segment_length_m: 0.12,
             view_margin_m: 0.03,
