@@ -19,6 +19,7 @@ demo: build
 
 ## Every test: unit tests of each crate and the end-to-end tests over real processes.
 test: deps
+	@bash scripts/install-python-tools.sh >/dev/null
 	$(CARGO) test --release --workspace
 	bash scripts/api-fuzz.sh
 

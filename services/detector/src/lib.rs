@@ -10,6 +10,8 @@
 //! Obtuse edges ([`obtuse`]): where a robustly fitted flat face starts to curve, located per
 //! column by a hinged-quadratic fit and smoothed across columns.
 //!
+//! Beside each edge point, the surface normal of the dominant face next to it ([`normals`]).
+//!
 //! Everything but [`service`] (the bus loop) is a pure function on image buffers.
 
 pub mod acute;
@@ -19,6 +21,7 @@ mod depth;
 pub mod error;
 pub mod frame;
 mod hinge;
+mod normals;
 pub mod obtuse;
 mod plane;
 pub mod service;

@@ -1,9 +1,11 @@
 //! The detector's bus loop: takes the newest frame, finds the edge in it with the method the
 //! cell's trace asked for on `detector/method` (acute until asked), and publishes the
-//! EdgeObservation with camera-frame and base-frame points. A frame that cannot be used (wrong
+//! EdgeObservation with camera-frame and base-frame points and base-frame surface normals. A frame that cannot be used (wrong
 //! sizes, no intrinsics yet, a malformed pose) is reported on the same key with `error` set,
 //! so the cell's trace loop learns why nothing was seen.
 
+use crate::depth::DepthMap;
+use crate::normals::surface_normals;
 use crate::{DetectorConfig, ImageView, ObtuseConfig, detect_acute, detect_obtuse};
 use anyhow::Context;
 use edgetrace_bus::{Bus, keys};
@@ -12,6 +14,7 @@ use edgetrace_proto::v1::{
     self, Ack, CameraInfo, DetectorMethod, EdgeObservation, Pixel, RgbdFrame,
 };
 use edgetrace_proto::{isometry_from_pose, vec3_from_point};
+use nalgebra::Point3;
 use serde::Deserialize;
 use std::path::Path;
 use std::time::Instant;
@@ -127,39 +130,58 @@ pub fn observe(
             depth: &depth,
             depth_scale_m: frame.depth_scale_m,
         };
-        let (pixels, points, starts_at_border, ends_at_border, dropped) = match method {
-            Method::Acute => {
-                let edge =
-                    detect_acute(&image, intrinsics, &config.acute).map_err(|e| e.to_string())?;
-                let pixels = edge.pixels.iter().map(|&[u, v]| Pixel { u, v }).collect();
-                (
-                    pixels,
-                    edge.points_camera,
-                    edge.starts_at_border,
-                    edge.ends_at_border,
-                    edge.dropped_pixels,
-                )
-            }
-            Method::Obtuse => {
-                let edge =
-                    detect_obtuse(&image, intrinsics, &config.obtuse).map_err(|e| e.to_string())?;
-                let pixels = edge
-                    .pixels
-                    .iter()
-                    .map(|&[u, v]| Pixel {
-                        u: u.round() as u32,
-                        v: v.round() as u32,
-                    })
-                    .collect();
-                (
-                    pixels,
-                    edge.points_camera,
-                    edge.starts_at_border,
-                    edge.ends_at_border,
-                    0,
-                )
-            }
+        let (pixels, points, starts_at_border, ends_at_border, dropped): (Vec<Pixel>, _, _, _, _) =
+            match method {
+                Method::Acute => {
+                    let edge = detect_acute(&image, intrinsics, &config.acute)
+                        .map_err(|e| e.to_string())?;
+                    let pixels = edge.pixels.iter().map(|&[u, v]| Pixel { u, v }).collect();
+                    (
+                        pixels,
+                        edge.points_camera,
+                        edge.starts_at_border,
+                        edge.ends_at_border,
+                        edge.dropped_pixels,
+                    )
+                }
+                Method::Obtuse => {
+                    let edge = detect_obtuse(&image, intrinsics, &config.obtuse)
+                        .map_err(|e| e.to_string())?;
+                    let pixels = edge
+                        .pixels
+                        .iter()
+                        .map(|&[u, v]| Pixel {
+                            u: u.round() as u32,
+                            v: v.round() as u32,
+                        })
+                        .collect();
+                    (
+                        pixels,
+                        edge.points_camera,
+                        edge.starts_at_border,
+                        edge.ends_at_border,
+                        0,
+                    )
+                }
+            };
+        let edge_pixels: Vec<[u32; 2]> = pixels.iter().map(|p| [p.u, p.v]).collect();
+        let depth_map = DepthMap {
+            width: image.width as usize,
+            height: image.height as usize,
+            data: image.depth,
         };
+        let normals = surface_normals(
+            &edge_pixels,
+            &points,
+            &depth_map,
+            image.depth_scale_m,
+            |pixel, depth_m| intrinsics.deproject(pixel, depth_m),
+        );
+        observation.normals_base = normals
+            .unwrap_or_default()
+            .iter()
+            .map(|n| vec3_from_point(&Point3::from(t_base_camera.rotation * n)))
+            .collect();
         observation.pixels = pixels;
         observation.points_camera = points.iter().map(vec3_from_point).collect();
         observation.points_base = points

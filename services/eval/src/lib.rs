@@ -6,6 +6,7 @@
 pub mod acute_robustness;
 pub mod deprojection;
 pub mod fusion;
+pub mod librealsense;
 pub mod noise;
 pub mod obtuse;
 pub mod physical;
@@ -25,6 +26,8 @@ pub struct EvalOptions<'a> {
     pub out: PathBuf,
     /// Runs a whole simulated cell on a scene, for the end-to-end rows; none skips them.
     pub tracer: Option<physical::Tracer<'a>>,
+    /// librealsense's own deprojection, for the row that compares ours with it; none fails it.
+    pub librealsense: Option<librealsense::Reference<'a>>,
 }
 
 /// Runs every experiment, reporting each step to `progress`.
@@ -33,6 +36,7 @@ pub fn run_all(options: &EvalOptions, progress: &dyn Fn(&str)) -> anyhow::Result
     let mut rows = Vec::new();
     rows.extend(acute_robustness::run(options, progress)?);
     rows.extend(deprojection::run(options, progress)?);
+    rows.extend(librealsense::run(options, progress)?);
     rows.extend(noise::run(options, progress)?);
     rows.extend(obtuse::run(options, progress)?);
     rows.extend(physical::run(options, progress)?);

@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Creates the Python virtual environment of the tools the tests call, and installs into it what
+# is missing: pyrealsense2 (librealsense's own deprojection, the reference `edgetrace eval`
+# compares ours with). Idempotent: a second run installs nothing. Prints the venv's python.
+set -euo pipefail
+
+venv="${EDGETRACE_VENV:-$HOME/.cache/edgetrace/venv}"
+if [ ! -x "$venv/bin/python3" ]; then
+  python3 -m venv "$venv" >&2
+fi
+if ! "$venv/bin/python3" -c "import pyrealsense2" 2>/dev/null; then
+  echo "installing pyrealsense2 into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check pyrealsense2 >&2
+fi
+echo "$venv/bin/python3"
