@@ -69,9 +69,40 @@ for _ in $(seq 100); do
   sleep 0.2
 done
 
+# Seed finished jobs so the per-job operations are also fuzzed past "no such job": one
+# succeeded with traced points, one failed, one cancelled. The gateway created the table on
+# start; it reads every request from the file, so rows written beside it are served.
+"$venv/bin/python3" - "$work/jobs.db" <<'PY'
+import json, sqlite3, sys, time
+db = sqlite3.connect(sys.argv[1])
+now = int(time.time() * 1000)
+result = {"success": True, "reason": "", "points": 2,
+          "traced_points_world": [[0.5, 0.1, 0.2], [0.5, 0.0, 0.2]],
+          "accuracy": None, "timing": {}, "observations": 3, "rejected_commands": 0}
+rows = [
+    ("fuzz-succeeded", "succeeded", json.dumps(result), None),
+    ("fuzz-failed", "failed", None, "the fuzz seed failed it"),
+    ("fuzz-cancelled", "cancelled", None, "cancelled by request"),
+]
+for id, state, res, error in rows:
+    db.execute(
+        "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms, progress, result, error)"
+        " VALUES (?, 'cell-1', 'acute', ?, ?, ?, NULL, ?, ?)",
+        (id, state, now, now, res, error),
+    )
+db.commit()
+PY
+cat >"$work/schemathesis.toml" <<TOML
+[dictionaries.jobs]
+values = ["fuzz-succeeded", "fuzz-failed", "fuzz-cancelled"]
+
+[parameters]
+"path.id" = { dictionary = "jobs", probability = 0.5 }
+TOML
+
 echo "api-fuzz: schemathesis against $base/openapi.json (up to $examples examples per operation)" >&2
 status=0
-timeout $((budget_s + 60)) "$venv/bin/st" run "$base/openapi.json" \
+timeout $((budget_s + 60)) "$venv/bin/st" --config-file "$work/schemathesis.toml" run "$base/openapi.json" \
   --checks not_a_server_error,response_schema_conformance \
   --header "Authorization: Bearer $token" \
   --max-examples "$examples" \

@@ -13,6 +13,35 @@ use std::convert::Infallible;
 use tokio::sync::{broadcast, mpsc};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
+use utoipa::openapi::RefOr;
+use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
+
+/// One event of the stream, as OpenAPI before 3.2 describes a `text/event-stream`: per event.
+/// `event` is its name; `data` is JSON (a state change, a progress report, or the whole job).
+pub enum JobStreamEvent {}
+
+impl utoipa::PartialSchema for JobStreamEvent {
+    fn schema() -> RefOr<Schema> {
+        ObjectBuilder::new()
+            .property(
+                "event",
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .enum_values(Some(["state", "progress", "result"])),
+            )
+            .property(
+                "data",
+                ObjectBuilder::new().schema_type(Type::String).description(Some(
+                    "JSON: {kind: \"state\", job_id, state, error}, {kind: \"progress\", job_id, progress}, or the Job",
+                )),
+            )
+            .required("event")
+            .required("data")
+            .into()
+    }
+}
+
+impl utoipa::ToSchema for JobStreamEvent {}
 
 fn state_event(job: &Job) -> Event {
     event(
@@ -37,7 +66,7 @@ fn event(name: &str, data: &impl serde::Serialize) -> Event {
     get, path = "/v1/jobs/{id}/events", tag = "jobs",
     params(("id" = String, Path, description = "The job id")),
     responses(
-        (status = 200, description = "A text/event-stream of `state`, `progress` and, last, `result` events", content_type = "text/event-stream", body = String),
+        (status = 200, description = "A text/event-stream of `state`, `progress` and, last, `result` events", content_type = "text/event-stream", body = JobStreamEvent),
         (status = 404, description = "No such job", body = ErrorBody),
     )
 )]
