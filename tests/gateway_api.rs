@@ -159,6 +159,27 @@ async fn the_api_is_secured_live_and_stops_arms() {
             "{body}"
         );
     }
+    // Every other error is JSON too, saying what was wrong.
+    for (request, status, field) in [
+        (authed(http().put(format!("{base}/v1/jobs"))), 405, None),
+        (http().get(format!("{base}/v1/nothing-here")), 404, None),
+        (
+            authed(http().post(format!("{base}/v1/jobs")))
+                .header("content-type", "text/plain")
+                .body(r#"{"cell": "cell-1"}"#),
+            415,
+            Some("Content-Type"),
+        ),
+        (
+            http().get(format!("{base}/v1/jobs/no-such-job/result.csv")),
+            404,
+            Some("id"),
+        ),
+    ] {
+        let (got, body) = send(request).await;
+        assert_eq!((got, body["field"].as_str()), (status, field), "{body}");
+        assert!(body["error"].is_string(), "{body}");
+    }
     assert!(
         get_json(&base, "/v1/jobs").await["jobs"]
             .as_array()

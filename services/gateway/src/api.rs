@@ -27,7 +27,7 @@ pub const MAX_BODY_BYTES: usize = 64 * 1024;
 /// Services a cell needs alive to take a job.
 pub const CELL_SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
 /// How long a cancel request waits for the job to end before answering 202.
-const CANCEL_WAIT: Duration = Duration::from_secs(15);
+const CANCEL_WAIT: Duration = Duration::from_secs(20);
 
 #[derive(Clone)]
 pub struct AppState {
