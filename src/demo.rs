@@ -34,6 +34,10 @@ pub struct DemoArgs {
     /// The trace mode: "acute" (sharp edges) or "obtuse" (where a flat face starts to curve).
     #[arg(long, default_value = "acute")]
     mode: String,
+    /// The arm: "mover6" (built in) or "ur5e" (from deploy/robots/ur5e.urdf, written beside
+    /// the cell file), each with its own base placement and observation pose.
+    #[arg(long, default_value = "mover6")]
+    robot: String,
     /// A named scenario, which sets the scene, the depth noise and the cell (overriding
     /// --scene and --depth-noise): "spar-1500-mobile", a Mover6 on a simulated mobile base
     /// tracing a 1.5 m spar, past its reach from one place, with the D435's depth noise.
@@ -161,6 +165,73 @@ segment_length_m = 0.20
     )
 }
 
+/// The UR5e as the demo loads it: the URDF shipped in deploy/robots/.
+const UR5E_URDF: &str = include_str!("../deploy/robots/ur5e.urdf");
+
+/// Makes the demo's cell file one for the arm `robot` ("mover6": unchanged). The UR5e's DH base
+/// frame has the arm stretched along its -x at zero angles, so the cell mounts it turned by π
+/// about z, 0.35 m behind the Mover6's base: its zero pose points at the workpiece, which lies
+/// about 0.85 m from its shoulder axis, well inside its 0.98 m reach. The observation tool pose
+/// is the Mover6's in world (tool at (0.40, 0.15, 0.22) m looking along world +x), written in
+/// the UR5e's base frame; the arm starts upright (shoulder -90°, elbow 90°, the wrist as at
+/// the observation pose) rather than stretched out.
+fn configure_robot(robot: &str, cell_file: &Path) -> anyhow::Result<()> {
+    match robot {
+        "mover6" => return Ok(()),
+        "ur5e" => {}
+        other => bail!("--robot: unknown arm {other:?}; valid: mover6, ur5e"),
+    }
+    let text = std::fs::read_to_string(cell_file)?;
+    let mut cell: toml::Table = text.parse()?;
+    let table = |cell: &mut toml::Table, name: &str| -> anyhow::Result<toml::Table> {
+        match cell.remove(name) {
+            Some(toml::Value::Table(t)) => Ok(t),
+            None => Ok(toml::Table::new()),
+            Some(_) => bail!("[{name}] of the demo cell is not a table"),
+        }
+    };
+    let transform = |xyz: [f64; 3], rpy: [f64; 3]| -> toml::Value {
+        let mut t = toml::Table::new();
+        t.insert("xyz".into(), xyz.to_vec().into());
+        t.insert("rpy".into(), rpy.to_vec().into());
+        toml::Value::Table(t)
+    };
+    let pi = std::f64::consts::PI;
+    let mut robot_section = table(&mut cell, "robot")?;
+    if robot_section.contains_key("t_world_base") {
+        bail!("--robot ur5e places its own base; it does not combine with a scenario that does");
+    }
+    robot_section.remove("model");
+    robot_section.insert("urdf".into(), "ur5e.urdf".into());
+    robot_section.insert(
+        "t_world_base".into(),
+        transform([-0.35, 0.0, 0.0], [0.0, 0.0, pi]),
+    );
+    let mut trace = table(&mut cell, "trace")?;
+    trace.insert(
+        "observation_tool_pose".into(),
+        transform([-0.75, -0.15, 0.22], [0.0, pi / 2.0, pi]),
+    );
+    let mut arm = table(&mut cell, "arm")?;
+    arm.insert(
+        "initial_joints_deg".into(),
+        vec![0.0, -90.0, 90.0, -30.0, 90.0, -90.0].into(),
+    );
+    cell.insert("robot".into(), robot_section.into());
+    cell.insert("trace".into(), trace.into());
+    cell.insert("arm".into(), arm.into());
+    let urdf = cell_file.with_file_name("ur5e.urdf");
+    std::fs::write(&urdf, UR5E_URDF).with_context(|| format!("writing {}", urdf.display()))?;
+    std::fs::write(
+        cell_file,
+        format!(
+            "# The demo cell with a simulated UR5e (deploy/robots/ur5e.urdf) instead of the Mover6.\n{}",
+            toml::to_string(&cell)?
+        ),
+    )?;
+    Ok(())
+}
+
 fn gateway_config(http_port: u16, zenoh_port: u16, store: &Path) -> String {
     format!(
         r#"[http]
@@ -204,6 +275,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         ),
     )?;
     std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store))?;
+    configure_robot(&args.robot, &cell_file)?;
 
     let say = |line: String| {
         let mut err = std::io::stderr();
