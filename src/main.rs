@@ -1,8 +1,10 @@
 //! `edgetrace`: runs any edgetrace service by subcommand, and `edgetrace demo`, which starts a
 //! simulated cell's four services and the gateway as separate processes, submits a trace job
 //! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
-//! paper's experiments in simulation.
+//! paper's experiments in simulation; and `edgetrace calibrate`, hand-eye calibration of a
+//! simulated cell's camera.
 
+mod calibrate;
 mod demo;
 mod evaluate;
 mod plot;
@@ -38,6 +40,8 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Runs the paper's experiments in simulation and prints paper vs edgetrace, with plots.
     Eval(evaluate::EvalArgs),
+    /// Hand-eye calibration of a simulated cell's camera from views of a checkerboard.
+    Calibrate(calibrate::CalibrateArgs),
 }
 
 #[derive(clap::Args)]
@@ -62,6 +66,7 @@ async fn main() -> std::process::ExitCode {
     let outcome = match cli.command {
         Command::Demo(args) => demo::run(args).await,
         Command::Eval(args) => evaluate::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         service => {
             init_logging();
             let ran = match service {
@@ -70,7 +75,9 @@ async fn main() -> std::process::ExitCode {
                 Command::Kinematics(a) => edgetrace_kinematics::service::run(&a.config).await,
                 Command::ArmDriver(a) => edgetrace_arm_driver::service::run(&a.config).await,
                 Command::Gateway(a) => edgetrace_gateway::run(&a.config).await,
-                Command::Demo(_) | Command::Eval(_) => unreachable!("handled above"),
+                Command::Demo(_) | Command::Eval(_) | Command::Calibrate(_) => {
+                    unreachable!("handled above")
+                }
             };
             ran.map(|()| true)
         }

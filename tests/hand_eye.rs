@@ -1,0 +1,151 @@
+//! Hand-eye calibration end to end, over real processes: a simulated cell whose file holds a
+//! wrong hand-eye guess (15 mm and 3° off the camera's true mount) traces the aerostructure edge
+//! badly; `edgetrace calibrate --write` fixes the file; the same cell, restarted from the fixed
+//! file, then traces within the accuracy bars (RMS <= 2 mm, coverage >= 0.9).
+
+mod common;
+
+use common::{BIN, Children, path_in, post_job, spawn_service, wait_for_cell, wait_for_job};
+use serde_json::Value;
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+const CELL: &str = "cell-he";
+/// Where the camera really is (the demo cell's mount).
+const TRUE_HAND_EYE: &str = "{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }";
+/// The guess: 10.6 mm along flange x and y (15 mm in all) and 3° of pitch off the truth.
+const GUESS: &str =
+    "{ xyz = [0.0606, 0.0106, 0.0], rpy = [0.0, 0.05235987755982988, -1.5707963267948966] }";
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn cell_config(zenoh_port: u16) -> String {
+    format!(
+        r#"# A simulated Mover6 whose camera mount is only guessed.
+cell = "{CELL}"
+
+[bus]
+connect = ["tcp/127.0.0.1:{zenoh_port}"]
+listen = ["tcp/127.0.0.1:0"]
+
+[robot]
+model = "mover6"
+t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
+# The hand-eye guess.
+t_flange_camera = {GUESS}
+
+[camera]
+source = "sim"
+scene = "aerostructure-600"
+rate_hz = 15
+
+[camera.sim]
+true_t_flange_camera = {TRUE_HAND_EYE}
+
+[trace]
+standoff_m = 0.10
+tool_speed_m_s = 0.04
+"#
+    )
+}
+
+fn gateway_config(http_port: u16, zenoh_port: u16, store: &Path) -> String {
+    format!(
+        "[http]\nlisten = \"127.0.0.1:{http_port}\"\n[store]\npath = \"{}\"\n[bus]\nlisten = [\"tcp/127.0.0.1:{zenoh_port}\"]\n",
+        store.display()
+    )
+}
+
+/// Starts the cell's four services, runs one trace job and stops them again.
+async fn trace(base: &str, config: &Path, dir: &tempfile::TempDir, run: &str) -> Value {
+    let cell = Children(
+        ["arm-driver", "camera", "detector", "kinematics"]
+            .iter()
+            .map(|s| spawn_service(s, config, &path_in(dir, &format!("{run}-{s}.log"))))
+            .collect(),
+    );
+    wait_for_cell(base, CELL, Duration::from_secs(60)).await;
+    let (status, job) = post_job(base, &format!(r#"{{"cell": "{CELL}", "mode": "acute"}}"#)).await;
+    assert_eq!(status, 201, "{job}");
+    let job = wait_for_job(base, job["id"].as_str().unwrap(), Duration::from_secs(240)).await;
+    drop(cell);
+    job
+}
+
+/// Whether a finished job meets the accuracy bars.
+fn within_bars(job: &Value) -> bool {
+    let accuracy = &job["result"]["accuracy"];
+    job["state"] == "succeeded"
+        && accuracy["rms_mm"].as_f64().is_some_and(|rms| rms <= 2.0)
+        && accuracy["coverage"].as_f64().is_some_and(|c| c >= 0.9)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
+    let dir = tempfile::tempdir().unwrap();
+    let (http_port, zenoh_port) = (free_port(), free_port());
+    let gateway_file = path_in(&dir, "gateway.toml");
+    let store = path_in(&dir, "jobs.sqlite");
+    std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store)).unwrap();
+    let config = path_in(&dir, "cell-he.toml");
+    std::fs::write(&config, cell_config(zenoh_port)).unwrap();
+    let _gateway = Children(vec![spawn_service(
+        "gateway",
+        &gateway_file,
+        &path_in(&dir, "gateway.log"),
+    )]);
+    let base = format!("http://127.0.0.1:{http_port}");
+
+    let before = trace(&base, &config, &dir, "before").await;
+    eprintln!(
+        "before calibration: {} {}",
+        before["state"], before["result"]["accuracy"]
+    );
+    assert!(
+        !within_bars(&before),
+        "a 15 mm / 3° hand-eye error went unnoticed: {before}"
+    );
+
+    let run = Command::new(BIN)
+        .args(["calibrate", "--write", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "calibrate failed: {stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("| Tsai |") && stdout.contains("best"),
+        "{stdout}"
+    );
+    let written = std::fs::read_to_string(&config).unwrap();
+    assert!(
+        !written.contains(GUESS),
+        "the guess was not replaced: {written}"
+    );
+    assert!(
+        written.contains("# The hand-eye guess."),
+        "comments kept: {written}"
+    );
+    let backup = std::fs::read_to_string(path_in(&dir, "cell-he.toml.bak")).unwrap();
+    assert!(backup.contains(GUESS));
+
+    eprintln!("{stdout}");
+    let after = trace(&base, &config, &dir, "after").await;
+    eprintln!(
+        "after calibration: {} {}",
+        after["state"], after["result"]["accuracy"]
+    );
+    assert!(within_bars(&after), "still off after calibration: {after}");
+}
