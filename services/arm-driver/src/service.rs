@@ -118,6 +118,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                         let (o, t) = (base.odometry(), base.truth());
                         tracing::info!(
                             odometry = ?o,
+                            truth = ?t,
                             drift_mm = (o.x - t.x).hypot(o.y - t.y) * 1e3,
                             heading_drift_deg = (o.theta - t.theta).to_degrees(),
                             "base move {} ended",

@@ -40,6 +40,9 @@ const MIN_RECORD_SPACING_M: f64 = 0.0005;
 const SMOOTHING_HALF_WINDOW: usize = 4;
 /// Length of the traced end a re-acquired edge is registered to, metres.
 const REGISTRATION_TAIL_M: f64 = 0.2;
+/// After a base move the tool points this far back along the traced edge from where it left off,
+/// metres, so the camera sees the traced end near the middle of its view.
+const REACQUIRE_BEHIND_M: f64 = 0.08;
 /// A motion along the edge is extended when less than this is left of it, seconds.
 const EXTEND_BEFORE_END_S: f64 = 2.5;
 /// How far ahead of the arm's clock a continuation is spliced, seconds: time for it to arrive.
@@ -529,12 +532,22 @@ async fn move_base(
         tool_rotation: cell.settings.observation_tool_pose.isometry().rotation,
         standoff_m: cell.settings.standoff_m,
     };
-    // Point the tool at where the left-off point will be after the move, so the camera
-    // re-acquires it from the pose the tool had when it traced there.
+    // Point the tool at where the traced edge a little before the left-off point will be after
+    // the move: the camera then sees the traced end near the middle of its view, as it saw the
+    // edge just ahead of the tool while tracing it (the detector's depth bias varies across the
+    // image, and the match should not pick that up as odometry error).
     let [x, y] = base.settings.reacquire_at_xy;
-    let target = geometry
-        .solve(&Point3::new(x, y, left_off.z), q)
-        .unwrap_or_else(|_| q_look.to_vec());
+    let behind = progress
+        .traced_world
+        .iter()
+        .rev()
+        .find(|p| {
+            (*p - progress.traced_world[progress.traced_world.len() - 1]).norm()
+                >= REACQUIRE_BEHIND_M
+        })
+        .map_or(*left_off, |p| progress.t_world_base.inverse() * p);
+    let aim = Point3::new(x, y, left_off.z) + (behind - left_off);
+    let target = geometry.solve(&aim, q).unwrap_or_else(|_| q_look.to_vec());
     let to_target =
         trajectory::joint_move(&cell.robot, q, &target, cell.settings.joint_speed_fraction);
     let q = execute(cell, &to_target, cancelled, progress, &geometry).await?;
@@ -629,9 +642,10 @@ async fn reacquire_edge(
     let tail = path::resample(&traced[tail_from..], 0.002);
     match mobile::register(&seen_world, &tail) {
         Some(fix) => {
-            let shift = (fix * Point3::origin()).coords.norm();
+            let shift = fix.translation.vector * 1e3;
             tracing::info!(
-                shift_mm = shift * 1e3,
+                x_mm = shift.x,
+                y_mm = shift.y,
                 "odometry corrected from the re-acquired edge"
             );
             *correction = fix * *correction;
