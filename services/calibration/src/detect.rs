@@ -224,6 +224,26 @@ mod tests {
     }
 
     #[test]
+    fn sensor_noise_costs_little_accuracy() {
+        use rand::{Rng, SeedableRng, rngs::StdRng};
+        let k = Intrinsics::d435_848x480();
+        let t_board_camera = view(0.4, 0.3);
+        let mut image = render_checkerboard(&board(), &k, &t_board_camera);
+        // Roughly Gaussian grey noise, sigma about 5 levels (sum of four uniforms).
+        let mut rng = StdRng::seed_from_u64(7);
+        for px in image.chunks_mut(3) {
+            let n: f64 = (0..4).map(|_| rng.random_range(-5.0..5.0)).sum::<f64>() / 1.15;
+            let grey = (f64::from(px[0]) + n).round().clamp(0.0, 255.0) as u8;
+            px.fill(grey);
+        }
+        let found = locate_board(&image, &k, &board()).unwrap();
+        let truth = t_board_camera.inverse();
+        let dt = (found.translation.vector - truth.translation.vector).norm();
+        let dr = found.rotation.angle_to(&truth.rotation).to_degrees();
+        assert!(dt < 1e-3 && dr < 0.25, "{:.3} mm {dr:.3} deg", dt * 1e3);
+    }
+
+    #[test]
     fn no_board_and_bad_images_are_errors() {
         let k = Intrinsics::d435_at(424, 240);
         // Looking away from the board.
