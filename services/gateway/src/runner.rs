@@ -454,11 +454,13 @@ impl Runner {
             .flatten()
             .and_then(|j| j.progress);
         let mut done = last.unwrap_or_else(|| json!({}));
-        done["phase"] = json!(match (&cancel_reason, result.success) {
-            (Some(_), _) => "cancelled",
-            (None, true) => "done",
-            (None, false) => "failed",
-        });
+        done["phase"] = json!(
+            match end_state(cancel_reason.clone(), result.success, String::new()).0 {
+                JobState::Cancelled => "cancelled",
+                JobState::Succeeded => "done",
+                _ => "failed",
+            }
+        );
         if result.success {
             done["fraction"] = json!(1.0);
         }
@@ -476,15 +478,46 @@ impl Runner {
             .await
             .ok();
         let value = report::result_json(&result, truth.as_ref());
-        let (state, error) = match cancel_reason {
-            Some(reason) => (JobState::Cancelled, Some(reason)),
-            None if result.success => (JobState::Succeeded, None),
-            None => (JobState::Failed, Some(result.reason)),
-        };
+        let (state, error) = end_state(cancel_reason, result.success, result.reason);
         Ended {
             state,
             result: Some(value),
             error,
         }
+    }
+}
+
+/// A job's end once its cell's result arrived: a cancel requested before wins over the cell's
+/// own outcome (the cell reports a cancelled trace as a failure).
+fn end_state(
+    cancel_reason: Option<String>,
+    success: bool,
+    failure_reason: String,
+) -> (JobState, Option<String>) {
+    match cancel_reason {
+        Some(reason) => (JobState::Cancelled, Some(reason)),
+        None if success => (JobState::Succeeded, None),
+        None => (JobState::Failed, Some(failure_reason)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_requested_cancel_decides_the_end_over_the_cells_outcome() {
+        assert_eq!(
+            end_state(Some("e-stop of cell c".into()), false, "cancelled".into()),
+            (JobState::Cancelled, Some("e-stop of cell c".into()))
+        );
+        assert_eq!(
+            end_state(None, true, String::new()),
+            (JobState::Succeeded, None)
+        );
+        assert_eq!(
+            end_state(None, false, "lost the edge".into()),
+            (JobState::Failed, Some("lost the edge".into()))
+        );
     }
 }
