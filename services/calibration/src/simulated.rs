@@ -116,6 +116,11 @@ impl SimCell {
 
 /// Plans `views` poses, captures each, and calibrates from the views the board was found in.
 pub fn calibrate_cell(config: &Path, views: usize) -> anyhow::Result<Report> {
+    anyhow::ensure!(
+        views >= handeye::MIN_VIEWS,
+        "{views} views asked for; hand-eye calibration needs at least {}",
+        handeye::MIN_VIEWS
+    );
     let cell = SimCell::load(config)?;
     let target = default_target();
     let plan = poses::plan_views(
@@ -201,7 +206,7 @@ true_t_flange_camera = { xyz = [0.05, 0.004, -0.002], rpy = [0.02, -0.03, -1.53]
     }
 
     #[test]
-    fn only_simulated_cells_are_calibrated() {
+    fn cameras_that_are_not_simulated_and_too_few_views_are_refused() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("cell.toml");
         std::fs::write(
@@ -212,5 +217,7 @@ true_t_flange_camera = { xyz = [0.05, 0.004, -0.002], rpy = [0.02, -0.03, -1.53]
         .unwrap();
         let e = format!("{:#}", calibrate_cell(&path, 12).unwrap_err());
         assert!(e.contains("simulated camera"), "{e}");
+        let e = format!("{:#}", calibrate_cell(&path, 4).unwrap_err());
+        assert!(e.contains("at least 10"), "{e}");
     }
 }
