@@ -50,6 +50,7 @@ pub fn router(state: AppState, auth: Auth) -> Router {
         .route("/metrics", get(cells::metrics))
         .route("/openapi.json", get(docs::openapi_json))
         .route("/docs", get(docs::docs_page))
+        .merge(crate::dashboard::routes())
         .fallback(error::not_found)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(middleware::from_fn_with_state(auth, auth::require_token))

@@ -4,12 +4,13 @@
 //! their progress ([`events`]), exports their points ([`export`]), scores each traced edge
 //! against the scene's ground truth when the scene has one ([`report`]), shows the fleet's health
 //! ([`cells`], [`fleet`]) and metrics ([`metrics`]), and guards mutating requests with a bearer
-//! token ([`auth`]).
+//! token ([`auth`]). A dashboard page for people is at `/` ([`dashboard`]).
 
 pub mod api;
 pub mod auth;
 pub mod cells;
 pub mod config;
+pub mod dashboard;
 pub mod docs;
 pub mod error;
 pub mod events;
@@ -18,6 +19,7 @@ pub mod fleet;
 pub mod metrics;
 pub mod report;
 pub mod runner;
+pub mod snapshot;
 pub mod store;
 
 use std::path::Path;
