@@ -1,13 +1,15 @@
 //! The kinematics service of a cell: serial-chain models ([`robot`], built in or loaded from a
 //! URDF by [`urdf`]),
 //! damped-least-squares inverse kinematics ([`ik`]), the paper's reachability check
-//! ([`reach`]), edge-path geometry ([`path`]), motion planning along an edge ([`plan`]),
+//! ([`reach`]), edge-path geometry ([`path`]), the edge seen so far, fused across observations
+//! ([`edge_map`]), motion planning along an edge ([`plan`]),
 //! time-parameterised trajectories within velocity and acceleration limits ([`trajectory`]),
 //! a mobile base's moves and the re-acquisition of the edge after one ([`mobile`]) — all pure
 //! logic — and the cell's trace loop on the bus ([`service`]).
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
+pub mod edge_map;
 pub mod ik;
 pub mod mobile;
 pub mod path;

@@ -6,6 +6,7 @@
 //! with a mobile base drives it along the workpiece when the edge leaves the arm's reach, then
 //! re-acquires the edge where the trace left off, correcting the odometry from the match.
 
+use crate::edge_map::EdgeMap;
 use crate::mobile::{self, BaseSettings, Correction, Pose2};
 use crate::path;
 use crate::plan::{PlanError, ToolGeometry, TraceSettings};
@@ -354,6 +355,7 @@ async fn run_trace(
     //    leaves the arm's reach, a mobile base moves and the edge is re-acquired.
     let mut here: Option<Point3<f64>> = None;
     let mut reacquire = false;
+    let mut map: Option<EdgeMap> = None;
     for _ in 0..settings.max_segments {
         let observation = observe(cell, mode, clock::now_ns(), cancelled).await?;
         progress.observations += 1;
@@ -381,7 +383,18 @@ async fn run_trace(
         if reacquire {
             reacquire = false;
             here = reacquire_edge(cell, &seen, &mut correction, progress).await?;
+            map = None; // the base frame has moved
         }
+        let seen = match map.as_mut() {
+            Some(m) => {
+                m.fuse(&seen);
+                m.points().to_vec()
+            }
+            None => map
+                .insert(EdgeMap::new(&seen, settings.waypoint_spacing_m))
+                .points()
+                .to_vec(),
+        };
         let ahead = match &here {
             None => seen,
             Some(point) => {
@@ -444,6 +457,7 @@ async fn run_trace(
                 cruise_m_s: plan.cruise_m_s,
                 cut_short: plan.cut_short.clone(),
                 last: !observation.ends_at_border && usable <= settings.segment_length_m,
+                map: map.take().expect("a map exists once an edge is seen"),
             };
             let end = follow(
                 cell,
@@ -457,6 +471,7 @@ async fn run_trace(
             .await?;
             q = end.joints;
             cut_short = end.cut_short;
+            map = end.map;
             progress.edge_time += begun.elapsed();
             progress.last_edge_end = Some(Instant::now());
         }
@@ -741,6 +756,8 @@ struct Along {
     cut_short: Option<PlanError>,
     /// The latest plan runs to where the edge ends in view: it is not extended.
     last: bool,
+    /// The edge seen so far from this base pose; each observation while moving is fused in.
+    map: EdgeMap,
 }
 
 /// A continuation spliced onto the running trajectory.
@@ -749,10 +766,12 @@ struct Extension {
     along: Along,
 }
 
-/// How a motion along the edge ended: the joints, and why it stopped short, if it did.
+/// How a motion along the edge ended: the joints, why it stopped short, if it did, and the edge
+/// map with the observations made on the way.
 struct AlongEnd {
     joints: Vec<f64>,
     cut_short: Option<PlanError>,
+    map: Option<EdgeMap>,
 }
 
 /// Sends a joint move and follows it to its end, keeping the driver's watchdog fed.
@@ -846,9 +865,11 @@ async fn follow(
                             Some((_, a)) if state.trajectory_id != running.id => a,
                             _ => along.clone(),
                         };
+                        let map = along.map(|a| a.map);
                         return Ok(AlongEnd {
                             joints: state.positions,
                             cut_short: ended.and_then(|a| a.cut_short),
+                            map,
                         });
                     }
                     ArmStatus::Fault | ArmStatus::Watchdog | ArmStatus::Stopped => {
@@ -936,10 +957,9 @@ async fn extend(
         .iter()
         .map(point_from_vec3)
         .collect();
-    let seen = path::resample(
-        &path::smooth(&seen, SMOOTHING_HALF_WINDOW),
-        settings.waypoint_spacing_m,
-    );
+    let mut map = along.map.clone();
+    map.fuse(&path::smooth(&seen, SMOOTHING_HALF_WINDOW));
+    let seen = map.points().to_vec();
     let t_now = cell
         .arm_state
         .borrow()
@@ -1022,6 +1042,7 @@ async fn extend(
         along: Along {
             cut_short: plan.cut_short,
             last: !observation.ends_at_border && usable <= settings.segment_length_m,
+            map,
             ..along
         },
     }))
