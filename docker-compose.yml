@@ -1,5 +1,6 @@
 # Two simulated Mover6 cells and the gateway, all talking through one zenohd router.
-#   docker compose up --build
+#   EDGETRACE_TOKEN=$(openssl rand -hex 24) docker compose up --build
+# The gateway refuses to start without EDGETRACE_TOKEN: mutating API calls need it as a bearer token.
 # See deploy/README.md.
 name: edgetrace
 
@@ -31,6 +32,9 @@ services:
   gateway:
     <<: *edgetrace
     command: [gateway, --config, /etc/edgetrace/gateway.toml]
+    environment:
+      RUST_LOG: info,zenoh=warn
+      EDGETRACE_TOKEN: ${EDGETRACE_TOKEN:?set EDGETRACE_TOKEN to the API token (16 characters or more)}
     ports:
       - "8080:8080"
     volumes:
