@@ -3,25 +3,19 @@
 # response must not be a server error (5xx) and must match the schema the document declares for
 # it. Starts a gateway on loopback with a fresh job store in a temp dir and an API token (so the
 # mutating endpoints are exercised past the auth check), runs a bounded schemathesis, stops the
-# gateway. Idempotent: the venv under ~/.cache is created and schemathesis installed only once.
+# gateway. Idempotent: scripts/install-python-tools.sh makes the venv and installs schemathesis once.
 #
 #   scripts/api-fuzz.sh            # uses ./target/release/edgetrace (built if missing)
 #   EXAMPLES=50 scripts/api-fuzz.sh
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
-venv="${EDGETRACE_FUZZ_VENV:-$HOME/.cache/edgetrace/schemathesis-venv}"
 examples="${EXAMPLES:-25}"
 budget_s="${FUZZ_SECONDS:-60}"
 bin=./target/release/edgetrace
 
-if [ ! -x "$venv/bin/python3" ]; then
-  python3 -m venv "$venv"
-fi
-if ! "$venv/bin/python3" -c "import schemathesis, sys; sys.exit(not schemathesis.__version__.startswith('4.'))" 2>/dev/null; then
-  echo "api-fuzz: installing schemathesis 4.x into $venv" >&2
-  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'schemathesis>=4,<5'
-fi
+python="$(bash scripts/install-python-tools.sh)"
+venv="$(dirname "$(dirname "$python")")"
 if [ ! -x "$bin" ]; then
   "${CARGO:-cargo}" build --release --bin edgetrace
 fi

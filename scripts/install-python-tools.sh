@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Creates the Python virtual environment of the tools the tests call, and installs into it what
 # is missing: pyrealsense2 (librealsense's own deprojection, the reference `edgetrace eval`
-# compares ours with). Idempotent: a second run installs nothing. Prints the venv's python.
+# compares ours with) and schemathesis 4 (scripts/api-fuzz.sh). Idempotent: a second run
+# installs nothing. Prints the venv's python.
 set -euo pipefail
 
 venv="${EDGETRACE_VENV:-$HOME/.cache/edgetrace/venv}"
@@ -11,5 +12,9 @@ fi
 if ! "$venv/bin/python3" -c "import pyrealsense2" 2>/dev/null; then
   echo "installing pyrealsense2 into $venv" >&2
   "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check pyrealsense2 >&2
+fi
+if ! "$venv/bin/python3" -c "import schemathesis, sys; sys.exit(not schemathesis.__version__.startswith('4.'))" 2>/dev/null; then
+  echo "installing schemathesis 4.x into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'schemathesis>=4,<5' >&2
 fi
 echo "$venv/bin/python3"
