@@ -12,6 +12,7 @@
 //! edgetrace/cell/{cell}/base/command       BaseCommand
 //! edgetrace/cell/{cell}/trace/start        queryable: TraceStart -> Ack
 //! edgetrace/cell/{cell}/trace/cancel       queryable: TraceCancel -> Ack
+//! edgetrace/cell/{cell}/info               queryable: (any) -> CellInfo
 //! edgetrace/cell/{cell}/trace/progress     TraceProgress
 //! edgetrace/cell/{cell}/trace/result       TraceResult
 //! edgetrace/cell/{cell}/alive/{service}    liveliness token per running service
@@ -87,6 +88,9 @@ pub fn trace_progress(cell: &str) -> String {
 }
 pub fn trace_result(cell: &str) -> String {
     cell_key(cell, "trace/result")
+}
+pub fn cell_info(cell: &str) -> String {
+    cell_key(cell, "info")
 }
 pub fn alive(cell: &str, service: &str) -> String {
     cell_key(cell, &format!("alive/{service}"))

@@ -79,16 +79,102 @@ impl TraceMode {
     }
 }
 
-/// A job request: `POST /v1/jobs`.
+/// A job request: `POST /v1/jobs`. Either one cell and no region (the cell traces the edge it
+/// sees), or a region and the cells to split it among: `cell` (one; "any" for every ready
+/// cell) or `cells` (a list).
 #[derive(Debug, PartialEq, ToSchema)]
 #[schema(example = json!({"cell": "cell-1", "mode": "acute"}))]
 pub struct JobRequest {
-    /// The cell to trace on: 1-64 characters from a-z, A-Z, 0-9, '-' and '_'.
+    /// The cell to trace on: 1-64 characters from a-z, A-Z, 0-9, '-' and '_'. With a region,
+    /// "any" splits the edge among every ready cell.
     #[schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64)]
-    pub cell: String,
+    pub cell: Option<String>,
+    /// With a region instead of `cell`: the cells to split the edge among.
+    #[schema(min_items = 1, max_items = 64)]
+    pub cells: Option<Vec<String>>,
+    /// The edge's approximate start and end, world frame: the job is split among the cells by
+    /// reach and its parts stitched into one edge.
+    pub region: Option<Region>,
     /// The trace mode; "acute" when left out.
     #[schema(required = false)]
     pub mode: TraceMode,
+}
+
+/// The part of the workpiece a fleet job traces: the edge's approximate start and end points,
+/// world frame, metres.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[schema(example = json!({"start": [0.0, -1.5, 0.1], "end": [0.0, 1.5, 0.1]}))]
+pub struct Region {
+    #[schema(min_items = 3, max_items = 3)]
+    pub start: Vec<f64>,
+    #[schema(min_items = 3, max_items = 3)]
+    pub end: Vec<f64>,
+}
+
+/// Where a region job runs.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Cells {
+    /// Every cell ready now.
+    Any,
+    /// These cells.
+    Listed(Vec<String>),
+}
+
+impl JobRequest {
+    /// For a region job: the region and where it runs.
+    pub fn fleet(&self) -> Option<(&Region, Cells)> {
+        let region = self.region.as_ref()?;
+        let cells = match (&self.cell, &self.cells) {
+            (Some(any), None) if any == ANY_CELL => Cells::Any,
+            (Some(cell), None) => Cells::Listed(vec![cell.clone()]),
+            (_, Some(list)) => Cells::Listed(list.clone()),
+            (None, None) => Cells::Any,
+        };
+        Some((region, cells))
+    }
+}
+
+/// In `cell` with a region: every ready cell.
+pub const ANY_CELL: &str = "any";
+
+/// A region's corner: three finite numbers.
+fn parse_point(value: &Value, what: &str) -> Result<Vec<f64>, String> {
+    let numbers: Option<Vec<f64>> = value
+        .as_array()
+        .filter(|a| a.len() == 3)
+        .and_then(|a| a.iter().map(Value::as_f64).collect());
+    match numbers {
+        Some(p) if p.iter().all(|x| x.is_finite()) => Ok(p),
+        _ => Err(format!(
+            "region.{what} must be [x, y, z]: three finite numbers, metres"
+        )),
+    }
+}
+
+fn parse_region(value: &Value) -> Result<Region, String> {
+    let object = value
+        .as_object()
+        .ok_or("region must be an object {\"start\": [x, y, z], \"end\": [x, y, z]}")?;
+    if let Some(unknown) = object
+        .keys()
+        .find(|k| !["start", "end"].contains(&k.as_str()))
+    {
+        return Err(format!(
+            "unknown field region.{unknown}; a region has \"start\" and \"end\""
+        ));
+    }
+    let corner = |what: &str| -> Result<Vec<f64>, String> {
+        parse_point(
+            object
+                .get(what)
+                .ok_or_else(|| format!("region.{what} is required"))?,
+            what,
+        )
+    };
+    Ok(Region {
+        start: corner("start")?,
+        end: corner("end")?,
+    })
 }
 
 /// All jobs, newest first.
@@ -111,19 +197,61 @@ pub fn parse_job_request(body: &[u8]) -> Result<JobRequest, ApiError> {
         .ok_or_else(|| ApiError::new(StatusCode::BAD_REQUEST, "body must be a JSON object"))?;
     if let Some(unknown) = object
         .keys()
-        .find(|k| !["cell", "mode"].contains(&k.as_str()))
+        .find(|k| !["cell", "cells", "region", "mode"].contains(&k.as_str()))
     {
         return Err(ApiError::new(
             StatusCode::BAD_REQUEST,
-            format!("unknown field {unknown:?}; a job has \"cell\" and \"mode\""),
+            format!(
+                "unknown field {unknown:?}; a job has \"cell\" or \"cells\", \"region\" and \"mode\""
+            ),
         ));
     }
+    let region = object
+        .get("region")
+        .map(parse_region)
+        .transpose()
+        .map_err(|e| bad("region", e))?;
     let cell = match object.get("cell") {
-        Some(Value::String(cell)) => cell.clone(),
+        Some(Value::String(cell)) => Some(cell.clone()),
         Some(_) => return Err(bad("cell", "cell must be a string".into())),
-        None => return Err(bad("cell", "cell is required".into())),
+        None => None,
     };
-    edgetrace_bus::keys::validate_name("cell", &cell).map_err(|e| bad("cell", e.to_string()))?;
+    let cells = match object.get("cells") {
+        None => None,
+        Some(Value::Array(list)) if !list.is_empty() && list.len() <= 64 => Some(
+            list.iter()
+                .map(|c| match c {
+                    Value::String(c) => edgetrace_bus::keys::validate_name("cell", c)
+                        .map(|()| c.clone())
+                        .map_err(|e| bad("cells", e.to_string())),
+                    _ => Err(bad("cells", "cells must be a list of cell names".into())),
+                })
+                .collect::<Result<Vec<String>, ApiError>>()?,
+        ),
+        Some(_) => {
+            return Err(bad(
+                "cells",
+                "cells must be a list of 1 to 64 cell names".into(),
+            ));
+        }
+    };
+    match (&cell, &cells, &region) {
+        (Some(_), Some(_), _) => {
+            return Err(bad("cells", "give either cell or cells, not both".into()));
+        }
+        (_, Some(_), None) => {
+            return Err(bad(
+                "region",
+                "a job over cells needs a region: {\"start\": [x, y, z], \"end\": [x, y, z]}"
+                    .into(),
+            ));
+        }
+        (None, None, None) => return Err(bad("cell", "cell is required".into())),
+        _ => {}
+    }
+    if let Some(cell) = &cell {
+        edgetrace_bus::keys::validate_name("cell", cell).map_err(|e| bad("cell", e.to_string()))?;
+    }
     let mode = match object.get("mode") {
         None => TraceMode::Acute,
         Some(Value::String(mode)) => TraceMode::ALL
@@ -142,7 +270,12 @@ pub fn parse_job_request(body: &[u8]) -> Result<JobRequest, ApiError> {
             })?,
         Some(_) => return Err(bad("mode", "mode must be a string".into())),
     };
-    Ok(JobRequest { cell, mode })
+    Ok(JobRequest {
+        cell,
+        cells,
+        region,
+        mode,
+    })
 }
 
 /// The id in a path (a job or cell), or a JSON error naming it.
@@ -159,7 +292,8 @@ pub fn find_job(state: &AppState, id: &str) -> Result<Job, ApiError> {
         .ok_or_else(|| ApiError::field(StatusCode::NOT_FOUND, "id", format!("no job {id:?}")))
 }
 
-/// Submit a trace job to a cell. The job is queued; it runs when the cell is free.
+/// Submit a trace job to a cell, or a region to split among cells. The job is queued; it runs
+/// when the cell is free (a fleet job: each part when its cell is free).
 #[utoipa::path(
     post, path = "/v1/jobs", tag = "jobs",
     request_body = JobRequest,
@@ -169,10 +303,10 @@ pub fn find_job(state: &AppState, id: &str) -> Result<Job, ApiError> {
         (status = 400, description = "The body is not a valid job request", body = ErrorBody),
         (status = 401, description = "Missing or wrong bearer token", body = ErrorBody),
         (status = 404, description = "No such cell on the bus", body = ErrorBody),
-        (status = 409, description = "The cell is missing services", body = ErrorBody),
+        (status = 409, description = "The cell is missing services, or does not say where it stands", body = ErrorBody),
         (status = 413, description = "The body is too large", body = ErrorBody),
         (status = 415, description = "The body is not declared as JSON", body = ErrorBody),
-        (status = 422, description = "An unsupported mode", body = ErrorBody),
+        (status = 422, description = "An unsupported mode, or a region the cells cannot reach", body = ErrorBody),
     )
 )]
 pub async fn create_job(
@@ -183,15 +317,31 @@ pub async fn create_job(
     let body = body?;
     require_json(&headers)?;
     let request = parse_job_request(&body)?;
+    if let Some((region, cells)) = request.fleet() {
+        let job = crate::fleet_plan::create(&state, region, &cells, request.mode.as_str()).await?;
+        state.runner.wake();
+        return Ok((StatusCode::CREATED, Json(job)).into_response());
+    }
+    let cell = request.cell.clone().unwrap_or_default();
     let cells = state.runner.cells().await.map_err(ApiError::internal)?;
-    let Some((_, services)) = cells.iter().find(|(cell, _)| *cell == request.cell) else {
+    ready_services(&cells, &cell)?;
+    let job = state
+        .store
+        .create(&cell, request.mode.as_str())
+        .map_err(ApiError::internal)?;
+    state.runner.wake();
+    Ok((StatusCode::CREATED, Json(job)).into_response())
+}
+
+/// Checks `cell` is on the bus with every service a job needs: 404 or 409 naming it if not.
+pub fn ready_services(cells: &[(String, Vec<String>)], cell: &str) -> Result<(), ApiError> {
+    let Some((_, services)) = cells.iter().find(|(c, _)| *c == cell) else {
         let known: Vec<&str> = cells.iter().map(|(c, _)| c.as_str()).collect();
         return Err(ApiError::field(
             StatusCode::NOT_FOUND,
             "cell",
             format!(
-                "unknown cell {:?}; cells on the bus: [{}]",
-                request.cell,
+                "unknown cell {cell:?}; cells on the bus: [{}]",
                 known.join(", ")
             ),
         ));
@@ -205,19 +355,10 @@ pub async fn create_job(
         return Err(ApiError::field(
             StatusCode::CONFLICT,
             "cell",
-            format!(
-                "cell {:?} is missing services: {}",
-                request.cell,
-                missing.join(", ")
-            ),
+            format!("cell {cell:?} is missing services: {}", missing.join(", ")),
         ));
     }
-    let job = state
-        .store
-        .create(&request.cell, request.mode.as_str())
-        .map_err(ApiError::internal)?;
-    state.runner.wake();
-    Ok((StatusCode::CREATED, Json(job)).into_response())
+    Ok(())
 }
 
 /// One job: state, progress, and the result once it ended.
@@ -247,8 +388,27 @@ pub async fn list_jobs(State(state): State<AppState>) -> Result<Json<JobList>, A
     Ok(Json(JobList { jobs }))
 }
 
+/// Waits up to [`CANCEL_WAIT`] for job `id` to end.
+async fn wait_for_end(
+    events: &mut tokio::sync::broadcast::Receiver<crate::store::JobEvent>,
+    id: &str,
+) {
+    let _ = tokio::time::timeout(CANCEL_WAIT, async {
+        while let Ok(event) = events.recv().await {
+            if let crate::store::JobEvent::State { job_id, state, .. } = event
+                && job_id == id
+                && state.is_terminal()
+            {
+                return;
+            }
+        }
+    })
+    .await;
+}
+
 /// Cancel a job. A queued job is cancelled at once; a running one is stopped through its cell
-/// (the arm stops) and ends `cancelled` with what it traced so far.
+/// (the arm stops) and ends `cancelled` with what it traced so far. A fleet job cancels every
+/// part, on every cell.
 #[utoipa::path(
     post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
     params(("id" = String, Path, description = "The job id")),
@@ -281,6 +441,14 @@ pub async fn cancel_job(
                 "id",
                 format!("job {id} already ended ({})", s.as_str()),
             ));
+        }
+        // A fleet job: every part is cancelled; the fleet job ends when they have.
+        _ if job.kind == "fleet" => {
+            state
+                .runner
+                .cancel_fleet(&job, reason)
+                .map_err(ApiError::internal)?;
+            wait_for_end(&mut events, &id).await;
         }
         // Running (or started just now): the runner stops it through the cell.
         _ => {
@@ -389,7 +557,9 @@ mod tests {
         assert_eq!(
             parse_job_request(br#"{"cell": "cell-1"}"#).unwrap(),
             JobRequest {
-                cell: "cell-1".into(),
+                cell: Some("cell-1".into()),
+                cells: None,
+                region: None,
                 mode: TraceMode::Acute
             }
         );
@@ -399,6 +569,66 @@ mod tests {
                 .mode,
             TraceMode::Obtuse
         );
+    }
+
+    #[test]
+    fn a_region_job_names_its_cells_a_list_or_any() {
+        let region = r#""region": {"start": [0, -1.5, 0.1], "end": [0, 1.5, 0.1]}"#;
+        let parse = |body: String| parse_job_request(body.as_bytes()).unwrap();
+        let any = parse(format!(r#"{{"cell": "any", {region}}}"#));
+        let (r, cells) = any.fleet().unwrap();
+        assert_eq!(cells, Cells::Any);
+        assert_eq!((r.start.clone(), r.end[1]), (vec![0.0, -1.5, 0.1], 1.5));
+        let listed = parse(format!(r#"{{"cells": ["a", "b"], {region}}}"#));
+        assert_eq!(
+            listed.fleet().unwrap().1,
+            Cells::Listed(vec!["a".into(), "b".into()])
+        );
+        let one = parse(format!(r#"{{"cell": "a", {region}}}"#));
+        assert_eq!(one.fleet().unwrap().1, Cells::Listed(vec!["a".into()]));
+        assert_eq!(
+            parse(format!(r#"{{{region}}}"#)).fleet().unwrap().1,
+            Cells::Any
+        );
+        // Without a region, a cell job as before, even on a cell called "any".
+        assert!(parse(r#"{"cell": "any"}"#.into()).fleet().is_none());
+    }
+
+    #[test]
+    fn bad_region_requests_name_the_field() {
+        let region = r#""region": {"start": [0, 0, 0], "end": [1, 0, 0]}"#;
+        assert_eq!(error_of(r#"{"cells": ["a"]}"#).1, Some("region"));
+        assert_eq!(
+            error_of(&format!(r#"{{"cell": "a", "cells": ["b"], {region}}}"#)).1,
+            Some("cells")
+        );
+        assert_eq!(
+            error_of(&format!(r#"{{"cells": [], {region}}}"#)).1,
+            Some("cells")
+        );
+        assert_eq!(
+            error_of(&format!(r#"{{"cells": ["a/b"], {region}}}"#)).1,
+            Some("cells")
+        );
+        assert_eq!(
+            error_of(&format!(r#"{{"cells": "a", {region}}}"#)).1,
+            Some("cells")
+        );
+        for bad in [
+            r#"{"cell": "a", "region": [0, 0, 0]}"#,
+            r#"{"cell": "a", "region": {"start": [0, 0], "end": [1, 0, 0]}}"#,
+            r#"{"cell": "a", "region": {"start": [0, 0, "x"], "end": [1, 0, 0]}}"#,
+            r#"{"cell": "a", "region": {"start": [0, 0, 0]}}"#,
+            r#"{"cell": "a", "region": {"start": [0, 0, 0], "end": [1, 0, 0], "via": 1}}"#,
+        ] {
+            let (status, field, message) = error_of(bad);
+            assert_eq!(
+                (status, field),
+                (StatusCode::BAD_REQUEST, Some("region")),
+                "{bad}"
+            );
+            assert!(message.contains("region"), "{message}");
+        }
     }
 
     #[test]

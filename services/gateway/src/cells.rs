@@ -1,5 +1,6 @@
 //! The fleet endpoints: each cell's health (services up or down from Zenoh liveliness, the age
-//! of each service's last message, the current job), e-stops for one cell or the whole fleet,
+//! of each service's last message, the current job) and what it says of itself on `cell/info`
+//! (robot model, base pose in world, fixed or mobile, reach), e-stops for one cell or the whole fleet,
 //! and the Prometheus metrics.
 
 use crate::api::{AppState, CELL_SERVICES, path_id};
@@ -27,6 +28,40 @@ pub struct ServiceHealth {
     pub last_message_age_s: Option<f64>,
 }
 
+/// What a cell says of itself: its robot, where it stands, how far it reaches.
+#[derive(Serialize, ToSchema)]
+pub struct CellDescription {
+    /// The robot model, e.g. "mover6".
+    pub robot_model: String,
+    /// T_world_base: translation (metres) and rotation as a unit quaternion [w, x, y, z].
+    pub base_translation: [f64; 3],
+    pub base_rotation_wxyz: [f64; 4],
+    /// Where the arm's reach is measured from, world frame, metres.
+    pub shoulder: [f64; 3],
+    /// How far from the shoulder an edge point can be traced, metres.
+    pub edge_reach_m: f64,
+    /// The base drives along the workpiece when the edge leaves reach.
+    pub mobile: bool,
+    /// How far a mobile base may travel in one trace, metres (0 when fixed).
+    pub travel_m: f64,
+}
+
+impl From<edgetrace_proto::v1::CellInfo> for CellDescription {
+    fn from(info: edgetrace_proto::v1::CellInfo) -> Self {
+        let xyz = |v: Option<&edgetrace_proto::v1::Vec3>| v.map_or([0.0; 3], |v| [v.x, v.y, v.z]);
+        let pose = info.t_world_base.unwrap_or_default();
+        Self {
+            robot_model: info.robot_model,
+            base_translation: xyz(pose.translation.as_ref()),
+            base_rotation_wxyz: [pose.qw, pose.qx, pose.qy, pose.qz],
+            shoulder: xyz(info.shoulder_world.as_ref()),
+            edge_reach_m: info.edge_reach_m,
+            mobile: info.mobile,
+            travel_m: info.travel_m,
+        }
+    }
+}
+
 /// One cell's health.
 #[derive(Serialize, ToSchema)]
 pub struct CellHealth {
@@ -38,6 +73,8 @@ pub struct CellHealth {
     pub current_job: Option<String>,
     /// Jobs waiting for the cell.
     pub queued_jobs: u64,
+    /// What the cell says of itself; null when its kinematics service does not answer.
+    pub info: Option<CellDescription>,
 }
 
 #[derive(Serialize, ToSchema)]
@@ -80,6 +117,15 @@ pub async fn list_cells(State(state): State<AppState>) -> Result<Json<CellList>,
         .map(|(c, _)| c.clone())
         .chain(state.fleet.cells())
         .collect();
+    let mut asks = tokio::task::JoinSet::new();
+    for id in &ids {
+        let (runner, id) = (state.runner.clone(), id.clone());
+        asks.spawn(async move { (id.clone(), runner.cell_info(&id).await.ok()) });
+    }
+    let mut infos = std::collections::HashMap::new();
+    while let Some(Ok((id, info))) = asks.join_next().await {
+        infos.insert(id, info);
+    }
     let cells = ids
         .into_iter()
         .map(|id| {
@@ -109,6 +155,7 @@ pub async fn list_cells(State(state): State<AppState>) -> Result<Json<CellList>,
                 services,
                 current_job: current.get(&id).cloned(),
                 queued_jobs: queued.iter().filter(|j| j.cell == id).count() as u64,
+                info: infos.remove(&id).flatten().map(CellDescription::from),
                 id,
             }
         })

@@ -2,8 +2,10 @@
 //! (utoipa) at `GET /openapi.json`, and a self-contained docs page at `GET /docs` that renders
 //! it (no assets from elsewhere, so it works offline).
 
-use crate::api::{self, JobList, JobRequest, TraceMode};
-use crate::cells::{self, CellHealth, CellList, EstopFailure, EstopReport, ServiceHealth};
+use crate::api::{self, JobList, JobRequest, Region, TraceMode};
+use crate::cells::{
+    self, CellDescription, CellHealth, CellList, EstopFailure, EstopReport, ServiceHealth,
+};
 use crate::error::ErrorBody;
 use crate::events;
 use crate::store::{Job, JobState};
@@ -32,8 +34,8 @@ use utoipa::{Modify, OpenApi};
         cells::metrics,
     ),
     components(schemas(
-        Job, JobState, JobRequest, TraceMode, JobList, ErrorBody, CellList, CellHealth,
-        ServiceHealth, EstopReport, EstopFailure
+        Job, JobState, JobRequest, Region, TraceMode, JobList, ErrorBody, CellList, CellHealth,
+        CellDescription, ServiceHealth, EstopReport, EstopFailure
     )),
     modifiers(&BearerAuth),
     tags(
@@ -173,7 +175,13 @@ mod tests {
             doc["components"]["securitySchemes"]["bearer"]["scheme"],
             "bearer"
         );
+        // A job names a cell, or cells and a region: no one field is required by itself.
         let job = &doc["components"]["schemas"]["JobRequest"];
-        assert_eq!(job["required"], serde_json::json!(["cell"]));
+        assert!(job["required"].is_null(), "{}", job["required"]);
+        for field in ["cell", "cells", "region", "mode"] {
+            assert!(job["properties"][field].is_object(), "{field}");
+        }
+        let region = &doc["components"]["schemas"]["Region"];
+        assert_eq!(region["required"], serde_json::json!(["start", "end"]));
     }
 }

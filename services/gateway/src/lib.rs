@@ -4,7 +4,9 @@
 //! their progress ([`events`]), exports their points ([`export`]), scores each traced edge
 //! against the scene's ground truth when the scene has one ([`report`]), shows the fleet's health
 //! ([`cells`], [`fleet`]) and metrics ([`metrics`]), and guards mutating requests with a bearer
-//! token ([`auth`]). A dashboard page for people is at `/` ([`dashboard`]).
+//! token ([`auth`]). A fleet job splits a region of the workpiece among cells by reach
+//! ([`fleet_plan`], [`split`]), runs the parts at once and stitches their edges into one
+//! ([`fleet_jobs`], [`stitch`]). A dashboard page for people is at `/` ([`dashboard`]).
 
 pub mod api;
 pub mod auth;
@@ -16,10 +18,14 @@ pub mod error;
 pub mod events;
 pub mod export;
 pub mod fleet;
+pub mod fleet_jobs;
+pub mod fleet_plan;
 pub mod metrics;
 pub mod report;
 pub mod runner;
 pub mod snapshot;
+pub mod split;
+pub mod stitch;
 pub mod store;
 
 use std::path::Path;

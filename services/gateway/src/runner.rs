@@ -7,12 +7,17 @@
 //! After a gateway restart, jobs the store still has running are re-attached: the runner listens
 //! to the cell again, and a job it hears progress or the result of carries on. One whose cell is
 //! gone, or says nothing of it within [`REATTACH_WINDOW`], fails with that reason.
+//!
+//! The parts of a fleet job are cell jobs like any other, started with the stretch of the edge
+//! their cell is to trace; each dispatcher round also brings every fleet job up to date with its
+//! parts ([`crate::fleet_jobs`]).
 
+use crate::fleet_jobs::{self, point_of};
 use crate::report;
 use crate::store::{Job, JobState, JobStore};
 use edgetrace_bus::{Bus, keys};
 use edgetrace_proto::v1::{
-    Ack, ArmCommand, GroundTruth, Header, Stop, TraceCancel, TraceProgress, TraceResult,
+    Ack, ArmCommand, CellInfo, GroundTruth, Header, Stop, TraceCancel, TraceProgress, TraceResult,
     TraceStart, arm_command::Command,
 };
 use serde_json::{Value, json};
@@ -24,6 +29,8 @@ use tokio::time::Instant;
 
 /// How long a cell may take to answer a start or cancel request.
 const REQUEST_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long a cell may take to say what it is (`cell/info`).
+const INFO_TIMEOUT: Duration = Duration::from_secs(2);
 /// How long a trace may run before the gateway gives up on it.
 const TRACE_TIMEOUT: Duration = Duration::from_secs(30 * 60);
 /// How long the liveliness query for the fleet waits for answers.
@@ -156,8 +163,78 @@ impl Runner {
                 }
                 Err(e) => tracing::error!("reading queued jobs: {e}"),
             }
+            if let Err(e) = self.follow_fleet_jobs() {
+                tracing::error!("following fleet jobs: {e}");
+            }
             let _ = tokio::time::timeout(Duration::from_millis(500), self.wake.notified()).await;
         }
+    }
+
+    /// What `cell` says it is and where it stands.
+    pub async fn cell_info(&self, cell: &str) -> Result<CellInfo, String> {
+        keys::validate_name("cell", cell).map_err(|e| e.to_string())?;
+        self.bus
+            .query(keys::cell_info(cell), &Header::default(), INFO_TIMEOUT)
+            .await
+            .map_err(|e| format!("cell {cell} did not say where it stands: {e}"))
+    }
+
+    /// Brings every unfinished fleet job up to date with its parts: running once one runs,
+    /// their progress, the rest cancelled once one was, and the stitched result once all ended.
+    fn follow_fleet_jobs(&self) -> anyhow::Result<()> {
+        for job in self.store.unfinished_fleet_jobs()? {
+            let parts = self.store.parts(&job.id)?;
+            for part in fleet_jobs::to_cancel(&parts) {
+                self.cancel_part(part, "another part of the fleet job was cancelled")?;
+            }
+            match fleet_jobs::next_state(job.state, &parts) {
+                Some(JobState::Running) => {
+                    self.store
+                        .transition(&job.id, JobState::Queued, JobState::Running, None)?;
+                }
+                Some(end) => {
+                    let plan = job.plan.clone().unwrap_or_default();
+                    let result = fleet_jobs::result(&plan, &parts);
+                    let error = (end != JobState::Succeeded)
+                        .then(|| result["reason"].as_str().unwrap_or_default().to_string());
+                    self.store
+                        .set_progress(&job.id, &fleet_jobs::progress(&parts))?;
+                    self.store
+                        .finish(&job.id, end, Some(&result), error.as_deref())?;
+                    continue;
+                }
+                None => {}
+            }
+            let progress = fleet_jobs::progress(&parts);
+            if job.progress.as_ref() != Some(&progress) {
+                self.store.set_progress(&job.id, &progress)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Cancels one cell job: at once if queued, through its cell if running.
+    fn cancel_part(&self, part: &Job, reason: &str) -> anyhow::Result<()> {
+        if !self.store.transition(
+            &part.id,
+            JobState::Queued,
+            JobState::Cancelled,
+            Some(reason),
+        )? {
+            self.cancel(&part.id, reason);
+        }
+        Ok(())
+    }
+
+    /// Cancels every part of fleet job `job` that has not ended.
+    pub fn cancel_fleet(&self, job: &Job, reason: &str) -> anyhow::Result<()> {
+        for part in self.store.parts(&job.id)? {
+            if !part.state.is_terminal() {
+                self.cancel_part(&part, reason)?;
+            }
+        }
+        self.wake();
+        Ok(())
     }
 
     /// Asks a running job to cancel; false if the gateway is not driving it.
@@ -378,10 +455,18 @@ impl Runner {
     }
 
     async fn start_trace(&self, job: &Job) -> Result<(), String> {
+        let region = |end: &str| {
+            job.plan
+                .as_ref()
+                .and_then(|p| point_of(&p[end]))
+                .map(|p| edgetrace_proto::vec3_from_point(&p))
+        };
         let request = TraceStart {
             header: None,
             job_id: job.id.clone(),
             mode: job.mode.clone(),
+            region_start_world: region("start"),
+            region_end_world: region("end"),
         };
         let reply: Ack = self
             .bus

@@ -3,6 +3,10 @@
 //! are still queued and running ones are still marked running, for the runner to re-attach or
 //! fail with the reason. Every write is also announced as a [`JobEvent`] to live subscribers
 //! (the Server-Sent Events stream).
+//!
+//! A fleet job (kind "fleet") is one row for the whole edge and one ordinary cell job per part,
+//! each naming it as its `parent`; all are written in one transaction. Only cell jobs are
+//! dispatched to cells; the fleet job follows its parts.
 
 use rusqlite::{Connection, OptionalExtension, params};
 use serde::Serialize;
@@ -87,6 +91,19 @@ pub struct Job {
     pub result: Option<serde_json::Value>,
     /// Why the job failed or was cancelled.
     pub error: Option<String>,
+    /// "cell" (runs on one cell) or "fleet" (split among cells; its parts are cell jobs).
+    pub kind: String,
+    /// For a part of a fleet job: the fleet job's id.
+    pub parent: Option<String>,
+    /// For a fleet job: the region, the cells asked for, the parts (cell, job, stretch) and the
+    /// planned gaps. For a part: the region of the edge it traces (`start`, `end`, world frame).
+    pub plan: Option<serde_json::Value>,
+}
+
+/// A part of a fleet job to create: its cell and its plan.
+pub struct NewPart {
+    pub cell: String,
+    pub plan: serde_json::Value,
 }
 
 /// A change to a job, announced after it was written.
@@ -124,7 +141,8 @@ fn now_ms() -> i64 {
         .unwrap_or(0)
 }
 
-const COLUMNS: &str = "id, cell, mode, state, created_ms, updated_ms, progress, result, error";
+const COLUMNS: &str =
+    "id, cell, mode, state, created_ms, updated_ms, progress, result, error, kind, parent, plan";
 
 fn row_to_job(row: &rusqlite::Row) -> rusqlite::Result<Job> {
     let json = |i: usize| -> rusqlite::Result<Option<serde_json::Value>> {
@@ -141,6 +159,9 @@ fn row_to_job(row: &rusqlite::Row) -> rusqlite::Result<Job> {
         progress: json(6)?,
         result: json(7)?,
         error: row.get(8)?,
+        kind: row.get(9)?,
+        parent: row.get(10)?,
+        plan: json(11)?,
     })
 }
 
@@ -164,6 +185,20 @@ impl JobStore {
             );
             CREATE INDEX IF NOT EXISTS jobs_by_state ON jobs (state, created_ms);",
         )?;
+        // Stores written before fleet jobs lack their columns.
+        let columns: Vec<String> = connection
+            .prepare("SELECT name FROM pragma_table_info('jobs')")?
+            .query_map([], |row| row.get(0))?
+            .collect::<rusqlite::Result<_>>()?;
+        for (column, definition) in [
+            ("kind", "kind TEXT NOT NULL DEFAULT 'cell'"),
+            ("parent", "parent TEXT"),
+            ("plan", "plan TEXT"),
+        ] {
+            if !columns.iter().any(|c| c == column) {
+                connection.execute_batch(&format!("ALTER TABLE jobs ADD COLUMN {definition}"))?;
+            }
+        }
         Ok(Self {
             connection: Mutex::new(connection),
             events: broadcast::channel(EVENT_BUFFER).0,
@@ -207,6 +242,80 @@ impl JobStore {
             .ok_or_else(|| anyhow::anyhow!("job {id} vanished after insert"))
     }
 
+    /// Creates a fleet job over `cells` (a label: the cells' names) with its `plan`, and one
+    /// queued cell job per part, atomically. Returns the fleet job.
+    pub fn create_fleet(
+        &self,
+        cells: &str,
+        mode: &str,
+        plan: &serde_json::Value,
+        parts: &[NewPart],
+    ) -> anyhow::Result<Job> {
+        let id = uuid::Uuid::new_v4().to_string();
+        let now = now_ms();
+        let part_ids: Vec<String> = parts
+            .iter()
+            .map(|_| uuid::Uuid::new_v4().to_string())
+            .collect();
+        let mut plan = plan.clone();
+        plan["parts"] = serde_json::Value::Array(
+            parts
+                .iter()
+                .zip(&part_ids)
+                .map(|(part, job)| {
+                    let mut p = part.plan.clone();
+                    p["cell"] = part.cell.clone().into();
+                    p["job"] = job.clone().into();
+                    p
+                })
+                .collect(),
+        );
+        {
+            let mut connection = self
+                .connection
+                .lock()
+                .map_err(|_| anyhow::anyhow!("job store lock poisoned"))?;
+            let tx = connection.transaction()?;
+            tx.execute(
+                "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms, kind, plan) VALUES (?1, ?2, ?3, 'queued', ?4, ?4, 'fleet', ?5)",
+                params![id, cells, mode, now, plan.to_string()],
+            )?;
+            for (part, part_id) in parts.iter().zip(&part_ids) {
+                tx.execute(
+                    "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms, kind, parent, plan) VALUES (?1, ?2, ?3, 'queued', ?4, ?4, 'cell', ?5, ?6)",
+                    params![part_id, part.cell, mode, now, id, part.plan.to_string()],
+                )?;
+            }
+            tx.commit()?;
+        }
+        self.announce_state(&id, JobState::Queued, None);
+        for part_id in &part_ids {
+            self.announce_state(part_id, JobState::Queued, None);
+        }
+        self.get(&id)?
+            .ok_or_else(|| anyhow::anyhow!("job {id} vanished after insert"))
+    }
+
+    /// The parts of fleet job `id`, in plan order.
+    pub fn parts(&self, id: &str) -> anyhow::Result<Vec<Job>> {
+        self.with(|c| {
+            let mut statement = c.prepare(&format!(
+                "SELECT {COLUMNS} FROM jobs WHERE parent = ?1 ORDER BY rowid"
+            ))?;
+            statement.query_map([id], row_to_job)?.collect()
+        })
+    }
+
+    /// Fleet jobs that have not ended, oldest first.
+    pub fn unfinished_fleet_jobs(&self) -> anyhow::Result<Vec<Job>> {
+        self.with(|c| {
+            let mut statement = c.prepare(&format!(
+                "SELECT {COLUMNS} FROM jobs WHERE kind = 'fleet' AND state IN ('queued', 'running') ORDER BY created_ms, id"
+            ))?;
+            statement.query_map([], row_to_job)?.collect()
+        })
+    }
+
     pub fn get(&self, id: &str) -> anyhow::Result<Option<Job>> {
         self.with(|c| {
             c.query_row(
@@ -229,10 +338,11 @@ impl JobStore {
     }
 
     /// Jobs in `state`, oldest first.
+    /// Cell jobs (those that run on one cell, parts of fleet jobs too) in `state`, oldest first.
     pub fn in_state(&self, state: JobState) -> anyhow::Result<Vec<Job>> {
         self.with(|c| {
             let mut statement = c.prepare(&format!(
-                "SELECT {COLUMNS} FROM jobs WHERE state = ?1 ORDER BY created_ms, id"
+                "SELECT {COLUMNS} FROM jobs WHERE state = ?1 AND kind = 'cell' ORDER BY created_ms, id"
             ))?;
             statement.query_map([state.as_str()], row_to_job)?.collect()
         })
@@ -315,6 +425,67 @@ impl JobStore {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_fleet_job_and_its_parts_survive_reopening_and_only_parts_are_dispatched() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("jobs.db");
+        let fleet = {
+            let store = JobStore::open(&path).unwrap();
+            let parts = ["cell-1", "cell-2"].map(|cell| NewPart {
+                cell: cell.into(),
+                plan: serde_json::json!({"start": [0.0, 0.0, 0.0], "end": [1.0, 0.0, 0.0]}),
+            });
+            store
+                .create_fleet(
+                    "cell-1,cell-2",
+                    "acute",
+                    &serde_json::json!({"region": {}}),
+                    &parts,
+                )
+                .unwrap()
+        };
+        let store = JobStore::open(&path).unwrap();
+        assert_eq!(fleet.kind, "fleet");
+        let parts = store.parts(&fleet.id).unwrap();
+        let cells: Vec<&str> = parts.iter().map(|p| p.cell.as_str()).collect();
+        assert_eq!(cells, ["cell-1", "cell-2"]);
+        assert!(
+            parts
+                .iter()
+                .all(|p| p.parent.as_deref() == Some(fleet.id.as_str()))
+        );
+        let planned = store.get(&fleet.id).unwrap().unwrap().plan.unwrap();
+        assert_eq!(planned["parts"][1]["job"], parts[1].id.as_str());
+        assert_eq!(planned["parts"][1]["end"][0], 1.0);
+        let queued: Vec<String> = store
+            .in_state(JobState::Queued)
+            .unwrap()
+            .into_iter()
+            .map(|j| j.id)
+            .collect();
+        assert_eq!(queued.len(), 2);
+        assert!(!queued.contains(&fleet.id));
+        assert_eq!(store.unfinished_fleet_jobs().unwrap()[0].id, fleet.id);
+    }
+
+    #[test]
+    fn a_store_written_before_fleet_jobs_opens_with_its_jobs() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("jobs.db");
+        {
+            let c = Connection::open(&path).unwrap();
+            c.execute_batch(
+                "CREATE TABLE jobs (id TEXT PRIMARY KEY, cell TEXT NOT NULL, mode TEXT NOT NULL, state TEXT NOT NULL, created_ms INTEGER NOT NULL, updated_ms INTEGER NOT NULL, progress TEXT, result TEXT, error TEXT);
+                 INSERT INTO jobs VALUES ('old', 'cell-1', 'acute', 'queued', 1, 1, NULL, NULL, NULL);",
+            )
+            .unwrap();
+        }
+        let store = JobStore::open(&path).unwrap();
+        let old = store.get("old").unwrap().unwrap();
+        assert_eq!((old.kind.as_str(), old.parent), ("cell", None));
+        assert_eq!(store.in_state(JobState::Queued).unwrap().len(), 1);
+    }
 
     #[test]
     fn jobs_survive_reopening_in_the_state_they_were_in() {
