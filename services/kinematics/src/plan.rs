@@ -1,8 +1,8 @@
 //! Planning the tool's motion along an edge: a tool pose for each edge point (at the stand-off,
 //! the tool axis along the surface normal where one is known, else keeping the tool orientation
 //! of the observation pose), the paper's eq. 1 reach check and
-//! inverse kinematics for each, and a joint trajectory timed for a steady tool speed within every
-//! joint's speed limit. Pure logic: no bus, no clock.
+//! inverse kinematics for each (the timing is [`crate::trajectory`]'s). Pure logic: no bus, no
+//! clock.
 
 use crate::ik::{self, IkOptions};
 use crate::reach::check_reach;
@@ -212,67 +212,6 @@ impl ToolGeometry<'_> {
     }
 }
 
-/// Shortest time for a joint-space move with every joint at most at `fraction` of its speed limit.
-pub fn joint_move_time(robot: &RobotModel, from: &[f64], to: &[f64], fraction: f64) -> f64 {
-    robot
-        .joints
-        .iter()
-        .zip(from.iter().zip(to))
-        .map(|(j, (a, b))| (b - a).abs() / (j.max_velocity * fraction))
-        .fold(0.0, f64::max)
-}
-
-/// Moves between poses take at least this long, seconds, so a tiny move is not a jerk.
-const MIN_MOVE_S: f64 = 0.3;
-
-/// A planned stretch of edge: a joint move to its first point, then the tool along it.
-#[derive(Debug, Clone)]
-pub struct Segment {
-    /// Duration of the move from the current joints to the first edge point, and its joints.
-    pub approach: (f64, Vec<f64>),
-    /// (time from the first edge point, joints) for the rest of the edge points.
-    pub along: Vec<(f64, Vec<f64>)>,
-    /// Why the segment stops before the end of the path asked for, if it does.
-    pub cut_short: Option<PlanError>,
-}
-
-/// Plans the tool along `path` (edge points, base frame) starting from joints `start`. The
-/// first point must be reachable; past it, the segment ends at the first point that is not,
-/// with the reason in `cut_short`.
-pub fn plan_segment(
-    geometry: &ToolGeometry,
-    start: &[f64],
-    path: &[Point3<f64>],
-    settings: &TraceSettings,
-) -> Result<Segment, PlanError> {
-    let first = path.first().ok_or(PlanError::EmptyPath)?;
-    let q0 = geometry.solve(first, start)?;
-    let approach_s =
-        joint_move_time(geometry.robot, start, &q0, settings.joint_speed_fraction).max(MIN_MOVE_S);
-    let mut previous = q0.clone();
-    let mut time = 0.0;
-    let mut along = Vec::new();
-    let mut cut_short = None;
-    for pair in path.windows(2) {
-        let q = match geometry.solve(&pair[1], &previous) {
-            Ok(q) => q,
-            Err(e) => {
-                cut_short = Some(e);
-                break;
-            }
-        };
-        let steady = (pair[1] - pair[0]).norm() / settings.tool_speed_m_s;
-        time += joint_move_time(geometry.robot, &previous, &q, 0.95).max(steady);
-        along.push((time, q.clone()));
-        previous = q;
-    }
-    Ok(Segment {
-        approach: (approach_s, q0),
-        along,
-        cut_short,
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -286,28 +225,6 @@ mod tests {
             tool_rotation: settings.observation_tool_pose.isometry().rotation,
             standoff_m: settings.standoff_m,
         }
-    }
-
-    #[test]
-    fn a_planned_segment_puts_the_tool_on_the_edge_at_the_set_speed() {
-        let robot = RobotModel::mover6();
-        let g = geometry(&robot);
-        let settings = TraceSettings::default();
-        let path: Vec<Point3<f64>> = (0..=20)
-            .map(|i| Point3::new(0.50, 0.10 - i as f64 * 0.005, 0.22 + 0.0005 * i as f64))
-            .collect();
-        let segment = plan_segment(&g, &robot.home(), &path, &settings).unwrap();
-        assert!(segment.cut_short.is_none());
-        assert_eq!(segment.along.len(), 20);
-        let reached = g.edge_point_at(&segment.approach.1).unwrap();
-        assert!((reached - path[0]).norm() < 1e-4, "{reached}");
-        for ((_, q), p) in segment.along.iter().zip(&path[1..]) {
-            assert!((g.edge_point_at(q).unwrap() - p).norm() < 1e-4);
-            assert!(robot.limit_violation(q).is_none());
-        }
-        let speed = crate::path::length(&path) / segment.along.last().unwrap().0;
-        assert!(speed <= settings.tool_speed_m_s * 1.0001, "{speed}");
-        assert!(speed > settings.tool_speed_m_s * 0.8, "{speed}");
     }
 
     /// A curved edge on a vertical cylinder of radius 0.3 m facing the robot (normals
@@ -387,28 +304,5 @@ mod tests {
             matches!(&away, Err(PlanError::NoSolution { reason, .. }) if reason.contains("faces away")),
             "{away:?}"
         );
-    }
-
-    #[test]
-    fn an_unreachable_first_point_fails_and_a_later_one_cuts_the_segment() {
-        let robot = RobotModel::mover6();
-        let g = geometry(&robot);
-        let settings = TraceSettings::default();
-        let far = Point3::new(1.5, 0.0, 0.2);
-        assert!(matches!(
-            plan_segment(&g, &robot.home(), &[far], &settings),
-            Err(PlanError::OutOfReach { .. })
-        ));
-        let path = [
-            Point3::new(0.5, 0.0, 0.22),
-            Point3::new(0.5, -0.005, 0.22),
-            far,
-        ];
-        let segment = plan_segment(&g, &robot.home(), &path, &settings).unwrap();
-        assert_eq!(segment.along.len(), 1);
-        assert!(matches!(
-            segment.cut_short,
-            Some(PlanError::OutOfReach { .. })
-        ));
     }
 }

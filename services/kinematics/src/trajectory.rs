@@ -719,6 +719,17 @@ mod tests {
             .map(|i| Point3::new(0.50, 0.05 - i as f64 * 0.005, 0.22))
             .collect();
         path.push(Point3::new(1.5, -0.06, 0.22));
+        assert!(matches!(
+            along_edge(&g, &robot.home(), &path[20..], 0.02),
+            Ok(EdgeTrajectory {
+                cut_short: Some(PlanError::OutOfReach { .. }),
+                ..
+            })
+        ));
+        assert!(matches!(
+            along_edge(&g, &robot.home(), &path[21..], 0.02),
+            Err(PlanError::OutOfReach { .. })
+        ));
         let plan = along_edge(&g, &robot.home(), &path, 0.02).unwrap();
         assert!(matches!(plan.cut_short, Some(PlanError::OutOfReach { .. })));
         let end = g.edge_point_at(&plan.points.last().unwrap().1).unwrap();
