@@ -4,8 +4,8 @@
 //! ([`reach`]), edge-path geometry ([`path`]), the edge seen so far, fused across observations
 //! ([`edge_map`]), motion planning along an edge ([`plan`]),
 //! time-parameterised trajectories within velocity and acceleration limits ([`trajectory`]),
-//! a mobile base's moves and the re-acquisition of the edge after one ([`mobile`]) — all pure
-//! logic — and the cell's trace loop on the bus ([`service`]).
+//! a mobile base's moves and the re-acquisition of the edge after one ([`mobile`]), a trace
+//! limited to a region of the edge ([`region`]) — all pure logic — and the cell's trace loop on the bus ([`service`]).
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
@@ -15,6 +15,7 @@ pub mod mobile;
 pub mod path;
 pub mod plan;
 pub mod reach;
+pub mod region;
 pub mod robot;
 pub mod service;
 pub mod trajectory;

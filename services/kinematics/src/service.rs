@@ -5,19 +5,22 @@
 //! the edge ends in view, reporting `trace/progress` on the way and one `trace/result`. A cell
 //! with a mobile base drives it along the workpiece when the edge leaves the arm's reach, then
 //! re-acquires the edge where the trace left off, correcting the odometry from the match.
+//! A trace limited to a region (a fleet job's part) begins and ends where the region does
+//! ([`crate::region`]). It also answers `cell/info`: the robot, where it stands, its reach.
 
 use crate::edge_map::EdgeMap;
 use crate::mobile::{self, BaseSettings, Correction, Pose2};
 use crate::path;
 use crate::plan::{PlanError, ToolGeometry, TraceSettings};
+use crate::region::Region;
 use crate::robot::RobotModel;
 use crate::trajectory;
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
 use edgetrace_proto::v1::{
-    Ack, ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, DetectorMethod,
-    EdgeObservation, JointTrajectory, KeepAlive, PlanarPose, Stop, TraceCancel, TraceProgress,
-    TraceResult, TraceStart, TrajectoryPoint, arm_command::Command,
+    Ack, ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, CellInfo,
+    DetectorMethod, EdgeObservation, JointTrajectory, KeepAlive, PlanarPose, Stop, TraceCancel,
+    TraceProgress, TraceResult, TraceStart, TrajectoryPoint, arm_command::Command,
 };
 use edgetrace_proto::{point_from_vec3, pose_from_isometry, vec3_from_point};
 use nalgebra::{Isometry3, Point3};
@@ -142,6 +145,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         Arc::new(bus.publisher(keys::trace_result(&cell_id)).await?);
     let start = bus.queryable(keys::trace_start(&cell_id)).await?;
     let cancel = bus.queryable(keys::trace_cancel(&cell_id)).await?;
+    let info = bus.queryable(keys::cell_info(&cell_id)).await?;
     let running: Running = Arc::new(Mutex::new(None));
     tracing::info!(cell = %cell_id, robot = %cell.robot.name, "kinematics running");
 
@@ -150,6 +154,11 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
             query = start.recv::<TraceStart>() => {
                 let query = query.context("trace/start queryable")?;
                 let reply = accept(&cell, &running, &results, query.request.clone()).await;
+                query.reply(&reply).await?;
+            }
+            query = info.recv::<edgetrace_proto::v1::Header>() => {
+                let query = query.context("cell/info queryable")?;
+                let reply = cell_info(&cell).await;
                 query.reply(&reply).await?;
             }
             query = cancel.recv::<TraceCancel>() => {
@@ -201,7 +210,14 @@ async fn accept(
     drop(guard);
     let (cell, running, results) = (cell.clone(), running.clone(), results.clone());
     tokio::spawn(async move {
-        let result = trace(&cell, &request.job_id, &request.mode, cancelled).await;
+        let region = match (&request.region_start_world, &request.region_end_world) {
+            (Some(start), Some(end)) => Some(Region {
+                start: point_from_vec3(start),
+                end: point_from_vec3(end),
+            }),
+            _ => None,
+        };
+        let result = trace(&cell, &request.job_id, &request.mode, region, cancelled).await;
         if !result.success {
             tracing::warn!(job = %request.job_id, "trace failed: {}", result.reason);
         }
@@ -242,10 +258,35 @@ fn limit_refusals(state: &ArmState) -> u64 {
     state.rejected_position + state.rejected_velocity + state.rejected_acceleration
 }
 
+/// What the cell tells the fleet: its robot, T_world_base (the latest estimate for a mobile
+/// base), the sphere edge points must lie in (world frame), and how far a mobile base travels.
+async fn cell_info(cell: &Cell) -> CellInfo {
+    let t_world_base = match &cell.base {
+        Some(_) => base_estimate(cell, &Correction::identity())
+            .await
+            .unwrap_or(cell.t_world_base),
+        None => cell.t_world_base,
+    };
+    let (centre, reach) =
+        crate::region::edge_reach(&cell.robot, &cell.t_flange_tool, cell.settings.standoff_m);
+    CellInfo {
+        cell_id: cell.bus.cell().to_string(),
+        robot_model: cell.robot.name.clone(),
+        t_world_base: Some(pose_from_isometry(&t_world_base)),
+        shoulder_world: Some(vec3_from_point(&(t_world_base * centre))),
+        edge_reach_m: reach,
+        mobile: cell.base.is_some(),
+        travel_m: cell.base.as_ref().map_or(0.0, |b| {
+            b.settings.max_move_m * f64::from(b.settings.max_moves)
+        }),
+    }
+}
+
 async fn trace(
     cell: &Cell,
     job: &str,
     mode: &str,
+    region: Option<Region>,
     cancelled: watch::Receiver<bool>,
 ) -> TraceResult {
     let arm = cell.arm_state.borrow().clone();
@@ -261,7 +302,7 @@ async fn trace(
         violations_before: arm.as_ref().map_or(0, limit_refusals),
         base_moves: 0,
     };
-    let outcome = run_trace(cell, job, mode, &cancelled, &mut progress).await;
+    let outcome = run_trace(cell, job, mode, region, &cancelled, &mut progress).await;
     let arm = cell.arm_state.borrow().clone();
     let rejected = arm.as_ref().map_or(0, |s| s.rejected_commands);
     let violations = arm.as_ref().map_or(0, |s| {
@@ -299,6 +340,7 @@ async fn run_trace(
     cell: &Cell,
     job: &str,
     mode: &str,
+    region: Option<Region>,
     cancelled: &watch::Receiver<bool>,
     progress: &mut Progress,
 ) -> Result<(), String> {
@@ -395,6 +437,24 @@ async fn run_trace(
                 .points()
                 .to_vec(),
         };
+        // A region: begin at its start (until something is traced), end at its end.
+        let region_base = region.map(|r| r.transformed(&progress.t_world_base.inverse()));
+        let (seen, ends_here) = match &region_base {
+            Some(r) => {
+                let clipped = r.clip(&seen, progress.traced_world.is_empty());
+                (clipped.points, clipped.ends_here)
+            }
+            None => (seen, false),
+        };
+        let ends_at_border = observation.ends_at_border && !ends_here;
+        if seen.len() < 2 {
+            if ends_here && !progress.traced_world.is_empty() {
+                let total = path::length(&progress.traced_world);
+                publish_progress(cell, job, "finishing", progress, total, "region ended").await;
+                return Ok(());
+            }
+            return Err("none of the region's edge is in view".into());
+        }
         let ahead = match &here {
             None => seen,
             Some(point) => {
@@ -409,13 +469,13 @@ async fn run_trace(
             }
         };
         let remaining = path::length(&ahead);
-        let mut usable = if observation.ends_at_border {
+        let mut usable = if ends_at_border {
             remaining - settings.view_margin_m
         } else {
             remaining
         };
         if usable < settings.waypoint_spacing_m {
-            if !observation.ends_at_border || remaining < settings.waypoint_spacing_m {
+            if !ends_at_border || remaining < settings.waypoint_spacing_m {
                 let total = path::length(&progress.traced_world);
                 publish_progress(cell, job, "finishing", progress, total, "edge ended").await;
                 return Ok(());
@@ -456,8 +516,9 @@ async fn run_trace(
                 mode: mode.to_string(),
                 cruise_m_s: plan.cruise_m_s,
                 cut_short: plan.cut_short.clone(),
-                last: !observation.ends_at_border && usable <= settings.segment_length_m,
+                last: !ends_at_border && usable <= settings.segment_length_m,
                 map: map.take().expect("a map exists once an edge is seen"),
+                region: region_base,
             };
             let end = follow(
                 cell,
@@ -758,6 +819,8 @@ struct Along {
     last: bool,
     /// The edge seen so far from this base pose; each observation while moving is fused in.
     map: EdgeMap,
+    /// The region the trace is limited to, base frame, if it is.
+    region: Option<Region>,
 }
 
 /// A continuation spliced onto the running trajectory.
@@ -959,7 +1022,14 @@ async fn extend(
         .collect();
     let mut map = along.map.clone();
     map.fuse(&path::smooth(&seen, SMOOTHING_HALF_WINDOW));
-    let seen = map.points().to_vec();
+    let (seen, ends_here) = match &along.region {
+        Some(r) => {
+            let clipped = r.clip(map.points(), false);
+            (clipped.points, clipped.ends_here)
+        }
+        None => (map.points().to_vec(), false),
+    };
+    let ends_at_border = observation.ends_at_border && !ends_here;
     let t_now = cell
         .arm_state
         .borrow()
@@ -989,7 +1059,7 @@ async fn extend(
     }
     let ahead = trajectory::join_path(&ahead, &here, JOIN_BLEND_M);
     let remaining = path::length(&ahead);
-    let usable = if observation.ends_at_border {
+    let usable = if ends_at_border {
         remaining - settings.view_margin_m
     } else {
         remaining
@@ -1041,7 +1111,7 @@ async fn extend(
         },
         along: Along {
             cut_short: plan.cut_short,
-            last: !observation.ends_at_border && usable <= settings.segment_length_m,
+            last: !ends_at_border && usable <= settings.segment_length_m,
             map,
             ..along
         },
