@@ -3,7 +3,7 @@
 # a second run installs nothing and touches no package list.
 set -euo pipefail
 
-packages=(libopencv-dev clang libclang-dev protobuf-compiler pkg-config fonts-dejavu-core python3-venv)
+packages=(libopencv-dev clang libclang-dev protobuf-compiler pkg-config fonts-dejavu-core python3-venv chromium chromium-driver)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -1,0 +1,273 @@
+//! The dashboard in a real headless browser (Debian's chromium through chromedriver, driven over
+//! WebDriver), against a real gateway process with an API token and a simulated cell (separate
+//! processes, Zenoh peers on loopback). A start with a wrong token shows the gateway's 401 on the
+//! page and starts nothing; with the right token the page starts a job, follows it live to
+//! `succeeded`, and draws the traced edge against ground truth with the figures the API reports;
+//! the camera panel shows the cell's frame with the detected edge. The snapshot endpoint answers
+//! a PNG with the edge drawn and a JSON error for a bad cell name. A screenshot of the finished
+//! page is left in the target directory (`dashboard.png`).
+
+mod common;
+
+use common::*;
+use fantoccini::{Client, ClientBuilder, Locator};
+use serde_json::{Value, json};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const CELL: &str = "cell-1";
+const TOKEN: &str = "dashboard-token-0123456789abcdef";
+
+/// Starts chromedriver on a free port and opens a headless chromium session through it.
+async fn browser(dir: &std::path::Path) -> (Children, Client) {
+    let port = free_port();
+    let log = std::fs::File::create(dir.join("chromedriver.log")).unwrap();
+    let driver = Command::new("chromedriver")
+        .arg(format!("--port={port}"))
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .expect("chromedriver is not installed: run scripts/install-deps.sh (chromium, chromium-driver)");
+    let driver = Children(vec![driver]);
+    let profile = dir.join("chromium-profile");
+    let capabilities: serde_json::Map<String, Value> = serde_json::from_value(json!({
+        "browserName": "chrome",
+        "goog:chromeOptions": {
+            "binary": "/usr/bin/chromium",
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--window-size=1400,1500", format!("--user-data-dir={}", profile.display())],
+        }
+    }))
+    .unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+        match ClientBuilder::new(connector)
+            .capabilities(capabilities.clone())
+            .connect(&url)
+            .await
+        {
+            Ok(client) => return (driver, client),
+            Err(e) if Instant::now() > deadline => panic!("no WebDriver session: {e}"),
+            Err(_) => tokio::time::sleep(Duration::from_millis(250)).await,
+        }
+    }
+}
+
+async fn text_of(client: &Client, css: &str) -> String {
+    client
+        .find(Locator::Css(css))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap()
+}
+
+/// Waits for an element matching `css` and returns it, or fails naming what was awaited.
+async fn wait_for(client: &Client, css: &str, timeout: Duration) -> fantoccini::elements::Element {
+    client
+        .wait()
+        .at_most(timeout)
+        .every(Duration::from_millis(200))
+        .for_element(Locator::Css(css))
+        .await
+        .unwrap_or_else(|e| panic!("the page never showed {css}: {e}"))
+}
+
+async fn start_from_page(client: &Client, token: &str) {
+    let field = client.find(Locator::Css("#token")).await.unwrap();
+    field.clear().await.unwrap();
+    field.send_keys(token).await.unwrap();
+    client
+        .find(Locator::Css("#cell"))
+        .await
+        .unwrap()
+        .select_by_value(CELL)
+        .await
+        .unwrap();
+    client
+        .find(Locator::Css("#submit"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+/// The snapshot of the cell: status, edge pixels drawn, body.
+async fn snapshot(base: &str) -> (u16, usize, Vec<u8>) {
+    let response = http()
+        .get(format!("{base}/v1/cells/{CELL}/snapshot.png"))
+        .send()
+        .await
+        .unwrap();
+    let status = response.status().as_u16();
+    let drawn = response
+        .headers()
+        .get("x-edgetrace-edge-pixels")
+        .map_or(0, |v| v.to_str().unwrap().parse().unwrap());
+    if status == 200 {
+        assert_eq!(response.headers()["content-type"], "image/png");
+    }
+    (status, drawn, response.bytes().await.unwrap().to_vec())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (http_port, zenoh_port) = (free_port(), free_port());
+    let (_cell, cell_ports) = start_sim_cell(dir.path(), CELL, &[zenoh_port]);
+    let config = dir.path().join("gateway.toml");
+    std::fs::write(
+        &config,
+        gateway_config(
+            http_port,
+            zenoh_port,
+            &cell_ports,
+            &dir.path().join("jobs.db"),
+            Some("EDGETRACE_TEST_TOKEN"),
+        ),
+    )
+    .unwrap();
+    let _gateway = Children(vec![spawn_gateway(
+        &config,
+        &dir.path().join("gateway.log"),
+        &[("EDGETRACE_TEST_TOKEN", TOKEN)],
+    )]);
+    let base = format!("http://127.0.0.1:{http_port}");
+    wait_for_cell(&base, CELL, Duration::from_secs(180)).await;
+
+    // The snapshot endpoint: a PNG (the arm at home may see no edge yet); a bad cell name is a
+    // JSON 400.
+    let (status, _, png) = snapshot(&base).await;
+    assert_eq!(status, 200);
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"));
+    let bad = http()
+        .get(format!("{base}/v1/cells/bad$cell/snapshot.png"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(bad.status().as_u16(), 400);
+    assert_eq!(bad.json::<Value>().await.unwrap()["field"], "id");
+
+    let (_driver, client) = browser(dir.path()).await;
+    client.goto(&base).await.unwrap();
+    wait_for(
+        &client,
+        &format!("#cell option[value='{CELL}']"),
+        Duration::from_secs(20),
+    )
+    .await;
+    assert!(text_of(&client, "#cells").await.contains(CELL));
+
+    // A wrong token: the gateway's 401 is on the page and no job was made.
+    start_from_page(&client, "not-the-token-0123456789").await;
+    let banner = wait_for(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
+    let message = banner.text().await.unwrap();
+    assert!(message.contains("401"), "{message}");
+    assert!(message.contains("bearer token is wrong"), "{message}");
+    assert_eq!(get_json(&base, "/v1/jobs").await["jobs"], json!([]));
+
+    // The right token: the job starts, runs live and succeeds on the page.
+    start_from_page(&client, TOKEN).await;
+    wait_for(&client, "#error[hidden]", Duration::from_secs(5)).await;
+    wait_for(
+        &client,
+        "#live-state.state-running",
+        Duration::from_secs(60),
+    )
+    .await;
+    // While it traces, the snapshot has the detected edge drawn, and the camera panel shows it.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let (status, drawn, _) = snapshot(&base).await;
+        assert_eq!(status, 200);
+        if drawn > 20 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no edge in the snapshots while tracing"
+        );
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    let note = wait_for(&client, "#camera-note", Duration::from_secs(5)).await;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !note.text().await.unwrap().contains("detected edge") {
+        let shown = note.text().await.unwrap();
+        assert!(Instant::now() < deadline, "camera panel: {shown}");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    let width = client
+        .execute(
+            "return document.getElementById('snapshot').naturalWidth;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert!(width.as_u64().unwrap() > 0, "{width}");
+    wait_for(
+        &client,
+        "#live-state.state-succeeded",
+        Duration::from_secs(240),
+    )
+    .await;
+    let jobs = get_json(&base, "/v1/jobs").await;
+    let job = &jobs["jobs"][0];
+    assert_eq!(jobs["jobs"].as_array().unwrap().len(), 1);
+    assert_eq!(job["state"], "succeeded", "{job}");
+    assert_eq!(job["cell"], CELL);
+
+    // The traced edge against ground truth: the page draws every traced point, prints the API's
+    // figures, and its own point-to-truth distances agree with the API's max.
+    let accuracy = &job["result"]["accuracy"];
+    let rms = accuracy["rms_mm"].as_f64().unwrap();
+    let shown = wait_for(&client, "#accuracy:not(.muted)", Duration::from_secs(10))
+        .await
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        shown.contains(&format!("RMS {rms:.2} mm")),
+        "{shown} vs {accuracy}"
+    );
+    let traced = job["result"]["traced_points_world"]
+        .as_array()
+        .unwrap()
+        .len();
+    let drawn_points = client
+        .find(Locator::Css("#edge-plan polyline.traced"))
+        .await
+        .unwrap()
+        .attr("points")
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(drawn_points.split_whitespace().count(), traced);
+    let page_max_mm = client
+        .execute(
+            "const r = arguments[0].result;
+             return Math.max(...r.traced_points_world.map(p => 1000 * distanceToPolyline(p, r.ground_truth_world)));",
+            vec![job.clone()],
+        )
+        .await
+        .unwrap()
+        .as_f64()
+        .unwrap();
+    let api_max_mm = accuracy["max_mm"].as_f64().unwrap();
+    assert!(
+        (page_max_mm - api_max_mm).abs() <= 0.01 * api_max_mm + 0.01,
+        "page max {page_max_mm} mm, API max {api_max_mm} mm"
+    );
+
+    let png = client.screenshot().await.unwrap();
+    std::fs::write(
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png"),
+        png,
+    )
+    .unwrap();
+    client.close().await.unwrap();
+}
