@@ -90,16 +90,22 @@ impl Region {
     }
 }
 
-/// The sphere edge points must lie in for the arm to trace them, base frame: centred below the
-/// shoulder by the flange-to-edge distance (the tool's length plus the stand-off, the tool
-/// pointing down along the base's -z at a surface facing up), with the flange's reach as radius.
+/// The sphere edge points must lie in for the arm to trace them, base frame: the flange must be
+/// within the arm's reach of its shoulder, and while tracing it stands back from the edge point
+/// by the tool's length plus the stand-off against the tool axis (`tool_axis`, base frame, the
+/// direction the tool points at the observation pose). So the sphere is the shoulder's reach
+/// moved along the tool axis by that distance.
 pub fn edge_reach(
     robot: &RobotModel,
     t_flange_tool: &Isometry3<f64>,
     standoff_m: f64,
+    tool_axis: &Vector3<f64>,
 ) -> (Point3<f64>, f64) {
-    let drop = t_flange_tool.translation.vector.norm() + standoff_m;
-    (robot.shoulder() - Vector3::z() * drop, robot.max_reach())
+    let back = t_flange_tool.translation.vector.norm() + standoff_m;
+    (
+        robot.shoulder() + tool_axis.normalize() * back,
+        robot.max_reach(),
+    )
 }
 
 #[cfg(test)]
@@ -158,11 +164,17 @@ mod tests {
     }
 
     #[test]
-    fn the_reach_sphere_sits_below_the_shoulder_by_tool_and_standoff() {
+    fn edge_points_in_the_reach_sphere_are_reachable_and_those_past_it_are_not() {
+        // The Mover6 tracing along +x with a 0.1 m tool at 0.1 m stand-off: an edge point in the
+        // sphere puts the flange within reach of the shoulder (eq. 1), one past it does not.
         let robot = RobotModel::mover6();
-        let tool = Isometry3::translation(0.0, 0.0, 0.05);
-        let (centre, radius) = edge_reach(&robot, &tool, 0.10);
-        assert!((robot.shoulder().z - centre.z - 0.15).abs() < 1e-12);
-        assert_eq!(radius, robot.max_reach());
+        let tool = Isometry3::translation(0.0, 0.0, 0.10);
+        let axis = Vector3::x();
+        let (centre, radius) = edge_reach(&robot, &tool, 0.10, &axis);
+        let flange_for = |edge: Point3<f64>| edge - axis * 0.20;
+        let inside = centre + Vector3::new(0.2, 0.3, 0.1).normalize() * (radius - 1e-3);
+        let outside = centre + Vector3::new(0.2, 0.3, 0.1).normalize() * (radius + 1e-3);
+        assert!(crate::reach::check_reach(&robot, &flange_for(inside)).is_ok());
+        assert!(crate::reach::check_reach(&robot, &flange_for(outside)).is_err());
     }
 }

@@ -259,7 +259,8 @@ fn limit_refusals(state: &ArmState) -> u64 {
 }
 
 /// What the cell tells the fleet: its robot, T_world_base (the latest estimate for a mobile
-/// base), the sphere edge points must lie in (world frame), and how far a mobile base travels.
+/// base), the sphere edge points must lie in (world frame; the tool pointing as at the
+/// observation pose), and how far a mobile base travels.
 async fn cell_info(cell: &Cell) -> CellInfo {
     let t_world_base = match &cell.base {
         Some(_) => base_estimate(cell, &Correction::identity())
@@ -267,8 +268,14 @@ async fn cell_info(cell: &Cell) -> CellInfo {
             .unwrap_or(cell.t_world_base),
         None => cell.t_world_base,
     };
-    let (centre, reach) =
-        crate::region::edge_reach(&cell.robot, &cell.t_flange_tool, cell.settings.standoff_m);
+    let tool_axis =
+        cell.settings.observation_tool_pose.isometry().rotation * nalgebra::Vector3::z();
+    let (centre, reach) = crate::region::edge_reach(
+        &cell.robot,
+        &cell.t_flange_tool,
+        cell.settings.standoff_m,
+        &tool_axis,
+    );
     CellInfo {
         cell_id: cell.bus.cell().to_string(),
         robot_model: cell.robot.name.clone(),
