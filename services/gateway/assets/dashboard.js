@@ -65,25 +65,18 @@ function isTerminal(s) {
   return s === "succeeded" || s === "failed" || s === "cancelled";
 }
 
-// Position of a cell's base in world, from whichever field the API gives (fleet cells carry one).
+// Position of a cell's base in world (x, y), when the cell describes itself.
 function basePosition(cell) {
-  const pose = cell.base_pose || cell.t_world_base || (cell.base && cell.base.pose) || null;
-  if (!pose) return null;
-  const xyz = pose.xyz || pose.position || pose;
-  if (Array.isArray(xyz) && xyz.length >= 2) return [xyz[0], xyz[1]];
-  if (xyz && typeof xyz.x === "number") return [xyz.x, xyz.y];
-  return null;
+  const t = cell.info && cell.info.base_translation;
+  return Array.isArray(t) && t.length >= 2 ? [t[0], t[1]] : null;
 }
 
 function robotText(cell) {
-  const parts = [];
-  const robot = cell.robot_model || (typeof cell.robot === "string" ? cell.robot : cell.robot && cell.robot.model);
-  if (robot) parts.push(robot);
-  const mobile = cell.mobile !== undefined ? (cell.mobile ? "mobile" : "fixed") : cell.base_kind || (cell.base && cell.base.kind);
-  if (mobile) parts.push(mobile);
+  const info = cell.info;
+  if (!info) return "–";
+  const base = info.mobile ? `mobile base (travel ${fmt(info.travel_m, 2)} m)` : "fixed base";
   const p = basePosition(cell);
-  if (p) parts.push(`base (${fmt(p[0], 2)}, ${fmt(p[1], 2)}) m`);
-  return parts.length ? parts.join(" · ") : "–";
+  return `${info.robot_model} · ${base} at (${fmt(p[0], 2)}, ${fmt(p[1], 2)}) m · reach ${fmt(info.edge_reach_m, 2)} m`;
 }
 
 // ---- fleet ----
@@ -118,44 +111,69 @@ function renderCells() {
   }
 }
 
-// Plots polylines and points into an SVG with equal x and y scale; each series:
-// {points: [[x, y], ...], cls, colour, width, dots, label}.
+// Plots series into an SVG; with `axes.equal` x and y share one scale and the data is centred.
+// Each series: {points: [[x, y], ...], cls, colour, width, dots, radius, circles: [[x, y, r]],
+// labels: [text per point], label (legend)}.
 function plot(svg, series, axes) {
   svg.replaceChildren();
-  const all = series.flatMap((s) => s.points);
+  const all = series.flatMap((s) => s.points.concat((s.circles || []).flatMap(([x, y, r]) => [[x - r, y - r], [x + r, y + r]])));
   if (!all.length) {
     svg.append(el("text", { x: 200, y: 130, "text-anchor": "middle" }, axes.empty));
     return;
   }
-  const W = 400, H = 260, pad = 28;
+  const W = 400, H = 260, pad = 30;
   let [x0, x1] = [Math.min(...all.map((p) => p[0])), Math.max(...all.map((p) => p[0]))];
   let [y0, y1] = [Math.min(...all.map((p) => p[1])), Math.max(...all.map((p) => p[1]))];
-  const span = (a, b) => Math.max(b - a, 1e-9);
+  if (!axes.equal) y0 = Math.min(y0, 0);
+  const span = (a, b) => Math.max(b - a, 1e-6);
   let sx = (W - 2 * pad) / span(x0, x1), sy = (H - 2 * pad) / span(y0, y1);
-  if (axes.equal) sx = sy = Math.min(sx, sy, 1e6);
-  if (!axes.equal && y0 > 0) { y0 = 0; sy = (H - 2 * pad) / span(y0, y1); }
+  if (axes.equal) {
+    sx = sy = Math.min(sx, sy);
+    // Centre the data: widen the narrower range to fill the plot.
+    const cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+    const hw = (W - 2 * pad) / sx / 2, hh = (H - 2 * pad) / sy / 2;
+    [x0, x1, y0, y1] = [cx - hw, cx + hw, cy - hh, cy + hh];
+  }
   const X = (x) => pad + (x - x0) * sx;
   const Y = (y) => H - pad - (y - y0) * sy;
   svg.append(el("line", { x1: pad, y1: H - pad, x2: W - pad, y2: H - pad, stroke: "#aab" }));
   svg.append(el("line", { x1: pad, y1: pad, x2: pad, y2: H - pad, stroke: "#aab" }));
-  svg.append(el("text", { x: W - pad, y: H - 8, "text-anchor": "end" }, axes.x));
-  svg.append(el("text", { x: 4, y: 14 }, axes.y));
-  svg.append(el("text", { x: pad, y: H - 8 }, axes.fmtX(x0)));
-  svg.append(el("text", { x: pad + 2, y: pad - 4 }, axes.fmtY(y1)));
+  svg.append(el("text", { x: W / 2, y: H - 6, "text-anchor": "middle" }, axes.x));
+  svg.append(el("text", { x: 4, y: 12 }, axes.y));
+  svg.append(el("text", { x: pad, y: H - pad + 12, "text-anchor": "middle" }, axes.fmtX(x0)));
+  svg.append(el("text", { x: W - pad, y: H - pad + 12, "text-anchor": "middle" }, axes.fmtX(x1)));
+  svg.append(el("text", { x: pad - 3, y: H - pad, "text-anchor": "end" }, axes.fmtY(y0)));
+  svg.append(el("text", { x: pad - 3, y: pad + 4, "text-anchor": "end" }, axes.fmtY(y1)));
   series.forEach((s, i) => {
+    for (const [x, y, r] of s.circles || []) {
+      svg.append(el("circle", { cx: X(x), cy: Y(y), r: r * sx, fill: "none", stroke: s.colour, "stroke-dasharray": "4 3" }));
+    }
     if (s.points.length > 1 && !s.dots) {
       svg.append(el("polyline", {
         class: s.cls, fill: "none", stroke: s.colour, "stroke-width": s.width || 2,
         points: s.points.map((p) => `${X(p[0]).toFixed(1)},${Y(p[1]).toFixed(1)}`).join(" "),
       }));
     } else {
-      for (const p of s.points) svg.append(el("circle", { class: s.cls, cx: X(p[0]), cy: Y(p[1]), r: s.radius || 3, fill: s.colour }));
+      s.points.forEach((p, j) => {
+        svg.append(el("circle", { class: s.cls, cx: X(p[0]), cy: Y(p[1]), r: s.radius || 3, fill: s.colour }));
+        if (s.labels) svg.append(el("text", { x: X(p[0]) + 8, y: Y(p[1]) - 6 }, s.labels[j]));
+      });
     }
     if (s.label) {
       svg.append(el("rect", { x: W - pad - 120, y: pad + i * 14 - 8, width: 10, height: 4, fill: s.colour }));
       svg.append(el("text", { x: W - pad - 106, y: pad + i * 14 - 3 }, s.label));
     }
   });
+}
+
+// The two world axes along which `points` spread most, in axis order: the view that shows the
+// shape of an edge best (a straight edge in plan is seen from the side).
+function widestAxes(points) {
+  const range = [0, 1, 2].map((k) => {
+    const v = points.map((p) => p[k]);
+    return v.length ? Math.max(...v) - Math.min(...v) : 0;
+  });
+  return [0, 1, 2].sort((a, b) => range[b] - range[a]).slice(0, 2).sort();
 }
 
 // The newest job that carries a result with points (the workpiece's true edge, the traced edge).
@@ -168,7 +186,13 @@ function renderTopView() {
   const truth = job && job.result.ground_truth_world ? job.result.ground_truth_world.map((p) => [p[0], p[1]]) : [];
   const bases = state.cells.map((c) => [c, basePosition(c)]).filter(([, p]) => p);
   const series = [{ points: truth, colour: "#888", width: 4, label: truth.length ? "workpiece edge" : "" }];
-  if (bases.length) series.push({ points: bases.map(([, p]) => p), dots: true, radius: 6, colour: "#1f5fbf", label: "cell bases" });
+  if (bases.length) {
+    series.push({
+      points: bases.map(([, p]) => p), dots: true, radius: 5, colour: "#1f5fbf", label: "cell bases, reach",
+      labels: bases.map(([c]) => c.id),
+      circles: bases.map(([c]) => [c.info.shoulder[0], c.info.shoulder[1], c.info.edge_reach_m]),
+    });
+  }
   plot($("topview"), series, {
     equal: true, x: "x (m)", y: "y (m)", fmtX: (v) => fmt(v, 2), fmtY: (v) => fmt(v, 2),
     empty: "no cell pose or workpiece known yet",
@@ -291,10 +315,12 @@ function renderEdge(job) {
     acc.textContent = a && a.error ? `no accuracy: ${a.error}` : truth.length ? "no accuracy data" : `${traced.length} points traced; the scene has no ground truth`;
     acc.className = "muted";
   }
+  const [u, v] = widestAxes(truth.length ? truth : traced);
+  const names = ["x (m)", "y (m)", "z (m)"];
   plot($("edge-plan"), [
-    { points: truth.map((p) => [p[0], p[1]]), cls: "truth", colour: "#999", width: 5, label: "ground truth" },
-    { points: traced.map((p) => [p[0], p[1]]), cls: "traced", colour: "#1f5fbf", width: 2, label: "traced" },
-  ], { equal: true, x: "x (m)", y: "y (m)", fmtX: (v) => fmt(v, 2), fmtY: (v) => fmt(v, 2), empty: "no points traced" });
+    { points: truth.map((p) => [p[u], p[v]]), cls: "truth", colour: "#999", width: 5, label: "ground truth" },
+    { points: traced.map((p) => [p[u], p[v]]), cls: "traced", colour: "#1f5fbf", width: 2, label: "traced" },
+  ], { equal: true, x: names[u], y: names[v], fmtX: (x) => fmt(x, 2), fmtY: (y) => fmt(y, 2), empty: "no points traced" });
   const errors = truth.length > 1 ? traced.map((p, i) => [i, 1000 * distanceToPolyline(p, truth)]) : [];
   plot($("edge-error"), [
     { points: errors, cls: "error-mm", colour: "#b3261e", width: 1.5, label: "distance to true edge" },
