@@ -27,6 +27,7 @@ const MDF: &str = "mdf-curved";
 const BOX: &str = "box-1000x500x300";
 const ROUNDED_BLOCK: &str = "rounded-block-500";
 const SPAR: &str = "spar-1500";
+const SPAR_3000: &str = "spar-3000";
 const NAMES: &[&str] = &[
     AEROSTRUCTURE,
     PANEL,
@@ -38,6 +39,7 @@ const NAMES: &[&str] = &[
     BOX,
     ROUNDED_BLOCK,
     SPAR,
+    SPAR_3000,
 ];
 
 /// Ground-truth sampling interval (m).
@@ -67,6 +69,8 @@ const AERO_1000_HALF_SPAN: f64 = 0.50;
 /// 1.5 m spar, longer than a Mover6 reaches from one place: half span in y (front face,
 /// thickness and bottom as the aerostructure's).
 const SPAR_HALF_SPAN: f64 = 0.75;
+/// 3 m spar, for a fleet of cells: half span in y.
+const SPAR_3000_HALF_SPAN: f64 = 1.5;
 
 /// Cuboid with a semi-cylinder: front face plane (square-on), width, depth and height of the
 /// cuboid; the cylinder's radius is half the depth.
@@ -119,7 +123,7 @@ pub fn scene_names() -> &'static [&'static str] {
 
 /// Builds the named scene: "aerostructure-600" (the default), "panel-1000x500",
 /// "aerostructure-1000", "cuboid-cylinder", "cuboid-cylinder-30", "perspex-400",
-/// "mdf-curved", "box-1000x500x300", "rounded-block-500" or "spar-1500".
+/// "mdf-curved", "box-1000x500x300", "rounded-block-500", "spar-1500" or "spar-3000".
 pub fn scene_by_name(name: &str) -> Result<Scene, SimError> {
     match name {
         AEROSTRUCTURE => Ok(aerostructure()),
@@ -135,6 +139,7 @@ pub fn scene_by_name(name: &str) -> Result<Scene, SimError> {
         BOX => Ok(solid_box()),
         ROUNDED_BLOCK => Ok(rounded_block()),
         SPAR => Ok(spar()),
+        SPAR_3000 => Ok(spar_3000()),
         _ => Err(SimError::UnknownScene {
             name: name.to_owned(),
             valid: NAMES.join(", "),
@@ -231,6 +236,41 @@ fn spar() -> Scene {
         spar_top(),
         PLYWOOD_ALBEDO,
         &[0.6, 0.15, -0.3, -0.6],
+    )
+}
+
+/// The 3 m spar's top edge, about 0.16..0.25 m: a gentle ramp down towards -y with bumps and
+/// dips of different widths every 0.25 to 0.35 m, slopes under 30 degrees.
+fn spar_3000_top() -> HeightProfile {
+    let bump = |centre, width, amplitude| Bump {
+        centre,
+        width,
+        amplitude,
+    };
+    HeightProfile {
+        base: 0.205,
+        slope: 0.012,
+        bumps: vec![
+            bump(1.30, 0.06, 0.035),
+            bump(1.00, 0.05, -0.03),
+            bump(0.70, 0.07, 0.04),
+            bump(0.40, 0.05, -0.025),
+            bump(0.10, 0.06, 0.03),
+            bump(-0.22, 0.05, -0.03),
+            bump(-0.55, 0.07, 0.035),
+            bump(-0.85, 0.05, -0.03),
+            bump(-1.15, 0.06, 0.035),
+        ],
+    }
+}
+
+fn spar_3000() -> Scene {
+    standing_plate(
+        SPAR_3000,
+        SPAR_3000_HALF_SPAN,
+        spar_3000_top(),
+        PLYWOOD_ALBEDO,
+        &[1.35, 0.75, 0.15, -0.45, -1.05, -1.35],
     )
 }
 
@@ -764,6 +804,38 @@ mod tests {
         let mut checked = 0;
         for y in [0.6, 0.2, -0.2, -0.6] {
             checked += check_acute_edge(SPAR, &looking_along_x(Point3::new(0.2, y, 0.15), 0.0));
+        }
+        assert!(checked > 50, "{checked}");
+    }
+
+    #[test]
+    fn spar_3000_truth_and_render() {
+        let truth = scene_by_name(SPAR_3000)
+            .unwrap()
+            .ground_truth()
+            .unwrap()
+            .to_vec();
+        check_truth(&truth, (3.0, 3.3));
+        assert_eq!(truth[0].y, 1.5);
+        assert!((truth[truth.len() - 1].y + 1.5).abs() < 1e-12);
+        let (lo, hi) = truth
+            .iter()
+            .fold((1.0_f64, 0.0_f64), |(l, h), p| (l.min(p.z), h.max(p.z)));
+        assert!(
+            lo > 0.15 && hi < 0.26 && hi - lo > 0.06,
+            "top edge spans {lo}..{hi}"
+        );
+        let max_slope = truth
+            .windows(2)
+            .map(|w| ((w[1].z - w[0].z) / (w[1].y - w[0].y)).abs())
+            .fold(0.0, f64::max);
+        assert!(max_slope < 30_f64.to_radians().tan(), "slope {max_slope}");
+        let mut checked = 0;
+        for y in [1.3, 0.5, -0.4, -1.2] {
+            checked += check_acute_edge(
+                SPAR_3000,
+                &looking_along_x(Point3::new(0.2, y, 0.15), 0.0),
+            );
         }
         assert!(checked > 50, "{checked}");
     }
