@@ -832,10 +832,8 @@ mod tests {
         assert!(max_slope < 30_f64.to_radians().tan(), "slope {max_slope}");
         let mut checked = 0;
         for y in [1.3, 0.5, -0.4, -1.2] {
-            checked += check_acute_edge(
-                SPAR_3000,
-                &looking_along_x(Point3::new(0.2, y, 0.15), 0.0),
-            );
+            checked +=
+                check_acute_edge(SPAR_3000, &looking_along_x(Point3::new(0.2, y, 0.15), 0.0));
         }
         assert!(checked > 50, "{checked}");
     }
