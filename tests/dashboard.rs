@@ -5,7 +5,7 @@
 //! `succeeded`, and draws the traced edge against ground truth with the figures the API reports;
 //! the camera panel shows the cell's frame with the detected edge. The snapshot endpoint answers
 //! a PNG with the edge drawn and a JSON error for a bad cell name. A screenshot of the finished
-//! page is left in the target directory (`dashboard.png`).
+//! page is left in the target directory (`dashboard.png`, and `dashboard-401.png` of the refusal).
 
 mod common;
 
@@ -169,7 +169,16 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     let message = banner.text().await.unwrap();
     assert!(message.contains("401"), "{message}");
     assert!(message.contains("bearer token is wrong"), "{message}");
+    std::fs::write(
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-401.png"),
+        client.screenshot().await.unwrap(),
+    )
+    .unwrap();
     assert_eq!(get_json(&base, "/v1/jobs").await["jobs"], json!([]));
+    // With no job yet the page still draws the fleet: the empty job list and the cell's base.
+    assert!(text_of(&client, "#jobs").await.contains("no jobs yet"));
+    wait_for(&client, "#topview circle", Duration::from_secs(5)).await;
+    assert!(text_of(&client, "#topview").await.contains(CELL));
 
     // The right token: the job starts, runs live and succeeds on the page.
     start_from_page(&client, TOKEN).await;

@@ -100,7 +100,9 @@ function renderCells() {
     body.append(row);
   }
   if (!state.cells.length) {
-    body.append(el("tr", {}, "")).append(el("td", { colspan: 5, class: "muted" }, "no cell on the bus"));
+    const row = el("tr");
+    row.append(el("td", { colspan: 5, class: "muted" }, "no cell on the bus"));
+    body.append(row);
   }
   const select = $("cell");
   const chosen = select.value;
@@ -221,7 +223,11 @@ function renderJobs() {
     row.addEventListener("click", () => selectJob(job.id));
     body.append(row);
   }
-  if (!state.jobs.length) body.append(el("tr")).append(el("td", { colspan: 7, class: "muted" }, "no jobs yet"));
+  if (!state.jobs.length) {
+    const row = el("tr");
+    row.append(el("td", { colspan: 7, class: "muted" }, "no jobs yet"));
+    body.append(row);
+  }
 }
 
 function selectJob(id) {
@@ -301,6 +307,7 @@ function distanceToPolyline(p, line) {
 function renderEdge(job) {
   if (state.renderedResult === job.id + job.state) return;
   state.renderedResult = job.id + job.state;
+  $("edge-plots").hidden = false;
   const r = job.result || {};
   const traced = r.traced_points_world || [];
   const truth = r.ground_truth_world || [];
@@ -409,6 +416,5 @@ async function startJob(event) {
 $("token").value = sessionStorage.getItem(TOKEN_KEY) || "";
 $("start").addEventListener("submit", startJob);
 $("cell").addEventListener("change", () => setCameraCell($("cell").value));
-refresh();
+refresh().then(refreshSnapshot);
 setInterval(refresh, POLL_MS);
-refreshSnapshot();
