@@ -2,30 +2,77 @@
 //! while the arm moves, each point already in base frame through its frame's capture pose) is
 //! fused into one polyline, a running mean where it overlaps what was seen before and an
 //! extension where it sees further, so the rest of the path is planned on every observation so
-//! far rather than on the latest alone. Pure geometry.
+//! far rather than on the latest alone. Each vertex also carries the surface normal there (the
+//! detector's normals near it, averaged, and fused across observations like the points), which
+//! the tool axis follows. Pure geometry.
 
 use crate::path;
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 /// A map vertex takes an observation's point only within this distance, metres.
 const GATE_M: f64 = 0.01;
 /// A vertex's weight stops growing here, so later observations (nearer, and seen after any
 /// drift) keep a say of at least 1 / (1 + MAX_WEIGHT).
 const MAX_WEIGHT: f64 = 4.0;
+/// A vertex's normal is the mean of the observed normals within this distance of it, metres:
+/// normals turn slowly along an edge, and the mean keeps the wrist from following their noise.
+pub const NORMAL_RADIUS_M: f64 = 0.015;
+
+/// The surface normals one observation gives: at each observed edge point (base frame), the
+/// unit normal pointing out of the material. Empty when the detector could not estimate them.
+#[derive(Debug, Clone, Default)]
+pub struct SurfaceNormals {
+    points: Vec<Point3<f64>>,
+    normals: Vec<Vector3<f64>>,
+}
+
+impl SurfaceNormals {
+    /// Normals at `points`; none at all unless there is one finite, non-zero normal per point
+    /// (the detector sends an empty list when it has none).
+    pub fn new(points: &[Point3<f64>], normals: &[Vector3<f64>]) -> Self {
+        let usable = points.len() == normals.len()
+            && normals
+                .iter()
+                .all(|n| n.iter().all(|v| v.is_finite()) && n.norm() > 1e-9);
+        if !usable {
+            return Self::default();
+        }
+        Self {
+            points: points.to_vec(),
+            normals: normals.iter().map(|n| n.normalize()).collect(),
+        }
+    }
+
+    /// The normalised mean of the normals observed within [`NORMAL_RADIUS_M`] of `p`, if any.
+    pub fn near(&self, p: &Point3<f64>) -> Option<Vector3<f64>> {
+        let sum: Vector3<f64> = self
+            .points
+            .iter()
+            .zip(&self.normals)
+            .filter(|(q, _)| (*q - p).norm() <= NORMAL_RADIUS_M)
+            .map(|(_, n)| n)
+            .sum();
+        sum.try_normalize(1e-6)
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct EdgeMap {
     points: Vec<Point3<f64>>,
+    /// Unit surface normal at each vertex, where one has been observed.
+    normals: Vec<Option<Vector3<f64>>>,
     weights: Vec<f64>,
     spacing_m: f64,
 }
 
 impl EdgeMap {
-    /// A map of one observation (ordered along the edge), resampled every `spacing_m`.
-    pub fn new(seen: &[Point3<f64>], spacing_m: f64) -> Self {
+    /// A map of one observation (ordered along the edge), resampled every `spacing_m`, with
+    /// the surface normals `normals` gives near its vertices.
+    pub fn new(seen: &[Point3<f64>], normals: &SurfaceNormals, spacing_m: f64) -> Self {
         let points = path::resample(seen, spacing_m);
         Self {
             weights: vec![1.0; points.len()],
+            normals: points.iter().map(|p| normals.near(p)).collect(),
             points,
             spacing_m,
         }
@@ -35,16 +82,49 @@ impl EdgeMap {
         &self.points
     }
 
+    /// The surface normal where `p` projects onto the map: interpolated between the two
+    /// vertices either side (renormalised), the one that has a normal if only one does, and
+    /// where neither does the normal of the nearest vertex along the map that has one (normals
+    /// turn slowly, and snapping back to the fixed orientation would jerk the wrist). `None`
+    /// only when no vertex has a normal.
+    pub fn normal_at(&self, p: &Point3<f64>) -> Option<Vector3<f64>> {
+        if self.points.len() == 1 {
+            return self.normals[0];
+        }
+        let (i, f, _) = path::project(&self.points, p)?;
+        match (self.normals[i], self.normals[i + 1]) {
+            (Some(a), Some(b)) => (a * (1.0 - f) + b * f).try_normalize(1e-6).or(Some(a)),
+            (None, None) => {
+                let before = self.normals[..i].iter().rposition(Option::is_some);
+                let after = self.normals[i + 2..].iter().position(Option::is_some);
+                let nearest = match (before, after) {
+                    (Some(b), Some(a)) if a + 2 <= i - b => i + 2 + a,
+                    (Some(b), _) => b,
+                    (None, Some(a)) => i + 2 + a,
+                    (None, None) => return None,
+                };
+                self.normals[nearest]
+            }
+            (a, b) => a.or(b),
+        }
+    }
+
     /// Fuses an observation: every map vertex it passes within [`GATE_M`] (projecting inside
     /// it, not past its ends) moves to the weighted mean of itself and the observation's
-    /// nearest point; the part of the observation beyond the map's end extends the map.
-    pub fn fuse(&mut self, seen: &[Point3<f64>]) {
+    /// nearest point, and its normal to the weighted mean of its own and the one `normals`
+    /// gives there; the part of the observation beyond the map's end extends the map.
+    pub fn fuse(&mut self, seen: &[Point3<f64>], normals: &SurfaceNormals) {
         let seen = path::resample(seen, self.spacing_m);
         if seen.len() < 2 {
             return;
         }
         let last_segment = seen.len() - 2;
-        for (p, w) in self.points.iter_mut().zip(self.weights.iter_mut()) {
+        let vertices = self
+            .points
+            .iter_mut()
+            .zip(self.normals.iter_mut())
+            .zip(self.weights.iter_mut());
+        for ((p, n), w) in vertices {
             let Some((i, f, d)) = path::project(&seen, p) else {
                 continue;
             };
@@ -53,6 +133,10 @@ impl EdgeMap {
                 continue;
             }
             let nearest = seen[i] + (seen[i + 1] - seen[i]) * f;
+            *n = match (*n, normals.near(&nearest)) {
+                (Some(old), Some(new)) => (old * *w + new).try_normalize(1e-6).or(Some(new)),
+                (old, new) => old.or(new),
+            };
             *p = Point3::from((p.coords * *w + nearest.coords) / (*w + 1.0));
             *w = (*w + 1.0).min(MAX_WEIGHT);
         }
@@ -63,6 +147,8 @@ impl EdgeMap {
         {
             let extension = path::resample(&beyond, self.spacing_m);
             self.points.extend_from_slice(&extension[1..]);
+            self.normals
+                .extend(extension[1..].iter().map(|p| normals.near(p)));
             self.weights
                 .extend(std::iter::repeat_n(1.0, extension.len() - 1));
         }
@@ -109,12 +195,15 @@ mod tests {
     fn fusing_overlapping_observations_averages_their_noise_and_extends_the_map() {
         let mut rng = StdRng::seed_from_u64(7);
         let first = observe(0.15, -0.05, &mut rng);
-        let mut map = EdgeMap::new(&first, 0.005);
+        let mut map = EdgeMap::new(&first, &SurfaceNormals::default(), 0.005);
         let single = rms_error(map.points());
         // Four more views, each 20 mm further along, as while the arm moves.
         for k in 1..=4 {
             let shift = 0.02 * k as f64;
-            map.fuse(&observe(0.15 - shift, -0.05 - shift, &mut rng));
+            map.fuse(
+                &observe(0.15 - shift, -0.05 - shift, &mut rng),
+                &SurfaceNormals::default(),
+            );
         }
         let ends = map.points().last().unwrap();
         assert!((ends.y + 0.13).abs() < 0.006, "map ends at y = {}", ends.y);
@@ -141,13 +230,94 @@ mod tests {
     fn an_observation_of_something_else_is_not_fused() {
         let mut rng = StdRng::seed_from_u64(3);
         let first = observe(0.10, -0.05, &mut rng);
-        let mut map = EdgeMap::new(&first, 0.005);
+        let mut map = EdgeMap::new(&first, &SurfaceNormals::default(), 0.005);
         let before = map.points().to_vec();
         let elsewhere: Vec<Point3<f64>> = observe(0.10, -0.20, &mut rng)
             .into_iter()
             .map(|p| p + nalgebra::Vector3::new(0.05, 0.0, 0.0))
             .collect();
-        map.fuse(&elsewhere);
+        map.fuse(&elsewhere, &SurfaceNormals::default());
         assert_eq!(map.points(), before.as_slice());
+    }
+
+    /// The true surface normal at height-ordinate `y`: out of the material towards -x, turning
+    /// about z by up to ±17° along the edge.
+    fn true_normal(y: f64) -> Vector3<f64> {
+        Vector3::new(-1.0, 2.0 * y, 0.0).normalize()
+    }
+
+    /// Normals of an observation, each off its true direction by noise of about 6°.
+    fn noisy_normals(points: &[Point3<f64>], rng: &mut StdRng) -> Vec<Vector3<f64>> {
+        points
+            .iter()
+            .map(|p| {
+                let noise = Vector3::new(
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                );
+                (true_normal(p.y) + noise).normalize()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_map_carries_smoothed_normals_through_fusion_and_extension() {
+        let mut rng = StdRng::seed_from_u64(11);
+        let first = observe(0.15, -0.05, &mut rng);
+        let normals = SurfaceNormals::new(&first, &noisy_normals(&first, &mut rng));
+        let mut map = EdgeMap::new(&first, &normals, 0.005);
+        for k in 1..=3 {
+            let shift = 0.03 * k as f64;
+            let seen = observe(0.15 - shift, -0.05 - shift, &mut rng);
+            let normals = SurfaceNormals::new(&seen, &noisy_normals(&seen, &mut rng));
+            map.fuse(&seen, &normals);
+        }
+        assert!(map.points().last().unwrap().y < -0.13);
+        // Every vertex, extensions included, and every point between them has a normal close
+        // to the truth: the noise (about 6° per observed normal) is averaged out.
+        let mut worst: f64 = 0.0;
+        for w in map.points().windows(2) {
+            for p in [w[0], Point3::from((w[0].coords + w[1].coords) / 2.0)] {
+                let n = map.normal_at(&p).expect("a normal everywhere");
+                assert!((n.norm() - 1.0).abs() < 1e-9);
+                worst = worst.max(n.angle(&true_normal(p.y)));
+            }
+        }
+        assert!(
+            worst < 2f64.to_radians(),
+            "worst {:.2}°",
+            worst.to_degrees()
+        );
+    }
+
+    #[test]
+    fn without_usable_normals_the_map_has_none_and_later_ones_fill_in() {
+        let mut rng = StdRng::seed_from_u64(5);
+        let first = observe(0.10, -0.05, &mut rng);
+        // A list of the wrong length, or with a zero normal, is no normals at all.
+        let short = SurfaceNormals::new(&first, &[Vector3::x()]);
+        let mut zeros = noisy_normals(&first, &mut rng);
+        zeros[3] = Vector3::zeros();
+        let zero = SurfaceNormals::new(&first, &zeros);
+        for normals in [short, zero] {
+            let map = EdgeMap::new(&first, &normals, 0.005);
+            assert!(map.normal_at(&first[20]).is_none());
+        }
+        let mut map = EdgeMap::new(&first, &SurfaceNormals::default(), 0.005);
+        let again = observe(0.10, -0.05, &mut rng);
+        map.fuse(
+            &again,
+            &SurfaceNormals::new(&again, &noisy_normals(&again, &mut rng)),
+        );
+        let p = map.points()[10];
+        assert!(map.normal_at(&p).unwrap().angle(&true_normal(p.y)) < 3f64.to_radians());
+        // An extension seen without normals holds the last normal known before it.
+        let end = *map.points().last().unwrap();
+        let last_known = map.normal_at(&end).unwrap();
+        map.fuse(&observe(0.0, -0.15, &mut rng), &SurfaceNormals::default());
+        let far = *map.points().last().unwrap();
+        assert!(far.y < -0.14);
+        assert!(map.normal_at(&far).unwrap().angle(&last_known) < 1e-12);
     }
 }

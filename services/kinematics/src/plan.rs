@@ -33,6 +33,29 @@ pub struct TraceSettings {
     pub max_relocation_m: f64,
     /// Give up after this many segments (a guard against an edge that never ends).
     pub max_segments: u32,
+    /// What the tool axis follows along the edge: `"normal"` (the surface normal observed
+    /// there, the default) or `"fixed"` (the observation pose's orientation throughout).
+    pub tool_axis: ToolAxis,
+}
+
+/// What the tool axis follows while tracing (`[trace] tool_axis`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ToolAxis {
+    /// Along the surface normal where the detector estimated one, else fixed.
+    Normal,
+    /// The fixed orientation of [`TraceSettings::observation_tool_pose`].
+    Fixed,
+}
+
+impl ToolAxis {
+    /// The normal the tool axis is to follow, given the one observed (none when fixed).
+    pub fn follow(self, observed: Option<Vector3<f64>>) -> Option<Vector3<f64>> {
+        match self {
+            Self::Normal => observed,
+            Self::Fixed => None,
+        }
+    }
 }
 
 impl Default for TraceSettings {
@@ -50,6 +73,7 @@ impl Default for TraceSettings {
             },
             max_relocation_m: 0.02,
             max_segments: 100,
+            tool_axis: ToolAxis::Normal,
         }
     }
 }
@@ -303,6 +327,29 @@ mod tests {
         assert!(
             matches!(&away, Err(PlanError::NoSolution { reason, .. }) if reason.contains("faces away")),
             "{away:?}"
+        );
+    }
+
+    #[test]
+    fn tool_axis_is_normal_by_default_fixed_on_request_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cell.toml");
+        let parse = |line: &str| {
+            std::fs::write(&path, format!("[trace]\n{line}\n")).unwrap();
+            edgetrace_cell::section::<TraceSettings>(&path, "trace")
+        };
+        let n = Vector3::x();
+        assert_eq!(parse("").unwrap().tool_axis, ToolAxis::Normal);
+        assert_eq!(ToolAxis::Normal.follow(Some(n)), Some(n));
+        assert_eq!(
+            parse("tool_axis = \"fixed\"").unwrap().tool_axis,
+            ToolAxis::Fixed
+        );
+        assert_eq!(ToolAxis::Fixed.follow(Some(n)), None);
+        let err = format!("{:#}", parse("tool_axis = \"tilted\"").unwrap_err());
+        assert!(
+            err.contains("tilted") && err.contains("normal") && err.contains("fixed"),
+            "{err}"
         );
     }
 }

@@ -8,7 +8,7 @@
 //! A trace limited to a region (a fleet job's part) begins and ends where the region does
 //! ([`crate::region`]). It also answers `cell/info`: the robot, where it stands, its reach.
 
-use crate::edge_map::EdgeMap;
+use crate::edge_map::{EdgeMap, SurfaceNormals};
 use crate::mobile::{self, BaseSettings, Correction, Pose2};
 use crate::path;
 use crate::plan::{PlanError, ToolGeometry, TraceSettings};
@@ -23,7 +23,7 @@ use edgetrace_proto::v1::{
     TraceProgress, TraceResult, TraceStart, TrajectoryPoint, arm_command::Command,
 };
 use edgetrace_proto::{point_from_vec3, pose_from_isometry, vec3_from_point};
-use nalgebra::{Isometry3, Point3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -414,6 +414,7 @@ async fn run_trace(
             last = ?observation.pixels.last().map(|p| (p.u, p.v)),
             starts_at_border = observation.starts_at_border,
             ends_at_border = observation.ends_at_border,
+            normals = observation.normals_base.len(),
             frame = observation.header.as_ref().map_or(0, |h| h.sequence),
             "observation"
         );
@@ -422,6 +423,7 @@ async fn run_trace(
             .iter()
             .map(point_from_vec3)
             .collect();
+        let normals = observed_normals(&observation, &seen);
         let seen = path::resample(
             &path::smooth(&seen, SMOOTHING_HALF_WINDOW),
             settings.waypoint_spacing_m,
@@ -436,11 +438,11 @@ async fn run_trace(
         }
         let seen = match map.as_mut() {
             Some(m) => {
-                m.fuse(&seen);
+                m.fuse(&seen, &normals);
                 m.points().to_vec()
             }
             None => map
-                .insert(EdgeMap::new(&seen, settings.waypoint_spacing_m))
+                .insert(EdgeMap::new(&seen, &normals, settings.waypoint_spacing_m))
                 .points()
                 .to_vec(),
         };
@@ -496,7 +498,9 @@ async fn run_trace(
         );
         let traced = path::length(&progress.traced_world);
         // Eq. 1 and IK for every point of the stretch before it moves.
-        let plan = match trajectory::along_edge(&geometry, &q, &stretch, settings.tool_speed_m_s) {
+        let normal_at = |p: &Point3<f64>| settings.tool_axis.follow(map.as_ref()?.normal_at(p));
+        let speed = settings.tool_speed_m_s;
+        let plan = match trajectory::along_edge(&geometry, &q, &stretch, &normal_at, speed) {
             Ok(plan) => plan,
             Err(e @ (PlanError::OutOfReach { .. } | PlanError::NoSolution { .. }))
                 if cell.base.is_some() =>
@@ -508,6 +512,13 @@ async fn run_trace(
             }
             Err(e) => return Err(e.to_string()),
         };
+        let observed = |p: &Point3<f64>| normals.near(p);
+        let (turn, off) = trajectory::tool_axis_angles(&geometry, &plan.points, &observed);
+        tracing::info!(
+            turn_deg = turn,
+            off_observed_deg = off,
+            "tool axis along the stretch"
+        );
         publish_progress(cell, job, "moving", progress, traced + remaining, "tracing").await;
         let approach =
             trajectory::joint_move(&cell.robot, &q, &plan.start, settings.joint_speed_fraction);
@@ -761,6 +772,16 @@ async fn current_joints(cell: &Cell) -> Result<Vec<f64>, String> {
         ));
     }
     Ok(positions)
+}
+
+/// The detector's surface normals at the observed edge points `seen` (none if it sent none).
+fn observed_normals(observation: &EdgeObservation, seen: &[Point3<f64>]) -> SurfaceNormals {
+    let normals: Vec<Vector3<f64>> = observation
+        .normals_base
+        .iter()
+        .map(|n| point_from_vec3(n).coords)
+        .collect();
+    SurfaceNormals::new(seen, &normals)
 }
 
 /// The first edge observation by `method` of a frame captured after `after_ns`.
@@ -1027,8 +1048,9 @@ async fn extend(
         .iter()
         .map(point_from_vec3)
         .collect();
+    let normals = observed_normals(&observation, &seen);
     let mut map = along.map.clone();
-    map.fuse(&path::smooth(&seen, SMOOTHING_HALF_WINDOW));
+    map.fuse(&path::smooth(&seen, SMOOTHING_HALF_WINDOW), &normals);
     let (seen, ends_here) = match &along.region {
         Some(r) => {
             let clipped = r.clip(map.points(), false);
@@ -1083,7 +1105,9 @@ async fn extend(
         velocities: &v_at,
         interval_s,
     };
-    let plan = match trajectory::continue_along_edge(geometry, start, &stretch, along.cruise_m_s) {
+    let normal_at = |p: &Point3<f64>| settings.tool_axis.follow(map.normal_at(p));
+    let speed = along.cruise_m_s;
+    let plan = match trajectory::continue_along_edge(geometry, start, &stretch, &normal_at, speed) {
         Ok(plan) => plan,
         Err(e) => {
             tracing::info!("the stretch ends without a continuation: {e}");

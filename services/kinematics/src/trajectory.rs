@@ -7,7 +7,7 @@
 
 use crate::plan::{PlanError, ToolGeometry};
 use crate::robot::{JointSpec, RobotModel};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 /// A joint without a stated acceleration limit may reach its speed limit in this time, seconds.
 pub const TIME_TO_FULL_SPEED_S: f64 = 0.5;
@@ -296,6 +296,10 @@ pub fn joint_move(robot: &RobotModel, from: &[f64], to: &[f64], fraction: f64) -
         .collect()
 }
 
+/// The surface normal the tool axis follows at an edge point (base frame), or `None` to keep
+/// the fixed orientation there: see [`ToolGeometry::solve_along`].
+pub type NormalAt<'a> = &'a dyn Fn(&Point3<f64>) -> Option<Vector3<f64>>;
+
 /// The tool along an edge, timed.
 #[derive(Debug, Clone)]
 pub struct EdgeTrajectory {
@@ -311,26 +315,27 @@ pub struct EdgeTrajectory {
     pub cut_short: Option<PlanError>,
 }
 
-/// Plans the tool along `path` (edge points in base frame, a few mm apart) from `seed` joints:
-/// the reachable prefix of the path (eq. 1 and IK at every point), then a trapezoidal
-/// arc-length profile from rest at `speed` (lowered until every joint keeps within its limits),
-/// sampled every [`SAMPLE_S`] with IK at each sample seeded from the previous one (no wrist
-/// flips).
+/// Plans the tool along `path` (edge points in base frame, a few mm apart) from `seed` joints,
+/// the tool axis along `normal_at` each point where it gives a normal: the reachable prefix of
+/// the path (eq. 1 and IK at every point), then a trapezoidal arc-length profile from rest at
+/// `speed` (lowered until every joint keeps within its limits), sampled every [`SAMPLE_S`] with
+/// IK at each sample seeded from the previous one (no wrist flips).
 pub fn along_edge(
     geometry: &ToolGeometry,
     seed: &[f64],
     path: &[Point3<f64>],
+    normal_at: NormalAt,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
     let first = path.first().ok_or(PlanError::EmptyPath)?;
-    let start = geometry.solve(first, seed)?;
-    let (reachable, cut_short) = reachable_prefix(geometry, &start, path);
+    let start = geometry.solve_along(first, normal_at(first).as_ref(), seed)?;
+    let (reachable, cut_short) = reachable_prefix(geometry, &start, path, normal_at);
     let rest = vec![0.0; start.len()];
     let mut cruise = speed;
     for _ in 0..SPEED_HALVINGS {
         let length = crate::path::length(&reachable);
         let profile = Trapezoid::new(length, cruise, TOOL_ACCELERATION_M_S2);
-        let points = sample_path(geometry, &start, &reachable, &profile)?;
+        let points = sample_path(geometry, &start, &reachable, normal_at, &profile)?;
         let from_rest = StartState {
             positions: &start,
             velocities: &rest,
@@ -364,13 +369,14 @@ pub fn continue_along_edge(
     geometry: &ToolGeometry,
     start: StartState,
     path: &[Point3<f64>],
+    normal_at: NormalAt,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
     let first = path.first().ok_or(PlanError::EmptyPath)?;
-    let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path);
+    let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, normal_at);
     let length = crate::path::length(&reachable);
     let profile = Trapezoid::at_speed(length, speed, TOOL_ACCELERATION_M_S2);
-    let points = sample_path(geometry, start.positions, &reachable, &profile)?;
+    let points = sample_path(geometry, start.positions, &reachable, normal_at, &profile)?;
     check(geometry.robot, start, &points, 1.0).map_err(|e| PlanError::NoSolution {
         point: *first,
         reason: format!("continuing at {:.1} mm/s: {e}", speed * 1e3),
@@ -389,11 +395,12 @@ fn reachable_prefix(
     geometry: &ToolGeometry,
     start: &[f64],
     path: &[Point3<f64>],
+    normal_at: NormalAt,
 ) -> (Vec<Point3<f64>>, Option<PlanError>) {
     let mut reachable = vec![path[0]];
     let mut previous = start.to_vec();
     for p in &path[1..] {
-        match geometry.solve(p, &previous) {
+        match geometry.solve_along(p, normal_at(p).as_ref(), &previous) {
             Ok(q) => {
                 previous = q;
                 reachable.push(*p);
@@ -408,6 +415,7 @@ fn sample_path(
     geometry: &ToolGeometry,
     start: &[f64],
     path: &[Point3<f64>],
+    normal_at: NormalAt,
     profile: &Trapezoid,
 ) -> Result<Timed, PlanError> {
     let cumulative: Vec<f64> = std::iter::once(0.0)
@@ -433,11 +441,40 @@ fn sample_path(
             1.0
         };
         let point = path[i - 1] + (path[i] - path[i - 1]) * f;
-        let q = geometry.solve(&point, &previous)?;
+        let q = geometry.solve_along(&point, normal_at(&point).as_ref(), &previous)?;
         out.push((t, q.clone()));
         previous = q;
     }
     Ok(out)
+}
+
+/// Where the tool axis points along a planned trajectory, in degrees: the largest angle it
+/// turns from the fixed orientation, and the mean angle between it and `-normal` at the samples
+/// where `normal_at` gives a normal for the edge point the tool points at (none if it never
+/// does).
+pub fn tool_axis_angles(
+    geometry: &ToolGeometry,
+    points: &Timed,
+    normal_at: NormalAt,
+) -> (f64, Option<f64>) {
+    let fixed = geometry.tool_rotation * Vector3::z();
+    let mut largest_turn: f64 = 0.0;
+    let (mut off_sum, mut off_count) = (0.0, 0u32);
+    for (_, q) in points {
+        let Ok(t_base_flange) = geometry.robot.forward(q) else {
+            continue;
+        };
+        let t_base_tool = t_base_flange * geometry.t_flange_tool;
+        let axis = t_base_tool.rotation * Vector3::z();
+        largest_turn = largest_turn.max(axis.angle(&fixed));
+        let edge_point = Point3::from(t_base_tool.translation.vector) + axis * geometry.standoff_m;
+        if let Some(n) = normal_at(&edge_point) {
+            off_sum += axis.angle(&-n);
+            off_count += 1;
+        }
+    }
+    let mean_off = (off_count > 0).then(|| (off_sum / f64::from(off_count)).to_degrees());
+    (largest_turn.to_degrees(), mean_off)
 }
 
 /// `path` moved to start at `from` (where the tool is), the shift fading out linearly over the
@@ -558,11 +595,14 @@ mod tests {
             .collect()
     }
 
-    fn check_edge(path: &[Point3<f64>], speed: f64) {
+    /// Plans `path` at `speed` with the tool axis along `normal_at` and checks the limits, the
+    /// steady speed, the end point, the tool axis at every sample (along the normal given for
+    /// the edge point it points at, or the fixed axis where none is) and that no joint jumps.
+    fn check_edge(path: &[Point3<f64>], normal_at: NormalAt, speed: f64) {
         let robot = RobotModel::mover6();
         let g = geometry(&robot);
-        let plan = along_edge(&g, &robot.home(), path, speed).unwrap();
-        assert!(plan.cut_short.is_none());
+        let plan = along_edge(&g, &robot.home(), path, normal_at, speed).unwrap();
+        assert!(plan.cut_short.is_none(), "{:?}", plan.cut_short);
         assert_eq!(plan.cruise_m_s, speed);
         let (v, a) = sampled_extremes(&robot, &plan.start, &plan.points);
         assert!(v <= 1.0, "velocity at {v:.3} of its limit");
@@ -582,19 +622,25 @@ mod tests {
         // And it ends on the path's last point.
         let end = g.edge_point_at(&plan.points.last().unwrap().1).unwrap();
         assert!((end - path.last().unwrap()).norm() < 1e-4);
+        let fixed_axis = g.tool_rotation * Vector3::z();
+        let mut previous = plan.start.clone();
+        for (t, q) in &plan.points {
+            let axis = (robot.forward(q).unwrap() * g.t_flange_tool).rotation * Vector3::z();
+            let edge_point = g.edge_point_at(q).unwrap();
+            let wanted = normal_at(&edge_point).map_or(fixed_axis, |n| -n);
+            assert!(
+                axis.angle(&wanted) < 1e-3,
+                "at {t:.2} s the tool axis is {:.3}° off",
+                axis.angle(&wanted).to_degrees()
+            );
+            let step = crate::ik::max_joint_change(q, &previous);
+            assert!(step < 0.02, "a joint jumps {step:.3} rad at {t:.2} s");
+            previous = q.clone();
+        }
     }
 
-    #[test]
-    fn a_straight_edge_is_traced_at_a_steady_speed_within_limits() {
-        let path: Vec<Point3<f64>> = (0..=40)
-            .map(|i| Point3::new(0.50, 0.10 - i as f64 * 0.005, 0.20 + 0.0008 * i as f64))
-            .collect();
-        check_edge(&path, 0.02);
-    }
-
-    #[test]
-    fn a_curved_edge_is_traced_at_a_steady_speed_within_limits() {
-        // A bump 25 mm high and 50 mm wide, as on the aerostructure's top edge.
+    /// A bump 25 mm high and 50 mm wide, as on the aerostructure's top edge.
+    fn bump() -> Vec<Point3<f64>> {
         let path: Vec<Point3<f64>> = (0..=60)
             .map(|i| {
                 let y = 0.15 - i as f64 * 0.005;
@@ -602,7 +648,48 @@ mod tests {
                 Point3::new(0.50, y, z)
             })
             .collect();
-        check_edge(&crate::path::resample(&path, 0.005), 0.02);
+        crate::path::resample(&path, 0.005)
+    }
+
+    #[test]
+    fn a_straight_edge_is_traced_at_a_steady_speed_within_limits() {
+        let path: Vec<Point3<f64>> = (0..=40)
+            .map(|i| Point3::new(0.50, 0.10 - i as f64 * 0.005, 0.20 + 0.0008 * i as f64))
+            .collect();
+        check_edge(&path, &|_| None, 0.02);
+    }
+
+    #[test]
+    fn a_curved_edge_is_traced_at_a_steady_speed_within_limits() {
+        check_edge(&bump(), &|_| None, 0.02);
+    }
+
+    #[test]
+    fn the_tool_axis_follows_turning_normals_along_a_curved_edge_within_limits() {
+        // Out of the material towards the arm (-x), turning by up to 8.5° about z along the
+        // edge (the Mover6's wrist allows little more here) and tilting by up to 8.5° up and
+        // down with the bump.
+        let normal =
+            |p: &Point3<f64>| Some(Vector3::new(-1.0, p.y, -0.15 * (p.y / 0.05).sin()).normalize());
+        check_edge(&bump(), &normal, 0.02);
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let plan = along_edge(&g, &robot.home(), &bump(), &normal, 0.02).unwrap();
+        let (turn, off) = tool_axis_angles(&g, &plan.points, &normal);
+        let steepest = bump()
+            .iter()
+            .map(|p| normal(p).unwrap().angle(&-Vector3::x()).to_degrees())
+            .fold(0.0, f64::max);
+        assert!(
+            (turn - steepest).abs() < 0.2,
+            "turned {turn:.2}° of {steepest:.2}°"
+        );
+        assert!(off.unwrap() < 0.05, "{off:?}°");
+        let fixed = along_edge(&g, &robot.home(), &bump(), &|_| None, 0.02).unwrap();
+        let (turn, off) = tool_axis_angles(&g, &fixed.points, &normal);
+        assert!(turn < 1e-3, "turned {turn:.2}°");
+        assert!(off.unwrap() > 2.0, "{off:?}°");
+        assert_eq!(tool_axis_angles(&g, &fixed.points, &|_| None).1, None);
     }
 
     #[test]
@@ -616,7 +703,7 @@ mod tests {
                 Point3::new(0.50, y, 0.21 + 0.02 * (-(y / 0.04).powi(2)).exp())
             })
             .collect();
-        let first = along_edge(&g, &robot.home(), &edge[..=24], speed).unwrap();
+        let first = along_edge(&g, &robot.home(), &edge[..=24], &|_| None, speed).unwrap();
         // Splice 2 s in, continuing along the whole edge from the point the tool is at then.
         let at = 2.0;
         let (q_at, v_at, interval_s) = state_at(&first.start, &first.points, at);
@@ -628,7 +715,7 @@ mod tests {
             velocities: &v_at,
             interval_s,
         };
-        let next = continue_along_edge(&g, start, &ahead, speed).unwrap();
+        let next = continue_along_edge(&g, start, &ahead, &|_| None, speed).unwrap();
         let mut joined: Timed = first.points.iter().filter(|p| p.0 < at).cloned().collect();
         joined.push((at, q_at.clone()));
         joined.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
@@ -720,17 +807,17 @@ mod tests {
             .collect();
         path.push(Point3::new(1.5, -0.06, 0.22));
         assert!(matches!(
-            along_edge(&g, &robot.home(), &path[20..], 0.02),
+            along_edge(&g, &robot.home(), &path[20..], &|_| None, 0.02),
             Ok(EdgeTrajectory {
                 cut_short: Some(PlanError::OutOfReach { .. }),
                 ..
             })
         ));
         assert!(matches!(
-            along_edge(&g, &robot.home(), &path[21..], 0.02),
+            along_edge(&g, &robot.home(), &path[21..], &|_| None, 0.02),
             Err(PlanError::OutOfReach { .. })
         ));
-        let plan = along_edge(&g, &robot.home(), &path, 0.02).unwrap();
+        let plan = along_edge(&g, &robot.home(), &path, &|_| None, 0.02).unwrap();
         assert!(matches!(plan.cut_short, Some(PlanError::OutOfReach { .. })));
         let end = g.edge_point_at(&plan.points.last().unwrap().1).unwrap();
         assert!((end - path[20]).norm() < 1e-4);
