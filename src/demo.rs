@@ -40,7 +40,8 @@ pub struct DemoArgs {
     robot: String,
     /// A named scenario, which sets the scene, the depth noise and the cell (overriding
     /// --scene and --depth-noise): "spar-1500-mobile", a Mover6 on a simulated mobile base
-    /// tracing a 1.5 m spar, past its reach from one place, with the D435's depth noise.
+    /// tracing a 1.5 m spar, past its reach from one place, with the D435's depth noise;
+    /// "spar-3000-fleet", three Mover6 cells on mobile bases tracing a 3 m spar in one fleet job.
     #[arg(long)]
     scenario: Option<String>,
 }
@@ -52,9 +53,18 @@ struct Scenario {
     /// The cell's base placement in world and any further sections of its cell file.
     robot_placement: &'static str,
     extra_sections: &'static str,
+    /// A fleet of cells instead of one: each cell's name and base position along world y, and
+    /// the edge's approximate start and end for the job's region.
+    fleet: Option<Fleet>,
 }
 
-const SCENARIOS: &[&str] = &["spar-1500-mobile"];
+struct Fleet {
+    cells: &'static [(&'static str, f64)],
+    start: [f64; 3],
+    end: [f64; 3],
+}
+
+const SCENARIOS: &[&str] = &["spar-1500-mobile", "spar-3000-fleet"];
 
 fn scenario(name: &str) -> anyhow::Result<Scenario> {
     match name {
@@ -65,6 +75,21 @@ fn scenario(name: &str) -> anyhow::Result<Scenario> {
             depth_noise: true,
             robot_placement: "t_world_base = { xyz = [0.0, 0.5, 0.0] }\n",
             extra_sections: "\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\n",
+            fleet: None,
+        }),
+        // The 3 m spar runs along y from +1.5 to -1.5 m. Each cell sees the start of its part
+        // from its observation pose; a base may drive on once, 0.8 m at most, which the split
+        // counts as 0.8 m of travel.
+        "spar-3000-fleet" => Ok(Scenario {
+            scene: "spar-3000",
+            depth_noise: true,
+            robot_placement: "",
+            extra_sections: "\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\nmax_move_m = 0.8\nmax_moves = 1\n",
+            fleet: Some(Fleet {
+                cells: &[("cell-1", 1.25), ("cell-2", 0.40), ("cell-3", -0.60)],
+                start: [0.5, 1.5, 0.21],
+                end: [0.5, -1.5, 0.21],
+            }),
         }),
         other => bail!(
             "--scenario: unknown scenario {other:?}; valid: {}",
@@ -74,6 +99,8 @@ fn scenario(name: &str) -> anyhow::Result<Scenario> {
 }
 
 const CELL: &str = "cell-1";
+/// A fleet's cameras run at most this fast, Hz: a cell's four services times three on two cores.
+const FLEET_CAMERA_RATE_HZ: f64 = 8.0;
 const SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
 const JOB_TIMEOUT: Duration = Duration::from_secs(600);
@@ -82,8 +109,16 @@ const JOB_TIMEOUT: Duration = Duration::from_secs(600);
 struct Processes(Vec<(String, Child)>);
 
 impl Processes {
-    fn spawn(&mut self, service: &str, config: &Path, logs: &Path) -> anyhow::Result<()> {
-        let log = std::fs::File::create(logs.join(format!("{service}.log")))?;
+    /// Starts `service` with `config`, logging to `{name}.log` in `logs`; `name` also names it
+    /// in errors.
+    fn spawn(
+        &mut self,
+        service: &str,
+        name: &str,
+        config: &Path,
+        logs: &Path,
+    ) -> anyhow::Result<()> {
+        let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
         let child = Command::new(std::env::current_exe()?)
             .args([service, "--config"])
             .arg(config)
@@ -92,7 +127,7 @@ impl Processes {
             .stderr(log)
             .spawn()
             .with_context(|| format!("starting {service}"))?;
-        self.0.push((service.to_string(), child));
+        self.0.push((name.to_string(), child));
         Ok(())
     }
 
@@ -130,6 +165,7 @@ fn free_port() -> anyhow::Result<u16> {
 /// The cell file of the demo's simulated Mover6 cell: the base placement line (empty: at the
 /// world origin) and any further sections (e.g. a mobile base's) are the scenario's.
 fn cell_config(
+    cell: &str,
     zenoh_port: u16,
     scene: &str,
     camera_rate_hz: f64,
@@ -139,7 +175,7 @@ fn cell_config(
 ) -> String {
     format!(
         r#"# A simulated Mover6 with an eye-in-hand D435, looking along +x at the workpiece.
-cell = "{CELL}"
+cell = "{cell}"
 
 [bus]
 connect = ["tcp/127.0.0.1:{zenoh_port}"]
@@ -260,34 +296,77 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         let _ = std::fs::remove_file(args.out.join(stale));
     }
     let (http_port, zenoh_port) = (free_port()?, free_port()?);
-    let cell_file = args.out.join("cell-1.toml");
     let gateway_file = args.out.join("gateway.toml");
     let noise = if depth_noise { "d435" } else { "none" };
-    std::fs::write(
-        &cell_file,
-        cell_config(
-            zenoh_port,
-            scene,
-            args.camera_rate_hz,
-            noise,
-            chosen.as_ref().map_or("", |s| s.robot_placement),
-            chosen.as_ref().map_or("", |s| s.extra_sections),
-        ),
-    )?;
+    let fleet = chosen.as_ref().and_then(|s| s.fleet.as_ref());
+    // Each cell's name and base placement line.
+    let cells: Vec<(String, String)> = match fleet {
+        Some(f) => f
+            .cells
+            .iter()
+            .map(|(cell, y)| {
+                (
+                    cell.to_string(),
+                    format!("t_world_base = {{ xyz = [0.0, {y}, 0.0] }}\n"),
+                )
+            })
+            .collect(),
+        None => vec![(
+            CELL.to_string(),
+            chosen
+                .as_ref()
+                .map_or("", |s| s.robot_placement)
+                .to_string(),
+        )],
+    };
+    if fleet.is_some() && args.robot != "mover6" {
+        bail!("--robot: the fleet scenario's cells are Mover6s");
+    }
+    let camera_rate_hz = match fleet {
+        Some(_) => args.camera_rate_hz.min(FLEET_CAMERA_RATE_HZ),
+        None => args.camera_rate_hz,
+    };
+    let mut cell_files = Vec::new();
+    for (cell, placement) in &cells {
+        let cell_file = args.out.join(format!("{cell}.toml"));
+        std::fs::write(
+            &cell_file,
+            cell_config(
+                cell,
+                zenoh_port,
+                scene,
+                camera_rate_hz,
+                noise,
+                placement,
+                chosen.as_ref().map_or("", |s| s.extra_sections),
+            ),
+        )?;
+        configure_robot(&args.robot, &cell_file)?;
+        cell_files.push(cell_file);
+    }
     std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store))?;
-    configure_robot(&args.robot, &cell_file)?;
 
     let say = |line: String| {
         let mut err = std::io::stderr();
         let _ = writeln!(err, "{line}");
     };
     let mut processes = Processes(Vec::new());
-    processes.spawn("gateway", &gateway_file, &logs)?;
-    for service in SERVICES {
-        processes.spawn(service, &cell_file, &logs)?;
+    processes.spawn("gateway", "gateway", &gateway_file, &logs)?;
+    for ((cell, _), cell_file) in cells.iter().zip(&cell_files) {
+        for service in SERVICES {
+            // One cell keeps the plain log names it always had.
+            let name = if fleet.is_some() {
+                format!("{cell}-{service}")
+            } else {
+                service.to_string()
+            };
+            processes.spawn(service, &name, cell_file, &logs)?;
+        }
     }
+    let names: Vec<&str> = cells.iter().map(|(c, _)| c.as_str()).collect();
     say(format!(
-        "started gateway and {CELL} ({}) as separate processes; logs in {}",
+        "started gateway and {} ({} each) as separate processes; logs in {}",
+        names.join(", "),
         SERVICES.join(", "),
         logs.display()
     ));
@@ -296,15 +375,25 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     let http = reqwest::Client::builder()
         .timeout(Duration::from_secs(10))
         .build()?;
-    wait_for_cell(&http, &base, &mut processes, &logs).await?;
-    say(format!(
-        "{CELL} is ready ({:.1} s)",
-        started.elapsed().as_secs_f64()
-    ));
+    for cell in &names {
+        wait_for_cell(&http, &base, cell, &mut processes, &logs).await?;
+        say(format!(
+            "{cell} is ready ({:.1} s)",
+            started.elapsed().as_secs_f64()
+        ));
+    }
 
+    let request = match fleet {
+        Some(f) => json!({
+            "cells": names,
+            "region": {"start": f.start, "end": f.end},
+            "mode": args.mode,
+        }),
+        None => json!({ "cell": CELL, "mode": args.mode }),
+    };
     let response = http
         .post(format!("{base}/v1/jobs"))
-        .json(&json!({ "cell": CELL, "mode": args.mode }))
+        .json(&request)
         .send()
         .await?;
     let status = response.status();
@@ -341,6 +430,20 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             "limit_violations": result["limit_violations"],
             "tool_speed_mm_s": result["tool_speed_mm_s"],
             "base_moves": result["base_moves"],
+            "gaps": result["gaps"],
+            "cells": result["cells"].as_array().map(|cells| {
+                cells
+                    .iter()
+                    .map(|c| json!({
+                        "cell": c["cell"],
+                        "state": c["state"],
+                        "error": c["error"],
+                        "from_m": c["from_m"],
+                        "to_m": c["to_m"],
+                        "accuracy": c["accuracy"],
+                    }))
+                    .collect::<Vec<_>>()
+            }),
             "scenario": args.scenario,
             "plot": drawn.is_ok().then(|| png.display().to_string()),
         });
@@ -364,6 +467,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
 async fn wait_for_cell(
     http: &reqwest::Client,
     base: &str,
+    cell: &str,
     processes: &mut Processes,
     logs: &Path,
 ) -> anyhow::Result<()> {
@@ -374,13 +478,13 @@ async fn wait_for_cell(
             && let Ok(cells) = response.json::<Value>().await
             && cells["cells"]
                 .as_array()
-                .is_some_and(|c| c.iter().any(|c| c["id"] == CELL && c["ready"] == true))
+                .is_some_and(|c| c.iter().any(|c| c["id"] == cell && c["ready"] == true))
         {
             return Ok(());
         }
         if Instant::now() > deadline {
             bail!(
-                "{CELL} was not ready within {} s; see {}",
+                "{cell} was not ready within {} s; see {}",
                 STARTUP_TIMEOUT.as_secs(),
                 logs.display()
             );
