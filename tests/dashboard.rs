@@ -4,8 +4,9 @@
 //! page and starts nothing; with the right token the page starts a job, follows it live to
 //! `succeeded`, and draws the traced edge against ground truth with the figures the API reports;
 //! the camera panel shows the cell's frame with the detected edge. The snapshot endpoint answers
-//! a PNG with the edge drawn and a JSON error for a bad cell name. A screenshot of the finished
-//! page is left in the target directory (`dashboard.png`, and `dashboard-401.png` of the refusal).
+//! a PNG with the edge drawn and a JSON error for a bad or unknown cell name. Screenshots of the
+//! finished page and of the refusal are left in the target directory (`target/tmp/dashboard.png`,
+//! `target/tmp/dashboard-401.png`).
 
 mod common;
 
@@ -152,6 +153,18 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         .unwrap();
     assert_eq!(bad.status().as_u16(), 400);
     assert_eq!(bad.json::<Value>().await.unwrap()["field"], "id");
+    let unknown = http()
+        .get(format!("{base}/v1/cells/no-such-cell/snapshot.png"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(unknown.status().as_u16(), 404);
+    assert!(
+        unknown.json::<Value>().await.unwrap()["error"]
+            .as_str()
+            .unwrap()
+            .contains(CELL)
+    );
 
     let (_driver, client) = browser(dir.path()).await;
     client.goto(&base).await.unwrap();

@@ -61,8 +61,9 @@ async fn style() -> Response {
     get, path = "/v1/cells/{id}/snapshot.png", tag = "cells",
     params(("id" = String, Path, description = "The cell id")),
     responses(
-        (status = 200, description = "The frame with the detected edge", content_type = "image/png", body = Vec<u8>),
+        (status = 200, description = "The frame with the detected edge", content_type = "image/png", body = String),
         (status = 400, description = "Not a valid cell name", body = ErrorBody),
+        (status = 404, description = "No such cell heard from", body = ErrorBody),
         (status = 502, description = "The frame could not be rendered", body = ErrorBody),
         (status = 504, description = "No camera frame arrived in time", body = ErrorBody),
     )
@@ -74,6 +75,16 @@ pub async fn cell_snapshot(
     let cell = path_id(path)?;
     keys::validate_name("cell", &cell)
         .map_err(|e| ApiError::field(StatusCode::BAD_REQUEST, "id", e.to_string()))?;
+    if !state.fleet.cells().contains(&cell) {
+        return Err(ApiError::field(
+            StatusCode::NOT_FOUND,
+            "id",
+            format!(
+                "no cell {cell:?} heard from; cells: [{}]",
+                state.fleet.cells().join(", ")
+            ),
+        ));
+    }
     let (frame, edge) = frame_and_edge(&state, &cell).await?;
     let png = snapshot::render_png(&frame, edge.as_ref())
         .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, format!("cell {cell}: {e}")))?;

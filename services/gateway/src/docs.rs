@@ -32,6 +32,7 @@ use utoipa::{Modify, OpenApi};
         cells::estop_cell,
         cells::estop_fleet,
         cells::metrics,
+        crate::dashboard::cell_snapshot,
     ),
     components(schemas(
         Job, JobState, JobRequest, Region, TraceMode, JobList, ErrorBody, CellList, CellHealth,
