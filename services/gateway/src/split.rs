@@ -113,6 +113,9 @@ pub fn split(
         });
     }
     let length = (end - start).norm();
+    if !length.is_finite() {
+        return Err(SplitError::NotFinite);
+    }
     if length < 1e-3 {
         return Err(SplitError::DegenerateRegion(length));
     }
@@ -326,6 +329,16 @@ mod tests {
         ));
         assert_eq!(
             split(&START, &Point3::new(f64::NAN, 0.0, 0.0), &a, 0.0),
+            Err(SplitError::NotFinite)
+        );
+        // Finite corners too far apart to measure.
+        assert_eq!(
+            split(
+                &Point3::new(-1e308, 0.0, 0.0),
+                &Point3::new(1e308, 0.0, 0.0),
+                &a,
+                0.0
+            ),
             Err(SplitError::NotFinite)
         );
         assert_eq!(
