@@ -208,8 +208,9 @@ function renderJobs() {
   body.replaceChildren();
   for (const job of state.jobs) {
     const row = el("tr", { "data-job": job.id, class: job.id === state.selectedJob ? "selected" : "" });
-    row.append(el("td", { class: "mono", title: job.id }, job.id.slice(0, 8)));
-    row.append(el("td", { class: "mono" }, job.cell));
+    const part = job.parent ? `↳ part of ${job.parent.slice(0, 8)}` : "";
+    row.append(el("td", { class: "mono", title: part || job.id }, (job.parent ? "↳ " : "") + job.id.slice(0, 8)));
+    row.append(el("td", { class: "mono" }, job.kind === "fleet" ? `fleet: ${job.cell}` : job.cell));
     row.append(el("td", {}, job.mode));
     row.append(el("td", { class: "state-" + job.state }, job.state));
     row.append(el("td", {}, new Date(job.created_ms).toLocaleTimeString()));
