@@ -139,6 +139,7 @@ async fn bad_input_is_refused_survived_and_reported() {
                     positions,
                     time_from_start_s: 5.0,
                 }],
+                ..Default::default()
             })),
         };
         session
