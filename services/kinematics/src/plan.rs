@@ -36,6 +36,9 @@ pub struct TraceSettings {
     /// What the tool axis follows along the edge: `"normal"` (the surface normal observed
     /// there, the default) or `"fixed"` (the observation pose's orientation throughout).
     pub tool_axis: ToolAxis,
+    /// Following the normal, the tool axis turns at most this far from the fixed orientation,
+    /// degrees (a small arm's reach and wrist limits allow little more), in [0, 90).
+    pub max_tilt_deg: f64,
 }
 
 /// What the tool axis follows while tracing (`[trace] tool_axis`).
@@ -46,16 +49,6 @@ pub enum ToolAxis {
     Normal,
     /// The fixed orientation of [`TraceSettings::observation_tool_pose`].
     Fixed,
-}
-
-impl ToolAxis {
-    /// The normal the tool axis is to follow, given the one observed (none when fixed).
-    pub fn follow(self, observed: Option<Vector3<f64>>) -> Option<Vector3<f64>> {
-        match self {
-            Self::Normal => observed,
-            Self::Fixed => None,
-        }
-    }
 }
 
 impl Default for TraceSettings {
@@ -74,11 +67,35 @@ impl Default for TraceSettings {
             max_relocation_m: 0.02,
             max_segments: 100,
             tool_axis: ToolAxis::Normal,
+            max_tilt_deg: 10.0,
         }
     }
 }
 
 impl TraceSettings {
+    /// The normal the tool axis is to follow (see [`ToolGeometry::solve_along`]), given the one
+    /// `observed` and the fixed tool axis: none when `tool_axis` is fixed, else the observed
+    /// normal, turned back until the tool axis is within `max_tilt_deg` of the fixed one (the
+    /// turn is continuous in the normal, so a smooth normal gives a smooth tool axis). A normal
+    /// facing away from the tool is left as it is, for the planner to refuse.
+    pub fn tool_normal(
+        &self,
+        observed: Option<Vector3<f64>>,
+        fixed_axis: &Vector3<f64>,
+    ) -> Option<Vector3<f64>> {
+        let n = observed.filter(|_| self.tool_axis == ToolAxis::Normal)?;
+        let wanted = -n;
+        let tilt = fixed_axis.angle(&wanted);
+        let max_tilt = self.max_tilt_deg.to_radians();
+        if tilt <= max_tilt || tilt >= std::f64::consts::FRAC_PI_2 {
+            return Some(n);
+        }
+        let about = fixed_axis.cross(&wanted).try_normalize(1e-12)?;
+        let axis = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_unchecked(about), max_tilt)
+            * fixed_axis;
+        Some(-axis)
+    }
+
     /// Checks every field is usable, naming the first that is not.
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
@@ -97,6 +114,12 @@ impl TraceSettings {
             return Err(format!(
                 "[trace] view_margin_m must be >= 0, got {}",
                 self.view_margin_m
+            ));
+        }
+        if !(self.max_tilt_deg >= 0.0 && self.max_tilt_deg < 90.0) {
+            return Err(format!(
+                "[trace] max_tilt_deg must be in [0, 90), got {}",
+                self.max_tilt_deg
             ));
         }
         if !(self.joint_speed_fraction > 0.0 && self.joint_speed_fraction <= 1.0) {
@@ -334,22 +357,33 @@ mod tests {
     fn tool_axis_is_normal_by_default_fixed_on_request_and_nothing_else() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("cell.toml");
-        let parse = |line: &str| {
-            std::fs::write(&path, format!("[trace]\n{line}\n")).unwrap();
+        let parse = |lines: &str| {
+            std::fs::write(&path, format!("[trace]\n{lines}\n")).unwrap();
             edgetrace_cell::section::<TraceSettings>(&path, "trace")
         };
-        let n = Vector3::x();
-        assert_eq!(parse("").unwrap().tool_axis, ToolAxis::Normal);
-        assert_eq!(ToolAxis::Normal.follow(Some(n)), Some(n));
-        assert_eq!(
-            parse("tool_axis = \"fixed\"").unwrap().tool_axis,
-            ToolAxis::Fixed
+        let fixed_axis = Vector3::x();
+        // 5° off the fixed axis: followed as it is; 30° off: turned back to the 10° default.
+        let slight = -Vector3::new(1.0, 5f64.to_radians().tan(), 0.0).normalize();
+        let steep = -Vector3::new(1.0, 0.0, 30f64.to_radians().tan()).normalize();
+        let normal = parse("").unwrap();
+        assert_eq!(normal.tool_axis, ToolAxis::Normal);
+        assert_eq!(normal.tool_normal(Some(slight), &fixed_axis), Some(slight));
+        assert_eq!(normal.tool_normal(None, &fixed_axis), None);
+        let capped = normal.tool_normal(Some(steep), &fixed_axis).unwrap();
+        assert!(((-capped).angle(&fixed_axis).to_degrees() - 10.0).abs() < 1e-9);
+        assert!(
+            capped.y.abs() < 1e-12 && capped.z < 0.0,
+            "turned towards it: {capped}"
         );
-        assert_eq!(ToolAxis::Fixed.follow(Some(n)), None);
+        let fixed = parse("tool_axis = \"fixed\"").unwrap();
+        assert_eq!(fixed.tool_axis, ToolAxis::Fixed);
+        assert_eq!(fixed.tool_normal(Some(slight), &fixed_axis), None);
         let err = format!("{:#}", parse("tool_axis = \"tilted\"").unwrap_err());
         assert!(
             err.contains("tilted") && err.contains("normal") && err.contains("fixed"),
             "{err}"
         );
+        let wide = parse("max_tilt_deg = 90").unwrap().validate().unwrap_err();
+        assert!(wide.contains("max_tilt_deg"), "{wide}");
     }
 }

@@ -498,9 +498,12 @@ async fn run_trace(
         );
         let traced = path::length(&progress.traced_world);
         // Eq. 1 and IK for every point of the stretch before it moves.
-        let normal_at = |p: &Point3<f64>| settings.tool_axis.follow(map.as_ref()?.normal_at(p));
+        let fixed_axis = geometry.tool_rotation * Vector3::z();
+        let normal_at =
+            |p: &Point3<f64>| settings.tool_normal(map.as_ref()?.normal_at(p), &fixed_axis);
         let speed = settings.tool_speed_m_s;
-        let plan = match trajectory::along_edge(&geometry, &q, &stretch, &normal_at, speed) {
+        let plan = match trajectory::along_edge_or_fixed(&geometry, &q, &stretch, &normal_at, speed)
+        {
             Ok(plan) => plan,
             Err(e @ (PlanError::OutOfReach { .. } | PlanError::NoSolution { .. }))
                 if cell.base.is_some() =>
@@ -1105,9 +1108,12 @@ async fn extend(
         velocities: &v_at,
         interval_s,
     };
-    let normal_at = |p: &Point3<f64>| settings.tool_axis.follow(map.normal_at(p));
+    let fixed_axis = geometry.tool_rotation * Vector3::z();
+    let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
     let speed = along.cruise_m_s;
-    let plan = match trajectory::continue_along_edge(geometry, start, &stretch, &normal_at, speed) {
+    let plan = match trajectory::continue_along_edge_or_fixed(
+        geometry, start, &stretch, &normal_at, speed,
+    ) {
         Ok(plan) => plan,
         Err(e) => {
             tracing::info!("the stretch ends without a continuation: {e}");

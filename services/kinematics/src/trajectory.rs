@@ -390,6 +390,51 @@ pub fn continue_along_edge(
     })
 }
 
+/// [`along_edge`] with the tool axis along `normal_at`, unless the fixed orientation covers
+/// more of `path` (a tilted tool can leave a small arm's reach or wrist limits sooner).
+pub fn along_edge_or_fixed(
+    geometry: &ToolGeometry,
+    seed: &[f64],
+    path: &[Point3<f64>],
+    normal_at: NormalAt,
+    speed: f64,
+) -> Result<EdgeTrajectory, PlanError> {
+    further(along_edge(geometry, seed, path, normal_at, speed), || {
+        along_edge(geometry, seed, path, &|_| None, speed)
+    })
+}
+
+/// [`continue_along_edge`] with the tool axis along `normal_at`, unless the fixed orientation
+/// covers more of `path` (its join is checked all the same: a turn at the join is refused).
+pub fn continue_along_edge_or_fixed(
+    geometry: &ToolGeometry,
+    start: StartState,
+    path: &[Point3<f64>],
+    normal_at: NormalAt,
+    speed: f64,
+) -> Result<EdgeTrajectory, PlanError> {
+    further(
+        continue_along_edge(geometry, start, path, normal_at, speed),
+        || continue_along_edge(geometry, start, path, &|_| None, speed),
+    )
+}
+
+/// `preferred` if it covers its whole path, else whichever of it and `fallback` covers more.
+fn further(
+    preferred: Result<EdgeTrajectory, PlanError>,
+    fallback: impl FnOnce() -> Result<EdgeTrajectory, PlanError>,
+) -> Result<EdgeTrajectory, PlanError> {
+    if matches!(&preferred, Ok(plan) if plan.cut_short.is_none()) {
+        return preferred;
+    }
+    match (preferred, fallback()) {
+        (Ok(p), Ok(f)) if f.length_m > p.length_m + 1e-9 => Ok(f),
+        (Ok(p), _) => Ok(p),
+        (Err(_), Ok(f)) => Ok(f),
+        (Err(e), Err(_)) => Err(e),
+    }
+}
+
 /// The points of `path` from its first up to the first one eq. 1 or IK rejects, and why.
 fn reachable_prefix(
     geometry: &ToolGeometry,
@@ -690,6 +735,18 @@ mod tests {
         assert!(turn < 1e-3, "turned {turn:.2}°");
         assert!(off.unwrap() > 2.0, "{off:?}°");
         assert_eq!(tool_axis_angles(&g, &fixed.points, &|_| None).1, None);
+        // Where the normals followed leave the wrist's limits sooner, the fixed orientation
+        // covers the whole edge and is taken; where they do not, they are followed.
+        let steep = |p: &Point3<f64>| {
+            Some(Vector3::new(-1.0, 2.0 * p.y, -0.2 * (p.y / 0.05).sin()).normalize())
+        };
+        let cut = along_edge(&g, &robot.home(), &bump(), &steep, 0.02).unwrap();
+        assert!(cut.cut_short.is_some());
+        let taken = along_edge_or_fixed(&g, &robot.home(), &bump(), &steep, 0.02).unwrap();
+        assert!(taken.cut_short.is_none() && taken.length_m > cut.length_m);
+        assert!(tool_axis_angles(&g, &taken.points, &steep).0 < 1e-3);
+        let followed = along_edge_or_fixed(&g, &robot.home(), &bump(), &normal, 0.02).unwrap();
+        assert!((tool_axis_angles(&g, &followed.points, &normal).0 - steepest).abs() < 0.2);
     }
 
     #[test]
