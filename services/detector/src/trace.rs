@@ -163,8 +163,8 @@ fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Se
 
 /// At a dead end, whether the edge went astray into a short spur (Canny leaves them where two
 /// edges meet): dropping up to [`MAX_SPUR`] last pixels, does the edge continue from an
-/// earlier pixel in that pixel's direction, across a gap of up to 2 px? Returns how many
-/// pixels to keep and the pixel that continues the edge.
+/// earlier pixel in that pixel's direction, across a gap of up to 2 px, to beyond where the
+/// dead end got? Returns how many pixels to keep and the pixel that continues the edge.
 fn past_spur(map: &EdgeMap, visited: &[bool], pixels: &[Px]) -> Option<(usize, Px)> {
     (1..=MAX_SPUR).find_map(|dropped| {
         let keep = pixels.len().checked_sub(dropped)?;
@@ -173,8 +173,13 @@ fn past_spur(map: &EdgeMap, visited: &[bool], pixels: &[Px]) -> Option<(usize, P
         }
         let kept = &pixels[..keep];
         let at = kept[keep - 1];
-        let next = next_pixel(map, visited, at, direction(kept), GAP_MIN_COS)?;
-        Some((keep, next))
+        let dir = direction(kept);
+        let next = next_pixel(map, visited, at, dir, GAP_MIN_COS)?;
+        // A continuation gets farther along than the dead end did; anything else (such as a
+        // parallel pixel where a thick edge leaves the image) would lead the trace back.
+        let along = |p: Px| (p[0] - at[0]) as f64 * dir[0] + (p[1] - at[1]) as f64 * dir[1];
+        let dead_end = *pixels.last().expect("non-empty");
+        (along(next) > along(dead_end)).then_some((keep, next))
     })
 }
 
