@@ -74,7 +74,9 @@ fn scenario(name: &str) -> anyhow::Result<Scenario> {
             scene: "spar-1500",
             depth_noise: true,
             robot_placement: "t_world_base = { xyz = [0.0, 0.5, 0.0] }\n",
-            extra_sections: "\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\n",
+            // The fixed tool orientation: following the spar's normals makes the Mover6's wrist
+            // hit its acceleration limits, and the trace slows to 12 mm/s.
+            extra_sections: "tool_axis = \"fixed\"\n\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\n",
             fleet: None,
         }),
         // The 3 m spar runs along y from +1.5 to -1.5 m. Each cell sees the start of its part
