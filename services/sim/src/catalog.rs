@@ -585,7 +585,7 @@ mod tests {
 
     #[test]
     fn names_resolve_and_unknown_lists_valid_ones() {
-        assert_eq!(scene_names().len(), 9);
+        assert_eq!(scene_names().len(), 11);
         for name in scene_names() {
             assert_eq!(scene_by_name(name).unwrap().name(), *name);
         }
