@@ -779,16 +779,17 @@ mod tests {
         assert!(checked > 40, "{checked}");
     }
 
-    #[test]
-    fn spar_truth_and_render() {
-        let truth = scene_by_name(SPAR)
+    /// A spar `length_m` long along y, centred on y = 0: its truth spans it with a spatially
+    /// varying but gentle top edge, and the edge is found from each camera position `ys`.
+    fn check_spar(name: &str, length_m: f64, ys: [f64; 4]) {
+        let truth = scene_by_name(name)
             .unwrap()
             .ground_truth()
             .unwrap()
             .to_vec();
-        check_truth(&truth, (1.5, 1.65));
-        assert_eq!(truth[0].y, 0.75);
-        assert!((truth[truth.len() - 1].y + 0.75).abs() < 1e-12);
+        check_truth(&truth, (length_m, 1.1 * length_m));
+        assert_eq!(truth[0].y, length_m / 2.0);
+        assert!((truth[truth.len() - 1].y + length_m / 2.0).abs() < 1e-12);
         let (lo, hi) = truth
             .iter()
             .fold((1.0_f64, 0.0_f64), |(l, h), p| (l.min(p.z), h.max(p.z)));
@@ -802,40 +803,20 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(max_slope < 30_f64.to_radians().tan(), "slope {max_slope}");
         let mut checked = 0;
-        for y in [0.6, 0.2, -0.2, -0.6] {
-            checked += check_acute_edge(SPAR, &looking_along_x(Point3::new(0.2, y, 0.15), 0.0));
+        for y in ys {
+            checked += check_acute_edge(name, &looking_along_x(Point3::new(0.2, y, 0.15), 0.0));
         }
         assert!(checked > 50, "{checked}");
     }
 
     #[test]
+    fn spar_truth_and_render() {
+        check_spar(SPAR, 1.5, [0.6, 0.2, -0.2, -0.6]);
+    }
+
+    #[test]
     fn spar_3000_truth_and_render() {
-        let truth = scene_by_name(SPAR_3000)
-            .unwrap()
-            .ground_truth()
-            .unwrap()
-            .to_vec();
-        check_truth(&truth, (3.0, 3.3));
-        assert_eq!(truth[0].y, 1.5);
-        assert!((truth[truth.len() - 1].y + 1.5).abs() < 1e-12);
-        let (lo, hi) = truth
-            .iter()
-            .fold((1.0_f64, 0.0_f64), |(l, h), p| (l.min(p.z), h.max(p.z)));
-        assert!(
-            lo > 0.15 && hi < 0.26 && hi - lo > 0.06,
-            "top edge spans {lo}..{hi}"
-        );
-        let max_slope = truth
-            .windows(2)
-            .map(|w| ((w[1].z - w[0].z) / (w[1].y - w[0].y)).abs())
-            .fold(0.0, f64::max);
-        assert!(max_slope < 30_f64.to_radians().tan(), "slope {max_slope}");
-        let mut checked = 0;
-        for y in [1.3, 0.5, -0.4, -1.2] {
-            checked +=
-                check_acute_edge(SPAR_3000, &looking_along_x(Point3::new(0.2, y, 0.15), 0.0));
-        }
-        assert!(checked > 50, "{checked}");
+        check_spar(SPAR_3000, 3.0, [1.3, 0.5, -0.4, -1.2]);
     }
 
     #[test]
