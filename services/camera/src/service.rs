@@ -10,7 +10,7 @@ use edgetrace_bus::{Bus, Header, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use edgetrace_proto::v1::{self, ArmState, CameraInfo, GroundTruth, RgbdFrame};
 use edgetrace_proto::{isometry_from_pose, pose_from_isometry, vec3_from_point};
-use edgetrace_sim::NoiseModel;
+use edgetrace_sim::{Checkerboard, ColorNoise, NoiseModel};
 use nalgebra::Isometry3;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -46,13 +46,41 @@ pub struct CameraConfig {
 }
 
 /// The `[camera.sim]` section: what the simulated camera really is where it may differ from what
-/// the cell believes, so a wrong belief (and its calibration) can be simulated.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+/// the cell believes, so a wrong belief (and its calibration) can be simulated, and what the
+/// simulated world holds besides the scene.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimTruth {
     /// Where the camera really sits on the flange. Frames are rendered from it but stamped with
     /// the cell's `[robot] t_flange_camera`; unset, the two are the same.
     pub true_t_flange_camera: Option<edgetrace_cell::Transform>,
+    /// A checkerboard calibration target standing in the world beside the scene.
+    pub board: Option<SimBoard>,
+    /// Colour noise of the simulated RGB sensor: "none" (the default) or "d435" (blur and
+    /// Gaussian noise of the D435's colour camera, see `ColorNoise::d435_rgb`).
+    pub color_noise: String,
+}
+
+impl Default for SimTruth {
+    fn default() -> Self {
+        Self {
+            true_t_flange_camera: None,
+            board: None,
+            color_noise: "none".into(),
+        }
+    }
+}
+
+/// `[camera.sim] board`: a printed checkerboard with `cols` × `rows` inner corners and squares of
+/// `square_m`, its frame (origin at the first inner corner, x along a row, z into the print) at
+/// `t_world_board`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimBoard {
+    pub cols: u32,
+    pub rows: u32,
+    pub square_m: f64,
+    pub t_world_board: edgetrace_cell::Transform,
 }
 
 impl CameraConfig {
@@ -144,8 +172,24 @@ fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<d
                     "[camera] noise {other:?} is not a noise model; valid: \"none\", \"d435\""
                 ),
             };
+            let noise = match config.sim.color_noise.as_str() {
+                "none" => noise,
+                "d435" => noise.with_color_noise(ColorNoise::d435_rgb()),
+                other => anyhow::bail!(
+                    "[camera.sim] color_noise {other:?} is not a noise model; valid: \"none\", \"d435\""
+                ),
+            };
+            let board = match &config.sim.board {
+                None => None,
+                Some(b) => {
+                    let board = Checkerboard::new(b.cols, b.rows, b.square_m)
+                        .map_err(|e| anyhow::anyhow!("[camera.sim] board: {e}"))?;
+                    Some((board, b.t_world_board.isometry()))
+                }
+            };
             Ok(Box::new(SimSource::new(
                 scene,
+                board,
                 intrinsics,
                 config.t_world_scene.isometry(),
                 noise,
@@ -355,6 +399,7 @@ mod tests {
         let set = CameraConfig {
             sim: SimTruth {
                 true_t_flange_camera: Some(truth),
+                ..SimTruth::default()
             },
             ..config("sim")
         };
@@ -368,6 +413,49 @@ mod tests {
         };
         let e = replay.rendered_t_flange_camera(&believed).unwrap_err();
         assert!(e.to_string().contains("[camera.sim]"), "{e}");
+    }
+
+    #[test]
+    fn a_simulated_board_is_seen_and_bad_board_or_noise_settings_are_explained() {
+        let board = SimBoard {
+            cols: 9,
+            rows: 6,
+            square_m: 0.02,
+            // Facing the camera 0.3 m ahead of it, the board's middle on its view axis.
+            t_world_board: edgetrace_cell::Transform {
+                xyz: [-0.08, -0.05, 0.3],
+                rpy: [0.0; 3],
+            },
+        };
+        let with = |board: SimBoard, color_noise: &str| CameraConfig {
+            width: 424,
+            height: 240,
+            sim: SimTruth {
+                board: Some(board),
+                color_noise: color_noise.into(),
+                ..SimTruth::default()
+            },
+            ..config("sim")
+        };
+        let mut source = open_source(&with(board.clone(), "d435"), Path::new(".")).unwrap();
+        let frame = source.capture(&Isometry3::identity()).unwrap();
+        let middle = 3 * (120 * 424 + 212);
+        // The board's middle lies on a line between squares: the two either side of it differ.
+        let at = |du: isize, dv: isize| {
+            f64::from(frame.color_rgb[(middle as isize + 3 * (dv * 424 + du)) as usize])
+        };
+        assert!((at(-4, -4) - at(4, -4)).abs() > 100.0);
+        assert!((299..=301).contains(&frame.depth[120 * 424 + 212]));
+        let e = open_err(&with(board.clone(), "loud"));
+        assert!(
+            e.contains("[camera.sim] color_noise") && e.contains("\"loud\""),
+            "{e}"
+        );
+        let e = open_err(&with(SimBoard { cols: 8, ..board }, "none"));
+        assert!(
+            e.contains("[camera.sim] board") && e.contains("8 x 6"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! streams a live D435.
 
 use edgetrace_optics::Intrinsics;
-use edgetrace_sim::{NoiseModel, RenderedFrame, Scene};
+use edgetrace_sim::{Checkerboard, NoiseModel, RenderedFrame, Scene};
 use nalgebra::{Isometry3, Point3};
 
 /// One capture: row-major RGB8 and depth in `depth_scale_m` units (0 = no data).
@@ -29,10 +29,12 @@ pub trait FrameSource: Send {
 }
 
 /// A simulated D435 looking at a scene with known ground truth, placed in the world at
-/// `t_world_scene` (scenes are modelled in their own frame), with sensor noise drawn afresh for
-/// every frame.
+/// `t_world_scene` (scenes are modelled in their own frame), and at a checkerboard target
+/// standing in the world (when there is one, at its T_world_board), with sensor noise drawn
+/// afresh for every frame.
 pub struct SimSource {
     scene: Scene,
+    board: Option<(Checkerboard, Isometry3<f64>)>,
     intrinsics: Intrinsics,
     t_world_scene: Isometry3<f64>,
     truth_world: Option<Vec<Point3<f64>>>,
@@ -43,6 +45,7 @@ pub struct SimSource {
 impl SimSource {
     pub fn new(
         scene: Scene,
+        board: Option<(Checkerboard, Isometry3<f64>)>,
         intrinsics: Intrinsics,
         t_world_scene: Isometry3<f64>,
         noise: NoiseModel,
@@ -52,6 +55,7 @@ impl SimSource {
             .map(|truth| truth.iter().map(|p| t_world_scene * p).collect());
         Self {
             scene,
+            board,
             intrinsics,
             t_world_scene,
             truth_world,
@@ -75,14 +79,23 @@ impl FrameSource for SimSource {
         self.truth_world.as_deref().map(|g| (self.scene.name(), g))
     }
     fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> anyhow::Result<Capture> {
+        // The scene is modelled in its own frame: the camera and the board go there too.
+        let t_scene_world = self.t_world_scene.inverse();
+        let board = self
+            .board
+            .as_ref()
+            .map(|(board, t_world_board)| (board, t_scene_world * t_world_board));
         let RenderedFrame {
             color_rgb,
             depth_mm,
             ..
-        } = edgetrace_sim::render_noisy(
+        } = edgetrace_sim::render_noisy_with_board(
             &self.scene,
+            board
+                .as_ref()
+                .map(|(board, t_scene_board)| (*board, t_scene_board)),
             &self.intrinsics,
-            &(self.t_world_scene.inverse() * t_world_camera),
+            &(t_scene_world * t_world_camera),
             &self.noise,
             self.frames,
         );

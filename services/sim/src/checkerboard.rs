@@ -1,6 +1,7 @@
 //! A printed checkerboard calibration target and what a camera sees of it: the board's inner
 //! corners in its own frame (the ground truth a detector is judged by) and an anti-aliased RGB
-//! rendering through librealsense-style intrinsics, for hand-eye calibration.
+//! rendering through librealsense-style intrinsics, alone or standing in a rendered scene, for
+//! hand-eye calibration.
 //!
 //! Board frame: origin at the first inner corner, x along a row of corners, y down the
 //! columns, z = 0 on the printed face (the camera looks at it from -z). Squares have integer
@@ -12,6 +13,7 @@ use edgetrace_optics::Intrinsics;
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::SimError;
+use crate::render::{PixelGeometry, RenderedFrame};
 
 /// Grey levels of the print and of everything around the board.
 const BLACK: f64 = 20.0;
@@ -98,51 +100,115 @@ impl Checkerboard {
         Some(on_squares && (i + j) % 2.0 == 0.0)
     }
 
-    /// Grey level seen along a board-frame ray (origin, direction).
-    fn grey(&self, origin: &Point3<f64>, dir: &Vector3<f64>) -> f64 {
+    /// Where a board-frame ray (origin, direction) meets the board's plane, if in front.
+    fn hit(&self, origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<Point3<f64>> {
         if dir.z.abs() < 1e-12 {
-            return BACKGROUND;
+            return None;
         }
         let t = -origin.z / dir.z;
-        if t <= 0.0 {
-            return BACKGROUND;
-        }
-        let p = origin + dir * t;
-        match self.is_black(p.x, p.y) {
-            Some(true) => BLACK,
-            Some(false) => WHITE,
-            None => BACKGROUND,
-        }
+        (t > 0.0).then(|| origin + dir * t)
+    }
+
+    /// Whether a point of the board's plane is on the board (margin included) or within
+    /// `reach` of it.
+    fn near(&self, p: &Point3<f64>, reach: f64) -> bool {
+        let s = self.square_m;
+        let m = self.margin_squares * s + reach;
+        let (w, h) = (f64::from(self.cols) * s, f64::from(self.rows) * s);
+        (-s - m..w + m).contains(&p.x) && (-s - m..h + m).contains(&p.y)
     }
 }
 
-/// Renders the board as a camera with these intrinsics at pose T_board_camera sees it:
-/// row-major RGB8 (grey), each pixel the mean of a 4 × 4 grid of rays through it.
+/// Renders the board alone (grey background) as a camera with these intrinsics at pose
+/// T_board_camera sees it: row-major RGB8 (grey), anti-aliased as [`paint_board`] does.
 pub fn render_checkerboard(
     board: &Checkerboard,
     intrinsics: &Intrinsics,
     t_board_camera: &Isometry3<f64>,
 ) -> Vec<u8> {
+    let pixels = intrinsics.width as usize * intrinsics.height as usize;
+    let mut frame = RenderedFrame {
+        width: intrinsics.width,
+        height: intrinsics.height,
+        color_rgb: vec![BACKGROUND as u8; pixels * 3],
+        depth_mm: vec![0; pixels],
+    };
+    paint_board(board, &mut frame, None, intrinsics, t_board_camera);
+    frame.color_rgb
+}
+
+/// Paints the board, standing at T_board_camera⁻¹ from the camera, over a rendered frame
+/// wherever it is nearer than what the frame shows: colour, depth and (when given) the pixel
+/// geometry the depth noise works from. A pixel whose centre ray meets the board, or passes
+/// within a quarter square of it, takes the mean of a 4 × 4 grid of rays, those that miss the board
+/// keeping the frame's colour, so the board's outline and squares are anti-aliased.
+pub(crate) fn paint_board(
+    board: &Checkerboard,
+    frame: &mut RenderedFrame,
+    mut geometry: Option<&mut [PixelGeometry]>,
+    intrinsics: &Intrinsics,
+    t_board_camera: &Isometry3<f64>,
+) {
     let w = intrinsics.width as usize;
     let origin = Point3::from(t_board_camera.translation.vector);
     let rotation = t_board_camera.rotation.to_rotation_matrix();
+    // The camera's view axis in the board frame, for converting ray lengths to camera z.
+    let view_axis = rotation * Vector3::z();
     let step = 1.0 / SUPERSAMPLE as f64;
-    let mut rgb = vec![0u8; w * intrinsics.height as usize * 3];
-    for (i, pixel) in rgb.chunks_mut(3).enumerate() {
+    let reach = 0.25 * board.square_m;
+    for i in 0..frame.depth_mm.len() {
         let (u, v) = ((i % w) as f64, (i / w) as f64);
-        let mut sum = 0.0;
+        let centre = rotation * intrinsics.deproject([u, v], 1.0).coords;
+        let Some(hit) = board.hit(&origin, &centre) else {
+            continue;
+        };
+        // Camera-frame z of the board at this pixel.
+        let z = (hit - origin).dot(&view_axis);
+        let scene_z = match &geometry {
+            Some(g) => g[i].depth_m,
+            None if frame.depth_mm[i] > 0 => f64::from(frame.depth_mm[i]) * 1e-3,
+            None => f64::INFINITY,
+        };
+        if z >= scene_z || !board.near(&hit, reach) {
+            continue;
+        }
+        let behind = [
+            f64::from(frame.color_rgb[3 * i]),
+            f64::from(frame.color_rgb[3 * i + 1]),
+            f64::from(frame.color_rgb[3 * i + 2]),
+        ];
+        let mut sum = [0.0; 3];
         for a in 0..SUPERSAMPLE {
             for b in 0..SUPERSAMPLE {
                 let su = u - 0.5 + (a as f64 + 0.5) * step;
                 let sv = v - 0.5 + (b as f64 + 0.5) * step;
-                let d = intrinsics.deproject([su, sv], 1.0).coords;
-                sum += board.grey(&origin, &(rotation * d));
+                let d = rotation * intrinsics.deproject([su, sv], 1.0).coords;
+                let grey = board
+                    .hit(&origin, &d)
+                    .and_then(|p| board.is_black(p.x, p.y));
+                for (s, behind) in sum.iter_mut().zip(behind) {
+                    *s += match grey {
+                        Some(true) => BLACK,
+                        Some(false) => WHITE,
+                        None => behind,
+                    };
+                }
             }
         }
-        let grey = (sum / (SUPERSAMPLE * SUPERSAMPLE) as f64).round() as u8;
-        pixel.fill(grey);
+        let n = (SUPERSAMPLE * SUPERSAMPLE) as f64;
+        for (c, s) in frame.color_rgb[3 * i..3 * i + 3].iter_mut().zip(sum) {
+            *c = (s / n).round() as u8;
+        }
+        if board.is_black(hit.x, hit.y).is_some() {
+            frame.depth_mm[i] = (z * 1000.0).round().clamp(1.0, 65535.0) as u16;
+            if let Some(g) = geometry.as_deref_mut() {
+                g[i] = PixelGeometry {
+                    depth_m: z,
+                    cos_incidence: centre.z.abs() / centre.norm(),
+                };
+            }
+        }
     }
-    rgb
 }
 
 #[cfg(test)]
@@ -209,5 +275,75 @@ mod tests {
             assert!((a - bb).abs() < 30.0 && (c - e).abs() < 30.0, "{corner}");
             assert!((a - c).abs() > 150.0, "{corner}: {a} vs {c}");
         }
+    }
+}
+
+#[cfg(test)]
+mod in_scene {
+    use super::*;
+    use crate::{NoiseModel, render, render_noisy_with_board, scene_by_name};
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// A camera at (0.2, 0, 0.3) looking along world +x, image x along -y, y along -z.
+    fn camera() -> Isometry3<f64> {
+        let r = nalgebra::Rotation3::from_basis_unchecked(&[
+            -Vector3::y(),
+            -Vector3::z(),
+            Vector3::x(),
+        ]);
+        Isometry3::from_parts(
+            Translation3::new(0.2, 0.0, 0.3),
+            UnitQuaternion::from_rotation_matrix(&r),
+        )
+    }
+
+    /// The board facing the camera, its corners' middle on the view axis `ahead` metres away.
+    fn board_at(board: &Checkerboard, ahead: f64) -> Isometry3<f64> {
+        let middle = Vector3::new(
+            f64::from(board.cols() - 1) * board.square_m() / 2.0,
+            f64::from(board.rows() - 1) * board.square_m() / 2.0,
+            0.0,
+        );
+        camera() * Translation3::new(0.0, 0.0, ahead) * Translation3::from(-middle)
+    }
+
+    #[test]
+    fn a_board_in_front_of_the_scene_is_seen_with_its_depth_and_one_behind_it_is_hidden() {
+        let scene = scene_by_name("aerostructure-600").unwrap();
+        let k = Intrinsics::d435_at(424, 240);
+        let b = Checkerboard::new(9, 6, 0.02).unwrap();
+        let front = board_at(&b, 0.2);
+        let frame = render_noisy_with_board(
+            &scene,
+            Some((&b, &front)),
+            &k,
+            &camera(),
+            &NoiseModel::none(),
+            1,
+        );
+        let w = k.width as usize;
+        let grey = |u: f64, v: f64| f64::from(frame.color_rgb[3 * (v as usize * w + u as usize)]);
+        for corner in b.corners() {
+            let p = front.inverse() * camera();
+            let [u, v] = k.project(&p.inverse_transform_point(&corner)).unwrap();
+            let d = 2.0;
+            assert!(
+                (grey(u - d, v - d) - grey(u + d, v - d)).abs() > 100.0,
+                "{corner}"
+            );
+            let depth = frame.depth_mm[v.round() as usize * w + u.round() as usize];
+            assert!((199..=201).contains(&depth), "{corner}: {depth} mm");
+        }
+        // Behind the back wall (2 m ahead of the robot): nothing of it shows.
+        let hidden = board_at(&b, 2.5);
+        let frame = render_noisy_with_board(
+            &scene,
+            Some((&b, &hidden)),
+            &k,
+            &camera(),
+            &NoiseModel::none(),
+            1,
+        );
+        assert_eq!(frame, render(&scene, &k, &camera()));
     }
 }

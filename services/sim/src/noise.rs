@@ -14,6 +14,7 @@ use nalgebra::Isometry3;
 use rand::rngs::SmallRng;
 use rand::{RngCore, SeedableRng};
 
+use crate::checkerboard::{Checkerboard, paint_board};
 use crate::render::{PixelGeometry, RenderedFrame, render, render_with_geometry};
 use crate::scene::Scene;
 
@@ -68,11 +69,29 @@ impl Default for DepthNoise {
 
 /// Colour noise as in the paper's Table 2: Gaussian with this mean and variance (grey levels,
 /// 0..255 scale) added independently to every channel of every pixel, then rounded and
-/// clamped to 0..255. A negative variance counts as 0.
+/// clamped to 0..255. A negative variance counts as 0. Before the noise, the image may be
+/// blurred by a Gaussian of `blur_sigma_px` (lens and demosaicing; 0: none).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ColorNoise {
     pub mean: f64,
     pub variance: f64,
+    pub blur_sigma_px: f64,
+}
+
+impl ColorNoise {
+    /// The D435's RGB camera (an OV2740 rolling-shutter sensor, 1.4 µm pixels) in an indoor
+    /// cell. FACTS.md has no measured figure, so these are chosen: a temporal noise of
+    /// σ = 3 grey levels (about 1 % of full scale, typical of a small-pixel CMOS sensor at
+    /// moderate indoor gain) on every channel of every pixel, after a Gaussian blur of
+    /// σ = 0.7 px (the lens and the Bayer demosaicing soften a sharp edge over about two
+    /// pixels). No mean shift: exposure is automatic.
+    pub fn d435_rgb() -> Self {
+        Self {
+            mean: 0.0,
+            variance: 9.0,
+            blur_sigma_px: 0.7,
+        }
+    }
 }
 
 /// Which noise [`render_noisy`] adds; `None` parts add nothing.
@@ -96,10 +115,19 @@ impl NoiseModel {
         }
     }
 
-    /// This model with Gaussian colour noise of the given mean and variance.
+    /// This model with Gaussian colour noise of the given mean and variance (no blur).
     pub fn with_color(self, mean: f64, variance: f64) -> Self {
+        self.with_color_noise(ColorNoise {
+            mean,
+            variance,
+            blur_sigma_px: 0.0,
+        })
+    }
+
+    /// This model with the given colour noise.
+    pub fn with_color_noise(self, color: ColorNoise) -> Self {
         Self {
-            color: Some(ColorNoise { mean, variance }),
+            color: Some(color),
             ..self
         }
     }
@@ -114,12 +142,70 @@ pub fn render_noisy(
     noise: &NoiseModel,
     seed: u64,
 ) -> RenderedFrame {
-    let (mut frame, geometry) = match noise.depth {
+    render_noisy_with_board(scene, None, intrinsics, t_world_camera, noise, seed)
+}
+
+/// Like [`render_noisy`], with a checkerboard target standing in the world at T_world_board
+/// (when given): painted over the scene wherever it is nearer, before the noise is added, so
+/// its image and depth get the same noise as the scene's.
+pub fn render_noisy_with_board(
+    scene: &Scene,
+    board: Option<(&Checkerboard, &Isometry3<f64>)>,
+    intrinsics: &Intrinsics,
+    t_world_camera: &Isometry3<f64>,
+    noise: &NoiseModel,
+    seed: u64,
+) -> RenderedFrame {
+    let (mut frame, mut geometry) = match noise.depth {
         Some(_) => render_with_geometry(scene, intrinsics, t_world_camera),
         None => (render(scene, intrinsics, t_world_camera), Vec::new()),
     };
+    if let Some((board, t_world_board)) = board {
+        let geometry = (!geometry.is_empty()).then_some(geometry.as_mut_slice());
+        let t_board_camera = t_world_board.inverse() * t_world_camera;
+        paint_board(board, &mut frame, geometry, intrinsics, &t_board_camera);
+    }
     add_noise(&mut frame, &geometry, intrinsics.fx, noise, seed);
     frame
+}
+
+/// Blurs row-major RGB8 by a separable Gaussian of `sigma` pixels (kernel cut at 3 σ; edges
+/// repeat the border pixel).
+fn blur(rgb: &mut [u8], width: usize, sigma: f64) {
+    let height = rgb.len() / (3 * width);
+    let radius = (3.0 * sigma).ceil() as isize;
+    let mut kernel: Vec<f64> = (-radius..=radius)
+        .map(|k| (-0.5 * (k as f64 / sigma).powi(2)).exp())
+        .collect();
+    let total: f64 = kernel.iter().sum();
+    kernel.iter_mut().for_each(|k| *k /= total);
+    let pass = |src: &[f64], dst: &mut [f64], along_rows: bool| {
+        for v in 0..height {
+            for u in 0..width {
+                for c in 0..3 {
+                    let mut sum = 0.0;
+                    for (k, weight) in kernel.iter().enumerate() {
+                        let o = k as isize - radius;
+                        let (su, sv) = if along_rows {
+                            ((u as isize + o).clamp(0, width as isize - 1) as usize, v)
+                        } else {
+                            (u, (v as isize + o).clamp(0, height as isize - 1) as usize)
+                        };
+                        sum += weight * src[3 * (sv * width + su) + c];
+                    }
+                    dst[3 * (v * width + u) + c] = sum;
+                }
+            }
+        }
+    };
+    let original: Vec<f64> = rgb.iter().map(|&c| f64::from(c)).collect();
+    let mut across = vec![0.0; original.len()];
+    pass(&original, &mut across, true);
+    let mut down = vec![0.0; original.len()];
+    pass(&across, &mut down, false);
+    for (c, b) in rgb.iter_mut().zip(down) {
+        *c = b.round().clamp(0.0, 255.0) as u8;
+    }
 }
 
 /// Adds the noise to a frame rendered with `geometry` (needed only for depth noise); `fx` is
@@ -147,6 +233,11 @@ fn add_noise(
         geometry,
     });
     let colour = noise.color.map(|c| (c.mean, c.variance.max(0.0).sqrt()));
+    if let Some(c) = noise.color
+        && c.blur_sigma_px > 0.0
+    {
+        blur(&mut frame.color_rgb, width, c.blur_sigma_px);
+    }
 
     let block = NOISE_BLOCK_ROWS * width;
     let blocks = frame
@@ -454,6 +545,21 @@ mod tests {
         // No band without the discontinuity rule.
         let f = render_noisy(&scene, &k, &pose, &depth_only(0), 1);
         assert!(f.depth_mm.iter().all(|&d| d > 0));
+    }
+
+    #[test]
+    fn blur_softens_a_step_over_a_few_pixels_and_keeps_flat_grey() {
+        let width = 20;
+        let mut rgb: Vec<u8> = (0..width * 5)
+            .flat_map(|i| [if i % width < 10 { 20 } else { 230 }; 3])
+            .collect();
+        blur(&mut rgb, width, ColorNoise::d435_rgb().blur_sigma_px);
+        let row: Vec<u8> = (0..width).map(|u| rgb[3 * (2 * width + u)]).collect();
+        assert_eq!((row[0], row[width - 1]), (20, 230), "{row:?}");
+        // The edge between columns 9 and 10 is spread over the columns next to it.
+        assert!(row[9] > 40 && row[10] < 210, "{row:?}");
+        assert!(row[7] < 25 && row[12] > 225, "{row:?}");
+        assert!(row.windows(2).all(|p| p[0] <= p[1]), "{row:?}");
     }
 
     #[test]
