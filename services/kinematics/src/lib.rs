@@ -3,6 +3,7 @@
 //! damped-least-squares inverse kinematics ([`ik`]), the paper's reachability check
 //! ([`reach`]), edge-path geometry ([`path`]), the edge seen so far, fused across observations
 //! ([`edge_map`]), motion planning along an edge ([`plan`]),
+//! a smooth, rate-limited tool axis along it ([`tool_axis`]),
 //! time-parameterised trajectories within velocity and acceleration limits ([`trajectory`]),
 //! a mobile base's moves and the re-acquisition of the edge after one ([`mobile`]), a trace
 //! limited to a region of the edge ([`region`]) — all pure logic — and the cell's trace loop on the bus ([`service`]).
@@ -18,5 +19,6 @@ pub mod reach;
 pub mod region;
 pub mod robot;
 pub mod service;
+pub mod tool_axis;
 pub mod trajectory;
 pub mod urdf;

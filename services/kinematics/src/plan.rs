@@ -7,6 +7,7 @@
 use crate::ik::{self, IkOptions};
 use crate::reach::check_reach;
 use crate::robot::RobotModel;
+use crate::tool_axis::Turning;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use thiserror::Error;
@@ -39,6 +40,11 @@ pub struct TraceSettings {
     /// Following the normal, the tool axis turns at most this far from the fixed orientation,
     /// degrees (a small arm's reach and wrist limits allow little more), in [0, 90).
     pub max_tilt_deg: f64,
+    /// Following the normal, the tool axis is averaged over this length of path, metres (the
+    /// fused normals' noise from one waypoint to the next would jerk the wrist), >= 0.
+    pub normal_window_m: f64,
+    /// The tool axis turns at most this far per metre of path, degrees per metre, > 0.
+    pub max_turn_deg_per_m: f64,
 }
 
 /// What the tool axis follows while tracing (`[trace] tool_axis`).
@@ -68,6 +74,8 @@ impl Default for TraceSettings {
             max_segments: 100,
             tool_axis: ToolAxis::Normal,
             max_tilt_deg: 10.0,
+            normal_window_m: 0.05,
+            max_turn_deg_per_m: 30.0,
         }
     }
 }
@@ -96,6 +104,14 @@ impl TraceSettings {
         Some(-axis)
     }
 
+    /// How the tool axis may turn along the path.
+    pub fn turning(&self) -> Turning {
+        Turning {
+            window_m: self.normal_window_m,
+            max_turn_rad_per_m: self.max_turn_deg_per_m.to_radians(),
+        }
+    }
+
     /// Checks every field is usable, naming the first that is not.
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
@@ -104,6 +120,7 @@ impl TraceSettings {
             ("waypoint_spacing_m", self.waypoint_spacing_m),
             ("segment_length_m", self.segment_length_m),
             ("max_relocation_m", self.max_relocation_m),
+            ("max_turn_deg_per_m", self.max_turn_deg_per_m),
         ];
         for (name, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -114,6 +131,12 @@ impl TraceSettings {
             return Err(format!(
                 "[trace] view_margin_m must be >= 0, got {}",
                 self.view_margin_m
+            ));
+        }
+        if !(self.normal_window_m.is_finite() && self.normal_window_m >= 0.0) {
+            return Err(format!(
+                "[trace] normal_window_m must be >= 0, got {}",
+                self.normal_window_m
             ));
         }
         if !(self.max_tilt_deg >= 0.0 && self.max_tilt_deg < 90.0) {
@@ -385,5 +408,21 @@ mod tests {
         );
         let wide = parse("max_tilt_deg = 90").unwrap().validate().unwrap_err();
         assert!(wide.contains("max_tilt_deg"), "{wide}");
+        let turning = parse("normal_window_m = 0.08\nmax_turn_deg_per_m = 45")
+            .unwrap()
+            .turning();
+        assert_eq!(turning.window_m, 0.08);
+        assert!((turning.max_turn_rad_per_m - 45f64.to_radians()).abs() < 1e-12);
+        for (line, name) in [
+            ("max_turn_deg_per_m = 0", "max_turn_deg_per_m"),
+            ("max_turn_deg_per_m = -5", "max_turn_deg_per_m"),
+            ("normal_window_m = -0.01", "normal_window_m"),
+        ] {
+            let err = parse(line).unwrap().validate().unwrap_err();
+            assert!(
+                err.contains(name) && err.contains("must be"),
+                "{line}: {err}"
+            );
+        }
     }
 }

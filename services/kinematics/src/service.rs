@@ -502,8 +502,14 @@ async fn run_trace(
         let normal_at =
             |p: &Point3<f64>| settings.tool_normal(map.as_ref()?.normal_at(p), &fixed_axis);
         let speed = settings.tool_speed_m_s;
-        let plan = match trajectory::along_edge_or_fixed(&geometry, &q, &stretch, &normal_at, speed)
-        {
+        let plan = match trajectory::along_edge_or_fixed(
+            &geometry,
+            &q,
+            &stretch,
+            &normal_at,
+            &settings.turning(),
+            speed,
+        ) {
             Ok(plan) => plan,
             Err(e @ (PlanError::OutOfReach { .. } | PlanError::NoSolution { .. }))
                 if cell.base.is_some() =>
@@ -1112,7 +1118,12 @@ async fn extend(
     let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
     let speed = along.cruise_m_s;
     let plan = match trajectory::continue_along_edge_or_fixed(
-        geometry, start, &stretch, &normal_at, speed,
+        geometry,
+        start,
+        &stretch,
+        &normal_at,
+        &settings.turning(),
+        speed,
     ) {
         Ok(plan) => plan,
         Err(e) => {

@@ -7,6 +7,7 @@
 
 use crate::plan::{PlanError, ToolGeometry};
 use crate::robot::{JointSpec, RobotModel};
+use crate::tool_axis::{AxisAngles, AxisProfile, Turning};
 use nalgebra::{Point3, Vector3};
 
 /// A joint without a stated acceleration limit may reach its speed limit in this time, seconds.
@@ -316,26 +317,29 @@ pub struct EdgeTrajectory {
 }
 
 /// Plans the tool along `path` (edge points in base frame, a few mm apart) from `seed` joints,
-/// the tool axis along `normal_at` each point where it gives a normal: the reachable prefix of
-/// the path (eq. 1 and IK at every point), then a trapezoidal arc-length profile from rest at
-/// `speed` (lowered until every joint keeps within its limits), sampled every [`SAMPLE_S`] with
-/// IK at each sample seeded from the previous one (no wrist flips).
+/// the tool axis along `normal_at` each point where it gives a normal, averaged and turning no
+/// faster than `turning` allows ([`AxisProfile`]): the reachable prefix of the path (eq. 1 and
+/// IK at every point), then a trapezoidal arc-length profile from rest at `speed` (lowered
+/// until every joint keeps within its limits), sampled every [`SAMPLE_S`] with IK at each sample
+/// seeded from the previous one (no wrist flips).
 pub fn along_edge(
     geometry: &ToolGeometry,
     seed: &[f64],
     path: &[Point3<f64>],
     normal_at: NormalAt,
+    turning: &Turning,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
     let first = path.first().ok_or(PlanError::EmptyPath)?;
-    let start = geometry.solve_along(first, normal_at(first).as_ref(), seed)?;
-    let (reachable, cut_short) = reachable_prefix(geometry, &start, path, normal_at);
+    let axes = axis_profile(geometry, path, normal_at, turning, None);
+    let start = geometry.solve_along(first, Some(&-axes.at(0.0)), seed)?;
+    let (reachable, cut_short) = reachable_prefix(geometry, &start, path, &axes);
     let rest = vec![0.0; start.len()];
     let mut cruise = speed;
     for _ in 0..SPEED_HALVINGS {
         let length = crate::path::length(&reachable);
         let profile = Trapezoid::new(length, cruise, TOOL_ACCELERATION_M_S2);
-        let points = sample_path(geometry, &start, &reachable, normal_at, &profile)?;
+        let points = sample_path(geometry, &start, &reachable, &axes, &profile)?;
         let from_rest = StartState {
             positions: &start,
             velocities: &rest,
@@ -363,20 +367,32 @@ pub fn along_edge(
 
 /// Plans the tool on along `path` without stopping: the arm is at `start` with the tool at
 /// `path[0]` already moving along the path at `speed`; it holds the speed and comes to rest at
-/// the end of the reachable prefix. Fails (so the caller lets the current motion end instead)
-/// when the continuation would break a limit at the join or after it.
+/// the end of the reachable prefix. The tool axis starts from the one the arm holds at the
+/// join and turns from there towards `normal_at`'s (see [`along_edge`]). Fails (so the caller
+/// lets the current motion end instead) when the continuation would break a limit at the join
+/// or after it.
 pub fn continue_along_edge(
     geometry: &ToolGeometry,
     start: StartState,
     path: &[Point3<f64>],
     normal_at: NormalAt,
+    turning: &Turning,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
     let first = path.first().ok_or(PlanError::EmptyPath)?;
-    let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, normal_at);
+    let held = geometry
+        .robot
+        .forward(start.positions)
+        .map_err(|e| PlanError::NoSolution {
+            point: *first,
+            reason: format!("the joints at the join: {e}"),
+        })?;
+    let held_axis = (held * geometry.t_flange_tool).rotation * Vector3::z();
+    let axes = axis_profile(geometry, path, normal_at, turning, Some(held_axis));
+    let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, &axes);
     let length = crate::path::length(&reachable);
     let profile = Trapezoid::at_speed(length, speed, TOOL_ACCELERATION_M_S2);
-    let points = sample_path(geometry, start.positions, &reachable, normal_at, &profile)?;
+    let points = sample_path(geometry, start.positions, &reachable, &axes, &profile)?;
     check(geometry.robot, start, &points, 1.0).map_err(|e| PlanError::NoSolution {
         point: *first,
         reason: format!("continuing at {:.1} mm/s: {e}", speed * 1e3),
@@ -397,25 +413,28 @@ pub fn along_edge_or_fixed(
     seed: &[f64],
     path: &[Point3<f64>],
     normal_at: NormalAt,
+    turning: &Turning,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
-    further(along_edge(geometry, seed, path, normal_at, speed), || {
-        along_edge(geometry, seed, path, &|_| None, speed)
-    })
+    further(
+        along_edge(geometry, seed, path, normal_at, turning, speed),
+        || along_edge(geometry, seed, path, &|_| None, turning, speed),
+    )
 }
 
-/// [`continue_along_edge`] with the tool axis along `normal_at`, unless the fixed orientation
-/// covers more of `path` (its join is checked all the same: a turn at the join is refused).
+/// [`continue_along_edge`] with the tool axis along `normal_at`, unless turning back to the
+/// fixed orientation (from the axis held at the join, within `turning`) covers more of `path`.
 pub fn continue_along_edge_or_fixed(
     geometry: &ToolGeometry,
     start: StartState,
     path: &[Point3<f64>],
     normal_at: NormalAt,
+    turning: &Turning,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
     further(
-        continue_along_edge(geometry, start, path, normal_at, speed),
-        || continue_along_edge(geometry, start, path, &|_| None, speed),
+        continue_along_edge(geometry, start, path, normal_at, turning, speed),
+        || continue_along_edge(geometry, start, path, &|_| None, turning, speed),
     )
 }
 
@@ -435,17 +454,45 @@ fn further(
     }
 }
 
+/// The tool axis along `path`: along `-normal_at` where it gives a normal, else the fixed axis,
+/// averaged and rate-limited by `turning`, from `held` when the motion so far fixes it.
+fn axis_profile(
+    geometry: &ToolGeometry,
+    path: &[Point3<f64>],
+    normal_at: NormalAt,
+    turning: &Turning,
+    held: Option<Vector3<f64>>,
+) -> AxisProfile {
+    let fixed = geometry.tool_rotation * Vector3::z();
+    let wanted = |p: &Point3<f64>| {
+        normal_at(p)
+            .and_then(|n| n.try_normalize(1e-9))
+            .map_or(fixed, |n| -n)
+    };
+    AxisProfile::new(path, &wanted, held, turning)
+}
+
+/// Arc length from `path[0]` to each of its points.
+fn arc_lengths(path: &[Point3<f64>]) -> Vec<f64> {
+    std::iter::once(0.0)
+        .chain(path.windows(2).scan(0.0, |s, w| {
+            *s += (w[1] - w[0]).norm();
+            Some(*s)
+        }))
+        .collect()
+}
+
 /// The points of `path` from its first up to the first one eq. 1 or IK rejects, and why.
 fn reachable_prefix(
     geometry: &ToolGeometry,
     start: &[f64],
     path: &[Point3<f64>],
-    normal_at: NormalAt,
+    axes: &AxisProfile,
 ) -> (Vec<Point3<f64>>, Option<PlanError>) {
     let mut reachable = vec![path[0]];
     let mut previous = start.to_vec();
-    for p in &path[1..] {
-        match geometry.solve_along(p, normal_at(p).as_ref(), &previous) {
+    for (p, s) in path.iter().zip(arc_lengths(path)).skip(1) {
+        match geometry.solve_along(p, Some(&-axes.at(s)), &previous) {
             Ok(q) => {
                 previous = q;
                 reachable.push(*p);
@@ -460,15 +507,10 @@ fn sample_path(
     geometry: &ToolGeometry,
     start: &[f64],
     path: &[Point3<f64>],
-    normal_at: NormalAt,
+    axes: &AxisProfile,
     profile: &Trapezoid,
 ) -> Result<Timed, PlanError> {
-    let cumulative: Vec<f64> = std::iter::once(0.0)
-        .chain(path.windows(2).scan(0.0, |s, w| {
-            *s += (w[1] - w[0]).norm();
-            Some(*s)
-        }))
-        .collect();
+    let cumulative = arc_lengths(path);
     if profile.duration() <= 0.0 || path.len() < 2 {
         return Ok(vec![(SAMPLE_S, start.to_vec())]);
     }
@@ -486,7 +528,7 @@ fn sample_path(
             1.0
         };
         let point = path[i - 1] + (path[i] - path[i - 1]) * f;
-        let q = geometry.solve_along(&point, normal_at(&point).as_ref(), &previous)?;
+        let q = geometry.solve_along(&point, Some(&-axes.at(s)), &previous)?;
         out.push((t, q.clone()));
         previous = q;
     }
@@ -503,23 +545,21 @@ pub fn tool_axis_angles(
     normal_at: NormalAt,
 ) -> (f64, Option<f64>) {
     let fixed = geometry.tool_rotation * Vector3::z();
-    let mut largest_turn: f64 = 0.0;
-    let (mut off_sum, mut off_count) = (0.0, 0u32);
+    let mut angles = AxisAngles::default();
     for (_, q) in points {
-        let Ok(t_base_flange) = geometry.robot.forward(q) else {
-            continue;
-        };
-        let t_base_tool = t_base_flange * geometry.t_flange_tool;
-        let axis = t_base_tool.rotation * Vector3::z();
-        largest_turn = largest_turn.max(axis.angle(&fixed));
-        let edge_point = Point3::from(t_base_tool.translation.vector) + axis * geometry.standoff_m;
-        if let Some(n) = normal_at(&edge_point) {
-            off_sum += axis.angle(&-n);
-            off_count += 1;
+        if let Some((axis, edge_point)) = tool_axis_at(geometry, q) {
+            angles.record(&axis, &fixed, normal_at(&edge_point).as_ref());
         }
     }
-    let mean_off = (off_count > 0).then(|| (off_sum / f64::from(off_count)).to_degrees());
-    (largest_turn.to_degrees(), mean_off)
+    (angles.largest_turn_deg(), angles.mean_off_normal_deg())
+}
+
+/// The tool axis with joints `q` and the edge point it points at (the stand-off along it).
+pub fn tool_axis_at(geometry: &ToolGeometry, q: &[f64]) -> Option<(Vector3<f64>, Point3<f64>)> {
+    let t_base_tool = geometry.robot.forward(q).ok()? * geometry.t_flange_tool;
+    let axis = t_base_tool.rotation * Vector3::z();
+    let edge_point = Point3::from(t_base_tool.translation.vector) + axis * geometry.standoff_m;
+    Some((axis, edge_point))
 }
 
 /// `path` moved to start at `from` (where the tool is), the shift fading out linearly over the
@@ -571,8 +611,15 @@ pub fn state_at(start: &[f64], points: &[(f64, Vec<f64>)], t: f64) -> (Vec<f64>,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::edge_map::{EdgeMap, SurfaceNormals};
     use crate::plan::TraceSettings;
     use nalgebra::Isometry3;
+
+    /// The tool axis exactly along the normals given (no averaging, no rate limit).
+    const EXACT: Turning = Turning {
+        window_m: 0.0,
+        max_turn_rad_per_m: 1e3,
+    };
 
     fn rest(q: &[f64]) -> StartState<'_> {
         StartState {
@@ -646,7 +693,7 @@ mod tests {
     fn check_edge(path: &[Point3<f64>], normal_at: NormalAt, speed: f64) {
         let robot = RobotModel::mover6();
         let g = geometry(&robot);
-        let plan = along_edge(&g, &robot.home(), path, normal_at, speed).unwrap();
+        let plan = along_edge(&g, &robot.home(), path, normal_at, &EXACT, speed).unwrap();
         assert!(plan.cut_short.is_none(), "{:?}", plan.cut_short);
         assert_eq!(plan.cruise_m_s, speed);
         let (v, a) = sampled_extremes(&robot, &plan.start, &plan.points);
@@ -719,7 +766,7 @@ mod tests {
         check_edge(&bump(), &normal, 0.02);
         let robot = RobotModel::mover6();
         let g = geometry(&robot);
-        let plan = along_edge(&g, &robot.home(), &bump(), &normal, 0.02).unwrap();
+        let plan = along_edge(&g, &robot.home(), &bump(), &normal, &EXACT, 0.02).unwrap();
         let (turn, off) = tool_axis_angles(&g, &plan.points, &normal);
         let steepest = bump()
             .iter()
@@ -730,7 +777,7 @@ mod tests {
             "turned {turn:.2}° of {steepest:.2}°"
         );
         assert!(off.unwrap() < 0.05, "{off:?}°");
-        let fixed = along_edge(&g, &robot.home(), &bump(), &|_| None, 0.02).unwrap();
+        let fixed = along_edge(&g, &robot.home(), &bump(), &|_| None, &EXACT, 0.02).unwrap();
         let (turn, off) = tool_axis_angles(&g, &fixed.points, &normal);
         assert!(turn < 1e-3, "turned {turn:.2}°");
         assert!(off.unwrap() > 2.0, "{off:?}°");
@@ -740,13 +787,114 @@ mod tests {
         let steep = |p: &Point3<f64>| {
             Some(Vector3::new(-1.0, 2.0 * p.y, -0.2 * (p.y / 0.05).sin()).normalize())
         };
-        let cut = along_edge(&g, &robot.home(), &bump(), &steep, 0.02).unwrap();
+        let cut = along_edge(&g, &robot.home(), &bump(), &steep, &EXACT, 0.02).unwrap();
         assert!(cut.cut_short.is_some());
-        let taken = along_edge_or_fixed(&g, &robot.home(), &bump(), &steep, 0.02).unwrap();
+        let taken = along_edge_or_fixed(&g, &robot.home(), &bump(), &steep, &EXACT, 0.02).unwrap();
         assert!(taken.cut_short.is_none() && taken.length_m > cut.length_m);
         assert!(tool_axis_angles(&g, &taken.points, &steep).0 < 1e-3);
-        let followed = along_edge_or_fixed(&g, &robot.home(), &bump(), &normal, 0.02).unwrap();
+        let followed =
+            along_edge_or_fixed(&g, &robot.home(), &bump(), &normal, &EXACT, 0.02).unwrap();
         assert!((tool_axis_angles(&g, &followed.points, &normal).0 - steepest).abs() < 0.2);
+    }
+
+    /// A spar-like top edge (a 30 mm bump) with the face's normal -x as the detector sees it:
+    /// every 1 mm point's normal off by up to ±`noise_deg` in each direction, fused into an edge
+    /// map (which averages them over 15 mm) and capped as the service does.
+    fn noisy_spar(noise_deg: f64, tilt_deg: f64, seed: u64) -> (Vec<Point3<f64>>, EdgeMap) {
+        use rand::{Rng, SeedableRng, rngs::StdRng};
+        let mut rng = StdRng::seed_from_u64(seed);
+        let points: Vec<Point3<f64>> = (0..=240)
+            .map(|i| {
+                let y = 0.12 - i as f64 * 0.001;
+                Point3::new(0.50, y, 0.21 + 0.03 * (-(y / 0.05).powi(2)).exp())
+            })
+            .collect();
+        let face = -Vector3::new(1.0, tilt_deg.to_radians().tan(), 0.0).normalize();
+        let a = noise_deg.to_radians();
+        let normals: Vec<Vector3<f64>> = points
+            .iter()
+            .map(|_| {
+                let mut wobble = || {
+                    if a > 0.0 {
+                        rng.random_range(-a..a)
+                    } else {
+                        0.0
+                    }
+                };
+                let wobble = Vector3::new(0.0, wobble(), wobble());
+                (face + wobble).normalize()
+            })
+            .collect();
+        let map = EdgeMap::new(&points, &SurfaceNormals::new(&points, &normals), 0.005);
+        (map.points().to_vec(), map)
+    }
+
+    #[test]
+    fn noisy_normals_are_followed_at_the_set_speed_once_averaged() {
+        // What broke the Mover6's wrist on the spar: the fused normals still wobble by a
+        // fraction of a degree from one 5 mm vertex to the next, and following them exactly
+        // bends the tool axis at every vertex; wrist joint 4 then breaks its acceleration limit
+        // and the speed is halved until it does not.
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let settings = TraceSettings::default();
+        let fixed_axis = g.tool_rotation * Vector3::z();
+        let (path, map) = noisy_spar(3.5, 0.0, 3);
+        let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
+        let exact = along_edge(&g, &robot.home(), &path, &normal_at, &EXACT, 0.02).unwrap();
+        assert!(exact.cruise_m_s < 0.02, "{} m/s", exact.cruise_m_s);
+        let turning = settings.turning();
+        let plan = along_edge(&g, &robot.home(), &path, &normal_at, &turning, 0.02).unwrap();
+        assert!(plan.cut_short.is_none());
+        assert_eq!(plan.cruise_m_s, 0.02);
+        let (v, a) = sampled_extremes(&robot, &plan.start, &plan.points);
+        assert!(v <= 1.0 && a <= 1.0, "velocity {v:.3}, acceleration {a:.3}");
+        // The tool axis stays near the true normal (-x), nearer than the map's own normals.
+        let truth = |_: &Point3<f64>| Some(-Vector3::x());
+        let (turn, off) = tool_axis_angles(&g, &plan.points, &truth);
+        let (_, map_off) = tool_axis_angles(&g, &exact.points, &truth);
+        assert!(
+            turn < 1.5 && off.unwrap() < map_off.unwrap(),
+            "turned {turn:.2}°, {off:?}° off the face (the map: {map_off:?}°)"
+        );
+    }
+
+    #[test]
+    fn a_splice_onto_a_tilted_observation_turns_from_the_axis_held_at_the_join() {
+        // The running stretch follows a face seen 3° round; the fresh observation at the splice
+        // sees it square. Taking the new normal at once would turn the tool by 3° in one
+        // sample: refused. Turning from the held axis at the rate limit keeps every limit.
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let settings = TraceSettings::default();
+        let turning = settings.turning();
+        let fixed_axis = g.tool_rotation * Vector3::z();
+        let (path, tilted) = noisy_spar(0.0, 3.0, 1);
+        let at_tilt = |p: &Point3<f64>| settings.tool_normal(tilted.normal_at(p), &fixed_axis);
+        let first = along_edge(&g, &robot.home(), &path, &at_tilt, &turning, 0.02).unwrap();
+        let at = 2.0;
+        let (q_at, v_at, interval_s) = state_at(&first.start, &first.points, at);
+        let (held, here) = tool_axis_at(&g, &q_at).unwrap();
+        let start = StartState {
+            positions: &q_at,
+            velocities: &v_at,
+            interval_s,
+        };
+        let (_, square) = noisy_spar(0.0, 0.0, 1);
+        let ahead = crate::path::ahead_of(&path, &here).unwrap().0;
+        let at_square = |p: &Point3<f64>| settings.tool_normal(square.normal_at(p), &fixed_axis);
+        assert!(continue_along_edge(&g, start, &ahead, &at_square, &EXACT, 0.02).is_err());
+        let next = continue_along_edge(&g, start, &ahead, &at_square, &turning, 0.02).unwrap();
+        let mut joined: Timed = first.points.iter().filter(|p| p.0 < at).cloned().collect();
+        joined.push((at, q_at.clone()));
+        joined.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
+        let (v, a) = sampled_extremes(&robot, &first.start, &joined);
+        assert!(v <= 1.0 && a <= 1.0, "velocity {v:.3}, acceleration {a:.3}");
+        let (first_axis, _) = tool_axis_at(&g, &next.points[0].1).unwrap();
+        assert!(first_axis.angle(&held).to_degrees() < 0.05);
+        // By the end it has turned to the square face.
+        let (last_axis, _) = tool_axis_at(&g, &next.points.last().unwrap().1).unwrap();
+        assert!(last_axis.angle(&Vector3::x()).to_degrees() < 0.5);
     }
 
     #[test]
@@ -760,7 +908,7 @@ mod tests {
                 Point3::new(0.50, y, 0.21 + 0.02 * (-(y / 0.04).powi(2)).exp())
             })
             .collect();
-        let first = along_edge(&g, &robot.home(), &edge[..=24], &|_| None, speed).unwrap();
+        let first = along_edge(&g, &robot.home(), &edge[..=24], &|_| None, &EXACT, speed).unwrap();
         // Splice 2 s in, continuing along the whole edge from the point the tool is at then.
         let at = 2.0;
         let (q_at, v_at, interval_s) = state_at(&first.start, &first.points, at);
@@ -772,7 +920,7 @@ mod tests {
             velocities: &v_at,
             interval_s,
         };
-        let next = continue_along_edge(&g, start, &ahead, &|_| None, speed).unwrap();
+        let next = continue_along_edge(&g, start, &ahead, &|_| None, &EXACT, speed).unwrap();
         let mut joined: Timed = first.points.iter().filter(|p| p.0 < at).cloned().collect();
         joined.push((at, q_at.clone()));
         joined.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
@@ -864,17 +1012,17 @@ mod tests {
             .collect();
         path.push(Point3::new(1.5, -0.06, 0.22));
         assert!(matches!(
-            along_edge(&g, &robot.home(), &path[20..], &|_| None, 0.02),
+            along_edge(&g, &robot.home(), &path[20..], &|_| None, &EXACT, 0.02),
             Ok(EdgeTrajectory {
                 cut_short: Some(PlanError::OutOfReach { .. }),
                 ..
             })
         ));
         assert!(matches!(
-            along_edge(&g, &robot.home(), &path[21..], &|_| None, 0.02),
+            along_edge(&g, &robot.home(), &path[21..], &|_| None, &EXACT, 0.02),
             Err(PlanError::OutOfReach { .. })
         ));
-        let plan = along_edge(&g, &robot.home(), &path, &|_| None, 0.02).unwrap();
+        let plan = along_edge(&g, &robot.home(), &path, &|_| None, &EXACT, 0.02).unwrap();
         assert!(matches!(plan.cut_short, Some(PlanError::OutOfReach { .. })));
         let end = g.edge_point_at(&plan.points.last().unwrap().1).unwrap();
         assert!((end - path[20]).norm() < 1e-4);
