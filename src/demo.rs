@@ -74,9 +74,9 @@ fn scenario(name: &str) -> anyhow::Result<Scenario> {
             scene: "spar-1500",
             depth_noise: true,
             robot_placement: "t_world_base = { xyz = [0.0, 0.5, 0.0] }\n",
-            // The fixed tool orientation: following the spar's normals makes the Mover6's wrist
-            // hit its acceleration limits, and the trace slows to 12 mm/s.
-            extra_sections: "tool_axis = \"fixed\"\n\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\n",
+            // The tool axis follows the spar's normals (averaged and rate-limited, so the
+            // Mover6's wrist keeps within its acceleration limits at the set speed).
+            extra_sections: "tool_axis = \"normal\"\n\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\n",
             fleet: None,
         }),
         // The 3 m spar runs along y from +1.5 to -1.5 m. Each cell sees the start of its part
@@ -432,6 +432,8 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             "limit_violations": result["limit_violations"],
             "tool_speed_mm_s": result["tool_speed_mm_s"],
             "base_moves": result["base_moves"],
+            "max_tool_tilt_deg": result["max_tool_tilt_deg"],
+            "mean_tool_axis_off_normal_deg": result["mean_tool_axis_off_normal_deg"],
             "gaps": result["gaps"],
             "cells": result["cells"].as_array().map(|cells| {
                 cells

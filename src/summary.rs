@@ -54,6 +54,14 @@ pub fn table(job: &Value, wall_time_s: f64) -> String {
             "rejected arm commands",
             number(&result["rejected_commands"], 0),
         ),
+        (
+            "largest tool tilt from the fixed axis (deg)",
+            number(&result["max_tool_tilt_deg"], 2),
+        ),
+        (
+            "tool axis off the surface normal, mean (deg)",
+            number(&result["mean_tool_axis_off_normal_deg"], 2),
+        ),
     ];
     let mut out = String::from("| measure | value |\n|---|---|\n");
     for (name, value) in rows {
@@ -72,12 +80,21 @@ mod tests {
         let job = json!({
             "id": "j", "state": "succeeded",
             "result": {"points": 12, "accuracy": {"rms_mm": 0.512, "max_mm": 1.5, "coverage": 0.97},
-                       "timing": {"time_to_first_motion_s": 0.2, "total_time_s": 30.0}}
+                       "timing": {"time_to_first_motion_s": 0.2, "total_time_s": 30.0},
+                       "max_tool_tilt_deg": 3.456, "mean_tool_axis_off_normal_deg": null}
         });
         let t = table(&job, 41.0);
         assert!(t.contains("| RMS error (mm) | 0.51 |"), "{t}");
         assert!(t.contains("| coverage (within 5 mm) | 0.970 |"), "{t}");
         assert!(t.contains("| error | - |"), "{t}");
+        assert!(
+            t.contains("| largest tool tilt from the fixed axis (deg) | 3.46 |"),
+            "{t}"
+        );
+        assert!(
+            t.contains("| tool axis off the surface normal, mean (deg) | - |"),
+            "{t}"
+        );
         let line = progress_line(
             &json!({"state": "running", "progress": {"fraction": 0.5, "phase": "moving"}}),
         );

@@ -2,7 +2,8 @@
 //! simulated mobile base (odometry drift on), D435 depth noise on, separate processes over Zenoh,
 //! a job over HTTP — traces the 1.5 m spar in one job: RMS <= 2 mm and coverage >= 0.95 against
 //! the ground truth, an average tool speed >= 15 mm/s along the edge, no command refused for a
-//! limit, and the base moved at least once (the spar is past the arm's reach from one place).
+//! limit, and the base moved at least once (the spar is past the arm's reach from one place),
+//! with the tool axis following the surface normal.
 
 mod common;
 
@@ -32,6 +33,13 @@ fn a_mobile_mover6_traces_the_1500_mm_spar_within_the_bars() {
     assert_eq!(result["limit_violations"], 0, "{result}");
     assert_eq!(result["rejected_commands"], 0, "{result}");
     assert!(result["base_moves"].as_u64().unwrap() >= 1, "{result}");
+    // The tool axis follows the spar's normals (the detector's, fused): it turns from the fixed
+    // orientation (which holds it to within IK's tolerance, far under 0.1°), never past the
+    // 10° cap, and stays near the normals it follows.
+    let tilt = result["max_tool_tilt_deg"].as_f64().unwrap();
+    assert!(tilt > 0.1 && tilt <= 10.5, "largest tilt {tilt}°");
+    let off = result["mean_tool_axis_off_normal_deg"].as_f64().unwrap();
+    assert!(off < 1.0, "tool axis {off}° off the normal on average");
 }
 
 #[test]

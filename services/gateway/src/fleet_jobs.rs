@@ -232,6 +232,11 @@ pub fn result(plan: &Value, parts: &[Job]) -> Value {
         "observations": sum("observations"),
         "limit_violations": sum("limit_violations"),
         "base_moves": sum("base_moves"),
+        "max_tool_tilt_deg": results
+            .iter()
+            .flatten()
+            .filter_map(|r| r["max_tool_tilt_deg"].as_f64())
+            .fold(0.0, f64::max),
     })
 }
 

@@ -50,6 +50,8 @@ pub fn result_json(result: &TraceResult, truth: Option<&GroundTruth>) -> Value {
         "limit_violations": result.limit_violations,
         "tool_speed_mm_s": result.tool_speed_m_s * 1e3,
         "base_moves": result.base_moves,
+        "max_tool_tilt_deg": result.max_tool_tilt_deg,
+        "mean_tool_axis_off_normal_deg": result.mean_tool_axis_off_normal_deg,
     })
 }
 
@@ -85,6 +87,16 @@ mod tests {
         assert!((rms - 1.0).abs() < 1e-6, "{rms}");
         assert!(json["accuracy"]["coverage"].as_f64().unwrap() > 0.99);
         assert_eq!(json["points"], 101);
+        // No normal known: the mean angle off it is null, not zero.
+        assert!(json["mean_tool_axis_off_normal_deg"].is_null());
+        let tilted = TraceResult {
+            max_tool_tilt_deg: 4.5,
+            mean_tool_axis_off_normal_deg: Some(0.8),
+            ..Default::default()
+        };
+        let json = result_json(&tilted, None);
+        assert_eq!(json["max_tool_tilt_deg"], 4.5);
+        assert_eq!(json["mean_tool_axis_off_normal_deg"], 0.8);
     }
 
     #[test]

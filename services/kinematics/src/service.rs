@@ -14,6 +14,7 @@ use crate::path;
 use crate::plan::{PlanError, ToolGeometry, TraceSettings};
 use crate::region::Region;
 use crate::robot::RobotModel;
+use crate::tool_axis::AxisAngles;
 use crate::trajectory;
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
@@ -251,6 +252,8 @@ struct Progress {
     /// Arm refusals for a limit when the trace started.
     violations_before: u64,
     base_moves: u32,
+    /// The tool axis's angles at the arm states seen while moving along the edge.
+    tool_axis: AxisAngles,
 }
 
 /// Commands the arm driver refused for a position, velocity or acceleration limit.
@@ -308,6 +311,7 @@ async fn trace(
         last_edge_end: None,
         violations_before: arm.as_ref().map_or(0, limit_refusals),
         base_moves: 0,
+        tool_axis: AxisAngles::default(),
     };
     let outcome = run_trace(cell, job, mode, region, &cancelled, &mut progress).await;
     let arm = cell.arm_state.borrow().clone();
@@ -340,6 +344,8 @@ async fn trace(
             0.0
         },
         base_moves: progress.base_moves,
+        max_tool_tilt_deg: progress.tool_axis.largest_turn_deg(),
+        mean_tool_axis_off_normal_deg: progress.tool_axis.mean_off_normal_deg(),
     }
 }
 
@@ -945,10 +951,12 @@ async fn follow(
                     continue;
                 }
                 let status = ArmStatus::try_from(state.status).unwrap_or(ArmStatus::Unspecified);
-                if along.is_some()
+                if let Some(a) = &along
                     && matches!(status, ArmStatus::Moving | ArmStatus::Idle)
-                    && let Some(p) = geometry.edge_point_at(&state.positions)
+                    && let Some((axis, p)) = trajectory::tool_axis_at(geometry, &state.positions)
                 {
+                    let fixed = geometry.tool_rotation * Vector3::z();
+                    progress.tool_axis.record(&axis, &fixed, a.map.normal_at(&p).as_ref());
                     let p = progress.t_world_base * p;
                     let far_enough = progress
                         .traced_world
