@@ -1,30 +1,36 @@
-//! `edgetrace calibrate`: hand-eye calibration of a simulated cell's camera. Prints one row per
-//! method (and one for the cell file's belief): the error against the simulated truth and the
-//! residual (the spread of the board pose each answer implies across the views); with `--write`
-//! the best answer goes into the cell file's `[robot] t_flange_camera` (after a backup).
+//! `edgetrace calibrate`: hand-eye calibration of a running cell's camera over the bus (its
+//! arm-driver and camera must be up). Prints each view as it is taken, then one row per method
+//! (and one for the cell file's belief): the residual (the spread of the board pose each answer
+//! implies across the views) and, for a simulated camera with `[camera.sim]
+//! true_t_flange_camera`, the error against that truth; with `--write` the best answer goes
+//! into the cell file's `[robot] t_flange_camera` (after a backup).
 
 use edgetrace_calibration::cell_file;
 use edgetrace_calibration::handeye::{self, Residual};
-use edgetrace_calibration::simulated::{self, Report};
+use edgetrace_calibration::routine::{self, Progress, Report};
+use edgetrace_camera::service::CameraConfig;
 use nalgebra::Isometry3;
-use std::path::PathBuf;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct CalibrateArgs {
-    /// The cell file; its camera must be simulated.
+    /// The cell file (its `[bus]` reaches the cell; `[calibration]` describes the board).
     #[arg(long, short)]
     config: PathBuf,
     /// Write the best result into the cell file (the old file is kept as <file>.bak).
     #[arg(long)]
     write: bool,
     /// Views of the board to take.
-    #[arg(long, default_value_t = simulated::DEFAULT_VIEWS)]
+    #[arg(long, default_value_t = routine::DEFAULT_VIEWS)]
     views: usize,
 }
 
-pub fn run(args: CalibrateArgs) -> anyhow::Result<bool> {
-    let report = simulated::calibrate_cell(&args.config, args.views)?;
-    print!("{}", table(&report));
+pub async fn run(args: CalibrateArgs) -> anyhow::Result<bool> {
+    // Only the report's error row reads the simulated truth; the routine never does.
+    let truth = simulated_truth(&args.config)?;
+    let report = routine::calibrate(&args.config, args.views, &mut show).await?;
+    print!("{}", table(&report, truth.as_ref()));
     let best = report.hand_eye.best();
     if args.write {
         let backup = cell_file::write_hand_eye(&args.config, &best.t_flange_camera)?;
@@ -42,61 +48,87 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<bool> {
     Ok(true)
 }
 
-/// Translation (mm) and rotation (°) from `truth` to `pose`.
-fn error(pose: &Isometry3<f64>, truth: &Isometry3<f64>) -> (f64, f64) {
-    (
-        (pose.translation.vector - truth.translation.vector).norm() * 1e3,
-        pose.rotation.angle_to(&truth.rotation).to_degrees(),
+/// Where a simulated camera really is, if the cell file says.
+fn simulated_truth(config: &Path) -> anyhow::Result<Option<Isometry3<f64>>> {
+    let camera: CameraConfig = edgetrace_cell::section(config, "camera")?;
+    Ok(
+        match (&camera.source[..], &camera.sim.true_t_flange_camera) {
+            ("sim", Some(truth)) => Some(truth.isometry()),
+            _ => None,
+        },
     )
+}
+
+/// One line per step of the routine.
+fn show(progress: Progress) {
+    match progress {
+        Progress::Planned { views } => println!("{views} views planned"),
+        Progress::Reached { view, of } => print!("view {view} of {of}: pose reached, "),
+        Progress::Found { distance_m, .. } => {
+            println!("board found ({:.0} mm away)", distance_m * 1e3)
+        }
+        Progress::NotFound { error, .. } => println!("board not found: {error}"),
+    }
+    let _ = std::io::stdout().flush();
+}
+
+/// Translation (mm) and rotation (°) from `truth` to `pose`, or dashes without a truth.
+fn error(pose: &Isometry3<f64>, truth: Option<&Isometry3<f64>>) -> (String, String) {
+    match truth {
+        Some(truth) => (
+            format!(
+                "{:.3}",
+                (pose.translation.vector - truth.translation.vector).norm() * 1e3
+            ),
+            format!(
+                "{:.3}",
+                pose.rotation.angle_to(&truth.rotation).to_degrees()
+            ),
+        ),
+        None => ("—".into(), "—".into()),
+    }
 }
 
 fn row(
     name: &str,
     pose: &Isometry3<f64>,
-    truth: &Isometry3<f64>,
+    truth: Option<&Isometry3<f64>>,
     r: Residual,
     note: &str,
 ) -> String {
     let (dt, dr) = error(pose, truth);
     format!(
-        "| {name} | {dt:.3} | {dr:.3} | {:.3} | {:.3} | {note} |\n",
+        "| {name} | {dt} | {dr} | {:.3} | {:.3} | {note} |\n",
         r.translation_mm, r.rotation_deg
     )
 }
 
-fn table(report: &Report) -> String {
+fn table(report: &Report, truth: Option<&Isometry3<f64>>) -> String {
     let mut out = format!(
-        "hand-eye calibration: board found in {} of {} views\n\n\
+        "\nhand-eye calibration: board found in {} of {} views\n\n\
          | method | error vs truth, mm | error vs truth, ° | residual, mm | residual, ° | |\n\
          |---|---|---|---|---|---|\n",
         report.views.len(),
         report.views_planned
     );
     let believed = handeye::board_spread(&report.views, &report.believed).1;
-    out += &row(
-        "cell file (before)",
-        &report.believed,
-        &report.truth,
-        believed,
-        "",
-    );
+    out += &row("cell file (before)", &report.believed, truth, believed, "");
     for (i, e) in report.hand_eye.estimates.iter().enumerate() {
         let note = if i == report.hand_eye.best {
             "best"
         } else {
             ""
         };
-        out += &row(
-            e.method.name(),
-            &e.t_flange_camera,
-            &report.truth,
-            e.residual,
-            note,
-        );
+        out += &row(e.method.name(), &e.t_flange_camera, truth, e.residual, note);
     }
     for missed in &report.missed {
         out += &format!("\nview {}: {}", missed.view, missed.error);
     }
-    out += "\nresidual: RMS spread of the board pose implied across the views\n";
+    out += "\nresidual: RMS spread of the board pose implied across the views";
+    out += if truth.is_some() {
+        "; error vs truth: against [camera.sim] true_t_flange_camera\n"
+    } else {
+        "; no simulated truth to compare with\n"
+    };
     out
 }

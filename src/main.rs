@@ -2,7 +2,7 @@
 //! simulated cell's four services and the gateway as separate processes, submits a trace job
 //! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
 //! paper's experiments in simulation; and `edgetrace calibrate`, hand-eye calibration of a
-//! simulated cell's camera.
+//! running cell's camera over the bus.
 
 mod calibrate;
 mod demo;
@@ -66,7 +66,7 @@ async fn main() -> std::process::ExitCode {
     let outcome = match cli.command {
         Command::Demo(args) => demo::run(args).await,
         Command::Eval(args) => evaluate::run(args),
-        Command::Calibrate(args) => calibrate::run(args),
+        Command::Calibrate(args) => calibrate::run(args).await,
         service => {
             init_logging();
             let ran = match service {

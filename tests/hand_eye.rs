@@ -1,7 +1,10 @@
 //! Hand-eye calibration end to end, over real processes: a simulated cell whose file holds a
 //! wrong hand-eye guess (15 mm and 3° off the camera's true mount) traces the aerostructure edge
-//! badly; `edgetrace calibrate --write` fixes the file; the same cell, restarted from the fixed
-//! file, then traces within the accuracy bars (RMS <= 2 mm, coverage >= 0.9).
+//! badly; `edgetrace calibrate --write`, driving the cell's own arm-driver and camera processes
+//! over Zenoh (a checkerboard standing beside the robot, the D435's colour noise on), fixes the
+//! file; the same cell, restarted from the fixed file, then traces within the accuracy bars
+//! (RMS <= 2 mm, coverage >= 0.9). And a calibration with no cell answering says which service
+//! it waited for on which key.
 
 mod common;
 
@@ -13,6 +16,8 @@ use std::process::Command;
 use std::time::Duration;
 
 const CELL: &str = "cell-he";
+/// Views the calibration takes (hand-eye calibration needs at least 10).
+const VIEWS: usize = 12;
 /// Where the camera really is (the demo cell's mount).
 const TRUE_HAND_EYE: &str = "{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }";
 /// The guess: 10.6 mm along flange x and y (15 mm in all) and 3° of pitch off the truth.
@@ -49,6 +54,10 @@ rate_hz = 15
 
 [camera.sim]
 true_t_flange_camera = {TRUE_HAND_EYE}
+color_noise = "d435"
+# Where the board really stands: 5 mm and 1° off where [calibration] believes (its default,
+# {{ xyz = [-0.08, 0.62, 0.30], rpy = [-1.5707963267948966, 0.0, 0.0] }}).
+board = {{ cols = 9, rows = 6, square_m = 0.02, t_world_board = {{ xyz = [-0.075, 0.62, 0.30], rpy = [-1.5533430342749532, 0.0, 0.0] }} }}
 
 [trace]
 standoff_m = 0.10
@@ -78,6 +87,16 @@ async fn trace(base: &str, config: &Path, dir: &tempfile::TempDir, run: &str) ->
     let job = wait_for_job(base, job["id"].as_str().unwrap(), Duration::from_secs(240)).await;
     drop(cell);
     job
+}
+
+/// The best method's error against the simulated truth (mm, °) from calibrate's table.
+fn best_error(stdout: &str) -> (f64, f64) {
+    let row = stdout
+        .lines()
+        .find(|l| l.starts_with('|') && l.contains("| best |"))
+        .unwrap_or_else(|| panic!("no best row in {stdout}"));
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    (cells[2].parse().unwrap(), cells[3].parse().unwrap())
 }
 
 /// Whether a finished job meets the accuracy bars.
@@ -114,21 +133,37 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
         "a 15 mm / 3° hand-eye error went unnoticed: {before}"
     );
 
+    // The calibration drives the cell's own arm-driver and camera over the bus.
+    let calibrating = Children(
+        ["arm-driver", "camera"]
+            .iter()
+            .map(|s| spawn_service(s, &config, &path_in(&dir, &format!("calibrate-{s}.log"))))
+            .collect(),
+    );
     let run = Command::new(BIN)
-        .args(["calibrate", "--write", "--config"])
+        .args([
+            "calibrate",
+            "--write",
+            "--views",
+            &VIEWS.to_string(),
+            "--config",
+        ])
         .arg(&config)
         .output()
         .unwrap();
+    drop(calibrating);
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(
         run.status.success(),
         "calibrate failed: {stdout}{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    assert!(
-        stdout.contains("| Tsai |") && stdout.contains("best"),
-        "{stdout}"
-    );
+    for view in 1..=VIEWS {
+        let line = format!("view {view} of {VIEWS}: pose reached, board found");
+        assert!(stdout.contains(&line), "no {line:?} in {stdout}");
+    }
+    let (dt_mm, dr_deg) = best_error(&stdout);
+    assert!(dt_mm < 1.0 && dr_deg < 0.1, "{stdout}");
     let written = std::fs::read_to_string(&config).unwrap();
     assert!(
         !written.contains(GUESS),
@@ -148,4 +183,40 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
         after["state"], after["result"]["accuracy"]
     );
     assert!(within_bars(&after), "still off after calibration: {after}");
+}
+
+#[test]
+fn calibrating_a_cell_that_is_not_running_names_the_silent_service() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = path_in(&dir, "cell-he.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "cell = \"{CELL}\"\n[bus]\nlisten = [\"tcp/127.0.0.1:0\"]\n[robot]\nmodel = \"mover6\"\n\
+             t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}\nt_flange_camera = {GUESS}\n[calibration]\ntimeout_s = 1.0\n"
+        ),
+    )
+    .unwrap();
+    let run = Command::new(BIN)
+        .args(["calibrate", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(
+        stderr.contains(&format!("edgetrace/cell/{CELL}/arm/state"))
+            && stderr.contains("arm-driver"),
+        "{stderr}"
+    );
+    let run = Command::new(BIN)
+        .args(["calibrate", "--views", "5", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && stderr.contains("at least 10"),
+        "{stderr}"
+    );
 }

@@ -224,23 +224,35 @@ mod tests {
     }
 
     #[test]
-    fn sensor_noise_costs_little_accuracy() {
-        use rand::{Rng, SeedableRng, rngs::StdRng};
+    fn the_d435_colour_noise_in_a_scene_costs_little_accuracy() {
+        use edgetrace_sim::{ColorNoise, NoiseModel, render_noisy_with_board, scene_by_name};
         let k = Intrinsics::d435_848x480();
-        let t_board_camera = view(0.4, 0.3);
-        let mut image = render_checkerboard(&board(), &k, &t_board_camera);
-        // Roughly Gaussian grey noise, sigma about 5 levels (sum of four uniforms).
-        let mut rng = StdRng::seed_from_u64(7);
-        for px in image.chunks_mut(3) {
-            let n: f64 = (0..4).map(|_| rng.random_range(-5.0..5.0)).sum::<f64>() / 1.15;
-            let grey = (f64::from(px[0]) + n).round().clamp(0.0, 255.0) as u8;
-            px.fill(grey);
+        let scene = scene_by_name("aerostructure-600").unwrap();
+        // The camera 0.3 m up, looking along world +x at the plate, the board before it.
+        let axes = nalgebra::Matrix3::from_columns(&[-Vector3::y(), -Vector3::z(), Vector3::x()]);
+        let t_world_camera = Isometry3::from_parts(
+            Translation3::new(0.1, 0.0, 0.3),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(axes)),
+        );
+        let noise = NoiseModel::d435().with_color_noise(ColorNoise::d435_rgb());
+        for (seed, (roll, tilt)) in [(1, (0.4, 0.3)), (2, (-2.5, -0.2)), (3, (1.2, 0.1))] {
+            let t_board_camera = view(roll, tilt);
+            let t_world_board = t_world_camera * t_board_camera.inverse();
+            let b = board();
+            let frame = render_noisy_with_board(
+                &scene,
+                Some((&b, &t_world_board)),
+                &k,
+                &t_world_camera,
+                &noise,
+                seed,
+            );
+            let found = locate_board(&frame.color_rgb, &k, &b).unwrap();
+            let truth = t_board_camera.inverse();
+            let dt = (found.translation.vector - truth.translation.vector).norm();
+            let dr = found.rotation.angle_to(&truth.rotation).to_degrees();
+            assert!(dt < 1e-3 && dr < 0.25, "{:.3} mm {dr:.3} deg", dt * 1e3);
         }
-        let found = locate_board(&image, &k, &board()).unwrap();
-        let truth = t_board_camera.inverse();
-        let dt = (found.translation.vector - truth.translation.vector).norm();
-        let dr = found.rotation.angle_to(&truth.rotation).to_degrees();
-        assert!(dt < 1e-3 && dr < 0.25, "{:.3} mm {dr:.3} deg", dt * 1e3);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! board (distance, tilt from the board's normal, roll about the view axis all varied), each
 //! aimed at the board's middle through the cell's believed hand-eye transform, kept only if
 //! inverse kinematics reaches it within the joint limits and the whole board (with a margin for
-//! a wrong belief) projects inside the image.
+//! a wrong belief) projects inside the image; and the order to visit them in.
 
 use edgetrace_kinematics::ik::{self, IkOptions};
 use edgetrace_kinematics::robot::RobotModel;
@@ -103,6 +103,30 @@ pub fn plan_views(
     Ok(views)
 }
 
+/// The views reordered for a short tour from `start`: each next view the one the arm reaches
+/// soonest from the last (the slowest joint's travel time at its speed limit), greedily.
+pub fn visiting_order(robot: &RobotModel, start: &[f64], views: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
+    let time = |a: &[f64], b: &[f64]| {
+        robot
+            .joints
+            .iter()
+            .zip(a.iter().zip(b))
+            .map(|(j, (x, y))| (x - y).abs() / j.max_velocity)
+            .fold(0.0, f64::max)
+    };
+    let mut left = views;
+    let mut tour = Vec::with_capacity(left.len());
+    let mut at = start.to_vec();
+    while !left.is_empty() {
+        let next = (0..left.len())
+            .min_by(|&a, &b| time(&at, &left[a]).total_cmp(&time(&at, &left[b])))
+            .expect("views left");
+        at = left.swap_remove(next);
+        tour.push(at.clone());
+    }
+    tour
+}
+
 /// A camera pose `distance` from `middle`, its view axis tilted `tilt` from `-normal` towards
 /// `azimuth`, image down along `down` before the `roll` about the view axis.
 fn look_at(
@@ -159,6 +183,45 @@ fn board_in_view(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tour_visits_every_view_once_and_is_no_longer_than_the_planned_order() {
+        let robot = RobotModel::mover6();
+        let start = robot.home();
+        let mut rng = StdRng::seed_from_u64(3);
+        let views: Vec<Vec<f64>> = (0..12)
+            .map(|_| {
+                robot
+                    .joints
+                    .iter()
+                    .map(|j| rng.random_range(j.lower..=j.upper))
+                    .collect()
+            })
+            .collect();
+        let tour = visiting_order(&robot, &start, views.clone());
+        assert_eq!(tour.len(), views.len());
+        assert!(views.iter().all(|v| tour.contains(v)));
+        let length = |order: &[Vec<f64>]| {
+            let mut at = start.clone();
+            let mut total = 0.0;
+            for q in order {
+                total += robot
+                    .joints
+                    .iter()
+                    .zip(at.iter().zip(q))
+                    .map(|(j, (x, y))| (x - y).abs() / j.max_velocity)
+                    .fold(0.0, f64::max);
+                at.clone_from(q);
+            }
+            total
+        };
+        assert!(
+            length(&tour) < length(&views),
+            "{} vs {}",
+            length(&tour),
+            length(&views)
+        );
+    }
 
     #[test]
     fn look_at_points_the_view_axis_at_the_middle() {

@@ -12,7 +12,15 @@ use thiserror::Error;
 
 /// The sections a cell file may have.
 pub const SECTIONS: &[&str] = &[
-    "cell", "bus", "robot", "camera", "detector", "trace", "arm", "base",
+    "cell",
+    "bus",
+    "robot",
+    "camera",
+    "detector",
+    "trace",
+    "arm",
+    "base",
+    "calibration",
 ];
 
 #[derive(Debug, Error)]

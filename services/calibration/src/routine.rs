@@ -1,0 +1,426 @@
+//! The hand-eye calibration routine on a running cell, over the bus, as on a real cell: it
+//! drives the arm through the arm-driver's own command key (`arm/command`, joint trajectories
+//! kept alive as the kinematics service does), waits on `arm/state` until the arm has stopped
+//! at each planned view, takes the first `camera/frame` captured after that (checking the pose
+//! the camera stamped on it is the settled one), locates the board in it and calibrates from
+//! the views ([`crate::poses`], [`crate::detect`], [`crate::handeye`] hold the logic).
+//!
+//! The flange pose of a view is forward kinematics of the joints the arm reported while still,
+//! before and after the capture; the routine never sees where the camera really is.
+
+use crate::detect::{DetectError, locate_board};
+use crate::handeye::{self, HandEye, View};
+use crate::poses::{self, Target};
+use crate::settings::CalibrationConfig;
+use anyhow::Context;
+use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
+use edgetrace_kinematics::robot::RobotModel;
+use edgetrace_kinematics::trajectory;
+use edgetrace_optics::Intrinsics;
+use edgetrace_proto::isometry_from_pose;
+use edgetrace_proto::v1::{
+    ArmCommand, ArmState, ArmStatus, CameraInfo, JointTrajectory, KeepAlive, RgbdFrame, Stop,
+    TrajectoryPoint, arm_command::Command,
+};
+use nalgebra::Isometry3;
+use std::future::Future;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Views planned by default.
+pub const DEFAULT_VIEWS: usize = 15;
+/// Keep-alives sent to the arm-driver while a move runs (its watchdog is 0.5 s by default).
+const KEEP_ALIVE_PERIOD: Duration = Duration::from_millis(100);
+/// A joint moving less than this (rad) between two arm states counts as still ...
+const STILL_RAD: f64 = 1e-5;
+/// ... and reporting a speed under this (rad/s).
+const STILL_RAD_S: f64 = 1e-4;
+/// A frame is of the settled arm if the camera pose stamped on it is within this of the
+/// settled flange pose times the cell's hand-eye transform (m, rad).
+const SAME_POSE_M: f64 = 1e-4;
+const SAME_POSE_RAD: f64 = 1e-4;
+
+/// What the routine is doing, for a progress display.
+#[derive(Debug)]
+pub enum Progress {
+    /// The arm-driver and the camera answered; `views` poses are planned.
+    Planned { views: usize },
+    /// View `view` (from 1) of `of`: the arm stopped there.
+    Reached { view: usize, of: usize },
+    /// The board was found in view `view`, `distance_m` from the camera.
+    Found {
+        view: usize,
+        of: usize,
+        distance_m: f64,
+    },
+    /// The board was not found in view `view`.
+    NotFound {
+        view: usize,
+        of: usize,
+        error: String,
+    },
+}
+
+/// A view (from 1) the board was not found in.
+#[derive(Debug)]
+pub struct Missed {
+    pub view: usize,
+    pub error: DetectError,
+}
+
+/// What a calibration found.
+#[derive(Debug)]
+pub struct Report {
+    pub hand_eye: HandEye,
+    /// The transform the cell file held.
+    pub believed: Isometry3<f64>,
+    pub views_planned: usize,
+    /// The views the board was found in, which the calibration used.
+    pub views: Vec<View>,
+    pub missed: Vec<Missed>,
+}
+
+/// The cell's services as the routine talks to them.
+struct Cell {
+    _bus: Bus,
+    name: String,
+    robot: RobotModel,
+    believed: Isometry3<f64>,
+    states: Latest<ArmState>,
+    frames: Latest<RgbdFrame>,
+    commands: Publisher<ArmCommand>,
+    header: Header,
+    settings: CalibrationConfig,
+}
+
+/// Calibrates the cell of `config` from `views` views of its board, reporting progress.
+pub async fn calibrate(
+    config: &Path,
+    views: usize,
+    progress: &mut dyn FnMut(Progress),
+) -> anyhow::Result<Report> {
+    anyhow::ensure!(
+        views >= handeye::MIN_VIEWS,
+        "{views} views asked for; hand-eye calibration needs at least {}",
+        handeye::MIN_VIEWS
+    );
+    let common = edgetrace_cell::load_common(config)?;
+    let settings: CalibrationConfig = edgetrace_cell::section(config, "calibration")?;
+    let target = settings.target()?;
+    let robot = RobotModel::for_cell(&common.robot).context("[robot]")?;
+    let bus = Bus::open(&common.bus, &common.cell).await?;
+    let name = common.cell.clone();
+    let infos = bus
+        .subscribe_latest::<CameraInfo>(keys::camera_info(&name))
+        .await?;
+    let cell = Cell {
+        states: bus.subscribe_latest(keys::arm_state(&name)).await?,
+        frames: bus.subscribe_latest(keys::camera_frame(&name)).await?,
+        commands: bus.publisher(keys::arm_command(&name)).await?,
+        header: Header::new(&name),
+        robot,
+        believed: common.robot.t_flange_camera.isometry(),
+        settings,
+        name,
+        _bus: bus,
+    };
+    let timeout = cell.settings.timeout();
+    let state = cell.state().await?;
+    anyhow::ensure!(
+        state.positions.len() == cell.robot.dof(),
+        "the arm-driver reports {} joints, the {} has {}",
+        state.positions.len(),
+        cell.robot.name,
+        cell.robot.dof()
+    );
+    let info = within(
+        timeout,
+        infos.recv(),
+        &keys::camera_info(&cell.name),
+        "camera",
+        &cell.name,
+    )
+    .await?;
+    let intrinsics = edgetrace_detector::service::intrinsics_from_info(&info)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", keys::camera_info(&cell.name)))?;
+
+    let plan = poses::plan_views(&cell.robot, &intrinsics, &cell.believed, &target, views)?;
+    let plan = poses::visiting_order(&cell.robot, &state.positions, plan);
+    progress(Progress::Planned { views: plan.len() });
+    let of = plan.len();
+    let mut found = Vec::new();
+    let mut missed = Vec::new();
+    for (i, q) in plan.iter().enumerate() {
+        let view = i + 1;
+        cell.move_to(q, view).await?;
+        let (settled_ns, joints) = cell.settle(view).await?;
+        progress(Progress::Reached { view, of });
+        let t_base_flange = cell.robot.forward(&joints)?;
+        let frame = cell.frame_after(settled_ns, &t_base_flange, view).await?;
+        let after = cell.state().await?;
+        anyhow::ensure!(
+            moved_by(&after.positions, &joints) < STILL_RAD,
+            "the arm moved while view {view} was captured (arm state on {})",
+            keys::arm_state(&cell.name)
+        );
+        match locate(&frame, &intrinsics, &target).await? {
+            Ok(t_camera_board) => {
+                progress(Progress::Found {
+                    view,
+                    of,
+                    distance_m: t_camera_board.translation.vector.norm(),
+                });
+                found.push(View {
+                    t_base_flange,
+                    t_camera_board,
+                });
+            }
+            Err(error) => {
+                progress(Progress::NotFound {
+                    view,
+                    of,
+                    error: error.to_string(),
+                });
+                missed.push(Missed { view, error });
+            }
+        }
+    }
+    let hand_eye = handeye::calibrate(&found).with_context(|| not_found_in(&missed, of))?;
+    Ok(Report {
+        hand_eye,
+        believed: cell.believed,
+        views_planned: of,
+        views: found,
+        missed,
+    })
+}
+
+/// "board found in k of n views (view 3: ...; view 7: ...)".
+fn not_found_in(missed: &[Missed], of: usize) -> String {
+    let detail: Vec<String> = missed
+        .iter()
+        .map(|m| format!("view {}: {}", m.view, m.error))
+        .collect();
+    format!(
+        "board found in {} of {of} views{}",
+        of - missed.len(),
+        if detail.is_empty() {
+            String::new()
+        } else {
+            format!(" (not in {})", detail.join("; "))
+        }
+    )
+}
+
+/// Locates the board off the async threads (OpenCV takes a few milliseconds).
+async fn locate(
+    frame: &RgbdFrame,
+    intrinsics: &Intrinsics,
+    target: &Target,
+) -> anyhow::Result<Result<Isometry3<f64>, DetectError>> {
+    let (rgb, k, board) = (
+        frame.color_rgb8.clone(),
+        intrinsics.clone(),
+        target.board.clone(),
+    );
+    Ok(tokio::task::spawn_blocking(move || locate_board(&rgb, &k, &board)).await?)
+}
+
+/// The largest joint difference (rad).
+fn moved_by(a: &[f64], b: &[f64]) -> f64 {
+    if a.len() != b.len() {
+        return f64::INFINITY;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Awaits a message, or says which service did not answer on which key.
+async fn within<M>(
+    timeout: Duration,
+    message: impl Future<Output = Result<M, edgetrace_bus::BusError>>,
+    key: &str,
+    service: &str,
+    cell: &str,
+) -> anyhow::Result<M> {
+    match tokio::time::timeout(timeout, message).await {
+        Ok(m) => Ok(m?),
+        Err(_) => anyhow::bail!(
+            "nothing on {key} within {:.0} s: is the {service} of cell {cell:?} running?",
+            timeout.as_secs_f64()
+        ),
+    }
+}
+
+impl Cell {
+    /// The next arm state.
+    async fn state(&self) -> anyhow::Result<ArmState> {
+        within(
+            self.settings.timeout(),
+            self.states.recv(),
+            &keys::arm_state(&self.name),
+            "arm-driver",
+            &self.name,
+        )
+        .await
+    }
+
+    async fn send(&self, command: Command) -> anyhow::Result<()> {
+        self.commands
+            .put(&ArmCommand {
+                header: Some(self.header.now()),
+                command: Some(command),
+            })
+            .await?;
+        Ok(())
+    }
+
+    /// Sends a joint move to `q` and follows it until the driver reports it done.
+    async fn move_to(&self, q: &[f64], view: usize) -> anyhow::Result<()> {
+        let start = self.state().await?.positions;
+        let points =
+            trajectory::joint_move(&self.robot, &start, q, self.settings.joint_speed_fraction);
+        let duration = points.last().map_or(0.0, |p| p.0);
+        // Unique across runs of the routine, and never 0 (which the driver refuses).
+        let id = clock::now_ns() / 1000;
+        self.send(Command::Trajectory(JointTrajectory {
+            trajectory_id: id,
+            points: points
+                .iter()
+                .map(|(t, q)| TrajectoryPoint {
+                    positions: q.clone(),
+                    time_from_start_s: *t,
+                })
+                .collect(),
+            continues_trajectory_id: 0,
+            splice_at_s: 0.0,
+        }))
+        .await?;
+        let deadline = Instant::now() + Duration::from_secs_f64(duration) + self.settings.timeout();
+        let mut keep_alive = tokio::time::interval(KEEP_ALIVE_PERIOD);
+        let key = keys::arm_state(&self.name);
+        loop {
+            tokio::select! {
+                state = self.states.recv() => {
+                    let state = state?;
+                    if state.trajectory_id != id {
+                        continue;
+                    }
+                    match ArmStatus::try_from(state.status).unwrap_or(ArmStatus::Unspecified) {
+                        ArmStatus::Idle => return Ok(()),
+                        ArmStatus::Fault => anyhow::bail!(
+                            "the arm-driver refused the move to view {view}: {}",
+                            state.message
+                        ),
+                        ArmStatus::Stopped | ArmStatus::Watchdog => anyhow::bail!(
+                            "the arm stopped on the way to view {view}: {}",
+                            state.message
+                        ),
+                        _ => {}
+                    }
+                }
+                _ = keep_alive.tick() => {
+                    self.send(Command::KeepAlive(KeepAlive { trajectory_id: id })).await?;
+                }
+                _ = tokio::time::sleep_until(deadline.into()) => {
+                    self.send(Command::Stop(Stop { reason: "calibration move overran".into() }))
+                        .await?;
+                    anyhow::bail!(
+                        "the arm did not report reaching view {view} on {key} within {:.0} s \
+                         of the move's {duration:.1} s",
+                        self.settings.timeout_s
+                    );
+                }
+            }
+        }
+    }
+
+    /// Waits until the arm has been still for `settle_s`; returns the stamp from which it is
+    /// known still and its joints.
+    async fn settle(&self, view: usize) -> anyhow::Result<(u64, Vec<f64>)> {
+        let deadline = Instant::now() + self.settings.timeout();
+        let mut still_since: Option<(u64, Vec<f64>)> = None;
+        loop {
+            anyhow::ensure!(
+                Instant::now() < deadline,
+                "the arm did not come to rest at view {view} within {:.0} s",
+                self.settings.timeout_s
+            );
+            let state = self.state().await?;
+            let stamp = state.header.as_ref().map_or(0, |h| h.stamp_ns);
+            let idle = matches!(ArmStatus::try_from(state.status), Ok(ArmStatus::Idle))
+                && state.velocities.iter().all(|v| v.abs() < STILL_RAD_S);
+            match &still_since {
+                Some((since, q)) if idle && moved_by(&state.positions, q) < STILL_RAD => {
+                    if clock::seconds_between(*since, stamp) >= self.settings.settle_s {
+                        return Ok((stamp, q.clone()));
+                    }
+                }
+                _ if idle => still_since = Some((stamp, state.positions)),
+                _ => still_since = None,
+            }
+        }
+    }
+
+    /// The first frame captured after `settled_ns` whose stamped camera pose is the settled
+    /// arm's (the camera follows `arm/state` too, and may not have heard the arm stop yet).
+    async fn frame_after(
+        &self,
+        settled_ns: u64,
+        t_base_flange: &Isometry3<f64>,
+        view: usize,
+    ) -> anyhow::Result<RgbdFrame> {
+        let expected = t_base_flange * self.believed;
+        let deadline = Instant::now() + self.settings.timeout();
+        let key = keys::camera_frame(&self.name);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let frame = within(left, self.frames.recv(), &key, "camera", &self.name)
+                .await
+                .with_context(|| format!("view {view}: no frame after the arm settled"))?;
+            let stamp = frame.header.as_ref().map_or(0, |h| h.stamp_ns);
+            let pose = frame.t_base_camera.as_ref().and_then(isometry_from_pose);
+            let same = pose.is_some_and(|p| {
+                (p.translation.vector - expected.translation.vector).norm() < SAME_POSE_M
+                    && p.rotation.angle_to(&expected.rotation) < SAME_POSE_RAD
+            });
+            if stamp > settled_ns && same {
+                return Ok(frame);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn views_without_the_board_are_named() {
+        let missed = vec![
+            Missed {
+                view: 3,
+                error: DetectError::NotFound { cols: 9, rows: 6 },
+            },
+            Missed {
+                view: 7,
+                error: DetectError::BadFit { rms_px: 1.5 },
+            },
+        ];
+        let text = not_found_in(&missed, 12);
+        assert!(text.starts_with("board found in 10 of 12 views"), "{text}");
+        assert!(
+            text.contains("view 3: the 9 x 6") && text.contains("view 7:"),
+            "{text}"
+        );
+        assert_eq!(not_found_in(&[], 12), "board found in 12 of 12 views");
+    }
+
+    #[test]
+    fn joint_differences_are_the_largest_one() {
+        assert_eq!(moved_by(&[0.0, 1.0], &[0.5, 1.25]), 0.5);
+        assert!(moved_by(&[0.0], &[0.0, 0.0]).is_infinite());
+    }
+}
