@@ -36,17 +36,16 @@ impl AxisProfile {
     /// [`Turning::window_m`] of arc length (read beyond the path's ends along its end
     /// directions, so a stretch's ends are averaged like its middle), then followed from
     /// `start` (the axis at the path's first point when the motion so far fixes it, else the
-    /// averaged axis there) turning at most [`Turning::max_turn_rad_per_m`].
+    /// averaged axis there) turning at most [`Turning::max_turn_rad_per_m`]. `None` for an
+    /// empty path.
     pub fn new(
         path: &[Point3<f64>],
         wanted: &dyn Fn(&Point3<f64>) -> Vector3<f64>,
         start: Option<Vector3<f64>>,
         turning: &Turning,
-    ) -> Self {
+    ) -> Option<Self> {
         if path.is_empty() {
-            return Self {
-                axes: start.into_iter().collect(),
-            };
+            return None;
         }
         let length = crate::path::length(path);
         let stations = (length / STATION_M).ceil() as usize + 1;
@@ -72,7 +71,7 @@ impl AxisProfile {
             };
             axes.push(next);
         }
-        Self { axes }
+        Some(Self { axes })
     }
 
     /// The axis at arc length `s` from the path's start (clamped to the path), interpolated
@@ -199,7 +198,7 @@ mod tests {
             window_m: 0.04,
             max_turn_rad_per_m: 30f64.to_radians(),
         };
-        let profile = AxisProfile::new(&path, &wanted, None, &turning);
+        let profile = AxisProfile::new(&path, &wanted, None, &turning).unwrap();
         assert!(profile.at(0.0).angle(&Vector3::x()) < 1e-9);
         // 10° at 30°/m: reached a third of a metre after the step (at 0.15 m).
         assert!(profile.at(0.4).angle(&tilted) > 1e-3, "turns gradually");
@@ -234,7 +233,8 @@ mod tests {
             window_m: 0.05,
             max_turn_rad_per_m: 30f64.to_radians(),
         };
-        let profile = AxisProfile::new(&path, &jitter, Some(held), &turning);
+        let profile = AxisProfile::new(&path, &jitter, Some(held), &turning).unwrap();
+        assert!(AxisProfile::new(&[], &jitter, Some(held), &turning).is_none());
         assert!(
             profile.at(0.0).angle(&held) < 1e-12,
             "starts where the arm is"
@@ -252,7 +252,8 @@ mod tests {
                 window_m: 0.0,
                 max_turn_rad_per_m: 1e3,
             },
-        );
+        )
+        .unwrap();
         // The unsmoothed profile bends at every vertex; the smoothed one much less.
         let rough = largest_rate_change(&unsmoothed, 0.2);
         let smooth = largest_rate_change(&profile, 0.2);

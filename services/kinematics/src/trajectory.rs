@@ -331,7 +331,7 @@ pub fn along_edge(
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
     let first = path.first().ok_or(PlanError::EmptyPath)?;
-    let axes = axis_profile(geometry, path, normal_at, turning, None);
+    let axes = axis_profile(geometry, path, normal_at, turning, None)?;
     let start = geometry.solve_along(first, Some(&-axes.at(0.0)), seed)?;
     let (reachable, cut_short) = reachable_prefix(geometry, &start, path, &axes);
     let rest = vec![0.0; start.len()];
@@ -388,7 +388,7 @@ pub fn continue_along_edge(
             reason: format!("the joints at the join: {e}"),
         })?;
     let held_axis = (held * geometry.t_flange_tool).rotation * Vector3::z();
-    let axes = axis_profile(geometry, path, normal_at, turning, Some(held_axis));
+    let axes = axis_profile(geometry, path, normal_at, turning, Some(held_axis))?;
     let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, &axes);
     let length = crate::path::length(&reachable);
     let profile = Trapezoid::at_speed(length, speed, TOOL_ACCELERATION_M_S2);
@@ -462,14 +462,14 @@ fn axis_profile(
     normal_at: NormalAt,
     turning: &Turning,
     held: Option<Vector3<f64>>,
-) -> AxisProfile {
+) -> Result<AxisProfile, PlanError> {
     let fixed = geometry.tool_rotation * Vector3::z();
     let wanted = |p: &Point3<f64>| {
         normal_at(p)
             .and_then(|n| n.try_normalize(1e-9))
             .map_or(fixed, |n| -n)
     };
-    AxisProfile::new(path, &wanted, held, turning)
+    AxisProfile::new(path, &wanted, held, turning).ok_or(PlanError::EmptyPath)
 }
 
 /// Arc length from `path[0]` to each of its points.
