@@ -140,6 +140,7 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
             .map(|s| spawn_service(s, &config, &path_in(&dir, &format!("calibrate-{s}.log"))))
             .collect(),
     );
+    let started = std::time::Instant::now();
     let run = Command::new(BIN)
         .args([
             "calibrate",
@@ -151,6 +152,7 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
         .arg(&config)
         .output()
         .unwrap();
+    eprintln!("calibrate took {:.1} s", started.elapsed().as_secs_f64());
     drop(calibrating);
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(

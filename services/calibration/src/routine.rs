@@ -82,12 +82,11 @@ pub struct Report {
 
 /// The cell's services as the routine talks to them.
 struct Cell {
-    _bus: Bus,
+    bus: Bus,
     name: String,
     robot: RobotModel,
     believed: Isometry3<f64>,
     states: Latest<ArmState>,
-    frames: Latest<RgbdFrame>,
     commands: Publisher<ArmCommand>,
     header: Header,
     settings: CalibrationConfig,
@@ -115,14 +114,13 @@ pub async fn calibrate(
         .await?;
     let cell = Cell {
         states: bus.subscribe_latest(keys::arm_state(&name)).await?,
-        frames: bus.subscribe_latest(keys::camera_frame(&name)).await?,
         commands: bus.publisher(keys::arm_command(&name)).await?,
         header: Header::new(&name),
         robot,
         believed: common.robot.t_flange_camera.isometry(),
         settings,
         name,
-        _bus: bus,
+        bus,
     };
     let timeout = cell.settings.timeout();
     let state = cell.state().await?;
@@ -366,6 +364,8 @@ impl Cell {
 
     /// The first frame captured after `settled_ns` whose stamped camera pose is the settled
     /// arm's (the camera follows `arm/state` too, and may not have heard the arm stop yet).
+    /// Frames are subscribed to only here: a megabyte or two each, fifteen or more a second,
+    /// they would load the bus and this process for nothing while the arm moves.
     async fn frame_after(
         &self,
         settled_ns: u64,
@@ -375,9 +375,10 @@ impl Cell {
         let expected = t_base_flange * self.believed;
         let deadline = Instant::now() + self.settings.timeout();
         let key = keys::camera_frame(&self.name);
+        let frames: Latest<RgbdFrame> = self.bus.subscribe_latest(key.clone()).await?;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let frame = within(left, self.frames.recv(), &key, "camera", &self.name)
+            let frame = within(left, frames.recv(), &key, "camera", &self.name)
                 .await
                 .with_context(|| format!("view {view}: no frame after the arm settled"))?;
             let stamp = frame.header.as_ref().map_or(0, |h| h.stamp_ns);

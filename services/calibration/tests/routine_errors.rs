@@ -1,0 +1,153 @@
+//! The calibration routine against scripted services on a real Zenoh session: a driver that
+//! refuses every move makes the routine stop with the driver's reason, and a cell whose camera
+//! never answers makes it name the camera and the key it waited on.
+
+use edgetrace_bus::{Bus, BusConfig, Header, keys};
+use edgetrace_calibration::routine;
+use edgetrace_kinematics::robot::RobotModel;
+use edgetrace_proto::v1::{
+    ArmCommand, ArmState, ArmStatus, CameraInfo, DistortionModel, arm_command::Command,
+};
+use std::net::TcpListener;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// What the scripted driver answers a trajectory with.
+const REASON: &str = "joint 2 speed 1.40 rad/s over its limit 1.05";
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn cell_file(dir: &Path, cell: &str, port: u16) -> std::path::PathBuf {
+    let path = dir.join(format!("{cell}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            r#"cell = "{cell}"
+[bus]
+connect = ["tcp/127.0.0.1:{port}"]
+listen = ["tcp/127.0.0.1:0"]
+[robot]
+model = "mover6"
+t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
+t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
+[calibration]
+timeout_s = 3.0
+"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// A driver that publishes the Mover6 at home and refuses every trajectory, and (if `camera`)
+/// a camera that publishes its intrinsics but never a frame.
+async fn scripted_cell(cell: &str, port: u16, camera: bool) -> Bus {
+    let config = BusConfig {
+        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        ..BusConfig::default()
+    };
+    let bus = Bus::open(&config, cell).await.unwrap();
+    let states = bus
+        .publisher::<ArmState>(keys::arm_state(cell))
+        .await
+        .unwrap();
+    let commands = bus
+        .subscribe::<ArmCommand>(keys::arm_command(cell))
+        .await
+        .unwrap();
+    let infos = bus
+        .publisher::<CameraInfo>(keys::camera_info(cell))
+        .await
+        .unwrap();
+    let refused = Arc::new(Mutex::new(None::<u64>));
+    let seen = refused.clone();
+    tokio::spawn(async move {
+        while let Ok(command) = commands.recv().await {
+            if let Some(Command::Trajectory(t)) = command.command {
+                *seen.lock().unwrap() = Some(t.trajectory_id);
+            }
+        }
+    });
+    let header = Header::new(cell);
+    tokio::spawn(async move {
+        let home = RobotModel::mover6().home();
+        let mut tick = tokio::time::interval(Duration::from_millis(20));
+        loop {
+            tick.tick().await;
+            let id = *refused.lock().unwrap();
+            let state = ArmState {
+                header: Some(header.now()),
+                positions: home.clone(),
+                velocities: vec![0.0; home.len()],
+                status: if id.is_some() {
+                    ArmStatus::Fault
+                } else {
+                    ArmStatus::Idle
+                } as i32,
+                trajectory_id: id.unwrap_or(0),
+                message: id.map_or(String::new(), |id| {
+                    format!("rejected trajectory {id}: {REASON}")
+                }),
+                ..ArmState::default()
+            };
+            if states.put(&state).await.is_err() {
+                return;
+            }
+            if camera {
+                let info = CameraInfo {
+                    header: Some(header.now()),
+                    width: 848,
+                    height: 480,
+                    fx: 426.8,
+                    fy: 426.8,
+                    ppx: 421.4,
+                    ppy: 240.9,
+                    model: DistortionModel::BrownConrady as i32,
+                    coeffs: vec![0.0; 5],
+                    depth_scale_m: 0.001,
+                    source: "scripted".into(),
+                };
+                if infos.put(&info).await.is_err() {
+                    return;
+                }
+            }
+        }
+    });
+    bus
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_move_and_a_silent_camera_are_explained() {
+    let dir = tempfile::tempdir().unwrap();
+
+    let port = free_port();
+    let _cell = scripted_cell("refusing", port, true).await;
+    let config = cell_file(dir.path(), "refusing", port);
+    let e = routine::calibrate(&config, 10, &mut |_| {})
+        .await
+        .unwrap_err();
+    let e = format!("{e:#}");
+    assert!(
+        e.contains("refused the move to view 1") && e.contains(REASON),
+        "{e}"
+    );
+
+    let port = free_port();
+    let _cell = scripted_cell("blind", port, false).await;
+    let config = cell_file(dir.path(), "blind", port);
+    let e = routine::calibrate(&config, 10, &mut |_| {})
+        .await
+        .unwrap_err();
+    let e = format!("{e:#}");
+    assert!(
+        e.contains("edgetrace/cell/blind/camera/info") && e.contains("the camera of cell"),
+        "{e}"
+    );
+}
