@@ -213,6 +213,7 @@ fn base_message(base: &SimBase, header: &Header) -> BaseState {
         message: base.message().to_string(),
         rejected_commands: base.rejected(),
         travelled_m: base.travelled_m(),
+        rejected_move_id: base.rejected_move_id(),
     }
 }
 

@@ -40,6 +40,8 @@ pub struct SimBase {
     truth: Pose2,
     active: Option<Move>,
     last_move_id: u64,
+    /// The last move refused (0 = none).
+    rejected_move_id: u64,
     rejected: u64,
     travelled_m: f64,
     message: String,
@@ -56,6 +58,7 @@ impl SimBase {
             truth: start,
             active: None,
             last_move_id: 0,
+            rejected_move_id: 0,
             rejected: 0,
             travelled_m: 0.0,
             message: String::new(),
@@ -76,6 +79,10 @@ impl SimBase {
     pub fn move_id(&self) -> u64 {
         self.last_move_id
     }
+    /// The last move refused (0 = none); [`Self::message`] says why.
+    pub fn rejected_move_id(&self) -> u64 {
+        self.rejected_move_id
+    }
     pub fn rejected(&self) -> u64 {
         self.rejected
     }
@@ -91,7 +98,8 @@ impl SimBase {
         let checked = self.validate(id, &goal);
         if let Err(e) = checked {
             self.rejected += 1;
-            self.message = format!("rejected move {id}: {e}");
+            self.rejected_move_id = id;
+            self.message = format!("move {id} refused: {e}");
             return Err(e);
         }
         let s = &self.settings;
@@ -351,6 +359,12 @@ mod tests {
             Err(BaseRejection::Busy(3))
         );
         assert_eq!(base.rejected(), 4);
+        assert_eq!(base.rejected_move_id(), 4, "the last refusal is named");
+        assert_eq!(
+            base.move_id(),
+            3,
+            "the move in progress is still the one reported"
+        );
         assert!(base.is_moving(), "a refusal stopped the move in progress");
     }
 }

@@ -525,6 +525,12 @@ async fn run_trace(
                 reacquire = true;
                 continue;
             }
+            Err(e) if progress.traced_world.is_empty() => {
+                return Err(format!(
+                    "the edge was found out of reach before any motion along it (eq. 1 and IK \
+                     checked from the observation pose; this cell has no mobile base): {e}"
+                ));
+            }
             Err(e) => return Err(e.to_string()),
         };
         let observed = |p: &Point3<f64>| normals.near(p);
@@ -694,11 +700,8 @@ async fn move_base(
         limit,
         states.wait_for(|s| {
             s.as_ref().is_some_and(|s| {
-                s.move_id == id
-                    && matches!(
-                        BaseStatus::try_from(s.status),
-                        Ok(BaseStatus::Idle | BaseStatus::Fault)
-                    )
+                s.rejected_move_id == id
+                    || (s.move_id == id && BaseStatus::try_from(s.status) == Ok(BaseStatus::Idle))
             })
         }),
     )
@@ -712,7 +715,7 @@ async fn move_base(
     .map_err(|_| "base state channel closed".to_string())?
     .clone()
     .ok_or("no base state")?;
-    if BaseStatus::try_from(arrived.status) == Ok(BaseStatus::Fault) {
+    if arrived.rejected_move_id == id {
         return Err(format!("base: {}", arrived.message));
     }
     if *cancelled.borrow() {
