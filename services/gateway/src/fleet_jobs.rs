@@ -287,12 +287,16 @@ mod tests {
     fn the_stitched_result_scores_overall_and_per_cell_against_the_truth() {
         let truth = line(0.0, 2.0, 0.0);
         // Cell a traces 1 mm high, cell b 3 mm high, overlapping by 0.1 m.
-        let parts = [
+        let mut parts = [
             part("a", JobState::Succeeded, &line(0.0, 1.05, 0.001), &truth),
             part("b", JobState::Succeeded, &line(0.95, 2.0, 0.003), &truth),
         ];
+        for (p, tilt) in parts.iter_mut().zip([1.5, 0.5]) {
+            p.result.as_mut().unwrap()["max_tool_tilt_deg"] = json!(tilt);
+        }
         let r = result(&plan(), &parts);
         assert_eq!(r["success"], true);
+        assert_eq!(r["max_tool_tilt_deg"], 1.5, "the largest of the cells'");
         assert!(r["gaps"].as_array().unwrap().is_empty());
         assert!(r["accuracy"]["coverage"].as_f64().unwrap() > 0.99);
         // Half the stitched points at 1 mm and half at 3 mm: RMS sqrt(5) mm.
