@@ -1,4 +1,5 @@
-# Two simulated Mover6 cells and the gateway, all talking through one zenohd router.
+# Three simulated Mover6 cells (the third on a mobile base) and the gateway, all talking
+# through one zenohd router.
 #   EDGETRACE_TOKEN=$(openssl rand -hex 24) docker compose up --build
 # The gateway refuses to start without EDGETRACE_TOKEN: mutating API calls need it as a bearer token.
 # See deploy/README.md.
@@ -66,6 +67,20 @@ services:
   cell-2-arm-driver:
     <<: *edgetrace
     command: [arm-driver, --config, /etc/edgetrace/cell-2.toml]
+
+  # Cell 3's arm driver also drives its simulated mobile base.
+  cell-3-camera:
+    <<: *edgetrace
+    command: [camera, --config, /etc/edgetrace/cell-3.toml]
+  cell-3-detector:
+    <<: *edgetrace
+    command: [detector, --config, /etc/edgetrace/cell-3.toml]
+  cell-3-kinematics:
+    <<: *edgetrace
+    command: [kinematics, --config, /etc/edgetrace/cell-3.toml]
+  cell-3-arm-driver:
+    <<: *edgetrace
+    command: [arm-driver, --config, /etc/edgetrace/cell-3.toml]
 
 volumes:
   jobs:

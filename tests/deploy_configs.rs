@@ -6,6 +6,7 @@ use edgetrace_bus::BusConfig;
 use edgetrace_camera::service::CameraConfig;
 use edgetrace_detector::service::DetectorSection;
 use edgetrace_gateway::config::GatewayConfig;
+use edgetrace_kinematics::mobile::BaseSettings;
 use edgetrace_kinematics::plan::TraceSettings;
 use std::path::{Path, PathBuf};
 
@@ -86,6 +87,12 @@ fn cell_files_load() {
         let trace: TraceSettings =
             edgetrace_cell::section(path, "trace").unwrap_or_else(|e| panic!("{e}"));
         if let Err(e) = trace.validate() {
+            panic!("{}: {e}", path.display());
+        }
+
+        let base: Option<BaseSettings> =
+            edgetrace_cell::section(path, "base").unwrap_or_else(|e| panic!("{e}"));
+        if let Some(Err(e)) = base.map(|b| b.validate()) {
             panic!("{}: {e}", path.display());
         }
 
