@@ -12,6 +12,7 @@ use edgetrace_camera::service::CameraConfig;
 use nalgebra::Isometry3;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct CalibrateArgs {
@@ -29,7 +30,8 @@ pub struct CalibrateArgs {
 pub async fn run(args: CalibrateArgs) -> anyhow::Result<bool> {
     // Only the report's error row reads the simulated truth; the routine never does.
     let truth = simulated_truth(&args.config)?;
-    let report = routine::calibrate(&args.config, args.views, &mut show).await?;
+    let mut since = Instant::now();
+    let report = routine::calibrate(&args.config, args.views, &mut |p| show(p, &mut since)).await?;
     print!("{}", table(&report, truth.as_ref()));
     let best = report.hand_eye.best();
     if args.write {
@@ -59,15 +61,24 @@ fn simulated_truth(config: &Path) -> anyhow::Result<Option<Isometry3<f64>>> {
     )
 }
 
-/// One line per step of the routine.
-fn show(progress: Progress) {
+/// One line per step of the routine, with the seconds since the last one.
+fn show(progress: Progress, since: &mut Instant) {
+    let seconds = since.elapsed().as_secs_f64();
+    *since = Instant::now();
     match progress {
-        Progress::Planned { views } => println!("{views} views planned"),
-        Progress::Reached { view, of } => print!("view {view} of {of}: pose reached, "),
-        Progress::Found { distance_m, .. } => {
-            println!("board found ({:.0} mm away)", distance_m * 1e3)
+        Progress::Planned { views } => {
+            println!("{views} views planned (the cell answered in {seconds:.1} s)")
         }
-        Progress::NotFound { error, .. } => println!("board not found: {error}"),
+        Progress::Reached { view, of } => {
+            print!("view {view} of {of}: pose reached, settled ({seconds:.1} s), ")
+        }
+        Progress::Found { distance_m, .. } => {
+            println!(
+                "board found ({:.0} mm away; {seconds:.2} s)",
+                distance_m * 1e3
+            )
+        }
+        Progress::NotFound { error, .. } => println!("board not found: {error} ({seconds:.2} s)"),
     }
     let _ = std::io::stdout().flush();
 }

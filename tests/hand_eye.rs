@@ -62,6 +62,11 @@ board = {{ cols = 9, rows = 6, square_m = 0.02, t_world_board = {{ xyz = [-0.075
 [trace]
 standoff_m = 0.10
 tool_speed_m_s = 0.04
+
+# The board is where [calibration] expects it by default; the moves between views use the
+# joints' full limits.
+[calibration]
+joint_speed_fraction = 1.0
 "#
     )
 }
@@ -161,8 +166,13 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
         String::from_utf8_lossy(&run.stderr)
     );
     for view in 1..=VIEWS {
-        let line = format!("view {view} of {VIEWS}: pose reached, board found");
-        assert!(stdout.contains(&line), "no {line:?} in {stdout}");
+        let line = format!("view {view} of {VIEWS}: pose reached, settled");
+        assert!(
+            stdout
+                .lines()
+                .any(|l| l.starts_with(&line) && l.contains("board found")),
+            "no {line:?} with the board found in {stdout}"
+        );
     }
     let (dt_mm, dr_deg) = best_error(&stdout);
     assert!(dt_mm < 1.0 && dr_deg < 0.1, "{stdout}");

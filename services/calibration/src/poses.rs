@@ -103,8 +103,9 @@ pub fn plan_views(
     Ok(views)
 }
 
-/// The views reordered for a short tour from `start`: each next view the one the arm reaches
-/// soonest from the last (the slowest joint's travel time at its speed limit), greedily.
+/// The views reordered for a short tour from `start`, the time between two joint
+/// configurations taken as the slowest joint's travel at its speed limit: nearest next view
+/// first, then improved by reversing stretches of the tour (2-opt) while that shortens it.
 pub fn visiting_order(robot: &RobotModel, start: &[f64], views: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
     let time = |a: &[f64], b: &[f64]| {
         robot
@@ -115,15 +116,35 @@ pub fn visiting_order(robot: &RobotModel, start: &[f64], views: Vec<Vec<f64>>) -
             .fold(0.0, f64::max)
     };
     let mut left = views;
-    let mut tour = Vec::with_capacity(left.len());
-    let mut at = start.to_vec();
+    // tour[0] is the start; the views follow.
+    let mut tour = vec![start.to_vec()];
     while !left.is_empty() {
+        let at = tour.last().expect("the start");
         let next = (0..left.len())
-            .min_by(|&a, &b| time(&at, &left[a]).total_cmp(&time(&at, &left[b])))
+            .min_by(|&a, &b| time(at, &left[a]).total_cmp(&time(at, &left[b])))
             .expect("views left");
-        at = left.swap_remove(next);
-        tour.push(at.clone());
+        tour.push(left.swap_remove(next));
     }
+    let n = tour.len();
+    let mut improved = true;
+    while improved {
+        improved = false;
+        for i in 1..n {
+            for j in i + 1..n {
+                // Reversing tour[i..=j] replaces the legs (i-1, i) and (j, j+1).
+                let after = |k: usize| tour.get(k + 1);
+                let before_cost = time(&tour[i - 1], &tour[i])
+                    + after(j).map_or(0.0, |next| time(&tour[j], next));
+                let after_cost = time(&tour[i - 1], &tour[j])
+                    + after(j).map_or(0.0, |next| time(&tour[i], next));
+                if after_cost < before_cost - 1e-9 {
+                    tour[i..=j].reverse();
+                    improved = true;
+                }
+            }
+        }
+    }
+    tour.remove(0);
     tour
 }
 
