@@ -78,6 +78,9 @@ fn show(progress: Progress, since: &mut Instant) {
                 distance_m * 1e3
             )
         }
+        Progress::Retrying { view, reason, .. } => {
+            println!("view {view}: the move was stopped ({reason}); sending it again")
+        }
         Progress::NotFound { error, .. } => println!("board not found: {error} ({seconds:.2} s)"),
     }
     let _ = std::io::stdout().flush();

@@ -31,6 +31,9 @@ use std::time::{Duration, Instant};
 pub const DEFAULT_VIEWS: usize = 15;
 /// Keep-alives sent to the arm-driver while a move runs (its watchdog is 0.5 s by default).
 const KEEP_ALIVE_PERIOD: Duration = Duration::from_millis(100);
+/// A move the driver's watchdog stopped (keep-alives late, e.g. on a loaded machine) is sent
+/// again from where the arm stopped, this many times.
+const WATCHDOG_RETRIES: usize = 2;
 /// A joint moving less than this (rad) between two arm states counts as still ...
 const STILL_RAD: f64 = 1e-5;
 /// ... and reporting a speed under this (rad/s).
@@ -47,6 +50,12 @@ pub enum Progress {
     Planned { views: usize },
     /// View `view` (from 1) of `of`: the arm stopped there.
     Reached { view: usize, of: usize },
+    /// The driver's watchdog stopped the move to view `view`; it is sent again.
+    Retrying {
+        view: usize,
+        of: usize,
+        reason: String,
+    },
     /// The board was found in view `view`, `distance_m` from the camera.
     Found {
         view: usize,
@@ -150,7 +159,16 @@ pub async fn calibrate(
     let mut missed = Vec::new();
     for (i, q) in plan.iter().enumerate() {
         let view = i + 1;
-        cell.move_to(q, view).await?;
+        let mut retries = 0;
+        while let Moved::Watchdog(reason) = cell.move_to(q, view).await? {
+            anyhow::ensure!(
+                retries < WATCHDOG_RETRIES,
+                "the arm stopped on the way to view {view}: {reason} ({} times)",
+                retries + 1
+            );
+            retries += 1;
+            progress(Progress::Retrying { view, of, reason });
+        }
         let (settled_ns, joints) = cell.settle(view).await?;
         progress(Progress::Reached { view, of });
         let t_base_flange = cell.robot.forward(&joints)?;
@@ -224,6 +242,13 @@ async fn locate(
     Ok(tokio::task::spawn_blocking(move || locate_board(&rgb, &k, &board)).await?)
 }
 
+/// How a move ended, when it did not fail.
+enum Moved {
+    Reached,
+    /// The driver's watchdog stopped it, with the driver's message.
+    Watchdog(String),
+}
+
 /// The largest joint difference (rad).
 fn moved_by(a: &[f64], b: &[f64]) -> f64 {
     if a.len() != b.len() {
@@ -276,7 +301,7 @@ impl Cell {
     }
 
     /// Sends a joint move to `q` and follows it until the driver reports it done.
-    async fn move_to(&self, q: &[f64], view: usize) -> anyhow::Result<()> {
+    async fn move_to(&self, q: &[f64], view: usize) -> anyhow::Result<Moved> {
         let start = self.state().await?.positions;
         let points =
             trajectory::joint_move(&self.robot, &start, q, self.settings.joint_speed_fraction);
@@ -307,12 +332,13 @@ impl Cell {
                         continue;
                     }
                     match ArmStatus::try_from(state.status).unwrap_or(ArmStatus::Unspecified) {
-                        ArmStatus::Idle => return Ok(()),
+                        ArmStatus::Idle => return Ok(Moved::Reached),
+                        ArmStatus::Watchdog => return Ok(Moved::Watchdog(state.message)),
                         ArmStatus::Fault => anyhow::bail!(
                             "the arm-driver refused the move to view {view}: {}",
                             state.message
                         ),
-                        ArmStatus::Stopped | ArmStatus::Watchdog => anyhow::bail!(
+                        ArmStatus::Stopped => anyhow::bail!(
                             "the arm stopped on the way to view {view}: {}",
                             state.message
                         ),

@@ -1,6 +1,7 @@
 //! The calibration routine against scripted services on a real Zenoh session: a driver that
-//! refuses every move makes the routine stop with the driver's reason, and a cell whose camera
-//! never answers makes it name the camera and the key it waited on.
+//! refuses every move makes the routine stop with the driver's reason; a move the driver's
+//! watchdog stopped is sent again; a camera that never answers, or sends no frame, is named
+//! with the key the routine waited on.
 
 use edgetrace_bus::{Bus, BusConfig, Header, keys};
 use edgetrace_calibration::routine;
@@ -46,9 +47,18 @@ timeout_s = 3.0
     path
 }
 
-/// A driver that publishes the Mover6 at home and refuses every trajectory, and (if `camera`)
-/// a camera that publishes its intrinsics but never a frame.
-async fn scripted_cell(cell: &str, port: u16, camera: bool) -> Bus {
+/// How the scripted driver answers trajectories.
+#[derive(Clone, Copy, PartialEq)]
+enum Driver {
+    /// Refuses every one.
+    Refuses,
+    /// Reports the first one stopped by its watchdog, and every later one done at once.
+    StopsTheFirst,
+}
+
+/// A driver that publishes the Mover6 at home and answers trajectories as `driver` says, and
+/// (if `camera`) a camera that publishes its intrinsics but never a frame.
+async fn scripted_cell(cell: &str, port: u16, driver: Driver, camera: bool) -> Bus {
     let config = BusConfig {
         listen: vec![format!("tcp/127.0.0.1:{port}")],
         ..BusConfig::default()
@@ -66,12 +76,15 @@ async fn scripted_cell(cell: &str, port: u16, camera: bool) -> Bus {
         .publisher::<CameraInfo>(keys::camera_info(cell))
         .await
         .unwrap();
-    let refused = Arc::new(Mutex::new(None::<u64>));
-    let seen = refused.clone();
+    // The last trajectory and how many there were.
+    let last = Arc::new(Mutex::new(None::<(u64, usize)>));
+    let seen = last.clone();
     tokio::spawn(async move {
         while let Ok(command) = commands.recv().await {
             if let Some(Command::Trajectory(t)) = command.command {
-                *seen.lock().unwrap() = Some(t.trajectory_id);
+                let mut seen = seen.lock().unwrap();
+                let count = seen.map_or(0, |(_, n)| n) + 1;
+                *seen = Some((t.trajectory_id, count));
             }
         }
     });
@@ -81,20 +94,27 @@ async fn scripted_cell(cell: &str, port: u16, camera: bool) -> Bus {
         let mut tick = tokio::time::interval(Duration::from_millis(20));
         loop {
             tick.tick().await;
-            let id = *refused.lock().unwrap();
+            let (status, id, message) = match (*last.lock().unwrap(), driver) {
+                (None, _) => (ArmStatus::Idle, 0, String::new()),
+                (Some((id, _)), Driver::Refuses) => (
+                    ArmStatus::Fault,
+                    id,
+                    format!("rejected trajectory {id}: {REASON}"),
+                ),
+                (Some((id, 1)), Driver::StopsTheFirst) => (
+                    ArmStatus::Watchdog,
+                    id,
+                    format!("watchdog: no command for 0.540 s during trajectory {id}"),
+                ),
+                (Some((id, _)), Driver::StopsTheFirst) => (ArmStatus::Idle, id, String::new()),
+            };
             let state = ArmState {
                 header: Some(header.now()),
                 positions: home.clone(),
                 velocities: vec![0.0; home.len()],
-                status: if id.is_some() {
-                    ArmStatus::Fault
-                } else {
-                    ArmStatus::Idle
-                } as i32,
-                trajectory_id: id.unwrap_or(0),
-                message: id.map_or(String::new(), |id| {
-                    format!("rejected trajectory {id}: {REASON}")
-                }),
+                status: status as i32,
+                trajectory_id: id,
+                message,
                 ..ArmState::default()
             };
             if states.put(&state).await.is_err() {
@@ -128,7 +148,7 @@ async fn a_refused_move_and_a_silent_camera_are_explained() {
     let dir = tempfile::tempdir().unwrap();
 
     let port = free_port();
-    let _cell = scripted_cell("refusing", port, true).await;
+    let _cell = scripted_cell("refusing", port, Driver::Refuses, true).await;
     let config = cell_file(dir.path(), "refusing", port);
     let e = routine::calibrate(&config, 10, &mut |_| {})
         .await
@@ -140,7 +160,7 @@ async fn a_refused_move_and_a_silent_camera_are_explained() {
     );
 
     let port = free_port();
-    let _cell = scripted_cell("blind", port, false).await;
+    let _cell = scripted_cell("blind", port, Driver::Refuses, false).await;
     let config = cell_file(dir.path(), "blind", port);
     let e = routine::calibrate(&config, 10, &mut |_| {})
         .await
@@ -149,5 +169,27 @@ async fn a_refused_move_and_a_silent_camera_are_explained() {
     assert!(
         e.contains("edgetrace/cell/blind/camera/info") && e.contains("the camera of cell"),
         "{e}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_move_stopped_by_the_watchdog_is_sent_again_and_a_camera_without_frames_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let _cell = scripted_cell("stopping", port, Driver::StopsTheFirst, true).await;
+    let config = cell_file(dir.path(), "stopping", port);
+    let mut steps = Vec::new();
+    let e = routine::calibrate(&config, 10, &mut |p| steps.push(format!("{p:?}")))
+        .await
+        .unwrap_err();
+    let e = format!("{e:#}");
+    assert!(
+        e.contains("view 1: no frame after the arm settled")
+            && e.contains("edgetrace/cell/stopping/camera/frame"),
+        "{e}"
+    );
+    assert!(
+        steps[1].starts_with("Retrying { view: 1") && steps[2].starts_with("Reached { view: 1"),
+        "{steps:?}"
     );
 }
