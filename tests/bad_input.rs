@@ -6,32 +6,12 @@
 mod common;
 
 use common::*;
-use edgetrace_bus::{BusConfig, keys};
+use edgetrace_bus::keys;
 use edgetrace_proto::v1::{
-    self, ArmCommand, ArmState, JointTrajectory, TrajectoryPoint, arm_command::Command,
+    self, ArmCommand, JointTrajectory, TrajectoryPoint, arm_command::Command,
 };
 use prost::Message;
 use std::time::Duration;
-
-async fn zenoh_session(endpoint: &str) -> zenoh::Session {
-    let config = BusConfig {
-        connect: vec![endpoint.to_string()],
-        ..Default::default()
-    };
-    zenoh::open(config.to_zenoh().unwrap()).await.unwrap()
-}
-
-async fn latest_arm_state(session: &zenoh::Session, cell: &str) -> ArmState {
-    let subscriber = session
-        .declare_subscriber(keys::arm_state(cell))
-        .await
-        .unwrap();
-    let sample = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
-        .await
-        .expect("no arm state")
-        .unwrap();
-    ArmState::decode(&*sample.payload().to_bytes()).unwrap()
-}
 
 fn far_cell_config(zenoh: &str) -> String {
     format!(

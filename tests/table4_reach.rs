@@ -9,11 +9,9 @@
 mod common;
 
 use common::*;
-use edgetrace_bus::{BusConfig, keys};
 use edgetrace_proto::isometry_from_pose;
 use edgetrace_proto::v1::ArmState;
 use nalgebra::Vector3;
-use prost::Message;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -89,18 +87,6 @@ async fn run_job(gateway: &str, cell: &str) -> serde_json::Value {
     .await
 }
 
-async fn latest_arm_state(session: &zenoh::Session, cell: &str) -> ArmState {
-    let subscriber = session
-        .declare_subscriber(keys::arm_state(cell))
-        .await
-        .unwrap();
-    let sample = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
-        .await
-        .expect("no arm state")
-        .unwrap();
-    ArmState::decode(&*sample.payload().to_bytes()).unwrap()
-}
-
 /// The tool point of an arm state, base frame.
 fn tool_point(state: &ArmState) -> Vector3<f64> {
     let pose = state
@@ -146,11 +132,7 @@ fn gateway(dir: &Path) -> (Children, String, u16) {
 async fn edges_out_of_reach_are_refused_before_motion_or_reached_by_moving_the_base() {
     let dir = tempfile::tempdir().unwrap();
     let (_gateway, base, zenoh) = gateway(dir.path());
-    let bus = BusConfig {
-        connect: vec![format!("tcp/127.0.0.1:{zenoh}")],
-        ..Default::default()
-    };
-    let session = zenoh::open(bus.to_zenoh().unwrap()).await.unwrap();
+    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh}")).await;
 
     // Case 1 on a fixed base: refused from the observation pose, the arm goes no further.
     {

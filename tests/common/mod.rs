@@ -298,3 +298,29 @@ pub async fn wait_for_job_state(
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
 }
+
+/// A Zenoh session connected to `endpoint` (e.g. `tcp/127.0.0.1:7447`).
+pub async fn zenoh_session(endpoint: &str) -> zenoh::Session {
+    let config = edgetrace_bus::BusConfig {
+        connect: vec![endpoint.to_string()],
+        ..Default::default()
+    };
+    zenoh::open(config.to_zenoh().unwrap()).await.unwrap()
+}
+
+/// The next `ArmState` the cell's arm driver publishes (it publishes at 100 Hz).
+pub async fn latest_arm_state(
+    session: &zenoh::Session,
+    cell: &str,
+) -> edgetrace_proto::v1::ArmState {
+    let subscriber = session
+        .declare_subscriber(edgetrace_bus::keys::arm_state(cell))
+        .await
+        .unwrap();
+    let sample = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
+        .await
+        .expect("no arm state")
+        .unwrap();
+    <edgetrace_proto::v1::ArmState as prost::Message>::decode(&*sample.payload().to_bytes())
+        .unwrap()
+}
