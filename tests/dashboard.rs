@@ -78,10 +78,14 @@ async fn wait_for(client: &Client, css: &str, timeout: Duration) -> fantoccini::
         .unwrap_or_else(|e| panic!("the page never showed {css}: {e}"))
 }
 
-async fn start_from_page(client: &Client, token: &str) {
-    let field = client.find(Locator::Css("#token")).await.unwrap();
+async fn type_into(client: &Client, css: &str, text: &str) {
+    let field = client.find(Locator::Css(css)).await.unwrap();
     field.clear().await.unwrap();
-    field.send_keys(token).await.unwrap();
+    field.send_keys(text).await.unwrap();
+}
+
+async fn start_from_page(client: &Client, token: &str) {
+    type_into(client, "#token", token).await;
     client
         .find(Locator::Css("#cell"))
         .await
@@ -91,6 +95,32 @@ async fn start_from_page(client: &Client, token: &str) {
         .unwrap();
     client
         .find(Locator::Css("#submit"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+/// Fills the page's fleet form (the right token, the region's corners as typed, the cells chosen)
+/// and submits it.
+async fn start_fleet_from_page(client: &Client, start: [&str; 3], end: [&str; 3], cells: &[&str]) {
+    type_into(client, "#token", TOKEN).await;
+    for (corner, values) in [("#region-start", start), ("#region-end", end)] {
+        for (axis, value) in ["x", "y", "z"].into_iter().zip(values) {
+            type_into(client, &format!("{corner} input[name={axis}]"), value).await;
+        }
+    }
+    client
+        .execute(
+            "const chosen = arguments[0];
+             for (const o of document.getElementById('region-cells').options) o.selected = chosen.includes(o.value);",
+            vec![json!(cells)],
+        )
+        .await
+        .unwrap();
+    client
+        .find(Locator::Css("#submit-fleet"))
         .await
         .unwrap()
         .click()
@@ -188,6 +218,24 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     )
     .unwrap();
     assert_eq!(get_json(&base, "/v1/jobs").await["jobs"], json!([]));
+    // A fleet job with a coordinate that is not a number: the API's 400 naming the region is on
+    // the page, and no job was made.
+    start_fleet_from_page(
+        &client,
+        ["0.5", "zero", "0.2"],
+        ["0.5", "0.3", "0.2"],
+        &["any"],
+    )
+    .await;
+    let banner = wait_for(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
+    let message = banner.text().await.unwrap();
+    assert!(message.contains("400"), "{message}");
+    assert!(message.contains("(region)"), "{message}");
+    assert!(
+        message.contains("region.start must be [x, y, z]"),
+        "{message}"
+    );
+    assert_eq!(get_json(&base, "/v1/jobs").await["jobs"], json!([]));
     // With no job yet the page still draws the fleet: the empty job list and the cell's base.
     assert!(text_of(&client, "#jobs").await.contains("no jobs yet"));
     wait_for(&client, "#topview circle", Duration::from_secs(5)).await;
@@ -256,6 +304,24 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         shown.contains(&format!("RMS {rms:.2} mm")),
         "{shown} vs {accuracy}"
     );
+    // The motion's figures beside it: the same tool tilt and angle to the normal as the API.
+    let result = &job["result"];
+    let motion = text_of(&client, "#motion").await;
+    let tilt = result["max_tool_tilt_deg"].as_f64().unwrap();
+    assert!(
+        motion.contains(&format!("max tool tilt {tilt:.2}°")),
+        "{motion} vs {result}"
+    );
+    let off_normal = match result["mean_tool_axis_off_normal_deg"].as_f64() {
+        Some(deg) => format!("off normal {deg:.2}°"),
+        None => "off normal no normal known".to_string(),
+    };
+    assert!(motion.contains(&off_normal), "{motion} vs {off_normal}");
+    let speed = result["tool_speed_mm_s"].as_f64().unwrap();
+    assert!(
+        motion.contains(&format!("tool speed {speed:.1} mm/s")),
+        "{motion}"
+    );
     let traced = job["result"]["traced_points_world"]
         .as_array()
         .unwrap()
@@ -283,6 +349,62 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     assert!(
         (page_max_mm - api_max_mm).abs() <= 0.01 * api_max_mm + 0.01,
         "page max {page_max_mm} mm, API max {api_max_mm} mm"
+    );
+
+    // A fleet job from the page over the edge the cell just traced (its true ends), on the cell
+    // chosen by name: created, and listed as a fleet job with its part.
+    let truth = result["ground_truth_world"].as_array().unwrap();
+    let corner =
+        |p: &Value| -> [String; 3] { [0, 1, 2].map(|k| p[k].as_f64().unwrap().to_string()) };
+    let (start, end) = (corner(&truth[0]), corner(truth.last().unwrap()));
+    start_fleet_from_page(
+        &client,
+        start.each_ref().map(String::as_str),
+        end.each_ref().map(String::as_str),
+        &[CELL],
+    )
+    .await;
+    let shown = wait_for(&client, "#start-result", Duration::from_secs(5)).await;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !shown.text().await.unwrap().contains("fleet job") {
+        let banner = text_of(&client, "#error").await;
+        assert!(Instant::now() < deadline, "no fleet job started: {banner}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let jobs = get_json(&base, "/v1/jobs").await;
+    let fleet = jobs["jobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|j| j["kind"] == "fleet")
+        .unwrap_or_else(|| panic!("no fleet job: {jobs}"));
+    assert_eq!(fleet["plan"]["requested"], json!([CELL]), "{fleet}");
+    let parts = fleet["plan"]["parts"].as_array().unwrap();
+    assert_eq!(parts.len(), 1, "{fleet}");
+    let fleet_row = wait_for(
+        &client,
+        &format!("tr[data-job='{}']", fleet["id"].as_str().unwrap()),
+        Duration::from_secs(5),
+    )
+    .await;
+    assert!(
+        fleet_row
+            .text()
+            .await
+            .unwrap()
+            .contains(&format!("fleet: {CELL}")),
+        "{fleet}"
+    );
+    let part_row = wait_for(
+        &client,
+        &format!("tr[data-job='{}']", parts[0]["job"].as_str().unwrap()),
+        Duration::from_secs(5),
+    )
+    .await;
+    let part_text = part_row.text().await.unwrap();
+    assert!(
+        part_text.starts_with('↳') && part_text.contains(CELL),
+        "{part_text}"
     );
 
     let png = client.screenshot().await.unwrap();

@@ -8,6 +8,7 @@ const POLL_MS = 2000;
 const SNAPSHOT_MS = 3000;
 const TOKEN_KEY = "edgetrace.token";
 const SVG_NS = "http://www.w3.org/2000/svg";
+const ANY_CELL = "any"; // a region job over every ready cell
 
 const $ = (id) => document.getElementById(id);
 const state = { cells: [], jobs: [], selectedJob: null, source: null, sourceJob: null, renderedResult: null };
@@ -110,6 +111,16 @@ function renderCells() {
   if (ids.join() !== Array.from(select.options).map((o) => o.value).join()) {
     select.replaceChildren(...ids.map((id) => el("option", { value: id }, id)));
     if (ids.includes(chosen)) select.value = chosen;
+  }
+  const regionCells = $("region-cells");
+  const options = [ANY_CELL, ...ids];
+  if (options.join() !== Array.from(regionCells.options).map((o) => o.value).join()) {
+    const selected = new Set(Array.from(regionCells.selectedOptions).map((o) => o.value));
+    regionCells.replaceChildren(...options.map((id) => {
+      const option = el("option", { value: id }, id === ANY_CELL ? "any ready cell" : id);
+      option.selected = selected.has(id);
+      return option;
+    }));
   }
 }
 
@@ -305,6 +316,15 @@ function distanceToPolyline(p, line) {
   return best;
 }
 
+// The motion's figures of a result: tool speed, the tool axis's tilt and its angle to the surface
+// normal (null when no normal was known), limit violations and base moves.
+function motionText(r) {
+  const deg = (x) => (typeof x === "number" ? `${fmt(x, 2)}°` : "–");
+  const offNormal = r.mean_tool_axis_off_normal_deg === null ? "no normal known" : deg(r.mean_tool_axis_off_normal_deg);
+  return `tool speed ${fmt(r.tool_speed_mm_s, 1)} mm/s · max tool tilt ${deg(r.max_tool_tilt_deg)} · ` +
+    `mean tool axis off normal ${offNormal} · limit violations ${r.limit_violations ?? "–"} · base moves ${r.base_moves ?? "–"}`;
+}
+
 function renderEdge(job) {
   if (state.renderedResult === job.id + job.state) return;
   state.renderedResult = job.id + job.state;
@@ -323,6 +343,7 @@ function renderEdge(job) {
     acc.textContent = a && a.error ? `no accuracy: ${a.error}` : truth.length ? "no accuracy data" : `${traced.length} points traced; the scene has no ground truth`;
     acc.className = "muted";
   }
+  $("motion").textContent = motionText(r);
   const [u, v] = widestAxes(truth.length ? truth : traced);
   const names = ["x (m)", "y (m)", "z (m)"];
   plot($("edge-plan"), [
@@ -391,31 +412,59 @@ async function refresh() {
   }
 }
 
-async function startJob(event) {
-  event.preventDefault();
+// Posts a job request with the token from the form; the new job is selected and followed, or the
+// API's refusal shown in the banner.
+async function submitJob(button, request) {
   clearError();
   const token = $("token").value.trim();
   if (token) sessionStorage.setItem(TOKEN_KEY, token); else sessionStorage.removeItem(TOKEN_KEY);
-  const cell = $("cell").value;
-  if (!cell) { showError("no cell to start a job on: none is on the bus"); return; }
-  $("submit").disabled = true;
+  button.disabled = true;
   try {
-    const job = await api("POST", "/v1/jobs", { cell, mode: $("mode").value });
-    $("start-result").textContent = `job ${job.id.slice(0, 8)} queued on ${job.cell}`;
+    const job = await api("POST", "/v1/jobs", { ...request, mode: $("mode").value });
+    const parts = job.kind === "fleet" && job.plan ? ` in ${job.plan.parts.length} part(s)` : "";
+    $("start-result").textContent = `${job.kind === "fleet" ? "fleet job" : "job"} ${job.id.slice(0, 8)} queued on ${job.cell}${parts}`;
     state.selectedJob = job.id;
     state.jobs.unshift(job);
     renderJobs();
     showJob(job);
+    if (job.kind === "fleet") refresh(); // lists its parts
   } catch (e) {
     $("start-result").textContent = "";
     showError(e.message);
   } finally {
-    $("submit").disabled = false;
+    button.disabled = false;
   }
+}
+
+function startJob(event) {
+  event.preventDefault();
+  const cell = $("cell").value;
+  if (!cell) { clearError(); showError("no cell to start a job on: none is on the bus"); return; }
+  submitJob($("submit"), { cell });
+}
+
+// A corner of the region as typed: numbers where they parse, otherwise the text itself, so the
+// API's check names what is wrong.
+function regionPoint(fieldset) {
+  return ["x", "y", "z"].map((axis) => {
+    const text = fieldset.querySelector(`input[name=${axis}]`).value.trim();
+    const number = Number(text);
+    return text !== "" && isFinite(number) ? number : text;
+  });
+}
+
+// A region job: the region's corners, and "any" or the cells chosen.
+function startFleetJob(event) {
+  event.preventDefault();
+  const chosen = Array.from($("region-cells").selectedOptions).map((o) => o.value);
+  const cells = chosen.length === 0 || chosen.includes(ANY_CELL) ? { cell: ANY_CELL } : { cells: chosen };
+  const region = { start: regionPoint($("region-start")), end: regionPoint($("region-end")) };
+  submitJob($("submit-fleet"), { ...cells, region });
 }
 
 $("token").value = sessionStorage.getItem(TOKEN_KEY) || "";
 $("start").addEventListener("submit", startJob);
+$("start-fleet").addEventListener("submit", startFleetJob);
 $("cell").addEventListener("change", () => setCameraCell($("cell").value));
 refresh().then(refreshSnapshot);
 setInterval(refresh, POLL_MS);
