@@ -3,7 +3,9 @@
 //! reaches from its place. Each announces its robot, base pose and reach on `cell/info`, which
 //! `GET /v1/cells` shows; one job over both with the edge's approximate start and end is split
 //! by reach, each cell traces its part at once, and the stitched edge covers the whole true
-//! edge with no gap, scored against the simulator's ground truth overall and per cell.
+//! edge with no gap, scored against the simulator's ground truth overall and per cell. A second
+//! such job, cancelled as soon as a part traces, ends `cancelled` with every part, both arms
+//! stop, and a cell then traces a short stretch again.
 
 mod common;
 
@@ -156,4 +158,60 @@ async fn two_cells_trace_one_edge_split_by_reach_and_stitched_without_gaps() {
             .all(|j| j["parent"] == id && j["state"] == "succeeded")
     );
     eprintln!("fleet job: {summary}");
+
+    // A second fleet job over both, cancelled once a part traces: every part ends cancelled
+    // (whether it was tracing or still queued), so does the fleet job, and both arms stop.
+    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh_port}")).await;
+    let (status, job) = post_job(
+        &base,
+        &json!({"cells": ["cell-a", "cell-b"], "region": region}).to_string(),
+    )
+    .await;
+    assert_eq!(status, 201, "{job}");
+    let id = job["id"].as_str().unwrap();
+    let parts: Vec<String> = job["plan"]["parts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["job"].as_str().unwrap().to_string())
+        .collect();
+    // At once, while the fleet job itself may still be marked queued (its parts start first).
+    wait_until_tracing(&base, &parts[0]).await;
+    let response = http()
+        .post(format!("{base}/v1/jobs/{id}/cancel"))
+        .timeout(Duration::from_secs(30))
+        .send()
+        .await
+        .unwrap();
+    let status = response.status().as_u16();
+    let cancelled: Value = response.json().await.unwrap();
+    assert_eq!(
+        (status, cancelled["state"].as_str()),
+        (200, Some("cancelled")),
+        "{cancelled}"
+    );
+    for part in &parts {
+        let part = get_json(&base, &format!("/v1/jobs/{part}")).await;
+        assert_eq!(part["state"], "cancelled", "{part}");
+        assert!(
+            part["error"].as_str().unwrap().contains("cancelled"),
+            "{part}"
+        );
+    }
+    for (cell, _) in CELLS {
+        assert_arm_still(&session, cell).await;
+    }
+
+    // The cells take work again: a short stretch on one of them succeeds.
+    let short = json!({"start": [0.5, 0.30, 0.22], "end": [0.5, 0.15, 0.22]});
+    let (status, job) = post_job(
+        &base,
+        &json!({"cells": ["cell-a"], "region": short}).to_string(),
+    )
+    .await;
+    assert_eq!(status, 201, "{job}");
+    let done = wait_for_job(&base, job["id"].as_str().unwrap(), Duration::from_secs(120)).await;
+    assert_eq!(done["state"], "succeeded", "{}", done["error"]);
+    let traced = done["result"]["accuracy"]["points"].as_u64().unwrap();
+    assert!(traced > 50, "{}", done["result"]["accuracy"]);
 }

@@ -9,9 +9,6 @@
 mod common;
 
 use common::*;
-use edgetrace_bus::{BusConfig, keys};
-use edgetrace_proto::v1::{ArmState, ArmStatus};
-use prost::Message;
 use serde_json::Value;
 use std::time::Duration;
 
@@ -71,48 +68,10 @@ async fn read_events(base: &str, id: &str) -> Vec<(String, Value)> {
         .collect()
 }
 
-async fn arm_states(session: &zenoh::Session, n: usize) -> Vec<ArmState> {
-    let subscriber = session
-        .declare_subscriber(keys::arm_state(CELL))
-        .await
-        .unwrap();
-    let mut states = Vec::new();
-    while states.len() < n {
-        let sample = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
-            .await
-            .expect("no arm state")
-            .unwrap();
-        states.push(ArmState::decode(&*sample.payload().to_bytes()).unwrap());
-    }
-    states
-}
-
-/// The arm is not moving: stopped or idle, and its joints still over a few samples.
-async fn assert_arm_still(session: &zenoh::Session) {
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let states = arm_states(session, 20).await;
-    let (first, last) = (&states[0], &states[states.len() - 1]);
-    assert!(
-        states.iter().all(|s| s.status != ArmStatus::Moving as i32),
-        "the arm still moves: {:?}",
-        last.status
-    );
-    for (a, b) in first.positions.iter().zip(&last.positions) {
-        assert!((a - b).abs() < 1e-6, "a joint moved after the stop");
-    }
-}
-
 fn metric(text: &str, name_and_labels: &str) -> f64 {
     text.lines()
         .find_map(|l| l.strip_prefix(name_and_labels)?.trim().parse().ok())
         .unwrap_or_else(|| panic!("{name_and_labels} not in the metrics"))
-}
-
-async fn wait_until_tracing(base: &str, id: &str) {
-    wait_for_job_state(base, id, Duration::from_secs(120), |j| {
-        j["state"] == "running" && j["progress"]["phase"] == "moving"
-    })
-    .await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -301,16 +260,7 @@ async fn the_api_is_secured_live_and_stops_arms() {
     assert!(detections > 10.0, "{detections}");
 
     // Cancel: a queued job at once and it never runs; a running one stops its arm.
-    let session = zenoh::open(
-        BusConfig {
-            connect: vec![format!("tcp/127.0.0.1:{zenoh_port}")],
-            ..Default::default()
-        }
-        .to_zenoh()
-        .unwrap(),
-    )
-    .await
-    .unwrap();
+    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh_port}")).await;
     let running = submit(&base).await;
     let queued = submit(&base).await;
     let (status, job) = send(authed(
@@ -336,7 +286,7 @@ async fn the_api_is_secured_live_and_stops_arms() {
         job["error"].as_str().unwrap().contains("cancelled"),
         "{job}"
     );
-    assert_arm_still(&session).await;
+    assert_arm_still(&session, CELL).await;
     let (status, body) = send(authed(
         http().post(format!("{base}/v1/jobs/{running}/cancel")),
     ))
@@ -363,7 +313,7 @@ async fn the_api_is_secured_live_and_stops_arms() {
         serde_json::json!([tracing]),
         "{report}"
     );
-    assert_arm_still(&session).await;
+    assert_arm_still(&session, CELL).await;
     let job = wait_for_job(&base, &tracing, Duration::from_secs(30)).await;
     assert_eq!(job["state"], "cancelled", "{job}");
     assert!(job["error"].as_str().unwrap().contains("e-stop"), "{job}");

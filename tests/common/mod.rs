@@ -324,3 +324,57 @@ pub async fn latest_arm_state(
     <edgetrace_proto::v1::ArmState as prost::Message>::decode(&*sample.payload().to_bytes())
         .unwrap()
 }
+
+/// The next `n` `ArmState`s the cell's arm driver publishes.
+pub async fn arm_states(
+    session: &zenoh::Session,
+    cell: &str,
+    n: usize,
+) -> Vec<edgetrace_proto::v1::ArmState> {
+    let subscriber = session
+        .declare_subscriber(edgetrace_bus::keys::arm_state(cell))
+        .await
+        .unwrap();
+    let mut states = Vec::new();
+    while states.len() < n {
+        let sample = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
+            .await
+            .expect("no arm state")
+            .unwrap();
+        states.push(
+            <edgetrace_proto::v1::ArmState as prost::Message>::decode(
+                &*sample.payload().to_bytes(),
+            )
+            .unwrap(),
+        );
+    }
+    states
+}
+
+/// The cell's arm is not moving: stopped or idle, and its joints still over a few samples.
+pub async fn assert_arm_still(session: &zenoh::Session, cell: &str) {
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let states = arm_states(session, cell, 20).await;
+    let (first, last) = (&states[0], &states[states.len() - 1]);
+    assert!(
+        states
+            .iter()
+            .all(|s| s.status != edgetrace_proto::v1::ArmStatus::Moving as i32),
+        "the arm of {cell} still moves: {:?}",
+        last.status
+    );
+    for (a, b) in first.positions.iter().zip(&last.positions) {
+        assert!(
+            (a - b).abs() < 1e-6,
+            "a joint of {cell} moved after the stop"
+        );
+    }
+}
+
+/// Waits until the job is running and moving along the edge.
+pub async fn wait_until_tracing(base: &str, id: &str) {
+    wait_for_job_state(base, id, Duration::from_secs(120), |j| {
+        j["state"] == "running" && j["progress"]["phase"] == "moving"
+    })
+    .await;
+}

@@ -283,6 +283,14 @@ pub fn path_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiE
     path.map(|Path(id)| id).map_err(|e| bad_path("id", e))
 }
 
+/// A cell's name in a path, or a 400 naming `id` when it is not a valid cell name.
+pub fn cell_path_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiError> {
+    let cell = path_id(path)?;
+    edgetrace_bus::keys::validate_name("cell", &cell)
+        .map_err(|e| ApiError::field(StatusCode::BAD_REQUEST, "id", e.to_string()))?;
+    Ok(cell)
+}
+
 /// The stored job, or a 404 naming the id.
 pub fn find_job(state: &AppState, id: &str) -> Result<Job, ApiError> {
     state
@@ -388,12 +396,12 @@ pub async fn list_jobs(State(state): State<AppState>) -> Result<Json<JobList>, A
     Ok(Json(JobList { jobs }))
 }
 
-/// Waits up to [`CANCEL_WAIT`] for job `id` to end.
+/// Waits up to [`CANCEL_WAIT`] for job `id` to end; false if it did not in time.
 async fn wait_for_end(
     events: &mut tokio::sync::broadcast::Receiver<crate::store::JobEvent>,
     id: &str,
-) {
-    let _ = tokio::time::timeout(CANCEL_WAIT, async {
+) -> bool {
+    tokio::time::timeout(CANCEL_WAIT, async {
         while let Ok(event) = events.recv().await {
             if let crate::store::JobEvent::State { job_id, state, .. } = event
                 && job_id == id
@@ -403,7 +411,8 @@ async fn wait_for_end(
             }
         }
     })
-    .await;
+    .await
+    .is_ok()
 }
 
 /// Cancel a job. A queued job is cancelled at once; a running one is stopped through its cell
@@ -430,11 +439,6 @@ pub async fn cancel_job(
     let job = find_job(&state, &id)?;
     let reason = "cancelled by request";
     match job.state {
-        JobState::Queued
-            if state
-                .store
-                .transition(&id, JobState::Queued, JobState::Cancelled, Some(reason))
-                .map_err(ApiError::internal)? => {}
         s if s.is_terminal() => {
             return Err(ApiError::field(
                 StatusCode::CONFLICT,
@@ -442,7 +446,8 @@ pub async fn cancel_job(
                 format!("job {id} already ended ({})", s.as_str()),
             ));
         }
-        // A fleet job: every part is cancelled; the fleet job ends when they have.
+        // A fleet job, even one still marked queued while its parts already run: every part is
+        // cancelled; the fleet job ends when they have.
         _ if job.kind == "fleet" => {
             state
                 .runner
@@ -450,23 +455,15 @@ pub async fn cancel_job(
                 .map_err(ApiError::internal)?;
             wait_for_end(&mut events, &id).await;
         }
+        JobState::Queued
+            if state
+                .store
+                .transition(&id, JobState::Queued, JobState::Cancelled, Some(reason))
+                .map_err(ApiError::internal)? => {}
         // Running (or started just now): the runner stops it through the cell.
         _ => {
-            if state.runner.cancel(&id, reason) {
-                let ended = tokio::time::timeout(CANCEL_WAIT, async {
-                    while let Ok(event) = events.recv().await {
-                        if let crate::store::JobEvent::State { job_id, state, .. } = event
-                            && job_id == id
-                            && state.is_terminal()
-                        {
-                            return;
-                        }
-                    }
-                })
-                .await;
-                if ended.is_err() {
-                    return Ok((StatusCode::ACCEPTED, Json(find_job(&state, &id)?)).into_response());
-                }
+            if state.runner.cancel(&id, reason) && !wait_for_end(&mut events, &id).await {
+                return Ok((StatusCode::ACCEPTED, Json(find_job(&state, &id)?)).into_response());
             }
         }
     }
@@ -484,19 +481,24 @@ pub async fn cancel_job(
     Ok(Json(job).into_response())
 }
 
-fn points_of(
+/// A job's traced points as a download: `content_type`, rendered by `render`; a 409 while the
+/// job has no result.
+fn download(
     state: &AppState,
     path: Result<Path<String>, PathRejection>,
-) -> Result<Vec<[f64; 3]>, ApiError> {
+    content_type: &'static str,
+    render: fn(&[[f64; 3]]) -> String,
+) -> Result<Response, ApiError> {
     let id = path_id(path)?;
     let job = find_job(state, &id)?;
-    export::traced_points(job.result.as_ref()).map_err(|e| {
+    let points = export::traced_points(job.result.as_ref()).map_err(|e| {
         ApiError::field(
             StatusCode::CONFLICT,
             "id",
             format!("job {id} ({}): {e}", job.state.as_str()),
         )
-    })
+    })?;
+    Ok(([(header::CONTENT_TYPE, content_type)], render(&points)).into_response())
 }
 
 /// The traced points of a job as CSV: `x_m,y_m,z_m`, world frame, in trace order.
@@ -513,12 +515,7 @@ pub async fn result_csv(
     State(state): State<AppState>,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Response, ApiError> {
-    let points = points_of(&state, path)?;
-    Ok((
-        [(header::CONTENT_TYPE, "text/csv; charset=utf-8")],
-        export::to_csv(&points),
-    )
-        .into_response())
+    download(&state, path, "text/csv; charset=utf-8", export::to_csv)
 }
 
 /// The traced points of a job as an ASCII PLY point cloud, world frame.
@@ -535,12 +532,7 @@ pub async fn result_ply(
     State(state): State<AppState>,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Response, ApiError> {
-    let points = points_of(&state, path)?;
-    Ok((
-        [(header::CONTENT_TYPE, "application/x-ply")],
-        export::to_ply(&points),
-    )
-        .into_response())
+    download(&state, path, "application/x-ply", export::to_ply)
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 //! (robot model, base pose in world, fixed or mobile, reach), e-stops for one cell or the whole fleet,
 //! and the Prometheus metrics.
 
-use crate::api::{AppState, CELL_SERVICES, path_id};
+use crate::api::{AppState, CELL_SERVICES, cell_path_id};
 use crate::error::{ApiError, ErrorBody};
 use crate::store::JobState;
 use axum::Json;
@@ -197,9 +197,7 @@ pub async fn estop_cell(
     State(state): State<AppState>,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Json<EstopReport>, ApiError> {
-    let cell = path_id(path)?;
-    edgetrace_bus::keys::validate_name("cell", &cell)
-        .map_err(|e| ApiError::field(axum::http::StatusCode::BAD_REQUEST, "id", e.to_string()))?;
+    let cell = cell_path_id(path)?;
     let cells = vec![cell.clone()];
     let (failed, cancelled) = state
         .runner

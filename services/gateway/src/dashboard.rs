@@ -6,7 +6,7 @@
 //! latest camera frame with the edge the detector found in it drawn over it
 //! ([`crate::snapshot`]).
 
-use crate::api::{AppState, path_id};
+use crate::api::{AppState, cell_path_id};
 use crate::error::{ApiError, ErrorBody};
 use crate::snapshot;
 use axum::Router;
@@ -72,9 +72,7 @@ pub async fn cell_snapshot(
     State(state): State<AppState>,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Response, ApiError> {
-    let cell = path_id(path)?;
-    keys::validate_name("cell", &cell)
-        .map_err(|e| ApiError::field(StatusCode::BAD_REQUEST, "id", e.to_string()))?;
+    let cell = cell_path_id(path)?;
     if !state.fleet.cells().contains(&cell) {
         return Err(ApiError::field(
             StatusCode::NOT_FOUND,
