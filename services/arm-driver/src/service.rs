@@ -78,13 +78,13 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         .subscribe::<ArmCommand>(keys::arm_command(&common.cell))
         .await?;
     let state_out = bus
-        .publisher::<ArmState>(keys::arm_state(&common.cell))
+        .publisher_latest::<ArmState>(keys::arm_state(&common.cell))
         .await?;
     let base_commands = bus
         .subscribe::<BaseCommand>(keys::base_command(&common.cell))
         .await?;
     let base_out = bus
-        .publisher::<BaseState>(keys::base_state(&common.cell))
+        .publisher_latest::<BaseState>(keys::base_state(&common.cell))
         .await?;
     let header = Header::new(&common.cell);
     let base_header = Header::new(&common.cell);

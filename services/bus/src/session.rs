@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
+use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
 #[derive(Debug, Error)]
@@ -137,8 +138,32 @@ impl Bus {
         self.decode_errors.load(Ordering::Relaxed)
     }
 
+    /// Every message delivered (commands, progress, results): when the link's queue is full the
+    /// put waits for room rather than dropping the message, as Zenoh's default would after 1 ms.
     pub async fn publisher<M: Message>(&self, key: String) -> Result<Publisher<M>, BusError> {
-        let publisher = self.session.declare_publisher(key).await.map_err(zerr)?;
+        self.declare_publisher(key, CongestionControl::Block).await
+    }
+
+    /// Only the newest message matters (frames, state at a fixed rate): under congestion a
+    /// message is dropped rather than holding up the next one.
+    pub async fn publisher_latest<M: Message>(
+        &self,
+        key: String,
+    ) -> Result<Publisher<M>, BusError> {
+        self.declare_publisher(key, CongestionControl::Drop).await
+    }
+
+    async fn declare_publisher<M: Message>(
+        &self,
+        key: String,
+        congestion_control: CongestionControl,
+    ) -> Result<Publisher<M>, BusError> {
+        let publisher = self
+            .session
+            .declare_publisher(key)
+            .congestion_control(congestion_control)
+            .await
+            .map_err(zerr)?;
         Ok(Publisher {
             publisher,
             _message: PhantomData,

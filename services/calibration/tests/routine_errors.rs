@@ -65,7 +65,7 @@ async fn scripted_cell(cell: &str, port: u16, driver: Driver, camera: bool) -> B
     };
     let bus = Bus::open(&config, cell).await.unwrap();
     let states = bus
-        .publisher::<ArmState>(keys::arm_state(cell))
+        .publisher_latest::<ArmState>(keys::arm_state(cell))
         .await
         .unwrap();
     let commands = bus
@@ -73,7 +73,7 @@ async fn scripted_cell(cell: &str, port: u16, driver: Driver, camera: bool) -> B
         .await
         .unwrap();
     let infos = bus
-        .publisher::<CameraInfo>(keys::camera_info(cell))
+        .publisher_latest::<CameraInfo>(keys::camera_info(cell))
         .await
         .unwrap();
     // The last trajectory and how many there were.

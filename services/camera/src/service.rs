@@ -242,10 +242,10 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         .subscribe_latest::<ArmState>(keys::arm_state(&common.cell))
         .await?;
     let frames = bus
-        .publisher::<RgbdFrame>(keys::camera_frame(&common.cell))
+        .publisher_latest::<RgbdFrame>(keys::camera_frame(&common.cell))
         .await?;
     let info = bus
-        .publisher::<CameraInfo>(keys::camera_info(&common.cell))
+        .publisher_latest::<CameraInfo>(keys::camera_info(&common.cell))
         .await?;
     let frame_header = Header::new(&common.cell);
     let info_header = Header::new(&common.cell);

@@ -214,7 +214,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         .subscribe_latest::<RgbdFrame>(keys::camera_frame(&common.cell))
         .await?;
     let edges = bus
-        .publisher::<EdgeObservation>(keys::detector_edge(&common.cell))
+        .publisher_latest::<EdgeObservation>(keys::detector_edge(&common.cell))
         .await?;
     let method_queries = bus.queryable(keys::detector_method(&common.cell)).await?;
     let mut method = Method::Acute;
