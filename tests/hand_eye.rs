@@ -8,9 +8,10 @@
 
 mod common;
 
-use common::{BIN, Children, path_in, post_job, spawn_service, wait_for_cell, wait_for_job};
+use common::{
+    BIN, Children, free_port, path_in, post_job, spawn_service, wait_for_cell, wait_for_job,
+};
 use serde_json::Value;
-use std::net::TcpListener;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -23,14 +24,6 @@ const TRUE_HAND_EYE: &str = "{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.57079
 /// The guess: 10.6 mm along flange x and y (15 mm in all) and 3° of pitch off the truth.
 const GUESS: &str =
     "{ xyz = [0.0606, 0.0106, 0.0], rpy = [0.0, 0.05235987755982988, -1.5707963267948966] }";
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn cell_config(zenoh_port: u16) -> String {
     format!(
