@@ -78,9 +78,10 @@ fn show(progress: Progress, since: &mut Instant) {
                 distance_m * 1e3
             )
         }
-        Progress::Retrying { view, reason, .. } => {
-            println!("view {view}: the move was stopped ({reason}); sending it again")
+        Progress::Retrying { goal, reason } => {
+            println!("to {goal}: the move was stopped ({reason}); sending it again")
         }
+        Progress::Returned => println!("back at the start pose ({seconds:.1} s)"),
         Progress::NotFound { error, .. } => println!("board not found: {error} ({seconds:.2} s)"),
     }
     let _ = std::io::stdout().flush();

@@ -9,7 +9,8 @@
 mod common;
 
 use common::{
-    BIN, Children, free_port, path_in, post_job, spawn_service, wait_for_cell, wait_for_job,
+    BIN, Children, free_port, latest_arm_state, path_in, post_job, spawn_service, wait_for_cell,
+    wait_for_job, zenoh_session,
 };
 use serde_json::Value;
 use std::path::Path;
@@ -138,6 +139,8 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
             .map(|s| spawn_service(s, &config, &path_in(&dir, &format!("calibrate-{s}.log"))))
             .collect(),
     );
+    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh_port}")).await;
+    let start = latest_arm_state(&session, CELL).await.positions;
     let started = std::time::Instant::now();
     let run = Command::new(BIN)
         .args([
@@ -151,6 +154,7 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
         .output()
         .unwrap();
     eprintln!("calibrate took {:.1} s", started.elapsed().as_secs_f64());
+    let end = latest_arm_state(&session, CELL).await.positions;
     drop(calibrating);
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(
@@ -165,6 +169,14 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
                 .lines()
                 .any(|l| l.starts_with(&line) && l.contains("board found")),
             "no {line:?} with the board found in {stdout}"
+        );
+    }
+    assert!(stdout.contains("back at the start pose"), "{stdout}");
+    for (joint, (a, b)) in start.iter().zip(&end).enumerate() {
+        assert!(
+            (a - b).abs() < 1e-3,
+            "joint {} ended at {b} rad, not back at {a}",
+            joint + 1
         );
     }
     let (dt_mm, dr_deg) = best_error(&stdout);

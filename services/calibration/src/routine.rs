@@ -50,12 +50,11 @@ pub enum Progress {
     Planned { views: usize },
     /// View `view` (from 1) of `of`: the arm stopped there.
     Reached { view: usize, of: usize },
-    /// The driver's watchdog stopped the move to view `view`; it is sent again.
-    Retrying {
-        view: usize,
-        of: usize,
-        reason: String,
-    },
+    /// The driver's watchdog stopped the move to `goal` ("view 3", "the start pose"); it is
+    /// sent again.
+    Retrying { goal: String, reason: String },
+    /// Every view is taken and the arm is back where it was when the routine started.
+    Returned,
     /// The board was found in view `view`, `distance_m` from the camera.
     Found {
         view: usize,
@@ -159,16 +158,8 @@ pub async fn calibrate(
     let mut missed = Vec::new();
     for (i, q) in plan.iter().enumerate() {
         let view = i + 1;
-        let mut retries = 0;
-        while let Moved::Watchdog(reason) = cell.move_to(q, view).await? {
-            anyhow::ensure!(
-                retries < WATCHDOG_RETRIES,
-                "the arm stopped on the way to view {view}: {reason} ({} times)",
-                retries + 1
-            );
-            retries += 1;
-            progress(Progress::Retrying { view, of, reason });
-        }
+        cell.move_retrying(q, &format!("view {view}"), progress)
+            .await?;
         let (settled_ns, joints) = cell.settle(view).await?;
         progress(Progress::Reached { view, of });
         let t_base_flange = cell.robot.forward(&joints)?;
@@ -201,6 +192,9 @@ pub async fn calibrate(
             }
         }
     }
+    cell.move_retrying(&state.positions, "the start pose", progress)
+        .await?;
+    progress(Progress::Returned);
     let hand_eye = handeye::calibrate(&found).with_context(|| not_found_in(&missed, of))?;
     Ok(Report {
         hand_eye,
@@ -300,8 +294,32 @@ impl Cell {
         Ok(())
     }
 
+    /// Moves to `q` (`goal` names it in errors and progress), sending the move again when the
+    /// driver's watchdog stopped it, [`WATCHDOG_RETRIES`] times at most.
+    async fn move_retrying(
+        &self,
+        q: &[f64],
+        goal: &str,
+        progress: &mut dyn FnMut(Progress),
+    ) -> anyhow::Result<()> {
+        let mut retries = 0;
+        while let Moved::Watchdog(reason) = self.move_to(q, goal).await? {
+            anyhow::ensure!(
+                retries < WATCHDOG_RETRIES,
+                "the arm stopped on the way to {goal}: {reason} ({} times)",
+                retries + 1
+            );
+            retries += 1;
+            progress(Progress::Retrying {
+                goal: goal.to_string(),
+                reason,
+            });
+        }
+        Ok(())
+    }
+
     /// Sends a joint move to `q` and follows it until the driver reports it done.
-    async fn move_to(&self, q: &[f64], view: usize) -> anyhow::Result<Moved> {
+    async fn move_to(&self, q: &[f64], goal: &str) -> anyhow::Result<Moved> {
         let start = self.state().await?.positions;
         let points =
             trajectory::joint_move(&self.robot, &start, q, self.settings.joint_speed_fraction);
@@ -335,11 +353,11 @@ impl Cell {
                         ArmStatus::Idle => return Ok(Moved::Reached),
                         ArmStatus::Watchdog => return Ok(Moved::Watchdog(state.message)),
                         ArmStatus::Fault => anyhow::bail!(
-                            "the arm-driver refused the move to view {view}: {}",
+                            "the arm-driver refused the move to {goal}: {}",
                             state.message
                         ),
                         ArmStatus::Stopped => anyhow::bail!(
-                            "the arm stopped on the way to view {view}: {}",
+                            "the arm stopped on the way to {goal}: {}",
                             state.message
                         ),
                         _ => {}
@@ -352,7 +370,7 @@ impl Cell {
                     self.send(Command::Stop(Stop { reason: "calibration move overran".into() }))
                         .await?;
                     anyhow::bail!(
-                        "the arm did not report reaching view {view} on {key} within {:.0} s \
+                        "the arm did not report reaching {goal} on {key} within {:.0} s \
                          of the move's {duration:.1} s",
                         self.settings.timeout_s
                     );

@@ -189,7 +189,8 @@ async fn a_move_stopped_by_the_watchdog_is_sent_again_and_a_camera_without_frame
         "{e}"
     );
     assert!(
-        steps[1].starts_with("Retrying { view: 1") && steps[2].starts_with("Reached { view: 1"),
+        steps[1].starts_with("Retrying { goal: \"view 1\"")
+            && steps[2].starts_with("Reached { view: 1"),
         "{steps:?}"
     );
 }
