@@ -137,11 +137,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
 fn apply(arm: &mut SimArm, command: ArmCommand, now: f64) {
     match command.command {
         Some(Command::Trajectory(t)) => {
-            let points: Vec<(f64, Vec<f64>)> = t
-                .points
-                .into_iter()
-                .map(|p| (p.time_from_start_s, p.positions))
-                .collect();
+            let points = edgetrace_proto::timed_points(t.points);
             let outcome = if t.continues_trajectory_id == 0 {
                 arm.start(t.trajectory_id, &points, now)
             } else {

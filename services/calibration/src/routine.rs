@@ -20,7 +20,7 @@ use edgetrace_optics::Intrinsics;
 use edgetrace_proto::isometry_from_pose;
 use edgetrace_proto::v1::{
     ArmCommand, ArmState, ArmStatus, CameraInfo, JointTrajectory, KeepAlive, RgbdFrame, Stop,
-    TrajectoryPoint, arm_command::Command,
+    arm_command::Command,
 };
 use nalgebra::Isometry3;
 use std::future::Future;
@@ -328,13 +328,7 @@ impl Cell {
         let id = clock::now_ns() / 1000;
         self.send(Command::Trajectory(JointTrajectory {
             trajectory_id: id,
-            points: points
-                .iter()
-                .map(|(t, q)| TrajectoryPoint {
-                    positions: q.clone(),
-                    time_from_start_s: *t,
-                })
-                .collect(),
+            points: edgetrace_proto::trajectory_points(&points),
             continues_trajectory_id: 0,
             splice_at_s: 0.0,
         }))

@@ -9,6 +9,33 @@ pub fn length(points: &[Point3<f64>]) -> f64 {
     points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
 }
 
+/// Arc length from `points[0]` to each of its points.
+pub fn arc_lengths(points: &[Point3<f64>]) -> Vec<f64> {
+    std::iter::once(0.0)
+        .chain(points.windows(2).scan(0.0, |s, w| {
+            *s += (w[1] - w[0]).norm();
+            Some(*s)
+        }))
+        .take(points.len())
+        .collect()
+}
+
+/// The point at arc length `s` along `points`, whose arc lengths `cumulative` are
+/// [`arc_lengths`]`(points)`; beyond either end, on along the end segment's direction.
+pub fn point_at_length(points: &[Point3<f64>], cumulative: &[f64], s: f64) -> Point3<f64> {
+    if points.len() < 2 {
+        return points[0];
+    }
+    let i = cumulative
+        .partition_point(|c| *c <= s)
+        .clamp(1, points.len() - 1);
+    let span = cumulative[i] - cumulative[i - 1];
+    if span <= 0.0 {
+        return points[i];
+    }
+    points[i - 1] + (points[i] - points[i - 1]) * ((s - cumulative[i - 1]) / span)
+}
+
 /// Moving average over `half_window` neighbours each side, to remove the one-pixel staircase of
 /// an edge traced pixel by pixel. The end points are kept where they are.
 pub fn smooth(points: &[Point3<f64>], half_window: usize) -> Vec<Point3<f64>> {
@@ -102,6 +129,27 @@ mod tests {
         (0..n)
             .map(|i| Point3::new(0.4, -(i as f64) * step, 0.2))
             .collect()
+    }
+
+    #[test]
+    fn points_at_arc_lengths_inside_and_beyond_the_ends() {
+        // An L: 0.1 m along -y, then 0.2 m along +z.
+        let l = [
+            Point3::new(0.4, 0.0, 0.2),
+            Point3::new(0.4, -0.1, 0.2),
+            Point3::new(0.4, -0.1, 0.4),
+        ];
+        let cumulative = arc_lengths(&l);
+        assert_eq!(cumulative.len(), 3);
+        assert!((cumulative[2] - 0.3).abs() < 1e-12);
+        let at = |s: f64| point_at_length(&l, &cumulative, s);
+        assert!((at(0.05) - Point3::new(0.4, -0.05, 0.2)).norm() < 1e-12);
+        assert!((at(0.2) - Point3::new(0.4, -0.1, 0.3)).norm() < 1e-12);
+        // Beyond the ends: on along the first and the last segment.
+        assert!((at(-0.02) - Point3::new(0.4, 0.02, 0.2)).norm() < 1e-12);
+        assert!((at(0.35) - Point3::new(0.4, -0.1, 0.45)).norm() < 1e-12);
+        assert!(arc_lengths(&[]).is_empty());
+        assert_eq!(point_at_length(&l[..1], &[0.0], 0.7), l[0]);
     }
 
     #[test]

@@ -21,7 +21,7 @@ use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
 use edgetrace_proto::v1::{
     Ack, ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, CellInfo,
     DetectorMethod, EdgeObservation, JointTrajectory, KeepAlive, PlanarPose, Stop, TraceCancel,
-    TraceProgress, TraceResult, TraceStart, TrajectoryPoint, arm_command::Command,
+    TraceProgress, TraceResult, TraceStart, arm_command::Command,
 };
 use edgetrace_proto::{point_from_vec3, pose_from_isometry, vec3_from_point};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -923,7 +923,7 @@ async fn follow(
         cell,
         Command::Trajectory(JointTrajectory {
             trajectory_id: id,
-            points: wire_points(&points),
+            points: edgetrace_proto::trajectory_points(&points),
             continues_trajectory_id: 0,
             splice_at_s: 0.0,
         }),
@@ -1041,16 +1041,6 @@ async fn follow(
     }
 }
 
-fn wire_points(points: &[(f64, Vec<f64>)]) -> Vec<TrajectoryPoint> {
-    points
-        .iter()
-        .map(|(t, q)| TrajectoryPoint {
-            positions: q.clone(),
-            time_from_start_s: *t,
-        })
-        .collect()
-}
-
 /// Observes ahead while the tool moves and splices the next stretch onto `running`
 /// [`SPLICE_LEAD_S`] ahead of the arm; `None` when there is nothing to continue with (the edge
 /// ends, the view is lost, the continuation would break a limit), so the running stretch ends.
@@ -1147,7 +1137,7 @@ async fn extend(
         cell,
         Command::Trajectory(JointTrajectory {
             trajectory_id: id,
-            points: wire_points(&plan.points),
+            points: edgetrace_proto::trajectory_points(&plan.points),
             continues_trajectory_id: running.id,
             splice_at_s: at,
         }),

@@ -47,14 +47,15 @@ impl AxisProfile {
         if path.is_empty() {
             return None;
         }
-        let length = crate::path::length(path);
+        let cumulative = crate::path::arc_lengths(path);
+        let length = cumulative[cumulative.len() - 1];
         let stations = (length / STATION_M).ceil() as usize + 1;
         let half = (turning.window_m / 2.0 / STATION_M).round() as usize;
         // Wanted axes from `half` stations before the start to `half` after the end.
         let raw: Vec<Vector3<f64>> = (0..stations + 2 * half)
             .map(|k| {
                 let s = (k as f64 - half as f64) * STATION_M;
-                wanted(&point_at(path, s.min(length).max(0.0), s)).normalize()
+                wanted(&crate::path::point_at_length(path, &cumulative, s)).normalize()
             })
             .collect();
         let smoothed = (0..stations).map(|k| {
@@ -86,28 +87,6 @@ impl AxisProfile {
             .try_normalize(1e-9)
             .unwrap_or(self.axes[i])
     }
-}
-
-/// The point at arc length `clamped` along `path`, moved on along the path's end direction by
-/// `s - clamped` when `s` lies beyond either end.
-fn point_at(path: &[Point3<f64>], clamped: f64, s: f64) -> Point3<f64> {
-    if path.len() < 2 {
-        return path[0];
-    }
-    let mut covered = 0.0;
-    for w in path.windows(2) {
-        let span = (w[1] - w[0]).norm();
-        if covered + span >= clamped && span > 0.0 {
-            let f = (clamped - covered) / span;
-            let on = w[0] + (w[1] - w[0]) * f;
-            let direction = (w[1] - w[0]) / span;
-            return on + direction * (s - clamped);
-        }
-        covered += span;
-    }
-    let n = path.len();
-    let direction = (path[n - 1] - path[n - 2]).try_normalize(1e-12);
-    path[n - 1] + direction.unwrap_or_else(Vector3::zeros) * (s - clamped)
 }
 
 /// `from` turned towards `to` by at most `max_angle` radians, about the axis perpendicular to

@@ -472,16 +472,6 @@ fn axis_profile(
     AxisProfile::new(path, &wanted, held, turning).ok_or(PlanError::EmptyPath)
 }
 
-/// Arc length from `path[0]` to each of its points.
-fn arc_lengths(path: &[Point3<f64>]) -> Vec<f64> {
-    std::iter::once(0.0)
-        .chain(path.windows(2).scan(0.0, |s, w| {
-            *s += (w[1] - w[0]).norm();
-            Some(*s)
-        }))
-        .collect()
-}
-
 /// The points of `path` from its first up to the first one eq. 1 or IK rejects, and why.
 fn reachable_prefix(
     geometry: &ToolGeometry,
@@ -491,7 +481,7 @@ fn reachable_prefix(
 ) -> (Vec<Point3<f64>>, Option<PlanError>) {
     let mut reachable = vec![path[0]];
     let mut previous = start.to_vec();
-    for (p, s) in path.iter().zip(arc_lengths(path)).skip(1) {
+    for (p, s) in path.iter().zip(crate::path::arc_lengths(path)).skip(1) {
         match geometry.solve_along(p, Some(&-axes.at(s)), &previous) {
             Ok(q) => {
                 previous = q;
@@ -510,24 +500,16 @@ fn sample_path(
     axes: &AxisProfile,
     profile: &Trapezoid,
 ) -> Result<Timed, PlanError> {
-    let cumulative = arc_lengths(path);
+    let cumulative = crate::path::arc_lengths(path);
     if profile.duration() <= 0.0 || path.len() < 2 {
         return Ok(vec![(SAMPLE_S, start.to_vec())]);
     }
+    let total = cumulative[cumulative.len() - 1];
     let mut previous = start.to_vec();
     let mut out = Vec::new();
     for t in profile.sample_times() {
         let s = profile.position(t);
-        let i = cumulative
-            .partition_point(|c| *c <= s)
-            .clamp(1, path.len() - 1);
-        let span = cumulative[i] - cumulative[i - 1];
-        let f = if span > 0.0 {
-            ((s - cumulative[i - 1]) / span).clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
-        let point = path[i - 1] + (path[i] - path[i - 1]) * f;
+        let point = crate::path::point_at_length(path, &cumulative, s.clamp(0.0, total));
         let q = geometry.solve_along(&point, Some(&-axes.at(s)), &previous)?;
         out.push((t, q.clone()));
         previous = q;
