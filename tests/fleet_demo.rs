@@ -25,8 +25,11 @@ fn three_cells_trace_the_3_m_spar_in_one_job_within_the_bars() {
     assert_eq!(result["state"], "succeeded", "{result}");
     let coverage = result["accuracy"]["coverage"].as_f64().unwrap();
     let rms = result["accuracy"]["rms_mm"].as_f64().unwrap();
-    assert!(coverage >= 0.98, "coverage {coverage}: {result}");
-    assert!(rms <= 2.0, "rms {rms} mm: {result}");
+    // What each cell's kinematics said of its base moves, for a failure to be read without the
+    // logs (the temporary directory goes with the test).
+    let moves = base_move_lines(out.path());
+    assert!(coverage >= 0.98, "coverage {coverage}: {result}\n{moves}");
+    assert!(rms <= 2.0, "rms {rms} mm: {result}\n{moves}");
     assert_eq!(result["gaps"], serde_json::json!([]), "{result}");
     let cells = result["cells"].as_array().unwrap();
     let names: Vec<&str> = cells.iter().map(|c| c["cell"].as_str().unwrap()).collect();
@@ -35,7 +38,7 @@ fn three_cells_trace_the_3_m_spar_in_one_job_within_the_bars() {
         assert_eq!(cell["state"], "succeeded", "{result}");
         assert!(
             cell["accuracy"]["coverage"].as_f64().unwrap() >= 0.95,
-            "{result}"
+            "{result}\n{moves}"
         );
     }
     // The parts run end to end along the spar, each overlapping the next.
@@ -46,4 +49,19 @@ fn three_cells_trace_the_3_m_spar_in_one_job_within_the_bars() {
         );
     }
     assert_eq!(result["limit_violations"], 0, "{result}");
+}
+
+/// The lines of each cell's kinematics log about base moves, re-acquisition and warnings.
+fn base_move_lines(out: &std::path::Path) -> String {
+    let mut lines = Vec::new();
+    for cell in ["cell-1", "cell-2", "cell-3"] {
+        let log = out.join(format!("logs/{cell}-kinematics.log"));
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        lines.extend(
+            text.lines()
+                .filter(|l| l.contains("base") || l.contains("odometry") || l.contains("WARN"))
+                .map(|l| format!("{cell}: {l}")),
+        );
+    }
+    lines.join("\n")
 }
