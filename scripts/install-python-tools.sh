@@ -17,4 +17,12 @@ if ! "$venv/bin/python3" -c "import schemathesis, sys; sys.exit(not schemathesis
   echo "installing schemathesis 4.x into $venv" >&2
   "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'schemathesis>=4,<5' >&2
 fi
+if ! "$venv/bin/python3" -c "import zenoh, sys; from importlib.metadata import version; sys.exit(not version('eclipse-zenoh').startswith('1.10.'))" 2>/dev/null; then
+  echo "installing eclipse-zenoh 1.10.x into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'eclipse-zenoh>=1.10,<1.11' >&2
+fi
+if ! "$venv/bin/python3" -c "import rosbags.typesys, sys; from importlib.metadata import version; sys.exit(not version('rosbags').startswith('0.11.'))" 2>/dev/null; then
+  echo "installing rosbags 0.11.x into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'rosbags>=0.11,<0.12' >&2
+fi
 echo "$venv/bin/python3"

@@ -4,9 +4,9 @@
 
 use crate::{plot, summary};
 use anyhow::{Context, bail};
+use edgetrace_bus::Endpoints;
 use serde_json::{Value, json};
 use std::io::Write;
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -133,6 +133,33 @@ impl Processes {
         Ok(())
     }
 
+    /// Starts the gateway with `config`, waits until it serves and returns where it listens.
+    fn spawn_gateway(&mut self, config: &Path, logs: &Path) -> anyhow::Result<Endpoints> {
+        let ready = logs.join("gateway.ready.json");
+        let _ = std::fs::remove_file(&ready);
+        let log = std::fs::File::create(logs.join("gateway.log"))?;
+        let child = Command::new(std::env::current_exe()?)
+            .args(["gateway", "--config"])
+            .arg(config)
+            .arg("--ready-file")
+            .arg(&ready)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .context("starting the gateway")?;
+        self.0.push(("gateway".to_string(), child));
+        let endpoints = Endpoints::wait_for(&ready, STARTUP_TIMEOUT, || {
+            self.check_alive(logs).map_err(|e| format!("{e:#}"))
+        })?;
+        anyhow::ensure!(
+            endpoints.http.is_some() && endpoints.zenoh_endpoint().is_some(),
+            "the gateway's ready file {} lacks its HTTP address or Zenoh locator",
+            ready.display()
+        );
+        Ok(endpoints)
+    }
+
     /// Fails naming the first process that has exited.
     fn check_alive(&mut self, logs: &Path) -> anyhow::Result<()> {
         for (name, child) in &mut self.0 {
@@ -160,15 +187,11 @@ impl Drop for Processes {
     }
 }
 
-fn free_port() -> anyhow::Result<u16> {
-    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
-}
-
 /// The cell file of the demo's simulated Mover6 cell: the base placement line (empty: at the
 /// world origin) and any further sections (e.g. a mobile base's) are the scenario's.
 fn cell_config(
     cell: &str,
-    zenoh_port: u16,
+    gateway_zenoh: &str,
     scene: &str,
     camera_rate_hz: f64,
     noise: &str,
@@ -180,7 +203,7 @@ fn cell_config(
 cell = "{cell}"
 
 [bus]
-connect = ["tcp/127.0.0.1:{zenoh_port}"]
+connect = ["{gateway_zenoh}"]
 listen = ["tcp/127.0.0.1:0"]
 
 [robot]
@@ -270,16 +293,17 @@ fn configure_robot(robot: &str, cell_file: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn gateway_config(http_port: u16, zenoh_port: u16, store: &Path) -> String {
+/// The demo gateway's file: HTTP and Zenoh on loopback, each on a port the system picks.
+fn gateway_config(store: &Path) -> String {
     format!(
         r#"[http]
-listen = "127.0.0.1:{http_port}"
+listen = "127.0.0.1:0"
 
 [store]
 path = "{}"
 
 [bus]
-listen = ["tcp/127.0.0.1:{zenoh_port}"]
+listen = ["tcp/127.0.0.1:0"]
 "#,
         store.display()
     )
@@ -297,7 +321,6 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     for stale in ["jobs.db", "jobs.db-wal", "jobs.db-shm"] {
         let _ = std::fs::remove_file(args.out.join(stale));
     }
-    let (http_port, zenoh_port) = (free_port()?, free_port()?);
     let gateway_file = args.out.join("gateway.toml");
     let noise = if depth_noise { "d435" } else { "none" };
     let fleet = chosen.as_ref().and_then(|s| s.fleet.as_ref());
@@ -328,6 +351,14 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         Some(_) => args.camera_rate_hz.min(FLEET_CAMERA_RATE_HZ),
         None => args.camera_rate_hz,
     };
+    std::fs::write(&gateway_file, gateway_config(&store))?;
+    let mut processes = Processes(Vec::new());
+    let gateway = processes.spawn_gateway(&gateway_file, &logs)?;
+    let gateway_zenoh = gateway
+        .zenoh_endpoint()
+        .expect("checked when read")
+        .to_string();
+    let http_addr = gateway.http.expect("checked when read");
     let mut cell_files = Vec::new();
     for (cell, placement) in &cells {
         let cell_file = args.out.join(format!("{cell}.toml"));
@@ -335,7 +366,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             &cell_file,
             cell_config(
                 cell,
-                zenoh_port,
+                &gateway_zenoh,
                 scene,
                 camera_rate_hz,
                 noise,
@@ -346,14 +377,11 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         configure_robot(&args.robot, &cell_file)?;
         cell_files.push(cell_file);
     }
-    std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store))?;
 
     let say = |line: String| {
         let mut err = std::io::stderr();
         let _ = writeln!(err, "{line}");
     };
-    let mut processes = Processes(Vec::new());
-    processes.spawn("gateway", "gateway", &gateway_file, &logs)?;
     for ((cell, _), cell_file) in cells.iter().zip(&cell_files) {
         for service in SERVICES {
             // One cell keeps the plain log names it always had.
@@ -373,7 +401,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         logs.display()
     ));
 
-    let base = format!("http://127.0.0.1:{http_port}");
+    let base = format!("http://{http_addr}");
     let http = reqwest::Client::builder()
         .timeout(Duration::from_secs(10))
         .build()?;
@@ -460,7 +488,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     }
     if args.serve {
         say(format!(
-            "serving until interrupted (Ctrl-C):\n  gateway  {base}\n  zenoh    tcp/127.0.0.1:{zenoh_port}"
+            "serving until interrupted (Ctrl-C):\n  gateway  {base}\n  zenoh    {gateway_zenoh}"
         ));
         tokio::signal::ctrl_c().await?;
     }

@@ -57,26 +57,77 @@ for case in json.load(sys.stdin):
 json.dump(points, sys.stdout)
 "#;
 
-/// The Python that has pyrealsense2: `EDGETRACE_PYTHON`, else the venv that
-/// `scripts/install-python-tools.sh` makes, else `python3`.
-fn python_with_pyrealsense2() -> PathBuf {
+/// The Python that has pyrealsense2: `EDGETRACE_PYTHON` as it is, else the venv
+/// `EDGETRACE_VENV` (by default `~/.cache/edgetrace/venv`, the one `make test` uses), which is
+/// made and given pyrealsense2 from PyPI the first time it lacks it.
+fn python_with_pyrealsense2() -> anyhow::Result<PathBuf> {
     if let Some(python) = std::env::var_os("EDGETRACE_PYTHON") {
-        return python.into();
+        return Ok(python.into());
     }
-    let venv = std::env::var_os("EDGETRACE_VENV")
-        .map(PathBuf::from)
-        .or_else(|| {
-            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/edgetrace/venv"))
-        });
-    venv.map(|v| v.join("bin/python3"))
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| "python3".into())
+    let venv = match std::env::var_os("EDGETRACE_VENV") {
+        Some(v) => PathBuf::from(v),
+        None => std::env::var_os("HOME")
+            .map(|h| PathBuf::from(h).join(".cache/edgetrace/venv"))
+            .ok_or_else(|| anyhow::anyhow!("neither EDGETRACE_VENV nor HOME is set"))?,
+    };
+    let python = venv.join("bin/python3");
+    let has_pyrealsense2 = |python: &Path| {
+        Command::new(python)
+            .args(["-c", "import pyrealsense2"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if has_pyrealsense2(&python) {
+        return Ok(python);
+    }
+    eprintln!(
+        "setting up the librealsense reference: pyrealsense2 into {} (once)",
+        venv.display()
+    );
+    if !python.exists() {
+        run_setup(Command::new("python3").arg("-m").arg("venv").arg(&venv))?;
+    }
+    run_setup(Command::new(&python).args([
+        "-m",
+        "pip",
+        "install",
+        "--quiet",
+        "--disable-pip-version-check",
+        "pyrealsense2",
+    ]))?;
+    anyhow::ensure!(
+        has_pyrealsense2(&python),
+        "{} still cannot import pyrealsense2 after installing it",
+        python.display()
+    );
+    Ok(python)
+}
+
+/// Runs one set-up step, failing with its command line and the end of what it printed.
+fn run_setup(command: &mut Command) -> anyhow::Result<()> {
+    let shown = format!("{command:?}");
+    let run = command
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| anyhow::anyhow!("cannot run {shown}: {e}"))?;
+    if !run.status.success() {
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
+        anyhow::bail!(
+            "{shown} failed ({}): {}",
+            run.status,
+            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
+        );
+    }
+    Ok(())
 }
 
 /// librealsense's `rs2_deproject_pixel_to_point` for each case, through pyrealsense2.
 fn librealsense_deprojections(cases: &[Case]) -> anyhow::Result<Vec<[f64; 3]>> {
     use std::io::Write;
-    let python = python_with_pyrealsense2();
+    let python = python_with_pyrealsense2()?;
     let mut child = Command::new(&python)
         .args(["-c", RS2_DEPROJECT_PY])
         .stdin(Stdio::piped())
@@ -94,10 +145,7 @@ fn librealsense_deprojections(cases: &[Case]) -> anyhow::Result<Vec<[f64; 3]>> {
     if !run.status.success() {
         let stderr = String::from_utf8_lossy(&run.stderr);
         let last = stderr.lines().last().unwrap_or("no message");
-        anyhow::bail!(
-            "{} with pyrealsense2 failed: {last} (run scripts/install-python-tools.sh)",
-            python.display()
-        );
+        anyhow::bail!("{} with pyrealsense2 failed: {last}", python.display());
     }
     Ok(serde_json::from_slice(&run.stdout)?)
 }

@@ -49,6 +49,16 @@ struct ServiceArgs {
     /// The cell file (gateway: the gateway file).
     #[arg(long, short)]
     config: PathBuf,
+    /// Once up, write where the service listens (its Zenoh locators and, for the gateway, its
+    /// HTTP address) to this file as JSON: listeners on port 0 get their ports from the system.
+    #[arg(long)]
+    ready_file: Option<PathBuf>,
+}
+
+impl ServiceArgs {
+    fn ready(&self) -> edgetrace_bus::ReadyFile {
+        edgetrace_bus::ReadyFile(self.ready_file.clone())
+    }
 }
 
 fn init_logging() {
@@ -70,11 +80,17 @@ async fn main() -> std::process::ExitCode {
         service => {
             init_logging();
             let ran = match service {
-                Command::Camera(a) => edgetrace_camera::service::run(&a.config).await,
-                Command::Detector(a) => edgetrace_detector::service::run(&a.config).await,
-                Command::Kinematics(a) => edgetrace_kinematics::service::run(&a.config).await,
-                Command::ArmDriver(a) => edgetrace_arm_driver::service::run(&a.config).await,
-                Command::Gateway(a) => edgetrace_gateway::run(&a.config).await,
+                Command::Camera(a) => edgetrace_camera::service::run(&a.config, &a.ready()).await,
+                Command::Detector(a) => {
+                    edgetrace_detector::service::run(&a.config, &a.ready()).await
+                }
+                Command::Kinematics(a) => {
+                    edgetrace_kinematics::service::run(&a.config, &a.ready()).await
+                }
+                Command::ArmDriver(a) => {
+                    edgetrace_arm_driver::service::run(&a.config, &a.ready()).await
+                }
+                Command::Gateway(a) => edgetrace_gateway::run(&a.config, &a.ready()).await,
                 Command::Demo(_) | Command::Eval(_) | Command::Calibrate(_) => {
                     unreachable!("handled above")
                 }

@@ -127,8 +127,10 @@ async fn bad_input_is_refused_survived_and_reported() {
             .await
             .unwrap();
     }
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let after = latest_arm_state(&session, cell).await;
+    let after = wait_for_arm_state(&session, cell, "both refusals counted", |s| {
+        s.rejected_commands >= before.rejected_commands + 2
+    })
+    .await;
     assert_eq!(
         after.rejected_commands,
         before.rejected_commands + 2,
@@ -151,7 +153,7 @@ async fn bad_input_is_refused_survived_and_reported() {
     let _far_cell = Children(
         ["arm-driver", "camera", "detector", "kinematics"]
             .iter()
-            .map(|s| spawn_service(s, &config, &path_in(&far, &format!("{s}.log"))))
+            .map(|s| start_service(s, &config, &path_in(&far, &format!("{s}.log"))).0)
             .collect(),
     );
     wait_for_cell(&base, "cell-far", Duration::from_secs(60)).await;

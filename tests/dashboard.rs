@@ -19,18 +19,33 @@ use std::time::{Duration, Instant};
 const CELL: &str = "cell-1";
 const TOKEN: &str = "dashboard-token-0123456789abcdef";
 
-/// Starts chromedriver on a free port and opens a headless chromium session through it.
+/// Starts chromedriver on a port the system picks (it prints which) and opens a headless
+/// chromium session through it.
 async fn browser(dir: &std::path::Path) -> (Children, Client) {
-    let port = free_port();
     let log = std::fs::File::create(dir.join("chromedriver.log")).unwrap();
-    let driver = Command::new("chromedriver")
-        .arg(format!("--port={port}"))
+    let mut driver = Command::new("chromedriver")
+        .arg("--port=0")
         .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
+        .stdout(Stdio::piped())
         .stderr(log)
         .spawn()
         .expect("chromedriver is not installed: run scripts/install-deps.sh (chromium, chromium-driver)");
+    let stdout = driver.stdout.take().unwrap();
     let driver = Children(vec![driver]);
+    let port = tokio::task::spawn_blocking(move || {
+        use std::io::BufRead;
+        let mut lines = std::io::BufReader::new(stdout).lines();
+        let port = lines.by_ref().map_while(Result::ok).find_map(|line| {
+            let rest = line.split("started successfully on port ").nth(1)?;
+            rest.trim_end_matches('.').trim().parse::<u16>().ok()
+        });
+        // Keep reading so chromedriver never blocks on a full pipe.
+        std::thread::spawn(move || lines.for_each(drop));
+        port
+    })
+    .await
+    .unwrap()
+    .expect("chromedriver exited without saying its port");
     let profile = dir.join("chromium-profile");
     let capabilities: serde_json::Map<String, Value> = serde_json::from_value(json!({
         "browserName": "chrome",
@@ -149,26 +164,23 @@ async fn snapshot(base: &str) -> (u16, usize, Vec<u8>) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     let dir = tempfile::tempdir().unwrap();
-    let (http_port, zenoh_port) = (free_port(), free_port());
-    let (_cell, cell_ports) = start_sim_cell(dir.path(), CELL, &[zenoh_port]);
     let config = dir.path().join("gateway.toml");
     std::fs::write(
         &config,
         gateway_config(
-            http_port,
-            zenoh_port,
-            &cell_ports,
             &dir.path().join("jobs.db"),
+            &[],
             Some("EDGETRACE_TEST_TOKEN"),
         ),
     )
     .unwrap();
-    let _gateway = Children(vec![spawn_gateway(
+    let gateway = start_gateway(
         &config,
         &dir.path().join("gateway.log"),
         &[("EDGETRACE_TEST_TOKEN", TOKEN)],
-    )]);
-    let base = format!("http://127.0.0.1:{http_port}");
+    );
+    let (_cell, _) = start_sim_cell(dir.path(), CELL, std::slice::from_ref(&gateway.zenoh));
+    let base = gateway.base.clone();
     wait_for_cell(&base, CELL, Duration::from_secs(180)).await;
 
     // The snapshot endpoint: a PNG (the arm at home may see no edge yet); a bad cell name is a

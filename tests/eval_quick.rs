@@ -1,5 +1,7 @@
 //! `edgetrace eval --quick --json`, as CI runs it: the rows have the fields the issue names,
-//! every row passes, the exit status says so, and the plots are written.
+//! every row passes, the exit status says so, and the plots are written. It runs with a venv
+//! that does not exist yet, as on a machine where only `make demo` ran: the eval sets up its
+//! librealsense reference (pyrealsense2) itself.
 
 use serde_json::Value;
 use std::process::Command;
@@ -7,9 +9,12 @@ use std::process::Command;
 #[test]
 fn quick_eval_passes_every_row_and_writes_plots() {
     let out = tempfile::tempdir().unwrap();
+    let venv = out.path().join("fresh-venv");
     let run = Command::new(env!("CARGO_BIN_EXE_edgetrace"))
         .args(["eval", "--quick", "--json", "--out"])
         .arg(out.path())
+        .env("EDGETRACE_VENV", &venv)
+        .env_remove("EDGETRACE_PYTHON")
         .output()
         .expect("running edgetrace eval");
     let stderr = String::from_utf8_lossy(&run.stderr);
@@ -27,6 +32,10 @@ fn quick_eval_passes_every_row_and_writes_plots() {
     assert!(
         stderr.contains("noise experiment"),
         "progress shown: {stderr}"
+    );
+    assert!(
+        stderr.contains("setting up the librealsense reference") && venv.join("bin").exists(),
+        "the eval set up its own reference: {stderr}"
     );
     for png in [
         "acute-robustness.png",

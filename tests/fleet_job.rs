@@ -20,12 +20,12 @@ const CELLS: [(&str, f64); 2] = [("cell-a", 0.25), ("cell-b", -0.20)];
 const START: [f64; 3] = [0.5, 0.5, 0.22];
 const END: [f64; 3] = [0.5, -0.5, 0.22];
 
-fn cell_config(cell: &str, base_y: f64, listen: u16, connect: u16) -> String {
+fn cell_config(cell: &str, base_y: f64, connect: &str) -> String {
     format!(
         r#"cell = "{cell}"
 [bus]
-connect = ["tcp/127.0.0.1:{connect}"]
-listen = ["tcp/127.0.0.1:{listen}"]
+connect = ["{connect}"]
+listen = ["tcp/127.0.0.1:0"]
 [robot]
 model = "mover6"
 t_world_base = {{ xyz = [0.0, {base_y}, 0.0] }}
@@ -42,15 +42,14 @@ tool_speed_m_s = 0.04
     )
 }
 
-fn start_cell(dir: &Path, cell: &str, base_y: f64, gateway: u16) -> Children {
+fn start_cell(dir: &Path, cell: &str, base_y: f64, gateway: &str) -> Children {
+    let config = dir.join(format!("{cell}.toml"));
+    std::fs::write(&config, cell_config(cell, base_y, gateway)).unwrap();
     Children(
         CELL_SERVICES
             .iter()
             .map(|service| {
-                let config = dir.join(format!("{cell}-{service}.toml"));
-                let text = cell_config(cell, base_y, free_port(), gateway);
-                std::fs::write(&config, text).unwrap();
-                spawn_service(service, &config, &dir.join(format!("{cell}-{service}.log")))
+                start_service(service, &config, &dir.join(format!("{cell}-{service}.log"))).0
             })
             .collect(),
     )
@@ -59,24 +58,15 @@ fn start_cell(dir: &Path, cell: &str, base_y: f64, gateway: u16) -> Children {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_cells_trace_one_edge_split_by_reach_and_stitched_without_gaps() {
     let dir = tempfile::tempdir().unwrap();
-    let (http_port, zenoh_port) = (free_port(), free_port());
     let config = dir.path().join("gateway.toml");
     let store = dir.path().join("jobs.db");
-    std::fs::write(
-        &config,
-        gateway_config(http_port, zenoh_port, &[], &store, None),
-    )
-    .unwrap();
-    let _gateway = Children(vec![spawn_gateway(
-        &config,
-        &dir.path().join("gateway.log"),
-        &[],
-    )]);
+    std::fs::write(&config, gateway_config(&store, &[], None)).unwrap();
+    let gateway = start_gateway(&config, &dir.path().join("gateway.log"), &[]);
     let _cells: Vec<Children> = CELLS
         .iter()
-        .map(|(cell, y)| start_cell(dir.path(), cell, *y, zenoh_port))
+        .map(|(cell, y)| start_cell(dir.path(), cell, *y, &gateway.zenoh))
         .collect();
-    let base = format!("http://127.0.0.1:{http_port}");
+    let base = gateway.base.clone();
     for (cell, _) in CELLS {
         wait_for_cell(&base, cell, Duration::from_secs(90)).await;
     }
@@ -161,7 +151,7 @@ async fn two_cells_trace_one_edge_split_by_reach_and_stitched_without_gaps() {
 
     // A second fleet job over both, cancelled once a part traces: every part ends cancelled
     // (whether it was tracing or still queued), so does the fleet job, and both arms stop.
-    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh_port}")).await;
+    let session = zenoh_session(&gateway.zenoh).await;
     let (status, job) = post_job(
         &base,
         &json!({"cells": ["cell-a", "cell-b"], "region": region}).to_string(),

@@ -77,27 +77,20 @@ fn metric(text: &str, name_and_labels: &str) -> f64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_api_is_secured_live_and_stops_arms() {
     let dir = tempfile::tempdir().unwrap();
-    let (http_port, zenoh_port) = (free_port(), free_port());
-    let (_cell, cell_ports) = start_sim_cell(dir.path(), CELL, &[zenoh_port]);
     let config = dir.path().join("gateway.toml");
     let store = dir.path().join("jobs.db");
     std::fs::write(
         &config,
-        gateway_config(
-            http_port,
-            zenoh_port,
-            &cell_ports,
-            &store,
-            Some("EDGETRACE_TEST_TOKEN"),
-        ),
+        gateway_config(&store, &[], Some("EDGETRACE_TEST_TOKEN")),
     )
     .unwrap();
-    let _gateway = Children(vec![spawn_gateway(
+    let gateway = start_gateway(
         &config,
         &dir.path().join("gateway.log"),
         &[("EDGETRACE_TEST_TOKEN", TOKEN)],
-    )]);
-    let base = format!("http://127.0.0.1:{http_port}");
+    );
+    let (_cell, _) = start_sim_cell(dir.path(), CELL, std::slice::from_ref(&gateway.zenoh));
+    let base = gateway.base.clone();
     wait_for_cell(&base, CELL, Duration::from_secs(180)).await;
 
     // Mutating requests need the token; reads do not.
@@ -202,6 +195,32 @@ async fn the_api_is_secured_live_and_stops_arms() {
     let (last, job) = events.last().unwrap();
     assert_eq!(last, "result", "{names:?}");
     assert_eq!(job["state"], "succeeded", "{job}");
+    // Progress moves while the tool does: the traced length, from the measured joints, never
+    // goes back and takes at least ten different values before the end.
+    let traced: Vec<f64> = events
+        .iter()
+        .filter(|(n, _)| n == "progress")
+        .filter_map(|(_, d)| d["progress"]["traced_length_m"].as_f64())
+        .collect();
+    assert!(
+        traced.windows(2).all(|w| w[1] >= w[0]),
+        "traced length went back: {traced:?}"
+    );
+    let mut distinct = traced.clone();
+    distinct.dedup();
+    assert!(
+        distinct.iter().filter(|&&m| m > 0.0).count() >= 10,
+        "progress did not move during the trace: {traced:?}"
+    );
+    let observations: Vec<u64> = events
+        .iter()
+        .filter(|(n, _)| n == "progress")
+        .filter_map(|(_, d)| d["progress"]["observations"].as_u64())
+        .collect();
+    assert!(
+        observations.last() > observations.first(),
+        "observations did not grow: {observations:?}"
+    );
     assert_eq!(job, &get_json(&base, &format!("/v1/jobs/{id}")).await);
 
     // The downloads carry the traced points of the result.
@@ -260,7 +279,7 @@ async fn the_api_is_secured_live_and_stops_arms() {
     assert!(detections > 10.0, "{detections}");
 
     // Cancel: a queued job at once and it never runs; a running one stops its arm.
-    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh_port}")).await;
+    let session = zenoh_session(&gateway.zenoh).await;
     let running = submit(&base).await;
     let queued = submit(&base).await;
     let (status, job) = send(authed(

@@ -11,17 +11,6 @@ use std::time::Duration;
 
 const CELL: &str = "cell-1";
 
-async fn wait_for_http(base: &str) {
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while http().get(format!("{base}/v1/jobs")).send().await.is_err() {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "gateway did not come up"
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-}
-
 async fn submit(base: &str) -> String {
     let (status, job) = post_job(base, &format!(r#"{{"cell": "{CELL}"}}"#)).await;
     assert_eq!(status, 201, "{job}");
@@ -36,6 +25,31 @@ async fn wait_until_tracing(base: &str, id: &str) {
     .await;
 }
 
+/// Waits (10 s at most) until the cell's `service` no longer shows alive to a session
+/// connected to `endpoint`.
+async fn wait_until_gone(endpoint: &str, service: &str) {
+    let config = edgetrace_bus::BusConfig {
+        connect: vec![endpoint.to_string()],
+        ..Default::default()
+    };
+    let bus = edgetrace_bus::Bus::open(&config, "observer").await.unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let alive = bus
+            .alive_services(Duration::from_millis(500))
+            .await
+            .unwrap();
+        if !alive.iter().any(|(c, s)| c == CELL && s == service) {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{service} still alive 10 s after it was killed: {alive:?}"
+        );
+    }
+    bus.close().await;
+}
+
 fn kill(children: &mut Children) {
     for child in &mut children.0 {
         child.kill().unwrap(); // SIGKILL: no chance to clean up
@@ -47,18 +61,19 @@ fn kill(children: &mut Children) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_gateway_loses_no_job() {
     let dir = tempfile::tempdir().unwrap();
-    let (http_port, zenoh_port) = (free_port(), free_port());
-    let (mut cell, cell_ports) = start_sim_cell(dir.path(), CELL, &[zenoh_port]);
-    let config = dir.path().join("gateway.toml");
+    let first = dir.path().join("gateway.toml");
     let store = dir.path().join("jobs.db");
-    std::fs::write(
-        &config,
-        gateway_config(http_port, zenoh_port, &cell_ports, &store, None),
-    )
-    .unwrap();
+    std::fs::write(&first, gateway_config(&store, &[], None)).unwrap();
     let log = dir.path().join("gateway.log");
-    let base = format!("http://127.0.0.1:{http_port}");
-    let mut gateway = Children(vec![spawn_gateway(&config, &log, &[])]);
+    let Gateway {
+        process: mut gateway,
+        base,
+        zenoh,
+    } = start_gateway(&first, &log, &[]);
+    let (mut cell, cell_endpoints) = start_sim_cell(dir.path(), CELL, &[zenoh]);
+    // A restarted gateway gets new ports: it connects to the cell, which is still there.
+    let config = dir.path().join("gateway-restarted.toml");
+    std::fs::write(&config, gateway_config(&store, &cell_endpoints, None)).unwrap();
     wait_for_cell(&base, CELL, Duration::from_secs(180)).await;
 
     let running = submit(&base).await;
@@ -67,8 +82,11 @@ async fn a_killed_gateway_loses_no_job() {
     kill(&mut gateway);
 
     // Restarted on the same file: both jobs are still there, in the state they were in.
-    let mut gateway = Children(vec![spawn_gateway(&config, &log, &[])]);
-    wait_for_http(&base).await;
+    let Gateway {
+        process: mut gateway,
+        base,
+        ..
+    } = start_gateway(&config, &log, &[]);
     let job = get_json(&base, &format!("/v1/jobs/{queued}")).await;
     assert_eq!(job["state"], "queued", "{job}");
     let job = get_json(&base, &format!("/v1/jobs/{running}")).await;
@@ -94,10 +112,13 @@ async fn a_killed_gateway_loses_no_job() {
         .unwrap();
     cell.0[kinematics].kill().unwrap();
     cell.0[kinematics].wait().unwrap();
-    // Let the dead peer's liveliness token go before the gateway asks for it.
-    tokio::time::sleep(Duration::from_secs(2)).await;
-    let _gateway = Children(vec![spawn_gateway(&config, &log, &[])]);
-    wait_for_http(&base).await;
+    // The dead peer's liveliness token is gone from the cell before the gateway asks for it.
+    wait_until_gone(&cell_endpoints[0], "kinematics").await;
+    let Gateway {
+        process: _gateway,
+        base,
+        ..
+    } = start_gateway(&config, &log, &[]);
     let job = wait_for_job(&base, &orphan, Duration::from_secs(60)).await;
     assert_eq!(job["state"], "failed", "{job}");
     let error = job["error"].as_str().unwrap();

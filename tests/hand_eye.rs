@@ -9,8 +9,8 @@
 mod common;
 
 use common::{
-    BIN, Children, free_port, latest_arm_state, path_in, post_job, spawn_service, wait_for_cell,
-    wait_for_job, zenoh_session,
+    BIN, Children, gateway_config, latest_arm_state, path_in, post_job, start_gateway,
+    start_service, wait_for_cell, wait_for_job, zenoh_session,
 };
 use serde_json::Value;
 use std::path::Path;
@@ -26,13 +26,13 @@ const TRUE_HAND_EYE: &str = "{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.57079
 const GUESS: &str =
     "{ xyz = [0.0606, 0.0106, 0.0], rpy = [0.0, 0.05235987755982988, -1.5707963267948966] }";
 
-fn cell_config(zenoh_port: u16) -> String {
+fn cell_config(gateway_zenoh: &str) -> String {
     format!(
         r#"# A simulated Mover6 whose camera mount is only guessed.
 cell = "{CELL}"
 
 [bus]
-connect = ["tcp/127.0.0.1:{zenoh_port}"]
+connect = ["{gateway_zenoh}"]
 listen = ["tcp/127.0.0.1:0"]
 
 [robot]
@@ -65,19 +65,12 @@ joint_speed_fraction = 1.0
     )
 }
 
-fn gateway_config(http_port: u16, zenoh_port: u16, store: &Path) -> String {
-    format!(
-        "[http]\nlisten = \"127.0.0.1:{http_port}\"\n[store]\npath = \"{}\"\n[bus]\nlisten = [\"tcp/127.0.0.1:{zenoh_port}\"]\n",
-        store.display()
-    )
-}
-
 /// Starts the cell's four services, runs one trace job and stops them again.
 async fn trace(base: &str, config: &Path, dir: &tempfile::TempDir, run: &str) -> Value {
     let cell = Children(
         ["arm-driver", "camera", "detector", "kinematics"]
             .iter()
-            .map(|s| spawn_service(s, config, &path_in(dir, &format!("{run}-{s}.log"))))
+            .map(|s| start_service(s, config, &path_in(dir, &format!("{run}-{s}.log"))).0)
             .collect(),
     );
     wait_for_cell(base, CELL, Duration::from_secs(60)).await;
@@ -109,18 +102,13 @@ fn within_bars(job: &Value) -> bool {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
     let dir = tempfile::tempdir().unwrap();
-    let (http_port, zenoh_port) = (free_port(), free_port());
     let gateway_file = path_in(&dir, "gateway.toml");
     let store = path_in(&dir, "jobs.sqlite");
-    std::fs::write(&gateway_file, gateway_config(http_port, zenoh_port, &store)).unwrap();
+    std::fs::write(&gateway_file, gateway_config(&store, &[], None)).unwrap();
+    let gateway = start_gateway(&gateway_file, &path_in(&dir, "gateway.log"), &[]);
     let config = path_in(&dir, "cell-he.toml");
-    std::fs::write(&config, cell_config(zenoh_port)).unwrap();
-    let _gateway = Children(vec![spawn_service(
-        "gateway",
-        &gateway_file,
-        &path_in(&dir, "gateway.log"),
-    )]);
-    let base = format!("http://127.0.0.1:{http_port}");
+    std::fs::write(&config, cell_config(&gateway.zenoh)).unwrap();
+    let base = gateway.base.clone();
 
     let before = trace(&base, &config, &dir, "before").await;
     eprintln!(
@@ -136,10 +124,10 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
     let calibrating = Children(
         ["arm-driver", "camera"]
             .iter()
-            .map(|s| spawn_service(s, &config, &path_in(&dir, &format!("calibrate-{s}.log"))))
+            .map(|s| start_service(s, &config, &path_in(&dir, &format!("calibrate-{s}.log"))).0)
             .collect(),
     );
-    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh_port}")).await;
+    let session = zenoh_session(&gateway.zenoh).await;
     let start = latest_arm_state(&session, CELL).await.positions;
     let started = std::time::Instant::now();
     let run = Command::new(BIN)

@@ -23,12 +23,12 @@ const TOOL_M: f64 = 0.10;
 /// A simulated Mover6 cell with its base at `base_xy` (world) looking at the aerostructure
 /// (front face at world x = 0.5 m, y from -0.3 to +0.3 m), D435 depth noise on, and `extra`
 /// sections (a `[base]`, or nothing for a fixed base).
-fn cell_config(cell: &str, zenoh: u16, base_xy: [f64; 2], extra: &str) -> String {
+fn cell_config(cell: &str, zenoh: &str, base_xy: [f64; 2], extra: &str) -> String {
     let [x, y] = base_xy;
     format!(
         r#"cell = "{cell}"
 [bus]
-connect = ["tcp/127.0.0.1:{zenoh}"]
+connect = ["{zenoh}"]
 listen = ["tcp/127.0.0.1:0"]
 [robot]
 model = "mover6"
@@ -61,13 +61,13 @@ struct Cell {
     _dir: tempfile::TempDir,
 }
 
-fn start_cell(name: &str, zenoh: u16, base_xy: [f64; 2], extra: &str) -> Cell {
+fn start_cell(name: &str, zenoh: &str, base_xy: [f64; 2], extra: &str) -> Cell {
     let dir = tempfile::tempdir().unwrap();
     let config = path_in(&dir, &format!("{name}.toml"));
     std::fs::write(&config, cell_config(name, zenoh, base_xy, extra)).unwrap();
     let services = CELL_SERVICES
         .iter()
-        .map(|s| spawn_service(s, &config, &path_in(&dir, &format!("{s}.log"))))
+        .map(|s| start_service(s, &config, &path_in(&dir, &format!("{s}.log"))).0)
         .collect();
     Cell {
         _services: Children(services),
@@ -115,28 +115,26 @@ fn assert_traced_within_bars(job: &serde_json::Value, case: &str) {
     );
 }
 
-fn gateway(dir: &Path) -> (Children, String, u16) {
-    let (http, zenoh) = (free_port(), free_port());
+fn gateway(dir: &Path) -> Gateway {
     let config = dir.join("gateway.toml");
     let store = dir.join("jobs.db");
-    std::fs::write(&config, gateway_config(http, zenoh, &[], &store, None)).unwrap();
-    let child = spawn_gateway(&config, &dir.join("gateway.log"), &[]);
-    (
-        Children(vec![child]),
-        format!("http://127.0.0.1:{http}"),
-        zenoh,
-    )
+    std::fs::write(&config, gateway_config(&store, &[], None)).unwrap();
+    start_gateway(&config, &dir.join("gateway.log"), &[])
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn edges_out_of_reach_are_refused_before_motion_or_reached_by_moving_the_base() {
     let dir = tempfile::tempdir().unwrap();
-    let (_gateway, base, zenoh) = gateway(dir.path());
-    let session = zenoh_session(&format!("tcp/127.0.0.1:{zenoh}")).await;
+    let Gateway {
+        process: _gateway,
+        base,
+        zenoh,
+    } = gateway(dir.path());
+    let session = zenoh_session(&zenoh).await;
 
     // Case 1 on a fixed base: refused from the observation pose, the arm goes no further.
     {
-        let _cell = start_cell("case1-fixed", zenoh, CASE_1_BASE, "");
+        let _cell = start_cell("case1-fixed", &zenoh, CASE_1_BASE, "");
         let job = run_job(&base, "case1-fixed").await;
         assert_eq!(job["state"], "failed", "{job}");
         let error = job["error"].as_str().unwrap();
@@ -154,7 +152,7 @@ async fn edges_out_of_reach_are_refused_before_motion_or_reached_by_moving_the_b
 
     // Cases 1 and 2 on a mobile base: the base moves first, then the edge is traced.
     for (name, at) in [("case1-mobile", CASE_1_BASE), ("case2-mobile", CASE_2_BASE)] {
-        let _cell = start_cell(name, zenoh, at, MOBILE);
+        let _cell = start_cell(name, &zenoh, at, MOBILE);
         let job = run_job(&base, name).await;
         assert_traced_within_bars(&job, name);
     }
@@ -162,7 +160,7 @@ async fn edges_out_of_reach_are_refused_before_motion_or_reached_by_moving_the_b
     // A base move the driver refuses: the job fails at once with the driver's reason, not
     // after the move's timeout.
     {
-        let _cell = start_cell("case1-short", zenoh, CASE_1_BASE, SHORT_MOVES);
+        let _cell = start_cell("case1-short", &zenoh, CASE_1_BASE, SHORT_MOVES);
         wait_for_cell(&base, "case1-short", Duration::from_secs(60)).await;
         let started = Instant::now();
         let job = run_job(&base, "case1-short").await;

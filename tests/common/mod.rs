@@ -3,6 +3,7 @@
 
 #![allow(dead_code)] // each test binary uses part of this
 
+use edgetrace_bus::Endpoints;
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -147,17 +148,70 @@ pub async fn wait_for_cell(base: &str, cell: &str, timeout: Duration) {
     }
 }
 
-/// Starts one service process of a cell.
-pub fn spawn_service(service: &str, config: &Path, log: &Path) -> Child {
-    let log = std::fs::File::create(log).unwrap();
-    Command::new(BIN)
+/// Starts `edgetrace <service> --config <config>` with `env`, logging to `log` (appended, so a
+/// restarted service's log follows the first one's), and waits until it reports where it
+/// listens: every listener binds port 0 and the service writes the ports it got to its ready
+/// file (`<log>.ready.json`).
+pub fn start_service_with_env(
+    service: &str,
+    config: &Path,
+    log: &Path,
+    env: &[(&str, &str)],
+) -> (Child, Endpoints) {
+    let ready = PathBuf::from(format!("{}.ready.json", log.display()));
+    let _ = std::fs::remove_file(&ready);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .unwrap();
+    let mut command = Command::new(BIN);
+    command
         .args([service, "--config"])
         .arg(config)
+        .arg("--ready-file")
+        .arg(&ready)
         .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .unwrap()
+        .stdout(file.try_clone().unwrap())
+        .stderr(file);
+    for (k, v) in env {
+        command.env(k, v);
+    }
+    let mut child = command.spawn().unwrap();
+    let endpoints = Endpoints::wait_for(&ready, Duration::from_secs(60), || {
+        match child.try_wait().unwrap() {
+            Some(status) => Err(format!(
+                "{service} exited ({status}): {}",
+                std::fs::read_to_string(log).unwrap_or_default()
+            )),
+            None => Ok(()),
+        }
+    })
+    .unwrap_or_else(|e| panic!("{service} did not come up: {e}"));
+    (child, endpoints)
+}
+
+/// Starts one service process of a cell and waits until it is up.
+pub fn start_service(service: &str, config: &Path, log: &Path) -> (Child, Endpoints) {
+    start_service_with_env(service, config, log, &[])
+}
+
+/// The first Zenoh locator a service reported.
+pub fn zenoh_of(endpoints: &Endpoints) -> String {
+    endpoints
+        .zenoh_endpoint()
+        .expect("the service listens on Zenoh")
+        .to_string()
+}
+
+/// The HTTP base URL a gateway reported.
+pub fn http_base(endpoints: &Endpoints) -> String {
+    format!(
+        "http://{}",
+        endpoints
+            .http
+            .expect("the gateway reports its HTTP address")
+    )
 }
 
 /// Kills the processes on drop.
@@ -176,30 +230,23 @@ pub fn path_in(dir: &tempfile::TempDir, name: &str) -> PathBuf {
     dir.path().join(name)
 }
 
-/// A free loopback TCP port.
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// The services of a cell.
 pub const CELL_SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
 
-/// A simulated Mover6 cell tracing the 600 mm aerostructure edge; the service listens on
-/// `listen` and connects to the `connect` ports (Zenoh peers on loopback).
-pub fn sim_cell_config(cell: &str, listen: u16, connect: &[u16]) -> String {
-    let connect: Vec<String> = connect
-        .iter()
-        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
-        .collect();
+/// Zenoh endpoints as a TOML list.
+pub fn toml_list(endpoints: &[String]) -> String {
+    let quoted: Vec<String> = endpoints.iter().map(|e| format!("{e:?}")).collect();
+    format!("[{}]", quoted.join(", "))
+}
+
+/// A simulated Mover6 cell tracing the 600 mm aerostructure edge; each service listens on a
+/// port of its own and connects to the `connect` endpoints (Zenoh peers on loopback).
+pub fn sim_cell_config(cell: &str, connect: &[String]) -> String {
     format!(
         r#"cell = "{cell}"
 [bus]
-connect = [{}]
-listen = ["tcp/127.0.0.1:{listen}"]
+connect = {}
+listen = ["tcp/127.0.0.1:0"]
 [robot]
 model = "mover6"
 t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
@@ -212,68 +259,55 @@ rate_hz = 10.0
 standoff_m = 0.10
 tool_speed_m_s = 0.04
 "#,
-        connect.join(", ")
+        toml_list(connect)
     )
 }
 
-/// Starts a simulated cell's four services as separate processes, each listening on its own
-/// fixed port and connecting to `peers`; returns them and their ports.
-pub fn start_sim_cell(dir: &Path, cell: &str, peers: &[u16]) -> (Children, Vec<u16>) {
-    let ports: Vec<u16> = CELL_SERVICES.iter().map(|_| free_port()).collect();
-    let children = CELL_SERVICES
+/// Starts a simulated cell's four services as separate processes, each listening on a port of
+/// its own and connecting to `peers`; returns them and the endpoint each listens on.
+pub fn start_sim_cell(dir: &Path, cell: &str, peers: &[String]) -> (Children, Vec<String>) {
+    let config = dir.join(format!("{cell}.toml"));
+    std::fs::write(&config, sim_cell_config(cell, peers)).unwrap();
+    let (children, endpoints) = CELL_SERVICES
         .iter()
-        .zip(&ports)
-        .map(|(service, port)| {
-            let config = dir.join(format!("{cell}-{service}.toml"));
-            std::fs::write(&config, sim_cell_config(cell, *port, peers)).unwrap();
-            spawn_service(service, &config, &dir.join(format!("{cell}-{service}.log")))
+        .map(|service| {
+            let (child, endpoints) =
+                start_service(service, &config, &dir.join(format!("{cell}-{service}.log")));
+            (child, zenoh_of(&endpoints))
         })
-        .collect();
-    (Children(children), ports)
+        .unzip();
+    (Children(children), endpoints)
 }
 
-/// A gateway config: HTTP on `http`, Zenoh listening on `zenoh` and connecting to `connect`,
+/// A gateway config: HTTP and Zenoh each on a port the system picks, connecting to `connect`,
 /// the job store at `store`, and the API token from `token_env` if given.
-pub fn gateway_config(
-    http: u16,
-    zenoh: u16,
-    connect: &[u16],
-    store: &Path,
-    token_env: Option<&str>,
-) -> String {
-    let connect: Vec<String> = connect
-        .iter()
-        .map(|p| format!("\"tcp/127.0.0.1:{p}\""))
-        .collect();
+pub fn gateway_config(store: &Path, connect: &[String], token_env: Option<&str>) -> String {
     let auth = token_env
         .map(|var| format!("[auth]\ntoken_env = \"{var}\"\n"))
         .unwrap_or_default();
     format!(
-        "[http]\nlisten = \"127.0.0.1:{http}\"\n[store]\npath = \"{}\"\n[bus]\nlisten = [\"tcp/127.0.0.1:{zenoh}\"]\nconnect = [{}]\n{auth}",
+        "[http]\nlisten = \"127.0.0.1:0\"\n[store]\npath = \"{}\"\n[bus]\nlisten = [\"tcp/127.0.0.1:0\"]\nconnect = {}\n{auth}",
         store.display(),
-        connect.join(", ")
+        toml_list(connect)
     )
 }
 
-/// Starts the gateway process with `config` and extra environment variables; logs to `log`
-/// (appended, so a restarted gateway's log follows the first one's).
-pub fn spawn_gateway(config: &Path, log: &Path, env: &[(&str, &str)]) -> Child {
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(log)
-        .unwrap();
-    let mut command = Command::new(BIN);
-    command
-        .args(["gateway", "--config"])
-        .arg(config)
-        .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
-        .stderr(log);
-    for (k, v) in env {
-        command.env(k, v);
+/// A running gateway: its process, HTTP base URL and Zenoh endpoint.
+pub struct Gateway {
+    pub process: Children,
+    pub base: String,
+    pub zenoh: String,
+}
+
+/// Starts the gateway process with `config` and extra environment variables, logging to `log`
+/// (appended), and waits until it serves.
+pub fn start_gateway(config: &Path, log: &Path, env: &[(&str, &str)]) -> Gateway {
+    let (child, endpoints) = start_service_with_env("gateway", config, log, env);
+    Gateway {
+        process: Children(vec![child]),
+        base: http_base(&endpoints),
+        zenoh: zenoh_of(&endpoints),
     }
-    command.spawn().unwrap()
 }
 
 /// Polls a job until `done` holds for it.
@@ -351,22 +385,50 @@ pub async fn arm_states(
     states
 }
 
-/// The cell's arm is not moving: stopped or idle, and its joints still over a few samples.
+/// Waits (5 s at most) until the cell's arm is still: 20 arm states in a row (0.2 s at the
+/// driver's 100 Hz) none of them moving and the joints the same from first to last.
 pub async fn assert_arm_still(session: &zenoh::Session, cell: &str) {
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let states = arm_states(session, cell, 20).await;
-    let (first, last) = (&states[0], &states[states.len() - 1]);
-    assert!(
-        states
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let states = arm_states(session, cell, 20).await;
+        let (first, last) = (&states[0], &states[states.len() - 1]);
+        let not_moving = states
             .iter()
-            .all(|s| s.status != edgetrace_proto::v1::ArmStatus::Moving as i32),
-        "the arm of {cell} still moves: {:?}",
-        last.status
-    );
-    for (a, b) in first.positions.iter().zip(&last.positions) {
+            .all(|s| s.status != edgetrace_proto::v1::ArmStatus::Moving as i32);
+        let joints_still = first
+            .positions
+            .iter()
+            .zip(&last.positions)
+            .all(|(a, b)| (a - b).abs() < 1e-6);
+        if not_moving && joints_still {
+            return;
+        }
         assert!(
-            (a - b).abs() < 1e-6,
-            "a joint of {cell} moved after the stop"
+            Instant::now() < deadline,
+            "the arm of {cell} still moves 5 s after the stop: {:?}, joints {:?} -> {:?}",
+            last.status,
+            first.positions,
+            last.positions
+        );
+    }
+}
+
+/// Waits until `holds` is true of an arm state of the cell, 10 s at most; returns that state.
+pub async fn wait_for_arm_state(
+    session: &zenoh::Session,
+    cell: &str,
+    what: &str,
+    holds: impl Fn(&edgetrace_proto::v1::ArmState) -> bool,
+) -> edgetrace_proto::v1::ArmState {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let state = latest_arm_state(session, cell).await;
+        if holds(&state) {
+            return state;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no arm state of {cell} with {what} within 10 s; the last: {state:?}"
         );
     }
 }

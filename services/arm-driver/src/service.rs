@@ -37,7 +37,8 @@ impl Default for ArmConfig {
     }
 }
 
-pub async fn run(config_path: &Path) -> anyhow::Result<()> {
+/// Runs the service until the process is stopped; once it is up, `ready` learns where it listens.
+pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
     let config: ArmConfig = edgetrace_cell::section(config_path, "arm")?;
     anyhow::ensure!(
@@ -74,6 +75,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
 
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("arm-driver").await?;
+    ready.report(&bus, None).await?;
     let commands = bus
         .subscribe::<ArmCommand>(keys::arm_command(&common.cell))
         .await?;

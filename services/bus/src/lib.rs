@@ -7,9 +7,13 @@
 pub mod clock;
 pub mod config;
 pub mod keys;
+pub mod ready;
 mod session;
+pub mod shutdown;
 
 pub use config::{BusConfig, ConfigError};
+pub use ready::{Endpoints, ReadyError, ReadyFile};
+pub use shutdown::Shutdown;
 /// A subscription that keeps every message, in order.
 pub type Every<M> = Subscriber<M, zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 /// A subscription that keeps only the newest message.

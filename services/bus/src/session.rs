@@ -96,6 +96,18 @@ impl Bus {
         &self.cell
     }
 
+    /// The locators this session listens on, with the ports it actually got (a listener on
+    /// port 0 gets one from the system).
+    pub async fn listening(&self) -> Vec<String> {
+        self.session
+            .info()
+            .locators()
+            .await
+            .iter()
+            .map(ToString::to_string)
+            .collect()
+    }
+
     /// Declares `edgetrace/cell/{cell}/alive/{service}` for as long as the token is held.
     pub async fn announce(&self, service: &str) -> Result<LiveToken, BusError> {
         keys::validate_name("service", service)?;

@@ -225,7 +225,8 @@ fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<d
     }
 }
 
-pub async fn run(config_path: &Path) -> anyhow::Result<()> {
+/// Runs the service until the process is stopped; once it is up, `ready` learns where it listens.
+pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
     let config: CameraConfig = edgetrace_cell::section(config_path, "camera")?;
     let config_dir = config_path.parent().unwrap_or(Path::new("."));
@@ -238,6 +239,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
 
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("camera").await?;
+    ready.report(&bus, None).await?;
     let arm_state = bus
         .subscribe_latest::<ArmState>(keys::arm_state(&common.cell))
         .await?;

@@ -200,13 +200,16 @@ pub fn observe(
     observation
 }
 
-pub async fn run(config_path: &Path) -> anyhow::Result<()> {
+/// Runs the service until the process is stopped; once it is up, `ready` learns where it listens.
+pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
     let config: DetectorSection = edgetrace_cell::section(config_path, "detector")?;
     config.acute.validate()?;
     config.obtuse.validate()?;
+    let shutdown = edgetrace_bus::Shutdown::on_signals()?;
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("detector").await?;
+    ready.report(&bus, None).await?;
     let info = bus
         .subscribe_latest::<CameraInfo>(keys::camera_info(&common.cell))
         .await?;
@@ -223,6 +226,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let mut intrinsics: Option<Intrinsics> = None;
     loop {
         tokio::select! {
+            _ = shutdown.requested() => break,
             query = method_queries.recv::<DetectorMethod>() => {
                 let query = query.context("detector/method queryable")?;
                 let reply = match Method::parse(&query.request.method) {
@@ -233,7 +237,9 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                     }
                     Err(reason) => Ack { accepted: false, reason },
                 };
-                query.reply(&reply).await?;
+                if let Err(e) = query.reply(&reply).await {
+                    tracing::warn!("answering detector/method: {e}");
+                }
             }
             message = info.recv() => {
                 let message = message.context("camera info subscription")?;
@@ -254,8 +260,13 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                 if !observation.error.is_empty() {
                     tracing::debug!("no edge: {}", observation.error);
                 }
-                edges.put(&observation).await?;
+                if let Err(e) = edges.put(&observation).await {
+                    tracing::warn!("publishing the edge observation: {e}");
+                }
             }
         }
     }
+    drop(_alive);
+    bus.close().await;
+    Ok(())
 }

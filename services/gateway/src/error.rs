@@ -46,8 +46,15 @@ impl ApiError {
         }
     }
 
+    /// A failure of the gateway itself (the store, the bus): logged once here with an incident
+    /// id, and answered with only that id, so no internal detail reaches the client.
     pub fn internal(e: impl std::fmt::Display) -> Self {
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string())
+        let incident = uuid::Uuid::new_v4();
+        tracing::error!(%incident, "internal error: {e}");
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("internal error (incident {incident}; the gateway's log has the details)"),
+        )
     }
 
     pub fn status(&self) -> StatusCode {

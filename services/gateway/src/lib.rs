@@ -28,11 +28,17 @@ pub mod split;
 pub mod stitch;
 pub mod store;
 
+use std::future::IntoFuture;
 use std::path::Path;
 use std::sync::Arc;
+use std::time::Duration;
 
-/// Runs the gateway until the process is stopped.
-pub async fn run(config_path: &Path) -> anyhow::Result<()> {
+/// After a shutdown request, how long requests in flight may take to finish.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+
+/// Runs the gateway until the process is stopped; once it serves, `ready` learns where it
+/// listens (HTTP and Zenoh).
+pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let config = config::GatewayConfig::load(config_path)?;
     let auth = auth::Auth::from_config(
         &config.auth,
@@ -46,11 +52,17 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
             config_path.display()
         );
     }
+    let shutdown = edgetrace_bus::Shutdown::on_signals()?;
     let store = Arc::new(store::JobStore::open(Path::new(&config.store.path))?);
     let bus = edgetrace_bus::Bus::open(&config.bus, "gateway").await?;
     let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
     fleet.watch(&bus).await?;
-    let runner = runner::Runner::new(bus, store.clone());
+    let listener = tokio::net::TcpListener::bind(&config.http.listen)
+        .await
+        .map_err(|e| anyhow::anyhow!("[http] listen {}: {e}", config.http.listen))?;
+    tracing::info!("gateway listening on http://{}", listener.local_addr()?);
+    ready.report(&bus, Some(listener.local_addr()?)).await?;
+    let runner = runner::Runner::new(bus.clone(), store.clone());
     tokio::spawn(runner.clone().dispatch_forever());
     let app = api::router(
         api::AppState {
@@ -60,10 +72,21 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
         },
         auth,
     );
-    let listener = tokio::net::TcpListener::bind(&config.http.listen)
-        .await
-        .map_err(|e| anyhow::anyhow!("[http] listen {}: {e}", config.http.listen))?;
-    tracing::info!("gateway listening on http://{}", listener.local_addr()?);
-    axum::serve(listener, app).await?;
+    // On SIGTERM or Ctrl-C: stop taking requests, give those in flight a moment to finish (an
+    // event stream would last as long as its job, so it is cut after the grace), close the
+    // session. Jobs are in the store: a restarted gateway carries on with them.
+    let stopping = shutdown.clone();
+    let serve = axum::serve(listener, app)
+        .with_graceful_shutdown(async move { stopping.requested().await })
+        .into_future();
+    tokio::select! {
+        served = serve => served?,
+        _ = async {
+            shutdown.requested().await;
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        } => tracing::warn!("requests still open {SHUTDOWN_GRACE:?} after the shutdown: cut"),
+    }
+    tracing::info!("gateway stopped");
+    bus.close().await;
     Ok(())
 }

@@ -36,7 +36,8 @@ const TRACE_TIMEOUT: Duration = Duration::from_secs(30 * 60);
 /// How long the liveliness query for the fleet waits for answers.
 const LIVELINESS_TIMEOUT: Duration = Duration::from_millis(500);
 /// After a restart, how long a running job's cell has to show it is still tracing it. The
-/// kinematics service reports progress at least once per segment (a few seconds).
+/// kinematics service reports progress twice a second while the tool moves, and at least once
+/// per segment otherwise (a few seconds).
 pub const REATTACH_WINDOW: Duration = Duration::from_secs(15);
 /// After a cancel, how long the cell has to send the (partial) result.
 const CANCEL_GRACE: Duration = Duration::from_secs(10);

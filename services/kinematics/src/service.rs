@@ -17,7 +17,7 @@ use crate::robot::RobotModel;
 use crate::tool_axis::AxisAngles;
 use crate::trajectory;
 use anyhow::Context;
-use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
+use edgetrace_bus::{Bus, Header, Latest, Publisher, Shutdown, clock, keys};
 use edgetrace_proto::v1::{
     Ack, ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, CellInfo,
     DetectorMethod, EdgeObservation, JointTrajectory, KeepAlive, PlanarPose, Stop, TraceCancel,
@@ -39,6 +39,8 @@ const OBSERVATION_TIMEOUT: Duration = Duration::from_secs(5);
 const OBSERVATION_RETRIES: usize = 5;
 /// Keep-alives sent to the arm driver while a motion runs.
 const KEEP_ALIVE_PERIOD: Duration = Duration::from_millis(100);
+/// While the tool moves along the edge, progress is published at least this often.
+const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
 /// Traced points closer than this to the previous one are not recorded, metres.
 const MIN_RECORD_SPACING_M: f64 = 0.0005;
 /// Smoothing of the pixel staircase: neighbours averaged each side.
@@ -83,10 +85,48 @@ struct Cell {
     next_trajectory: AtomicU64,
 }
 
-/// The job running on this cell, if any, and the switch that cancels it.
-type Running = Arc<Mutex<Option<(String, watch::Sender<bool>)>>>;
+/// Why a running trace is being ended from outside.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Halt {
+    /// The job was cancelled (`trace/cancel`).
+    Cancelled,
+    /// The kinematics service is shutting down (SIGTERM or Ctrl-C).
+    ShutDown,
+}
 
-pub async fn run(config_path: &Path) -> anyhow::Result<()> {
+impl Halt {
+    /// The trace's failure reason.
+    fn reason(self) -> String {
+        match self {
+            Halt::Cancelled => "cancelled".into(),
+            Halt::ShutDown => {
+                "the kinematics service shut down (SIGTERM or Ctrl-C) mid-trace; the arm was stopped"
+                    .into()
+            }
+        }
+    }
+
+    /// What the arm driver is told when it stops the arm.
+    fn stop_reason(self) -> &'static str {
+        match self {
+            Halt::Cancelled => "job cancelled",
+            Halt::ShutDown => "kinematics shutting down",
+        }
+    }
+}
+
+/// Ends a running trace from outside; `None` while it may run on.
+type HaltSwitch = watch::Receiver<Option<Halt>>;
+
+/// The job running on this cell, if any, and the switch that ends it.
+type Running = Arc<Mutex<Option<(String, watch::Sender<Option<Halt>>)>>>;
+
+/// After a shutdown request, how long the running trace has to stop the arm and publish its
+/// result before the service exits anyway.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
+
+/// Runs the service until the process is stopped; once it is up, `ready` learns where it listens.
+pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
     let settings: TraceSettings = edgetrace_cell::section(config_path, "trace")?;
     settings.validate().map_err(anyhow::Error::msg)?;
@@ -97,6 +137,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     }
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let _alive = bus.announce("kinematics").await?;
+    ready.report(&bus, None).await?;
     let cell_id = common.cell.clone();
     let base = match base_settings {
         None => None,
@@ -149,9 +190,11 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
     let info = bus.queryable(keys::cell_info(&cell_id)).await?;
     let running: Running = Arc::new(Mutex::new(None));
     tracing::info!(cell = %cell_id, robot = %cell.robot.name, "kinematics running");
+    let shutdown = Shutdown::on_signals()?;
 
     loop {
         tokio::select! {
+            _ = shutdown.requested() => break,
             query = start.recv::<TraceStart>() => {
                 let query = query.context("trace/start queryable")?;
                 let reply = accept(&cell, &running, &results, query.request.clone()).await;
@@ -167,7 +210,7 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                 let guard = running.lock().await;
                 let reply = match guard.as_ref() {
                     Some((job, switch)) if *job == query.request.job_id => {
-                        switch.send_replace(true);
+                        switch.send_replace(Some(Halt::Cancelled));
                         Ack { accepted: true, reason: String::new() }
                     }
                     _ => Ack {
@@ -179,6 +222,34 @@ pub async fn run(config_path: &Path) -> anyhow::Result<()> {
                 query.reply(&reply).await?;
             }
         }
+    }
+    halt_running_trace(&cell, &running).await;
+    bus.close().await;
+    Ok(())
+}
+
+/// On shutdown: the running trace, if any, is ended — the arm stopped at once and the job's
+/// result published saying the service shut down — within [`SHUTDOWN_GRACE`].
+async fn halt_running_trace(cell: &Cell, running: &Running) {
+    let job = running.lock().await.as_ref().map(|(job, switch)| {
+        switch.send_replace(Some(Halt::ShutDown));
+        job.clone()
+    });
+    let Some(job) = job else { return };
+    tracing::warn!(%job, "shutting down mid-trace: stopping the arm");
+    let stop = Command::Stop(Stop {
+        reason: Halt::ShutDown.stop_reason().into(),
+    });
+    if let Err(e) = send(cell, stop).await {
+        tracing::error!("stopping the arm on shutdown: {e}");
+    }
+    let deadline = Instant::now() + SHUTDOWN_GRACE;
+    while running.lock().await.is_some() {
+        if Instant::now() >= deadline {
+            tracing::error!(%job, "the trace did not end within {SHUTDOWN_GRACE:?} of the shutdown");
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }
 
@@ -206,21 +277,50 @@ async fn accept(
     if let Some((job, _)) = guard.as_ref() {
         return refuse(format!("cell is busy with job {job}"));
     }
-    let (switch, cancelled) = watch::channel(false);
+    let (switch, cancelled) = watch::channel(None);
     *guard = Some((request.job_id.clone(), switch));
     drop(guard);
     let (cell, running, results) = (cell.clone(), running.clone(), results.clone());
+    // The trace runs in a task of its own, supervised: if it panics, the job still ends
+    // (failed, saying so), the arm is stopped and the cell is freed for the next job.
+    let job_id = request.job_id.clone();
+    let traced = {
+        let cell = cell.clone();
+        tokio::spawn(async move {
+            let region = match (&request.region_start_world, &request.region_end_world) {
+                (Some(start), Some(end)) => Some(Region {
+                    start: point_from_vec3(start),
+                    end: point_from_vec3(end),
+                }),
+                _ => None,
+            };
+            trace(&cell, &request.job_id, &request.mode, region, cancelled).await
+        })
+    };
     tokio::spawn(async move {
-        let region = match (&request.region_start_world, &request.region_end_world) {
-            (Some(start), Some(end)) => Some(Region {
-                start: point_from_vec3(start),
-                end: point_from_vec3(end),
-            }),
-            _ => None,
+        let result = match traced.await {
+            Ok(result) => result,
+            Err(e) => {
+                let reason = format!("the trace task failed: {e}");
+                tracing::error!(job = %job_id, "{reason}");
+                let _ = send(
+                    &cell,
+                    Command::Stop(Stop {
+                        reason: reason.clone(),
+                    }),
+                )
+                .await;
+                TraceResult {
+                    header: Some(cell.header.now()),
+                    job_id: job_id.clone(),
+                    success: false,
+                    reason,
+                    ..Default::default()
+                }
+            }
         };
-        let result = trace(&cell, &request.job_id, &request.mode, region, cancelled).await;
         if !result.success {
-            tracing::warn!(job = %request.job_id, "trace failed: {}", result.reason);
+            tracing::warn!(job = %job_id, "trace failed: {}", result.reason);
         }
         if let Err(e) = results.put(&result).await {
             tracing::error!("publishing the trace result: {e}");
@@ -235,7 +335,12 @@ async fn accept(
 
 /// Everything a running trace accumulates.
 struct Progress {
+    job: String,
     started: Instant,
+    /// When progress was last published.
+    last_report: Instant,
+    /// The edge's length as far as it is known: traced so far and seen ahead, metres.
+    known_length_m: f64,
     first_motion: Option<Instant>,
     /// When the tool first moved along the edge: detection and planning are done by then.
     edge_motion: Option<Instant>,
@@ -297,11 +402,14 @@ async fn trace(
     job: &str,
     mode: &str,
     region: Option<Region>,
-    cancelled: watch::Receiver<bool>,
+    cancelled: HaltSwitch,
 ) -> TraceResult {
     let arm = cell.arm_state.borrow().clone();
     let mut progress = Progress {
+        job: job.to_string(),
         started: Instant::now(),
+        last_report: Instant::now(),
+        known_length_m: 0.0,
         first_motion: None,
         edge_motion: None,
         traced_world: Vec::new(),
@@ -313,7 +421,13 @@ async fn trace(
         base_moves: 0,
         tool_axis: AxisAngles::default(),
     };
-    let outcome = run_trace(cell, job, mode, region, &cancelled, &mut progress).await;
+    let outcome = match run_trace(cell, mode, region, &cancelled, &mut progress).await {
+        // Halted from outside: that is why, whatever the step that noticed it said.
+        Err(_) if cancelled.borrow().is_some() => {
+            Err(cancelled.borrow().expect("checked").reason())
+        }
+        outcome => outcome,
+    };
     let arm = cell.arm_state.borrow().clone();
     let rejected = arm.as_ref().map_or(0, |s| s.rejected_commands);
     let violations = arm.as_ref().map_or(0, |s| {
@@ -351,10 +465,9 @@ async fn trace(
 
 async fn run_trace(
     cell: &Cell,
-    job: &str,
     mode: &str,
     region: Option<Region>,
-    cancelled: &watch::Receiver<bool>,
+    cancelled: &HaltSwitch,
     progress: &mut Progress,
 ) -> Result<(), String> {
     let settings = &cell.settings;
@@ -394,15 +507,7 @@ async fn run_trace(
         .map_err(|e| format!("observation pose is out of reach (eq. 1): {e}"))?;
     let q_look = crate::ik::solve(&cell.robot, &look, &q, &Default::default())
         .map_err(|e| format!("observation pose: {e}"))?;
-    publish_progress(
-        cell,
-        job,
-        "moving",
-        progress,
-        0.0,
-        "to the observation pose",
-    )
-    .await;
+    publish_progress(cell, "moving", progress, 0.0, "to the observation pose").await;
     let to_look = trajectory::joint_move(&cell.robot, &q, &q_look, settings.joint_speed_fraction);
     q = execute(cell, &to_look, cancelled, progress, &geometry).await?;
 
@@ -465,7 +570,7 @@ async fn run_trace(
         if seen.len() < 2 {
             if ends_here && !progress.traced_world.is_empty() {
                 let total = path::length(&progress.traced_world);
-                publish_progress(cell, job, "finishing", progress, total, "region ended").await;
+                publish_progress(cell, "finishing", progress, total, "region ended").await;
                 return Ok(());
             }
             return Err("none of the region's edge is in view".into());
@@ -492,7 +597,7 @@ async fn run_trace(
         if usable < settings.waypoint_spacing_m {
             if !ends_at_border || remaining < settings.waypoint_spacing_m {
                 let total = path::length(&progress.traced_world);
-                publish_progress(cell, job, "finishing", progress, total, "edge ended").await;
+                publish_progress(cell, "finishing", progress, total, "edge ended").await;
                 return Ok(());
             }
             // Near the view's edge: step on to the end of what is seen so the camera sees further.
@@ -521,7 +626,7 @@ async fn run_trace(
                 if cell.base.is_some() =>
             {
                 let left_off = here.unwrap_or(stretch[0]);
-                q = move_base(cell, job, &q, &q_look, &left_off, &e, cancelled, progress).await?;
+                q = move_base(cell, &q, &q_look, &left_off, &e, cancelled, progress).await?;
                 reacquire = true;
                 continue;
             }
@@ -540,7 +645,9 @@ async fn run_trace(
             off_observed_deg = off,
             "tool axis along the stretch"
         );
-        publish_progress(cell, job, "moving", progress, traced + remaining, "tracing").await;
+        progress.known_length_m = traced + remaining;
+        let known = progress.known_length_m;
+        publish_progress(cell, "moving", progress, known, "tracing").await;
         let approach =
             trajectory::joint_move(&cell.robot, &q, &plan.start, settings.joint_speed_fraction);
         q = execute(cell, &approach, cancelled, progress, &geometry).await?;
@@ -580,10 +687,8 @@ async fn run_trace(
             let traced = path::length(&progress.traced_world);
             match (&cell.base, here) {
                 (Some(_), Some(left_off)) => {
-                    q = move_base(
-                        cell, job, &q, &q_look, &left_off, &reason, cancelled, progress,
-                    )
-                    .await?;
+                    q = move_base(cell, &q, &q_look, &left_off, &reason, cancelled, progress)
+                        .await?;
                     reacquire = true;
                 }
                 _ => return Err(format!("stopped after {:.0} mm: {reason}", traced * 1e3)),
@@ -621,12 +726,11 @@ async fn base_estimate(cell: &Cell, correction: &Correction) -> Result<Isometry3
 #[allow(clippy::too_many_arguments)]
 async fn move_base(
     cell: &Cell,
-    job: &str,
     q: &[f64],
     q_look: &[f64],
     left_off: &Point3<f64>,
     why: &PlanError,
-    cancelled: &watch::Receiver<bool>,
+    cancelled: &HaltSwitch,
     progress: &mut Progress,
 ) -> Result<Vec<f64>, String> {
     let base = cell.base.as_ref().ok_or("this cell has no mobile base")?;
@@ -640,7 +744,7 @@ async fn move_base(
     let traced = path::length(&progress.traced_world);
     tracing::info!(%why, "moving the base along the workpiece");
     let known = traced + cell.settings.segment_length_m;
-    publish_progress(cell, job, "moving", progress, known, "moving the base").await;
+    publish_progress(cell, "moving", progress, known, "moving the base").await;
     let geometry = ToolGeometry {
         robot: &cell.robot,
         t_flange_tool: cell.t_flange_tool,
@@ -718,8 +822,8 @@ async fn move_base(
     if arrived.rejected_move_id == id {
         return Err(format!("base: {}", arrived.message));
     }
-    if *cancelled.borrow() {
-        return Err("cancelled".into());
+    if let Some(halt) = *cancelled.borrow() {
+        return Err(halt.reason());
     }
     progress.base_moves += 1;
     tracing::info!(
@@ -807,13 +911,13 @@ async fn observe(
     cell: &Cell,
     method: &str,
     after_ns: u64,
-    cancelled: &watch::Receiver<bool>,
+    cancelled: &HaltSwitch,
 ) -> Result<EdgeObservation, String> {
     let deadline = Instant::now() + OBSERVATION_TIMEOUT;
     let mut errors = Vec::new();
     loop {
-        if *cancelled.borrow() {
-            return Err("cancelled".into());
+        if let Some(halt) = *cancelled.borrow() {
+            return Err(halt.reason());
         }
         let left = deadline.saturating_duration_since(Instant::now());
         let observation = tokio::time::timeout(left, cell.edges.recv())
@@ -873,6 +977,8 @@ struct Along {
 struct Extension {
     running: InMotion,
     along: Along,
+    /// The edge seen ahead of the splice point, metres.
+    seen_ahead_m: f64,
 }
 
 /// How a motion along the edge ended: the joints, why it stopped short, if it did, and the edge
@@ -887,7 +993,7 @@ struct AlongEnd {
 async fn execute(
     cell: &Cell,
     points: &[(f64, Vec<f64>)],
-    cancelled: &watch::Receiver<bool>,
+    cancelled: &HaltSwitch,
     progress: &mut Progress,
     geometry: &ToolGeometry<'_>,
 ) -> Result<Vec<f64>, String> {
@@ -914,7 +1020,7 @@ async fn follow(
     start: Vec<f64>,
     points: trajectory::Timed,
     mut along: Option<Along>,
-    cancelled: &watch::Receiver<bool>,
+    cancelled: &HaltSwitch,
     progress: &mut Progress,
     geometry: &ToolGeometry<'_>,
 ) -> Result<AlongEnd, String> {
@@ -968,6 +1074,10 @@ async fn follow(
                     if far_enough {
                         progress.traced_world.push(p);
                     }
+                    if progress.last_report.elapsed() >= PROGRESS_PERIOD {
+                        let known = progress.known_length_m;
+                        publish_progress(cell, "moving", progress, known, "tracing").await;
+                    }
                 }
                 match status {
                     ArmStatus::Idle => {
@@ -1014,6 +1124,9 @@ async fn follow(
                 match result {
                     Ok(Some(next)) => {
                         progress.observations += 1;
+                        progress.known_length_m = path::length(&progress.traced_world)
+                            + next.along.cruise_m_s * SPLICE_LEAD_S
+                            + next.seen_ahead_m;
                         deadline = Instant::now() + Duration::from_secs_f64(end_of(&next.running) + 5.0);
                         let old = std::mem::replace(&mut running, next.running);
                         let old_along = along.replace(next.along);
@@ -1029,9 +1142,10 @@ async fn follow(
                     send(cell, Command::KeepAlive(KeepAlive { trajectory_id: old.id })).await?;
                 }
             }
-            _ = cancel.changed() => {
-                send(cell, Command::Stop(Stop { reason: "job cancelled".into() })).await?;
-                return Err("cancelled".into());
+            Ok(()) = cancel.changed() => {
+                let Some(halt) = *cancel.borrow_and_update() else { continue };
+                send(cell, Command::Stop(Stop { reason: halt.stop_reason().into() })).await?;
+                return Err(halt.reason());
             }
             _ = tokio::time::sleep_until(deadline.into()) => {
                 send(cell, Command::Stop(Stop { reason: "motion overran".into() })).await?;
@@ -1049,7 +1163,7 @@ async fn extend(
     geometry: &ToolGeometry<'_>,
     running: InMotion,
     along: Along,
-    cancelled: watch::Receiver<bool>,
+    cancelled: HaltSwitch,
 ) -> Result<Option<Extension>, String> {
     let settings = &cell.settings;
     let observation = observe(cell, &along.mode, clock::now_ns(), &cancelled).await?;
@@ -1164,6 +1278,7 @@ async fn extend(
             map,
             ..along
         },
+        seen_ahead_m: remaining,
     }))
 }
 
@@ -1177,11 +1292,11 @@ async fn send(cell: &Cell, command: Command) -> Result<(), String> {
         .map_err(|e| e.to_string())
 }
 
+/// Publishes the trace's progress: what is traced of the `known_length` (metres) so far.
 async fn publish_progress(
     cell: &Cell,
-    job: &str,
     phase: &str,
-    progress: &Progress,
+    progress: &mut Progress,
     known_length: f64,
     message: &str,
 ) {
@@ -1193,13 +1308,14 @@ async fn publish_progress(
     };
     let message = TraceProgress {
         header: Some(cell.header.now()),
-        job_id: job.to_string(),
+        job_id: progress.job.clone(),
         phase: phase.to_string(),
         traced_length_m: traced,
         fraction: if phase == "finishing" { 1.0 } else { fraction },
         observations: progress.observations,
         message: message.to_string(),
     };
+    progress.last_report = Instant::now();
     if let Err(e) = cell.progress.put(&message).await {
         tracing::warn!("publishing progress: {e}");
     }
