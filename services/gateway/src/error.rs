@@ -160,4 +160,12 @@ mod tests {
         );
         assert!(require_json(&headers).is_ok());
     }
+
+    #[test]
+    fn an_internal_error_answers_an_incident_id_not_its_detail() {
+        let e = ApiError::internal("disk I/O error at /var/lib/edgetrace/jobs.db");
+        assert_eq!(e.status(), StatusCode::INTERNAL_SERVER_ERROR);
+        assert!(e.message().contains("incident"), "{}", e.message());
+        assert!(!e.message().contains("jobs.db"), "{}", e.message());
+    }
 }

@@ -76,7 +76,11 @@ pub async fn create(
             }),
             // Any: a cell that does not answer is left out; asked for by name: an error.
             Err(e) if matches!(cells, Cells::Listed(_)) => {
-                return Err(ApiError::field(StatusCode::CONFLICT, "cells", e));
+                return Err(ApiError::field(
+                    StatusCode::CONFLICT,
+                    "cells",
+                    e.to_string(),
+                ));
             }
             Err(e) => tracing::warn!("{e}; left out of the fleet job"),
         }

@@ -42,6 +42,38 @@ pub const REATTACH_WINDOW: Duration = Duration::from_secs(15);
 /// After a cancel, how long the cell has to send the (partial) result.
 const CANCEL_GRACE: Duration = Duration::from_secs(10);
 
+/// What went wrong between the gateway and a cell.
+#[derive(Debug, thiserror::Error)]
+pub enum RunnerError {
+    #[error(transparent)]
+    Bus(#[from] edgetrace_bus::BusError),
+    #[error(transparent)]
+    Name(#[from] keys::InvalidName),
+    #[error("cell {cell} did not say where it stands: {source}")]
+    NoInfo {
+        cell: String,
+        source: edgetrace_bus::BusError,
+    },
+    #[error("cell {cell} did not take the job: {source}")]
+    NotTaken {
+        cell: String,
+        source: edgetrace_bus::BusError,
+    },
+    #[error("cell {cell} refused the job: {reason}")]
+    Refused { cell: String, reason: String },
+    #[error("cell {cell}: {reason}")]
+    CancelRefused { cell: String, reason: String },
+    #[error("cell {cell} did not answer the cancel ({source}); arm stop {stop}")]
+    CancelUnanswered {
+        cell: String,
+        source: edgetrace_bus::BusError,
+        /// "sent", or why sending the stop failed.
+        stop: String,
+    },
+    #[error("cell {cell}'s kinematics service is not on the bus")]
+    KinematicsGone { cell: String },
+}
+
 /// How a job's run begins: started now, or picked up again after a gateway restart.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Start {
@@ -111,12 +143,8 @@ impl Runner {
     }
 
     /// Cells on the bus and the services each has alive.
-    pub async fn cells(&self) -> Result<Vec<(String, Vec<String>)>, String> {
-        let alive = self
-            .bus
-            .alive_services(LIVELINESS_TIMEOUT)
-            .await
-            .map_err(|e| e.to_string())?;
+    pub async fn cells(&self) -> Result<Vec<(String, Vec<String>)>, RunnerError> {
+        let alive = self.bus.alive_services(LIVELINESS_TIMEOUT).await?;
         let mut cells: Vec<(String, Vec<String>)> = Vec::new();
         for (cell, service) in alive {
             match cells.last_mut() {
@@ -172,12 +200,15 @@ impl Runner {
     }
 
     /// What `cell` says it is and where it stands.
-    pub async fn cell_info(&self, cell: &str) -> Result<CellInfo, String> {
-        keys::validate_name("cell", cell).map_err(|e| e.to_string())?;
+    pub async fn cell_info(&self, cell: &str) -> Result<CellInfo, RunnerError> {
+        keys::validate_name("cell", cell)?;
         self.bus
             .query(keys::cell_info(cell), &Header::default(), INFO_TIMEOUT)
             .await
-            .map_err(|e| format!("cell {cell} did not say where it stands: {e}"))
+            .map_err(|source| RunnerError::NoInfo {
+                cell: cell.to_string(),
+                source,
+            })
     }
 
     /// Brings every unfinished fleet job up to date with its parts: running once one runs,
@@ -257,20 +288,19 @@ impl Runner {
     }
 
     /// Publishes an arm Stop on `cell`'s arm command key.
-    pub async fn stop_arm(&self, cell: &str, reason: &str) -> Result<(), String> {
-        keys::validate_name("cell", cell).map_err(|e| e.to_string())?;
+    pub async fn stop_arm(&self, cell: &str, reason: &str) -> Result<(), RunnerError> {
+        keys::validate_name("cell", cell)?;
         let publisher = self
             .bus
             .publisher::<ArmCommand>(keys::arm_command(cell))
-            .await
-            .map_err(|e| e.to_string())?;
+            .await?;
         let command = ArmCommand {
             header: Some(edgetrace_bus::Header::new(self.bus.cell()).now()),
             command: Some(Command::Stop(Stop {
                 reason: reason.to_string(),
             })),
         };
-        publisher.put(&command).await.map_err(|e| e.to_string())
+        Ok(publisher.put(&command).await?)
     }
 
     /// Stops the arms of `cells` at once (all stops sent concurrently), then cancels the jobs
@@ -293,7 +323,7 @@ impl Runner {
         while let Some(joined) = sends.join_next().await {
             match joined {
                 Ok((_, Ok(()))) => {}
-                Ok((cell, Err(e))) => failed.push((cell, e)),
+                Ok((cell, Err(e))) => failed.push((cell, e.to_string())),
                 Err(e) => failed.push(("?".into(), e.to_string())),
             }
         }
@@ -373,8 +403,8 @@ impl Runner {
         let mut evidence_deadline = None;
         match start {
             Start::Fresh => {
-                if let Err(reason) = self.start_trace(job).await {
-                    return Some(Ended::failed(reason));
+                if let Err(e) = self.start_trace(job).await {
+                    return Some(Ended::failed(e.to_string()));
                 }
             }
             Start::Resume => {
@@ -455,7 +485,7 @@ impl Runner {
         Some(self.conclude(job, result, cancel_reason).await)
     }
 
-    async fn start_trace(&self, job: &Job) -> Result<(), String> {
+    async fn start_trace(&self, job: &Job) -> Result<(), RunnerError> {
         let region = |end: &str| {
             job.plan
                 .as_ref()
@@ -473,20 +503,23 @@ impl Runner {
             .bus
             .query(keys::trace_start(&job.cell), &request, REQUEST_TIMEOUT)
             .await
-            .map_err(|e| format!("cell {} did not take the job: {e}", job.cell))?;
+            .map_err(|source| RunnerError::NotTaken {
+                cell: job.cell.clone(),
+                source,
+            })?;
         if reply.accepted {
             Ok(())
         } else {
-            Err(format!(
-                "cell {} refused the job: {}",
-                job.cell, reply.reason
-            ))
+            Err(RunnerError::Refused {
+                cell: job.cell.clone(),
+                reason: reply.reason,
+            })
         }
     }
 
     /// Asks the cell to cancel the job's trace; the kinematics service stops the arm. If the cell
     /// does not answer, the arm is stopped directly.
-    async fn cancel_trace(&self, job: &Job) -> Result<(), String> {
+    async fn cancel_trace(&self, job: &Job) -> Result<(), RunnerError> {
         let request = TraceCancel {
             job_id: job.id.clone(),
         };
@@ -496,22 +529,25 @@ impl Runner {
             .await;
         match reply {
             Ok(ack) if ack.accepted => Ok(()),
-            Ok(ack) => Err(format!("cell {}: {}", job.cell, ack.reason)),
-            Err(e) => {
+            Ok(ack) => Err(RunnerError::CancelRefused {
+                cell: job.cell.clone(),
+                reason: ack.reason,
+            }),
+            Err(source) => {
                 let stopped = self.stop_arm(&job.cell, "job cancelled").await;
-                Err(format!(
-                    "cell {} did not answer the cancel ({e}); arm stop {}",
-                    job.cell,
-                    match stopped {
+                Err(RunnerError::CancelUnanswered {
+                    cell: job.cell.clone(),
+                    source,
+                    stop: match stopped {
                         Ok(()) => "sent".to_string(),
                         Err(e) => format!("failed: {e}"),
-                    }
-                ))
+                    },
+                })
             }
         }
     }
 
-    async fn kinematics_alive(&self, cell: &str) -> Result<(), String> {
+    async fn kinematics_alive(&self, cell: &str) -> Result<(), RunnerError> {
         let cells = self.cells().await?;
         let alive = cells
             .iter()
@@ -519,9 +555,9 @@ impl Runner {
         if alive {
             Ok(())
         } else {
-            Err(format!(
-                "cell {cell}'s kinematics service is not on the bus"
-            ))
+            Err(RunnerError::KinematicsGone {
+                cell: cell.to_string(),
+            })
         }
     }
 

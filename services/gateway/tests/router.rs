@@ -1,0 +1,159 @@
+//! The HTTP surface in process: the real router (`tower::ServiceExt::oneshot`, no socket) over a
+//! real job store in a temporary file and a real Zenoh session with no cells on it. Each request
+//! a client can get wrong is answered with the status and the JSON error naming the field.
+
+use axum::body::Body;
+use axum::http::{Method, Request, StatusCode, header};
+use edgetrace_gateway::api::{self, AppState, MAX_BODY_BYTES};
+use edgetrace_gateway::auth::Auth;
+use edgetrace_gateway::{fleet, metrics, runner, store};
+use serde_json::Value;
+use std::sync::Arc;
+use tower::ServiceExt;
+
+const TOKEN: &str = "router-test-token-0123456789";
+const JSON: Option<&str> = Some("application/json");
+
+/// The gateway's router over a fresh store and a session alone on loopback.
+async fn app(dir: &tempfile::TempDir) -> axum::Router {
+    let store = Arc::new(store::JobStore::open(&dir.path().join("jobs.db")).unwrap());
+    let bus = edgetrace_bus::Bus::open(&Default::default(), "gateway")
+        .await
+        .unwrap();
+    let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
+    let runner = runner::Runner::new(bus, store.clone());
+    api::router(
+        AppState {
+            store,
+            runner,
+            fleet,
+        },
+        Auth::with_token(TOKEN),
+    )
+}
+
+/// Sends one request; returns the status and the body as JSON (Null if it is not JSON).
+async fn call(
+    app: &axum::Router,
+    method: Method,
+    path: &str,
+    token: Option<&str>,
+    content_type: Option<&str>,
+    body: impl Into<Body>,
+) -> (StatusCode, Value) {
+    let mut request = Request::builder().method(method).uri(path);
+    if let Some(token) = token {
+        request = request.header(header::AUTHORIZATION, format!("Bearer {token}"));
+    }
+    if let Some(content_type) = content_type {
+        request = request.header(header::CONTENT_TYPE, content_type);
+    }
+    let response = app
+        .clone()
+        .oneshot(request.body(body.into()).unwrap())
+        .await
+        .unwrap();
+    let status = response.status();
+    let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
+        .await
+        .unwrap();
+    (
+        status,
+        serde_json::from_slice(&bytes).unwrap_or(Value::Null),
+    )
+}
+
+/// POSTs `body` as JSON to /v1/jobs with the token.
+async fn post_job(app: &axum::Router, body: &str) -> (StatusCode, Value) {
+    let body = body.to_string();
+    call(app, Method::POST, "/v1/jobs", Some(TOKEN), JSON, body).await
+}
+
+/// The status and the `field` of an error answer.
+fn status_and_field(answer: &(StatusCode, Value)) -> (StatusCode, Option<&str>) {
+    (answer.0, answer.1["field"].as_str())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_bad_request_is_refused_with_its_status_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = app(&dir).await;
+    let job = r#"{"cell": "cell-1"}"#;
+
+    // The token.
+    for token in [None, Some("not-the-token-0123456789")] {
+        let answer = call(&app, Method::POST, "/v1/jobs", token, JSON, job).await;
+        let expected = (StatusCode::UNAUTHORIZED, Some("Authorization"));
+        assert_eq!(status_and_field(&answer), expected, "{}", answer.1);
+    }
+    // The body.
+    let (status, body) = post_job(&app, "{not json").await;
+    assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+    assert!(body["error"].as_str().unwrap().contains("JSON"), "{body}");
+    for (body, status, field) in [
+        (r#"{"mode": "acute"}"#, StatusCode::BAD_REQUEST, "cell"),
+        (r#"{"cell": 7}"#, StatusCode::BAD_REQUEST, "cell"),
+        (
+            r#"{"cell": "cell-1", "mode": "sideways"}"#,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "mode",
+        ),
+        (r#"{"cell": "no-such-cell"}"#, StatusCode::NOT_FOUND, "cell"),
+    ] {
+        let answer = post_job(&app, body).await;
+        assert_eq!(
+            status_and_field(&answer),
+            (status, Some(field)),
+            "{body}: {}",
+            answer.1
+        );
+        assert!(answer.1["error"].is_string(), "{}", answer.1);
+    }
+    let huge = format!(
+        r#"{{"cell": "cell-1", "pad": "{}"}}"#,
+        "x".repeat(MAX_BODY_BYTES)
+    );
+    let (status, body) = post_job(&app, &huge).await;
+    assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE, "{body}");
+    assert!(body["error"].is_string(), "{body}");
+    let plain = Some("text/plain");
+    let answer = call(&app, Method::POST, "/v1/jobs", Some(TOKEN), plain, job).await;
+    let expected = (StatusCode::UNSUPPORTED_MEDIA_TYPE, Some("Content-Type"));
+    assert_eq!(status_and_field(&answer), expected, "{}", answer.1);
+
+    // Paths and methods.
+    let (status, body) = call(&app, Method::PUT, "/v1/jobs", Some(TOKEN), JSON, job).await;
+    assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED, "{body}");
+    let (status, body) = call(&app, Method::PUT, "/v1/jobs", None, JSON, job).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED, "{body}");
+    let (status, body) = call(&app, Method::GET, "/v1/nothing-here", None, None, "").await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{body}");
+    assert!(body["error"].is_string(), "{body}");
+    for path in ["/v1/jobs/no-such-job", "/v1/jobs/no-such-job/result.csv"] {
+        let answer = call(&app, Method::GET, path, None, None, "").await;
+        let expected = (StatusCode::NOT_FOUND, Some("id"));
+        assert_eq!(status_and_field(&answer), expected, "{path}: {}", answer.1);
+    }
+    let cancel = "/v1/jobs/no-such-job/cancel";
+    let (status, body) = call(&app, Method::POST, cancel, Some(TOKEN), None, "").await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{body}");
+
+    // None of that created a job.
+    let (status, body) = call(&app, Method::GET, "/v1/jobs", None, None, "").await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(body["jobs"].as_array().map(Vec::len), Some(0), "{body}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reads_are_open_and_documented() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = app(&dir).await;
+    let (status, cells) = call(&app, Method::GET, "/v1/cells", None, None, "").await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(cells["cells"].as_array().map(Vec::len), Some(0), "{cells}");
+    let (status, doc) = call(&app, Method::GET, "/openapi.json", None, None, "").await;
+    assert_eq!(status, StatusCode::OK);
+    for path in ["/v1/jobs", "/v1/jobs/{id}", "/v1/cells", "/v1/estop"] {
+        assert!(doc["paths"][path].is_object(), "{path} undocumented");
+    }
+}
