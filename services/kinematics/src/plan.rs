@@ -109,6 +109,7 @@ impl TraceSettings {
         Turning {
             window_m: self.normal_window_m,
             max_turn_rad_per_m: self.max_turn_deg_per_m.to_radians(),
+            max_tilt_rad: self.max_tilt_deg.to_radians(),
         }
     }
 
@@ -217,7 +218,7 @@ impl ToolGeometry<'_> {
 
     /// T_base_flange that puts the tool `standoff_m` short of `edge_point` along a tool axis
     /// with orientation `tool_rotation`.
-    fn flange_target_oriented(
+    pub fn flange_target_along(
         &self,
         edge_point: &Point3<f64>,
         tool_rotation: UnitQuaternion<f64>,
@@ -232,7 +233,7 @@ impl ToolGeometry<'_> {
     /// T_base_flange that puts the tool `standoff_m` short of `edge_point` along the fixed
     /// tool axis.
     pub fn flange_target(&self, edge_point: &Point3<f64>) -> Isometry3<f64> {
-        self.flange_target_oriented(edge_point, self.tool_rotation)
+        self.flange_target_along(edge_point, self.tool_rotation)
     }
 
     /// The edge point the tool points at with joints `q`: tool point plus the stand-off along its axis.
@@ -262,7 +263,7 @@ impl ToolGeometry<'_> {
                 point: *edge_point,
                 reason,
             })?;
-        let target = self.flange_target_oriented(edge_point, rotation);
+        let target = self.flange_target_along(edge_point, rotation);
         check_reach(self.robot, &Point3::from(target.translation.vector)).map_err(|e| match e {
             crate::reach::ReachError::OutOfReach {
                 distance_m,

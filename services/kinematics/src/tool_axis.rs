@@ -6,13 +6,26 @@
 //! normal, or the fixed axis) are averaged over a window of arc length, and the turn is then
 //! limited per metre of path, starting from the axis the arm already has where a stretch is
 //! spliced onto a running motion. The windowed mean of axes inside the tilt cap stays inside it
-//! (the cap is a convex cone). Also: the angles a traced tool axis makes, for the result. Pure
-//! geometry.
+//! (the cap is a convex cone). Cones the axis must be kept within at places along the path
+//! (where the planner found the normal-following axis too near a joint limit, see
+//! `crate::trajectory`) are met by turning into them early enough, within the rate. Also: the
+//! angles a traced tool axis makes, for the result. Pure geometry.
 
 use nalgebra::{Point3, Unit, UnitQuaternion, Vector3};
 
 /// Spacing of the profile's stations along the path, metres.
 const STATION_M: f64 = 0.001;
+
+/// A cone the tool axis is to be kept within at one place along a path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kept {
+    /// Arc length from the path's start, metres.
+    pub at_m: f64,
+    /// The cone's axis (unit).
+    pub centre: Vector3<f64>,
+    /// Its half-angle, radians.
+    pub radius_rad: f64,
+}
 
 /// How the tool axis may turn along the path (`[trace] normal_window_m` and
 /// `max_turn_deg_per_m`).
@@ -22,6 +35,9 @@ pub struct Turning {
     pub window_m: f64,
     /// Largest turn of the tool axis per metre of path, radians per metre.
     pub max_turn_rad_per_m: f64,
+    /// Largest turn of the tool axis from the fixed one, radians (`[trace] max_tilt_deg`): the
+    /// normals followed are capped to it, and a tilt the planner picks instead stays within it.
+    pub max_tilt_rad: f64,
 }
 
 /// The tool axis (unit, pointing into the surface) every [`STATION_M`] of arc length from the
@@ -44,6 +60,22 @@ impl AxisProfile {
         start: Option<Vector3<f64>>,
         turning: &Turning,
     ) -> Option<Self> {
+        Self::keeping(path, wanted, start, turning, &[])
+    }
+
+    /// [`Self::new`], the axis also kept within each cone of `keep` where it is along the path:
+    /// every station is held within the cone from which all the kept cones after it can be met
+    /// at the turn rate, so the axis turns into a kept cone early enough and is inside it
+    /// there. Where it cannot be (`start`, the axis held at a join, is too far from the kept
+    /// cones ahead for the rate), it turns towards the cone at the rate instead. `None` for an
+    /// empty path.
+    pub fn keeping(
+        path: &[Point3<f64>],
+        wanted: &dyn Fn(&Point3<f64>) -> Vector3<f64>,
+        start: Option<Vector3<f64>>,
+        turning: &Turning,
+        keep: &[Kept],
+    ) -> Option<Self> {
         if path.is_empty() {
             return None;
         }
@@ -63,12 +95,29 @@ impl AxisProfile {
             sum.try_normalize(1e-9).unwrap_or(raw[k + half])
         });
         let step = turning.max_turn_rad_per_m * STATION_M;
+        let cones = kept_cones(keep, stations, step);
         let mut axes: Vec<Vector3<f64>> = Vec::with_capacity(stations);
-        for target in smoothed {
+        for (target, cone) in smoothed.zip(&cones) {
             let next = match (axes.last(), start) {
-                (Some(previous), _) => turn_towards(previous, &target, step),
+                (Some(previous), _) => {
+                    let free = turn_towards(previous, &target, step);
+                    match cone {
+                        None => free,
+                        Some((centre, radius)) => {
+                            let within = turn_towards(centre, &free, *radius);
+                            if within.angle(previous) <= step * (1.0 + 1e-9) {
+                                within
+                            } else {
+                                let nearest = turn_towards(centre, previous, *radius);
+                                turn_towards(previous, &nearest, step)
+                            }
+                        }
+                    }
+                }
                 (None, Some(held)) => held.normalize(),
-                (None, None) => target,
+                (None, None) => cone.as_ref().map_or(target, |(centre, radius)| {
+                    turn_towards(centre, &target, *radius)
+                }),
             };
             axes.push(next);
         }
@@ -87,6 +136,61 @@ impl AxisProfile {
             .try_normalize(1e-9)
             .unwrap_or(self.axes[i])
     }
+}
+
+/// For each of `stations` stations, the cone (centre, half-angle) the axis must be within to
+/// be inside every cone of `keep` at or after it, turning at most `step` per station; `None`
+/// after the last kept cone. Each is the kept cone there (if any) and the one after widened by
+/// `step`, intersected; where they do not meet, the kept cone there alone (a later one is
+/// then out of reach at the rate from here).
+fn kept_cones(keep: &[Kept], stations: usize, step: f64) -> Vec<Option<(Vector3<f64>, f64)>> {
+    let mut kept: Vec<Option<(Vector3<f64>, f64)>> = vec![None; stations];
+    for k in keep {
+        if let Some(centre) = k.centre.try_normalize(1e-9)
+            && k.at_m.is_finite()
+            && k.radius_rad >= 0.0
+        {
+            let i = (k.at_m / STATION_M)
+                .round()
+                .clamp(0.0, (stations - 1) as f64) as usize;
+            let cone = (centre, k.radius_rad);
+            kept[i] = Some(match kept[i] {
+                Some(other) => intersect(&other, &cone).unwrap_or(cone),
+                None => cone,
+            });
+        }
+    }
+    let mut cones = vec![None; stations];
+    let mut after: Option<(Vector3<f64>, f64)> = None;
+    for i in (0..stations).rev() {
+        let widened = after.map(|(centre, radius)| (centre, radius + step));
+        let cone = match (kept[i], widened) {
+            (Some(here), Some(later)) => Some(intersect(&here, &later).unwrap_or(here)),
+            (here, later) => here.or(later),
+        };
+        cones[i] = cone;
+        after = cone;
+    }
+    cones
+}
+
+/// The largest cone inside both cones `a` and `b` (centred on the arc between their centres),
+/// or `None` if they do not overlap.
+fn intersect(a: &(Vector3<f64>, f64), b: &(Vector3<f64>, f64)) -> Option<(Vector3<f64>, f64)> {
+    let ((ca, ra), (cb, rb)) = (a, b);
+    let d = ca.angle(cb);
+    // Along the arc from `ca` towards `cb`: `a` spans [-ra, ra], `b` [d - rb, d + rb].
+    let (from, to) = ((-ra).max(d - rb), ra.min(d + rb));
+    if from > to {
+        return None;
+    }
+    let middle = (from + to) / 2.0;
+    let centre = match ca.cross(cb).try_normalize(1e-12) {
+        Some(about) => UnitQuaternion::from_axis_angle(&Unit::new_unchecked(about), middle) * ca,
+        // The same centre (the arc is any): the middle is on it.
+        None => *ca,
+    };
+    Some((centre, (to - from) / 2.0))
 }
 
 /// `from` turned towards `to` by at most `max_angle` radians, about the axis perpendicular to
@@ -176,6 +280,7 @@ mod tests {
         let turning = Turning {
             window_m: 0.04,
             max_turn_rad_per_m: 30f64.to_radians(),
+            max_tilt_rad: 10f64.to_radians(),
         };
         let profile = AxisProfile::new(&path, &wanted, None, &turning).unwrap();
         assert!(profile.at(0.0).angle(&Vector3::x()) < 1e-9);
@@ -211,6 +316,7 @@ mod tests {
         let turning = Turning {
             window_m: 0.05,
             max_turn_rad_per_m: 30f64.to_radians(),
+            max_tilt_rad: 10f64.to_radians(),
         };
         let profile = AxisProfile::new(&path, &jitter, Some(held), &turning).unwrap();
         assert!(AxisProfile::new(&[], &jitter, Some(held), &turning).is_none());
@@ -230,6 +336,7 @@ mod tests {
             &Turning {
                 window_m: 0.0,
                 max_turn_rad_per_m: 1e3,
+                max_tilt_rad: 10f64.to_radians(),
             },
         )
         .unwrap();

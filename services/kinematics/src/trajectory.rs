@@ -5,9 +5,10 @@
 //! same limit check ([`check`]) is used by the planner on its own output and by the arm driver
 //! on every command it receives. Pure logic: no bus, no clock.
 
+use crate::ik::{self, IkOptions};
 use crate::plan::{PlanError, ToolGeometry};
 use crate::robot::{JointSpec, RobotModel};
-use crate::tool_axis::{AxisAngles, AxisProfile, Turning};
+use crate::tool_axis::{AxisAngles, AxisProfile, Kept, Turning};
 use nalgebra::{Point3, Vector3};
 
 /// A joint without a stated acceleration limit may reach its speed limit in this time, seconds.
@@ -22,6 +23,19 @@ const VELOCITY_FRACTION: f64 = 0.95;
 const ACCELERATION_FRACTION: f64 = 0.85;
 /// Halvings of the tool speed tried before an edge path is given up as too fast for the arm.
 const SPEED_HALVINGS: usize = 8;
+/// Where the tool axis follows a surface normal, it keeps every joint at least this far inside
+/// its limits (radians) when another tilt within the cap does: the edge seen by the next
+/// observation moves by a millimetre or two, and the Mover6's shoulder (joint 2) gains about
+/// 0.4° per millimetre of edge at the far end of the `mdf-curved` sheet.
+pub const LIMIT_MARGIN_RAD: f64 = 0.034_906_585_039_886_59; // 2°
+/// Steps of tilt tried when looking for a tool axis with that margin, radians.
+const TILT_STEP_RAD: f64 = 0.017_453_292_519_943_295; // 1°
+/// Rounds of checking the tool axis along a path against the joint limits and keeping it
+/// where it comes too near one.
+const MARGIN_ROUNDS: usize = 4;
+
+/// A cone of tool axes: its axis (unit) and half-angle, radians.
+type Cone = (Vector3<f64>, f64);
 
 /// (time from the trajectory's start, joints): the format the arm driver executes, starting
 /// from where the arm is at time 0 (not included).
@@ -321,7 +335,9 @@ pub struct EdgeTrajectory {
 /// faster than `turning` allows ([`AxisProfile`]): the reachable prefix of the path (eq. 1 and
 /// IK at every point), then a trapezoidal arc-length profile from rest at `speed` (lowered
 /// until every joint keeps within its limits), sampled every [`SAMPLE_S`] with IK at each sample
-/// seeded from the previous one (no wrist flips).
+/// seeded from the previous one (no wrist flips). Where the axis is kept clear of a joint limit
+/// ([`axis_profile`]) and that plan does not cover the path, the normals followed as they are
+/// are tried too, and whichever covers more is taken.
 pub fn along_edge(
     geometry: &ToolGeometry,
     seed: &[f64],
@@ -330,16 +346,35 @@ pub fn along_edge(
     turning: &Turning,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
+    path.first().ok_or(PlanError::EmptyPath)?;
+    let (axes, kept) = axis_profile(geometry, path, normal_at, turning, None, seed);
+    let plan = along_edge_on(geometry, seed, path, &axes, speed);
+    if !kept {
+        return plan;
+    }
+    further(plan, || {
+        let blind = blind_profile(geometry, path, normal_at, turning, None);
+        along_edge_on(geometry, seed, path, &blind, speed)
+    })
+}
+
+/// [`along_edge`] with the tool axis along `axes`.
+fn along_edge_on(
+    geometry: &ToolGeometry,
+    seed: &[f64],
+    path: &[Point3<f64>],
+    axes: &AxisProfile,
+    speed: f64,
+) -> Result<EdgeTrajectory, PlanError> {
     let first = path.first().ok_or(PlanError::EmptyPath)?;
-    let axes = axis_profile(geometry, path, normal_at, turning, None)?;
     let start = geometry.solve_along(first, Some(&-axes.at(0.0)), seed)?;
-    let (reachable, cut_short) = reachable_prefix(geometry, &start, path, &axes);
+    let (reachable, cut_short) = reachable_prefix(geometry, &start, path, axes);
     let rest = vec![0.0; start.len()];
     let mut cruise = speed;
     for _ in 0..SPEED_HALVINGS {
         let length = crate::path::length(&reachable);
         let profile = Trapezoid::new(length, cruise, TOOL_ACCELERATION_M_S2);
-        let points = sample_path(geometry, &start, &reachable, &axes, &profile)?;
+        let points = sample_path(geometry, &start, &reachable, axes, &profile)?;
         let from_rest = StartState {
             positions: &start,
             velocities: &rest,
@@ -370,7 +405,8 @@ pub fn along_edge(
 /// the end of the reachable prefix. The tool axis starts from the one the arm holds at the
 /// join and turns from there towards `normal_at`'s (see [`along_edge`]). Fails (so the caller
 /// lets the current motion end instead) when the continuation would break a limit at the join
-/// or after it.
+/// or after it. As [`along_edge`], the normals followed as they are are tried too where the
+/// axis kept clear of a joint limit does not cover the path.
 pub fn continue_along_edge(
     geometry: &ToolGeometry,
     start: StartState,
@@ -388,11 +424,37 @@ pub fn continue_along_edge(
             reason: format!("the joints at the join: {e}"),
         })?;
     let held_axis = (held * geometry.t_flange_tool).rotation * Vector3::z();
-    let axes = axis_profile(geometry, path, normal_at, turning, Some(held_axis))?;
-    let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, &axes);
+    let (axes, kept) = axis_profile(
+        geometry,
+        path,
+        normal_at,
+        turning,
+        Some(held_axis),
+        start.positions,
+    );
+    let plan = continue_on(geometry, start, path, &axes, speed);
+    if !kept {
+        return plan;
+    }
+    further(plan, || {
+        let blind = blind_profile(geometry, path, normal_at, turning, Some(held_axis));
+        continue_on(geometry, start, path, &blind, speed)
+    })
+}
+
+/// [`continue_along_edge`] with the tool axis along `axes`.
+fn continue_on(
+    geometry: &ToolGeometry,
+    start: StartState,
+    path: &[Point3<f64>],
+    axes: &AxisProfile,
+    speed: f64,
+) -> Result<EdgeTrajectory, PlanError> {
+    let first = path.first().ok_or(PlanError::EmptyPath)?;
+    let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, axes);
     let length = crate::path::length(&reachable);
     let profile = Trapezoid::at_speed(length, speed, TOOL_ACCELERATION_M_S2);
-    let points = sample_path(geometry, start.positions, &reachable, &axes, &profile)?;
+    let points = sample_path(geometry, start.positions, &reachable, axes, &profile)?;
     check(geometry.robot, start, &points, 1.0).map_err(|e| PlanError::NoSolution {
         point: *first,
         reason: format!("continuing at {:.1} mm/s: {e}", speed * 1e3),
@@ -424,6 +486,12 @@ pub fn along_edge_or_fixed(
 
 /// [`continue_along_edge`] with the tool axis along `normal_at`, unless turning back to the
 /// fixed orientation (from the axis held at the join, within `turning`) covers more of `path`.
+///
+/// A continuation either way cut short at a point the arm reaches with another tool axis (the
+/// fixed one, or a tilt within the cap clear of the joint limits) fails instead: the axis held
+/// at the join cannot turn in time there, but a stretch planned from rest, where the running
+/// one ends, chooses its axis afresh and gets past it. (Cut short, the trace would stop at
+/// that point: a fixed cell fails the job there.)
 pub fn continue_along_edge_or_fixed(
     geometry: &ToolGeometry,
     start: StartState,
@@ -432,10 +500,61 @@ pub fn continue_along_edge_or_fixed(
     turning: &Turning,
     speed: f64,
 ) -> Result<EdgeTrajectory, PlanError> {
-    further(
+    let plan = further(
         continue_along_edge(geometry, start, path, normal_at, turning, speed),
         || continue_along_edge(geometry, start, path, &|_| None, turning, speed),
+    )?;
+    let Some(cut) = &plan.cut_short else {
+        return Ok(plan);
+    };
+    let (point, reason) = match cut {
+        PlanError::NoSolution { point, reason } => (point, reason.clone()),
+        PlanError::OutOfReach { point, .. } => (point, cut.to_string()),
+        PlanError::EmptyPath => return Ok(plan),
+    };
+    let last = plan.points.last().map_or(start.positions, |(_, q)| q);
+    if reachable_otherwise(geometry, point, normal_at, last, turning.max_tilt_rad) {
+        return Err(PlanError::NoSolution {
+            point: *point,
+            reason: format!(
+                "{reason}, and the tool axis held at the join cannot turn in time for another \
+                 that reaches it: the stretch ends and the next starts from rest"
+            ),
+        });
+    }
+    Ok(plan)
+}
+
+/// Whether the arm reaches `edge_point` from about `seed` with the fixed tool axis, or with a
+/// tilt within `max_tilt` of it clear of the joint limits (see [`clearer_tilts`]).
+fn reachable_otherwise(
+    geometry: &ToolGeometry,
+    edge_point: &Point3<f64>,
+    normal_at: NormalAt,
+    seed: &[f64],
+    max_tilt: f64,
+) -> bool {
+    if geometry.solve(edge_point, seed).is_ok() {
+        return true;
+    }
+    let fixed = geometry.tool_rotation * Vector3::z();
+    let wanted = wanted_axis(geometry, normal_at, edge_point);
+    // From the joints where the continuation stops, a few millimetres back.
+    let options = IkOptions {
+        restarts: 0,
+        ..IkOptions::default()
+    };
+    clearer_tilts(
+        geometry,
+        edge_point,
+        &wanted,
+        &fixed,
+        f64::NEG_INFINITY,
+        seed,
+        &options,
+        max_tilt,
     )
+    .is_some()
 }
 
 /// `preferred` if it covers its whole path, else whichever of it and `fallback` covers more.
@@ -454,22 +573,209 @@ fn further(
     }
 }
 
-/// The tool axis along `path`: along `-normal_at` where it gives a normal, else the fixed axis,
-/// averaged and rate-limited by `turning`, from `held` when the motion so far fixes it.
+/// The tool axis along `path` (not empty): along `-normal_at` where it gives a normal, else the
+/// fixed axis, averaged and rate-limited by `turning`, from `held` when the motion so far fixes
+/// it; and kept clear of the joint limits. Followed blindly, the capped normals can walk the arm
+/// into a limit the fixed axis stays clear of: at the far end of the curved MDF sheet the
+/// normals are 35° off the fixed axis and the cap turns the tool 10° towards them; each degree
+/// of that costs the Mover6's shoulder (joint 2) about 1.3° of its 60° limit, where the fixed
+/// axis leaves it 7.3° at (0.591, -0.287, 0.25) m and 0.5° at the sheet's end. At the rate
+/// limit the axis cannot turn back once that end comes into view. So the IK solution of every
+/// point (seeded along the path from `seed`) is checked: where a normal is followed and a
+/// joint comes within [`LIMIT_MARGIN_RAD`] of its limit, the tilts that keep the margin (see
+/// [`clearer_tilts`]; else the one with the most) are kept there, and the profile turns into
+/// them early enough ([`AxisProfile::keeping`]); checked again until nothing changes. Whether
+/// anything was kept.
 fn axis_profile(
     geometry: &ToolGeometry,
     path: &[Point3<f64>],
     normal_at: NormalAt,
     turning: &Turning,
     held: Option<Vector3<f64>>,
-) -> Result<AxisProfile, PlanError> {
-    let fixed = geometry.tool_rotation * Vector3::z();
-    let wanted = |p: &Point3<f64>| {
-        normal_at(p)
-            .and_then(|n| n.try_normalize(1e-9))
-            .map_or(fixed, |n| -n)
+    seed: &[f64],
+) -> (AxisProfile, bool) {
+    let wanted = |p: &Point3<f64>| wanted_axis(geometry, normal_at, p);
+    let cumulative = crate::path::arc_lengths(path);
+    let mut keep: Vec<Kept> = Vec::new();
+    // Points already searched for a clearer tilt.
+    let mut searched: Vec<bool> = vec![false; path.len()];
+    for _ in 0..MARGIN_ROUNDS {
+        let profile = AxisProfile::keeping(path, &wanted, held, turning, &keep)
+            .expect("the path is not empty");
+        let mut added = false;
+        let mut previous = seed.to_vec();
+        for (i, (p, s)) in path.iter().zip(&cumulative).enumerate() {
+            // A continuation's first axis is the one the arm holds.
+            if i == 0 && held.is_some() {
+                continue;
+            }
+            let options = if i == 0 {
+                IkOptions::default()
+            } else {
+                IkOptions {
+                    restarts: 0,
+                    ..IkOptions::default()
+                }
+            };
+            let axis = profile.at(*s);
+            let solved = solve_axis(geometry, p, &axis, &previous, &options);
+            let margin = solved
+                .as_ref()
+                .map_or(f64::NEG_INFINITY, |q| limit_margin(geometry.robot, q));
+            let normal_followed = normal_at(p).is_some();
+            if searched[i] || !normal_followed || margin >= LIMIT_MARGIN_RAD {
+                if let Some(q) = solved {
+                    previous = q;
+                }
+                continue;
+            }
+            searched[i] = true;
+            match clearer_tilts(
+                geometry,
+                p,
+                &wanted(p),
+                &axis,
+                margin,
+                &previous,
+                &options,
+                turning.max_tilt_rad,
+            ) {
+                Some(((centre, radius_rad), q)) => {
+                    keep.push(Kept {
+                        at_m: *s,
+                        centre,
+                        radius_rad,
+                    });
+                    added = true;
+                    previous = q;
+                }
+                None => {
+                    if let Some(q) = solved {
+                        previous = q;
+                    }
+                }
+            }
+        }
+        if !added {
+            return (profile, !keep.is_empty());
+        }
+    }
+    let profile =
+        AxisProfile::keeping(path, &wanted, held, turning, &keep).expect("the path is not empty");
+    (profile, true)
+}
+
+/// The tool axis wanted at `p`: along `-normal_at`, or the fixed axis where it gives none.
+fn wanted_axis(geometry: &ToolGeometry, normal_at: NormalAt, p: &Point3<f64>) -> Vector3<f64> {
+    normal_at(p)
+        .and_then(|n| n.try_normalize(1e-9))
+        .map_or(geometry.tool_rotation * Vector3::z(), |n| -n)
+}
+
+/// The tool axis along `path` (not empty) following `normal_at` as [`axis_profile`] does, but
+/// blind to the joint limits.
+fn blind_profile(
+    geometry: &ToolGeometry,
+    path: &[Point3<f64>],
+    normal_at: NormalAt,
+    turning: &Turning,
+    held: Option<Vector3<f64>>,
+) -> AxisProfile {
+    let wanted = |p: &Point3<f64>| wanted_axis(geometry, normal_at, p);
+    AxisProfile::new(path, &wanted, held, turning).expect("the path is not empty")
+}
+
+/// IK for the tool at the stand-off from `edge_point` along `axis` (no eq. 1 error detail: the
+/// reach is checked by the IK too), seeded with `seed`.
+fn solve_axis(
+    geometry: &ToolGeometry,
+    edge_point: &Point3<f64>,
+    axis: &Vector3<f64>,
+    seed: &[f64],
+    options: &IkOptions,
+) -> Option<Vec<f64>> {
+    let rotation = geometry.tool_rotation_for(Some(&-axis)).ok()?;
+    let target = geometry.flange_target_along(edge_point, rotation);
+    ik::solve(geometry.robot, &target, seed, options).ok()
+}
+
+/// How far the nearest joint of `q` is inside its limits, radians (negative outside).
+fn limit_margin(robot: &RobotModel, q: &[f64]) -> f64 {
+    robot
+        .joints
+        .iter()
+        .zip(q)
+        .map(|(j, v)| (v - j.lower).min(j.upper - v))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The tool axes for `edge_point` clearer of the joint limits than `axis` (whose joints are
+/// `margin` inside them, or unsolvable), as a cone: tilts from the fixed axis in the plane of
+/// the fixed axis and `wanted` (or `axis`, when `wanted` is the fixed axis), within `max_tilt`
+/// either side, tried every [`TILT_STEP_RAD`] from `axis`'s outwards; the nearest that keeps
+/// [`LIMIT_MARGIN_RAD`] and the tilts on past it that still do (the cone spans them), else the
+/// one with the most margin alone if it has more than `margin`. With the joints of the nearest.
+#[allow(clippy::too_many_arguments)]
+fn clearer_tilts(
+    geometry: &ToolGeometry,
+    edge_point: &Point3<f64>,
+    wanted: &Vector3<f64>,
+    axis: &Vector3<f64>,
+    margin: f64,
+    seed: &[f64],
+    options: &IkOptions,
+    max_tilt: f64,
+) -> Option<(Cone, Vec<f64>)> {
+    let fixed = (geometry.tool_rotation * Vector3::z()).normalize();
+    let across = |v: &Vector3<f64>| (v - fixed * fixed.dot(v)).try_normalize(1e-3);
+    let towards = across(wanted).or_else(|| across(axis))?;
+    let about = nalgebra::Unit::new_normalize(fixed.cross(&towards));
+    let tilted = |tilt: f64| nalgebra::UnitQuaternion::from_axis_angle(&about, tilt) * fixed;
+    let within = |tilt: f64| tilt.abs() <= max_tilt + 1e-12;
+    let from = axis.dot(&towards).atan2(axis.dot(&fixed));
+    let clear = |tilt: f64, seed: &[f64]| {
+        let q = solve_axis(geometry, edge_point, &tilted(tilt), seed, options)?;
+        let m = limit_margin(geometry.robot, &q);
+        Some((m, q))
     };
-    AxisProfile::new(path, &wanted, held, turning).ok_or(PlanError::EmptyPath)
+    let steps = (2.0 * max_tilt / TILT_STEP_RAD).ceil() as i32 + 1;
+    let mut best: Option<(f64, f64, Vec<f64>)> = None;
+    for k in 1..=steps {
+        for direction in [-1.0, 1.0] {
+            let tilt = from + direction * f64::from(k) * TILT_STEP_RAD;
+            if !within(tilt) {
+                continue;
+            }
+            let Some((m, q)) = clear(tilt, seed) else {
+                continue;
+            };
+            if m >= LIMIT_MARGIN_RAD {
+                // On past it while the margin holds.
+                let mut last = tilt;
+                let mut q_last = q.clone();
+                loop {
+                    let next = last + direction * TILT_STEP_RAD;
+                    if !within(next) {
+                        break;
+                    }
+                    match clear(next, &q_last) {
+                        Some((m, q)) if m >= LIMIT_MARGIN_RAD => {
+                            last = next;
+                            q_last = q;
+                        }
+                        _ => break,
+                    }
+                }
+                let middle = (tilt + last) / 2.0;
+                return Some(((tilted(middle), (last - tilt).abs() / 2.0), q));
+            }
+            if best.as_ref().is_none_or(|(b, _, _)| m > *b) {
+                best = Some((m, tilt, q));
+            }
+        }
+    }
+    best.filter(|(m, _, _)| *m > margin)
+        .map(|(_, tilt, q)| ((tilted(tilt), 0.0), q))
 }
 
 /// The points of `path` from its first up to the first one eq. 1 or IK rejects, and why.
@@ -601,6 +907,7 @@ mod tests {
     const EXACT: Turning = Turning {
         window_m: 0.0,
         max_turn_rad_per_m: 1e3,
+        max_tilt_rad: 0.174_532_925_199_432_95,
     };
 
     fn rest(q: &[f64]) -> StartState<'_> {
@@ -923,6 +1230,268 @@ mod tests {
             );
         }
         let end = g.edge_point_at(&joined.last().unwrap().1).unwrap();
+        assert!((end - edge.last().unwrap()).norm() < 1e-4);
+    }
+
+    /// The curved MDF sheet of `mdf-curved` (services/sim/src/catalog.rs) in the Mover6's base
+    /// frame, as the edge map holds it: its outer top edge, an arc of radius 0.5 m about
+    /// (1.0, 0, 0.25) m convex towards the arm, from y = `from_y` to `to_y` (the sheet spans
+    /// ±0.3 m), about 5 mm apart, with its outward normals (35° off the fixed tool axis, +x, at
+    /// y = -0.287 m).
+    fn mdf_sheet(from_y: f64, to_y: f64) -> (Vec<Point3<f64>>, EdgeMap) {
+        let (centre, radius) = (Point3::new(1.0, 0.0, 0.25), 0.5_f64);
+        let phi = |y: f64| std::f64::consts::PI - (y / radius).asin();
+        let (from, to) = (phi(from_y), phi(to_y));
+        let n = ((to - from) * radius / 0.005).round() as usize;
+        let normals: Vec<Vector3<f64>> = (0..=n)
+            .map(|i| {
+                let phi = from + (to - from) * i as f64 / n as f64;
+                Vector3::new(phi.cos(), phi.sin(), 0.0)
+            })
+            .collect();
+        let points: Vec<Point3<f64>> = normals.iter().map(|n| centre + n * radius).collect();
+        let map = EdgeMap::new(&points, &SurfaceNormals::new(&points, &normals), 0.005);
+        (map.points().to_vec(), map)
+    }
+
+    /// The Mover6 at the observation pose the demo looks from.
+    fn looking(g: &ToolGeometry) -> Vec<f64> {
+        let look =
+            TraceSettings::default().observation_tool_pose.isometry() * g.t_flange_tool.inverse();
+        crate::ik::solve(g.robot, &look, &g.robot.home(), &Default::default()).unwrap()
+    }
+
+    /// The whole sheet traced as the kinematics service plans it (`run_trace` and `extend`,
+    /// 200 mm stretches, 30 mm view margin): the first stretch from rest at the observation
+    /// pose; each continuation planned from an observation made `latency_s` after the running
+    /// stretch has 2.5 s left, which sees `view_m` of edge beyond the point the tool is at then,
+    /// and spliced 0.5 s later (none if that leaves under 0.8 s of the running stretch, or if
+    /// planning fails: the stretch ends at rest and the next is planned from there). The
+    /// largest turn of the tool from the fixed axis, degrees, or why the trace stopped short.
+    fn trace_mdf_sheet(to_y: f64, view_m: f64, latency_s: f64) -> Result<f64, String> {
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let settings = TraceSettings::default();
+        let (segment, margin, speed) = (0.2, settings.view_margin_m, settings.tool_speed_m_s);
+        let turning = settings.turning();
+        let fixed_axis = g.tool_rotation * Vector3::z();
+        let (edge, map) = mdf_sheet(0.3, to_y);
+        let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
+        let total = crate::path::length(&edge);
+        let arc = crate::path::arc_lengths(&edge);
+        let along = |q: &[f64]| {
+            let (i, f, _) = crate::path::project(&edge, &g.edge_point_at(q).unwrap()).unwrap();
+            arc[i] + f * (arc[i + 1] - arc[i])
+        };
+        // The stretch planned from `here` with the edge seen up to `seen_to` along it, and
+        // whether it runs to the sheet's end.
+        let stretch_from = |here: &Point3<f64>, seen_to: f64| {
+            let seen_to = seen_to.min(total);
+            let ends_at_border = seen_to < total - 1e-9;
+            let seen = crate::path::truncate(&edge, seen_to);
+            let ahead = join_path(&crate::path::ahead_of(&seen, here).unwrap().0, here, 0.03);
+            let remaining = crate::path::length(&ahead);
+            let usable = if ends_at_border {
+                remaining - margin
+            } else {
+                remaining
+            };
+            let stretch =
+                crate::path::resample(&crate::path::truncate(&ahead, usable.min(segment)), 0.005);
+            (stretch, !ends_at_border && usable <= segment, usable)
+        };
+        let mut q = looking(&g);
+        let mut here = edge[0];
+        let mut largest_turn: f64 = 0.0;
+        // The observation pose looks at the sheet 155 mm along it.
+        let mut seen_to = 0.155 + view_m;
+        for _ in 0..20 {
+            let (stretch, mut last, _) = stretch_from(&here, seen_to);
+            let mut running = along_edge_or_fixed(&g, &q, &stretch, &normal_at, &turning, speed)
+                .map_err(|e| format!("from rest: {e}"))?;
+            loop {
+                largest_turn = largest_turn.max(tool_axis_angles(&g, &running.points, &|_| None).0);
+                let end_q = &running.points.last().unwrap().1;
+                if let Some(e) = &running.cut_short {
+                    return Err(format!("stopped after {:.0} mm: {e}", along(end_q) * 1e3));
+                }
+                if last {
+                    assert!(along(end_q) > total - 1e-3, "ends at the sheet's end");
+                    return Ok(largest_turn);
+                }
+                let end = running.points.last().unwrap().0;
+                let observed = (end - 2.5).max(0.0) + latency_s;
+                let at = observed + 0.5;
+                if at > end - 0.8 {
+                    break;
+                }
+                let (q_at, v_at, interval_s) = state_at(&running.start, &running.points, at);
+                let (q_seen, _, _) = state_at(&running.start, &running.points, observed);
+                seen_to = seen_to.max(along(&q_seen) + view_m);
+                let (stretch, next_last, usable) =
+                    stretch_from(&g.edge_point_at(&q_at).unwrap(), seen_to);
+                if usable < 0.03 {
+                    break;
+                }
+                let start = StartState {
+                    positions: &q_at,
+                    velocities: &v_at,
+                    interval_s,
+                };
+                let speed = running.cruise_m_s;
+                let Ok(next) =
+                    continue_along_edge_or_fixed(&g, start, &stretch, &normal_at, &turning, speed)
+                else {
+                    break;
+                };
+                let mut points: Timed = running
+                    .points
+                    .iter()
+                    .filter(|p| p.0 < at)
+                    .cloned()
+                    .collect();
+                points.push((at, q_at.clone()));
+                points.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
+                running = EdgeTrajectory {
+                    points,
+                    start: running.start.clone(),
+                    ..next
+                };
+                last = next_last;
+            }
+            // Ended at rest: observe from there and plan on.
+            q = running.points.last().unwrap().1.clone();
+            here = g.edge_point_at(&q).unwrap();
+            seen_to = seen_to.max(along(&q) + view_m);
+        }
+        Err("too many stretches".into())
+    }
+
+    #[test]
+    fn the_curved_mdf_sheet_is_traced_to_its_far_end_however_the_stretches_fall() {
+        // Issue 10: one full eval's mdf-curved row failed "stopped after 620 mm: no joint
+        // solution for edge point (0.591, -0.287, 0.250) m: joint 2 at 62.32 deg is outside its
+        // limits [-50.00, 60.00] deg" where other runs traced the sheet. Which observation each
+        // continuation is planned from (the detector's latency, how far the camera sees ahead,
+        // where the detected edge ends) decides how far the tool axis has turned towards the
+        // normals when the sheet's far end comes into view; followed blindly, it is then too
+        // late to turn back, and joint 2 leaves its limit 4 to 19 mm before the end. Planned
+        // blindly, 10 of these 32 traces stopped so; with the sheet seen to y = -0.29 m, 0.2 m
+        // ahead and 0.5 s late, the last continuation (from 180 mm before the end, the tool 1°
+        // off the fixed axis) turned on towards the 10° cap and stopped after 622 mm at
+        // (0.590, -0.287, 0.250) m, joint 2 at 61.69°.
+        let max_tilt = TraceSettings::default().max_tilt_deg;
+        for to_y in [-0.29, -0.3] {
+            for view_m in [0.10, 0.13, 0.16, 0.20] {
+                for latency_s in [0.1, 0.5, 0.9, 1.3] {
+                    match trace_mdf_sheet(to_y, view_m, latency_s) {
+                        Ok(turn) => assert!(turn <= max_tilt + 1e-3, "turned {turn:.2}°"),
+                        Err(e) => panic!(
+                            "sheet to y = {to_y} m, {view_m} m seen ahead, observed {latency_s} s \
+                             late: {e}"
+                        ),
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn near_a_joint_limit_the_tool_tilts_off_the_normal_in_time_to_keep_clear_of_it() {
+        // From rest 120 mm before the far end of the MDF sheet, the normals capped to 10°.
+        // Followed as they are (averaged, turning at 30°/m), joint 2 leaves its limit before
+        // the end. Kept clear of it, the tool starts turned towards the normals and turns off
+        // them, past the fixed axis, in time to keep joint 2 2° inside its limit to the end
+        // (the fixed axis leaves it 0.5° there).
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let settings = TraceSettings::default();
+        let turning = settings.turning();
+        let fixed_axis = g.tool_rotation * Vector3::z();
+        let (edge, map) = mdf_sheet(-0.2, -0.3);
+        let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
+        let q = looking(&g);
+        let wanted = |p: &Point3<f64>| normal_at(p).map_or(fixed_axis, |n| -n);
+        let blind = AxisProfile::new(&edge, &wanted, None, &turning).unwrap();
+        let start = g.solve_along(&edge[0], Some(&-blind.at(0.0)), &q).unwrap();
+        let (_, cut) = reachable_prefix(&g, &start, &edge, &blind);
+        assert!(
+            matches!(&cut, Some(PlanError::NoSolution { reason, .. }) if reason.contains("joint 2")),
+            "{cut:?}"
+        );
+        let plan = along_edge(&g, &q, &edge, &normal_at, &turning, 0.02).unwrap();
+        assert!(plan.cut_short.is_none(), "{:?}", plan.cut_short);
+        assert_eq!(plan.cruise_m_s, 0.02);
+        let upper = robot.joints[1].upper;
+        let mut previous: Option<(Vector3<f64>, Point3<f64>)> = None;
+        let mut tilts = Vec::new();
+        for (_, q) in &plan.points {
+            assert!(
+                upper - q[1] >= LIMIT_MARGIN_RAD - 2e-3,
+                "joint 2 {:.2}° inside its limit",
+                (upper - q[1]).to_degrees()
+            );
+            let (axis, p) = tool_axis_at(&g, q).unwrap();
+            if let Some((a, b)) = previous {
+                let s = (p - b).norm();
+                assert!(axis.angle(&a) <= turning.max_turn_rad_per_m * s * 1.05 + 1e-5);
+            }
+            previous = Some((axis, p));
+            tilts.push(axis.y.atan2(axis.x).to_degrees());
+        }
+        let (first, last) = (tilts[0], *tilts.last().unwrap());
+        assert!(first > 1.0, "starts towards the normals: {first:.2}°");
+        assert!(last < -0.5, "ends turned off them: {last:.2}°");
+        let fixed = along_edge(&g, &q, &edge, &|_| None, &turning, 0.02).unwrap();
+        let q_end = &fixed.points.last().unwrap().1;
+        assert!((upper - q_end[1]).to_degrees() < 1.0);
+    }
+
+    #[test]
+    fn a_continuation_that_cannot_turn_in_time_ends_and_the_next_starts_from_rest() {
+        // The running stretch holds the tool 10° towards the normals (as after a stretch
+        // planned from rest there) about 95 mm before the far end of the MDF sheet; at 30°/m
+        // it turns back 3° by the end, where 3° leaves joint 2 outside its limit. Cut short
+        // there, the trace would stop short of the end (a fixed cell fails the job): the
+        // continuation fails instead, so the running stretch ends at rest, and the stretch
+        // planned from there reaches the end.
+        let robot = RobotModel::mover6();
+        let g = geometry(&robot);
+        let settings = TraceSettings::default();
+        let turning = settings.turning();
+        let fixed_axis = g.tool_rotation * Vector3::z();
+        let (edge, map) = mdf_sheet(-0.2, -0.3);
+        let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
+        let first = along_edge(&g, &looking(&g), &edge[..=10], &normal_at, &EXACT, 0.02).unwrap();
+        let at = 1.5;
+        let (q_at, v_at, interval_s) = state_at(&first.start, &first.points, at);
+        let (held, here) = tool_axis_at(&g, &q_at).unwrap();
+        assert!((held.angle(&fixed_axis).to_degrees() - 10.0).abs() < 0.1);
+        let start = StartState {
+            positions: &q_at,
+            velocities: &v_at,
+            interval_s,
+        };
+        let ahead = crate::path::ahead_of(&edge, &here).unwrap().0;
+        let blind = continue_along_edge(&g, start, &ahead, &normal_at, &turning, 0.02).unwrap();
+        assert!(
+            matches!(&blind.cut_short, Some(PlanError::NoSolution { reason, .. })
+                if reason.contains("joint 2")),
+            "{:?}",
+            blind.cut_short
+        );
+        let next = continue_along_edge_or_fixed(&g, start, &ahead, &normal_at, &turning, 0.02);
+        assert!(
+            matches!(&next, Err(PlanError::NoSolution { reason, .. })
+                if reason.contains("joint 2") && reason.contains("starts from rest")),
+            "{next:?}"
+        );
+        let rest_at = first.points.last().unwrap().1.clone();
+        let from = g.edge_point_at(&rest_at).unwrap();
+        let ahead = crate::path::ahead_of(&edge, &from).unwrap().0;
+        let plan = along_edge_or_fixed(&g, &rest_at, &ahead, &normal_at, &turning, 0.02).unwrap();
+        assert!(plan.cut_short.is_none(), "{:?}", plan.cut_short);
+        let end = g.edge_point_at(&plan.points.last().unwrap().1).unwrap();
         assert!((end - edge.last().unwrap()).norm() < 1e-4);
     }
 
