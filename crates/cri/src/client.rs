@@ -532,8 +532,11 @@ impl CriClient {
         let status = self.ready_now()?;
         let here = {
             let r = reference.borrow();
-            r.trajectory
-                .position(Instant::now().saturating_duration_since(r.origin).as_secs_f64())
+            r.trajectory.position(
+                Instant::now()
+                    .saturating_duration_since(r.origin)
+                    .as_secs_f64(),
+            )
         };
         for j in 0..JOINTS {
             let offset = (here[j] - status.joints[j]).abs().to_degrees();

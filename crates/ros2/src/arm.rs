@@ -611,8 +611,16 @@ mod tests {
     fn peer_config_connects_to_the_router_without_listening() {
         let config = peer_config(&["tcp/10.0.0.2:7447".into()]).unwrap();
         assert_eq!(config.get_json("mode").unwrap(), "\"peer\"");
-        assert!(config.get_json("connect/endpoints").unwrap().contains("tcp/10.0.0.2:7447"));
-        assert_eq!(config.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert!(
+            config
+                .get_json("connect/endpoints")
+                .unwrap()
+                .contains("tcp/10.0.0.2:7447")
+        );
+        assert_eq!(
+            config.get_json("scouting/multicast/enabled").unwrap(),
+            "false"
+        );
         let e = peer_config(&["not an endpoint".into()]).unwrap_err();
         assert!(e.to_string().contains("connect/endpoints"), "{e}");
     }
