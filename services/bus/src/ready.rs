@@ -145,7 +145,7 @@ mod tests {
         assert!(e.to_string().contains("exited (1)"), "{e}");
     }
 
-    #[tokio::test]
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_session_on_port_0_reports_the_port_it_got() {
         let config = crate::BusConfig {
             listen: vec!["tcp/127.0.0.1:0".into()],
