@@ -538,8 +538,8 @@ impl CriClient {
                     .as_secs_f64(),
             )
         };
-        for j in 0..JOINTS {
-            let offset = (here[j] - status.joints[j]).abs().to_degrees();
+        for (j, (r, q)) in here.iter().zip(&status.joints).enumerate() {
+            let offset = (r - q).abs().to_degrees();
             if offset > self.config.start_tolerance_deg {
                 return Err(CriError::StartTooFar {
                     joint: j + 1,
