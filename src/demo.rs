@@ -1,6 +1,8 @@
 //! `edgetrace demo`: one simulated cell and the gateway as separate processes on loopback (Zenoh
 //! peer mode, SQLite job store), a trace job over HTTP with its progress shown, a result table,
-//! and a PNG of the traced edge against the ground truth.
+//! and a PNG of the traced edge against the ground truth. With `--driver cri` or `--driver ros2`
+//! the arm-driver drives a stand-in robot process (a CRI robot controller, a ROS 2 arm) that the
+//! demo starts, instead of simulating the arm itself.
 
 use crate::{plot, summary};
 use anyhow::{Context, bail};
@@ -8,7 +10,7 @@ use edgetrace_bus::Endpoints;
 use serde_json::{Value, json};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, ChildStdin, Command, Stdio};
 use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
@@ -38,6 +40,12 @@ pub struct DemoArgs {
     /// the cell file), each with its own base placement and observation pose.
     #[arg(long, default_value = "mover6")]
     robot: String,
+    /// The arm driver: "sim" (the arm-driver simulates the arm), "cri" (it drives a stand-in
+    /// igus Robot Control over CRI, tests/standins/cri_robot.py, started by the demo) or "ros2"
+    /// (a stand-in ROS 2 arm on rmw_zenoh, tests/standins/ros2_arm.py, run with eclipse-zenoh
+    /// and rosbags from the venv, which is set up the first time they are missing).
+    #[arg(long, value_enum, default_value_t = Driver::Sim)]
+    driver: Driver,
     /// A named scenario, which sets the scene, the depth noise and the cell (overriding
     /// --scene and --depth-noise): "spar-1500-mobile", a Mover6 on a simulated mobile base
     /// tracing a 1.5 m spar, past its reach from one place, with the D435's depth noise;
@@ -107,8 +115,9 @@ const SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
 const JOB_TIMEOUT: Duration = Duration::from_secs(600);
 
-/// The processes the demo started; all are killed when this is dropped.
-struct Processes(Vec<(String, Child)>);
+/// The processes the demo started; all are killed when this is dropped. A stand-in runs until
+/// its stdin closes: the second field keeps those open.
+struct Processes(Vec<(String, Child)>, Vec<ChildStdin>);
 
 impl Processes {
     /// Starts `service` with `config`, logging to `{name}.log` in `logs`; `name` also names it
@@ -309,6 +318,229 @@ listen = ["tcp/127.0.0.1:0"]
     )
 }
 
+/// What moves the demo cell's arm (`[arm] driver`).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Driver {
+    Sim,
+    Cri,
+    Ros2,
+}
+
+impl Driver {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::Cri => "cri",
+            Self::Ros2 => "ros2",
+        }
+    }
+}
+
+/// The stand-ins, written into the demo's out dir and run from there.
+const CRI_ROBOT_PY: &str = include_str!("../tests/standins/cri_robot.py");
+const ROS2_ARM_PY: &str = include_str!("../tests/standins/ros2_arm.py");
+/// The ROS 2 stand-in's joint names and controller, as the cell file gives them.
+const ROS2_JOINTS: [&str; 6] = [
+    "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6",
+];
+const ROS2_CONTROLLER: &str = "joint_trajectory_controller";
+
+impl Processes {
+    /// Starts a stand-in robot, `program` with `args`, logging to `{name}.log` in `logs`, and
+    /// returns the first line it prints: where it listens. The rest of its output goes to the
+    /// log; its stdin stays open until the demo ends.
+    fn spawn_standin(
+        &mut self,
+        name: &str,
+        program: &Path,
+        args: &[String],
+        logs: &Path,
+    ) -> anyhow::Result<String> {
+        use std::io::BufRead;
+        let mut log = std::fs::File::create(logs.join(format!("{name}.log")))?;
+        let mut child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(log.try_clone()?)
+            .spawn()
+            .with_context(|| format!("starting {name} ({})", program.display()))?;
+        let stdout = child.stdout.take().expect("stdout is piped");
+        self.1.push(child.stdin.take().expect("stdin is piped"));
+        self.0.push((name.to_string(), child));
+        let (tx, first) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut lines = std::io::BufReader::new(stdout).lines();
+            if let Some(Ok(line)) = lines.next() {
+                let _ = tx.send(line);
+            }
+            for line in lines.map_while(Result::ok) {
+                let _ = writeln!(log, "{line}");
+            }
+        });
+        let deadline = Instant::now() + STARTUP_TIMEOUT;
+        loop {
+            match first.recv_timeout(Duration::from_millis(100)) {
+                Ok(line) => return Ok(line),
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                    self.check_alive(logs)?;
+                    if Instant::now() > deadline {
+                        bail!(
+                            "{name} did not say where it listens within {} s; see {}",
+                            STARTUP_TIMEOUT.as_secs(),
+                            logs.display()
+                        );
+                    }
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                    self.check_alive(logs)?;
+                    bail!("{name} closed its output without saying where it listens");
+                }
+            }
+        }
+    }
+}
+
+/// For `--driver cri` or `ros2`: writes the stand-in robot into `out`, starts it at the
+/// Mover6's home and returns the cell file's `[arm]` section that points the arm-driver at it
+/// (empty for `sim`), and what was started, for the progress.
+fn start_standin(
+    driver: Driver,
+    processes: &mut Processes,
+    out: &Path,
+    logs: &Path,
+) -> anyhow::Result<(String, String)> {
+    let home = edgetrace_kinematics::robot::RobotModel::mover6().home();
+    let list = |values: Vec<f64>| {
+        values
+            .iter()
+            .map(f64::to_string)
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let (name, (file, source), program, initial) = match driver {
+        Driver::Sim => return Ok((String::new(), "the simulated arm".into())),
+        Driver::Cri => (
+            "cri-robot",
+            ("cri_robot.py", CRI_ROBOT_PY),
+            PathBuf::from("python3"),
+            list(home.iter().map(|q| q.to_degrees()).collect()),
+        ),
+        Driver::Ros2 => (
+            "ros2-arm",
+            ("ros2_arm.py", ROS2_ARM_PY),
+            python_for_ros2()?,
+            list(home),
+        ),
+    };
+    let dir = out.join("standins");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let script = dir.join(file);
+    std::fs::write(&script, source).with_context(|| format!("writing {}", script.display()))?;
+    let args = vec![
+        "-u".to_string(),
+        script.display().to_string(),
+        "--initial".to_string(),
+        initial,
+    ];
+    let first = processes.spawn_standin(name, &program, &args, logs)?;
+    if driver == Driver::Cri {
+        let port: u16 = first
+            .strip_prefix("listening on ")
+            .and_then(|p| p.trim().parse().ok())
+            .with_context(|| format!("the CRI stand-in said {first:?}, not where it listens"))?;
+        return Ok((
+            format!(
+                "\n[arm]\ndriver = \"cri\"\n\n[arm.cri]\nhost = \"127.0.0.1\"\nport = {port}\n"
+            ),
+            format!(
+                "a stand-in igus Robot Control on CRI port {port} ({})",
+                script.display()
+            ),
+        ));
+    }
+    let locator = first.trim();
+    anyhow::ensure!(
+        locator.starts_with("tcp/"),
+        "the ROS 2 stand-in said {first:?}, not its Zenoh locator"
+    );
+    let joints: Vec<String> = ROS2_JOINTS.iter().map(|j| format!("{j:?}")).collect();
+    Ok((
+        format!(
+            "\n[arm]\ndriver = \"ros2\"\n\n[arm.ros2]\ncontroller = \"{ROS2_CONTROLLER}\"\njoint_names = [{}]\ndomain_id = 0\ndistro = \"jazzy\"\nconnect = [\"{locator}\"]\n",
+            joints.join(", ")
+        ),
+        format!("a stand-in ROS 2 arm at {locator} ({})", script.display()),
+    ))
+}
+
+/// The Python of the venv (`EDGETRACE_VENV`, by default `~/.cache/edgetrace/venv`, the one
+/// `make test` and `edgetrace eval` use) with what the ROS 2 stand-in imports: eclipse-zenoh
+/// 1.10 and rosbags 0.11, installed from PyPI the first time they are missing (the same pins
+/// as scripts/install-python-tools.sh).
+fn python_for_ros2() -> anyhow::Result<PathBuf> {
+    const CHECK: &str = "import sys, zenoh, rosbags.typesys\nfrom importlib.metadata import version\nsys.exit(not (version('eclipse-zenoh').startswith('1.10.') and version('rosbags').startswith('0.11.')))";
+    let venv = match std::env::var_os("EDGETRACE_VENV") {
+        Some(v) => PathBuf::from(v),
+        None => std::env::var_os("HOME")
+            .map(|h| PathBuf::from(h).join(".cache/edgetrace/venv"))
+            .context("neither EDGETRACE_VENV nor HOME is set")?,
+    };
+    let python = venv.join("bin/python3");
+    let ready = |python: &Path| {
+        Command::new(python)
+            .args(["-c", CHECK])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if ready(&python) {
+        return Ok(python);
+    }
+    eprintln!(
+        "setting up the ROS 2 stand-in: eclipse-zenoh and rosbags into {} (once)",
+        venv.display()
+    );
+    if !python.exists() {
+        set_up(Command::new("python3").arg("-m").arg("venv").arg(&venv))?;
+    }
+    set_up(Command::new(&python).args([
+        "-m",
+        "pip",
+        "install",
+        "--quiet",
+        "--disable-pip-version-check",
+        "eclipse-zenoh>=1.10,<1.11",
+        "rosbags>=0.11,<0.12",
+    ]))?;
+    anyhow::ensure!(
+        ready(&python),
+        "{} still lacks eclipse-zenoh 1.10 or rosbags 0.11 after installing them",
+        python.display()
+    );
+    Ok(python)
+}
+
+/// Runs one set-up step, failing with its command line and the end of what it printed.
+fn set_up(command: &mut Command) -> anyhow::Result<()> {
+    let shown = format!("{command:?}");
+    let run = command
+        .stdin(Stdio::null())
+        .output()
+        .with_context(|| format!("cannot run {shown}"))?;
+    if !run.status.success() {
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
+        bail!(
+            "{shown} failed ({}): {}",
+            run.status,
+            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
+        );
+    }
+    Ok(())
+}
+
 pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     let started = Instant::now();
     let chosen = args.scenario.as_deref().map(scenario).transpose()?;
@@ -347,41 +579,50 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     if fleet.is_some() && args.robot != "mover6" {
         bail!("--robot: the fleet scenario's cells are Mover6s");
     }
+    if args.driver != Driver::Sim && (fleet.is_some() || args.robot != "mover6") {
+        bail!(
+            "--driver {}: the stand-in robot is one Mover6; it does not combine with --robot {} or a fleet scenario",
+            args.driver.name(),
+            args.robot
+        );
+    }
     let camera_rate_hz = match fleet {
         Some(_) => args.camera_rate_hz.min(FLEET_CAMERA_RATE_HZ),
         None => args.camera_rate_hz,
     };
     std::fs::write(&gateway_file, gateway_config(&store))?;
-    let mut processes = Processes(Vec::new());
+    let mut processes = Processes(Vec::new(), Vec::new());
     let gateway = processes.spawn_gateway(&gateway_file, &logs)?;
     let gateway_zenoh = gateway
         .zenoh_endpoint()
         .expect("checked when read")
         .to_string();
     let http_addr = gateway.http.expect("checked when read");
-    let mut cell_files = Vec::new();
-    for (cell, placement) in &cells {
-        let cell_file = args.out.join(format!("{cell}.toml"));
-        std::fs::write(
-            &cell_file,
-            cell_config(
-                cell,
-                &gateway_zenoh,
-                scene,
-                camera_rate_hz,
-                noise,
-                placement,
-                chosen.as_ref().map_or("", |s| s.extra_sections),
-            ),
-        )?;
-        configure_robot(&args.robot, &cell_file)?;
-        cell_files.push(cell_file);
-    }
-
     let say = |line: String| {
         let mut err = std::io::stderr();
         let _ = writeln!(err, "{line}");
     };
+    let (arm_section, arm) = start_standin(args.driver, &mut processes, &args.out, &logs)?;
+    if args.driver != Driver::Sim {
+        say(format!("started {arm}"));
+    }
+    let mut cell_files = Vec::new();
+    for (cell, placement) in &cells {
+        let cell_file = args.out.join(format!("{cell}.toml"));
+        let text = cell_config(
+            cell,
+            &gateway_zenoh,
+            scene,
+            camera_rate_hz,
+            noise,
+            placement,
+            chosen.as_ref().map_or("", |s| s.extra_sections),
+        );
+        std::fs::write(&cell_file, text + &arm_section)?;
+        configure_robot(&args.robot, &cell_file)?;
+        cell_files.push(cell_file);
+    }
+
     for ((cell, _), cell_file) in cells.iter().zip(&cell_files) {
         for service in SERVICES {
             // One cell keeps the plain log names it always had.
@@ -477,6 +718,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
                     .collect::<Vec<_>>()
             }),
             "scenario": args.scenario,
+            "driver": args.driver.name(),
             "plot": drawn.is_ok().then(|| png.display().to_string()),
         });
         println!("{out}");

@@ -23,7 +23,7 @@ Written from the ROS 2 and rmw_zenoh documentation, independently of edgetrace's
 
 Usage: ros2_arm.py [--connect ENDPOINT] [--rate HZ] [--controller NAME] [--domain N]
                    [--distro jazzy|humble] [--joints a,b,...] [--initial x,y,...]
-Without --connect it listens on tcp/127.0.0.1:<free port>. The first stdout line is a locator:
+Without --connect it listens on tcp/127.0.0.1, on a port the system picks. The first stdout line is a locator:
 the one it listens on, or the endpoint it connects to. Later lines are events:
   trajectory <points> <attachment sequence number or ->   a trajectory was accepted
   rejected <reason>
@@ -36,7 +36,6 @@ stdin commands: `drop` (undeclare everything, close the session), `back` (open i
 import argparse
 import hashlib
 import json
-import socket
 import sys
 import threading
 import time
@@ -178,6 +177,7 @@ class Arm:
         self.declared = []
 
     def config(self):
+        """The session's config and, when it connects, the endpoint it connects to."""
         c = zenoh.Config()
         c.insert_json5('mode', '"peer"')
         c.insert_json5('scouting/multicast/enabled', 'false')
@@ -185,17 +185,27 @@ class Arm:
             c.insert_json5('connect/endpoints', json.dumps([self.args.connect]))
             c.insert_json5('listen/endpoints', '["tcp/127.0.0.1:0"]')
             return c, self.args.connect
-        if self.port is None:
-            with socket.socket() as s:
-                s.bind(('127.0.0.1', 0))
-                self.port = s.getsockname()[1]
-        locator = f'tcp/127.0.0.1:{self.port}'
-        c.insert_json5('listen/endpoints', json.dumps([locator]))
-        return c, locator
+        # Port 0 the first time (the system picks it); the same port again after `back`, so a
+        # client that connected before finds it there. The admin space tells which it got.
+        c.insert_json5('listen/endpoints', json.dumps([f'tcp/127.0.0.1:{self.port or 0}']))
+        c.insert_json5('adminspace/enabled', 'true')
+        return c, None
+
+    def listening(self, session):
+        """The tcp locator the session listens on, from its admin space."""
+        for reply in session.get(f'@/{session.zid()}/peer', timeout=5.0):
+            if reply.ok is not None:
+                for locator in json.loads(reply.ok.payload.to_string())['locators']:
+                    if locator.startswith('tcp/'):
+                        return locator
+        raise RuntimeError('the session reports no tcp locator')
 
     def open(self):
         config, locator = self.config()
         session = zenoh.open(config)
+        if locator is None:
+            locator = self.listening(session)
+            self.port = int(locator.rsplit(':', 1)[1])
         zid = str(session.zid())
         g = self.graph
         # Two nodes, as ros2_control runs them: the controller subscribes, the broadcaster

@@ -482,3 +482,78 @@ async fn standin_watchdog_stops_a_jog_that_is_not_renewed() {
     assert!((2.0..4.0).contains(&travelled), "{travelled}");
     assert!(stopped < Duration::from_millis(400), "{stopped:?}");
 }
+
+/// `track`: the reference is replaced while the arm moves (a splice on the same clock), and the
+/// arm follows the new one from where it is to its end, without stopping at the join.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn track_follows_a_reference_replaced_mid_motion() {
+    use edgetrace_cri::Reference;
+    use edgetrace_cri::control::Trajectory;
+    let standin = StandIn::start(&["--status-hz", "50"]).await;
+    let client = Arc::new(ready_client(&standin).await);
+    let start = client.status().borrow().clone().unwrap().joints;
+    let speeds = CriConfig::default().max_speed_rad_s();
+    // Joint 1 at 10 °/s for 2 s; at 1 s it is told to go on at that speed for another 1.5 s.
+    let ramp = |from: f64, to: f64| -> Vec<(f64, Vec<f64>)> {
+        let steps = ((to - from) / 0.1).round() as usize;
+        (0..=steps)
+            .map(|i| {
+                let t = from + (to - from) * i as f64 / steps as f64;
+                let mut q = start.to_vec();
+                q[0] += (10.0 * t).to_radians();
+                (t, q)
+            })
+            .collect()
+    };
+    let origin = Instant::now();
+    let first = Trajectory::new(&ramp(0.0, 2.0), &speeds).unwrap();
+    let (tx, rx) = watch::channel(Reference {
+        origin,
+        trajectory: first,
+    });
+    let follower = {
+        let client = client.clone();
+        tokio::spawn(async move { client.track(rx).await })
+    };
+    let mut status = client.status();
+    wait_status(&mut status, Duration::from_secs(3), "a second in", |s| {
+        s.received_at.duration_since(origin) > Duration::from_secs(1)
+    })
+    .await;
+    let spliced = Trajectory::new(&ramp(0.0, 3.5), &speeds).unwrap();
+    let end = *spliced.end();
+    tx.send_replace(Reference {
+        origin,
+        trajectory: spliced,
+    });
+    // Between 1.8 and 2.4 s, where the first reference would have stopped, it keeps moving.
+    let at = |s: f64| origin + Duration::from_secs_f64(s);
+    let early = wait_status(&mut status, Duration::from_secs(3), "1.8 s in", |s| {
+        s.received_at > at(1.8)
+    })
+    .await;
+    let late = wait_status(&mut status, Duration::from_secs(3), "2.4 s in", |s| {
+        s.received_at > at(2.4)
+    })
+    .await;
+    let speed = (late.joints[0] - early.joints[0]).to_degrees()
+        / late
+            .received_at
+            .duration_since(early.received_at)
+            .as_secs_f64();
+    let report = timeout(Duration::from_secs(6), follower)
+        .await
+        .expect("track ends")
+        .unwrap()
+        .expect("tracks the replaced reference");
+    let last = client.status().borrow().clone().unwrap();
+    println!(
+        "across the join joint 1 moved at {speed:.2} °/s (reference 10); ended {:.4}° from the new end after {:.2} s, max tracking error {:.3}°",
+        max_abs_deg(&last.joints, &end),
+        report.duration.as_secs_f64(),
+        report.max_tracking_error_rad.to_degrees()
+    );
+    assert!((speed - 10.0).abs() < 1.0, "{speed} °/s across the join");
+    assert!(max_abs_deg(&last.joints, &end) < 0.2);
+    assert!(report.duration >= Duration::from_millis(3400));
+}

@@ -1,70 +1,35 @@
-//! The arm driver's bus loop: commands in on `arm/command`, state out on `arm/state`; for a cell
-//! with a `[base]` section, also the simulated mobile base: `base/command` in, `base/state` out.
+//! The arm driver's bus loop: commands in on `arm/command`, state out on `arm/state` at
+//! `[arm] rate_hz`; the [`Supervisor`] checks, splices and times the trajectories and the
+//! [`Plant`] the cell file names (`[arm] driver`) moves the joints. For a cell with a `[base]`
+//! section, also the simulated mobile base: `base/command` in, `base/state` out. On SIGTERM or
+//! Ctrl-C it stops the arm, publishes a last state, closes the session and returns.
 
-use crate::sim_arm::{Motion, SimArm};
+use crate::config::Backend;
+use crate::plant::{Plant, SimPlant};
 use crate::sim_base::SimBase;
+use crate::supervisor::{Motion, Supervisor};
+use crate::{cri_plant, ros2_plant};
 use anyhow::Context;
-use edgetrace_bus::{Bus, Header, keys};
+use edgetrace_bus::{Bus, Header, Shutdown, keys};
 use edgetrace_kinematics::mobile::{BaseSettings, Pose2};
 use edgetrace_kinematics::robot::RobotModel;
 use edgetrace_proto::pose_from_isometry;
 use edgetrace_proto::v1::{
     ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, arm_command::Command,
 };
-use serde::Deserialize;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// The `[arm]` section of the cell file.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ArmConfig {
-    /// How often the state is published and the simulation stepped, Hz (>= 50).
-    pub rate_hz: f64,
-    /// A motion stops when no command for it arrives for this long, seconds.
-    pub watchdog_s: f64,
-    /// Where the simulated arm starts, degrees; the robot's home if absent.
-    pub initial_joints_deg: Option<Vec<f64>>,
-}
+/// The `[arm]` section, where tests/deploy_configs.rs looks for it.
+pub use crate::config::ArmConfig;
 
-impl Default for ArmConfig {
-    fn default() -> Self {
-        Self {
-            rate_hz: 100.0,
-            watchdog_s: 0.5,
-            initial_joints_deg: None,
-        }
-    }
-}
-
-/// Runs the service until the process is stopped; once it is up, `ready` learns where it listens.
+/// Runs the service until SIGTERM or Ctrl-C; once it is up, `ready` learns where it listens.
 pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
+    let shutdown = Shutdown::on_signals().context("listening for SIGTERM and SIGINT")?;
     let common = edgetrace_cell::load_common(config_path)?;
     let config: ArmConfig = edgetrace_cell::section(config_path, "arm")?;
-    anyhow::ensure!(
-        config.rate_hz >= 50.0 && config.rate_hz <= 1000.0,
-        "[arm] rate_hz must be within 50..1000, got {}",
-        config.rate_hz
-    );
-    anyhow::ensure!(
-        config.watchdog_s > 0.0,
-        "[arm] watchdog_s must be > 0, got {}",
-        config.watchdog_s
-    );
     let robot = RobotModel::for_cell(&common.robot)?;
-    let initial = match &config.initial_joints_deg {
-        Some(deg) => deg.iter().map(|d| d.to_radians()).collect(),
-        None => robot.home(),
-    };
-    if let Some(v) = robot.limit_violation(&initial) {
-        anyhow::bail!("[arm] initial_joints_deg: {v}");
-    }
-    anyhow::ensure!(
-        initial.len() == robot.dof(),
-        "[arm] initial_joints_deg needs {} values",
-        robot.dof()
-    );
-    let mut arm = SimArm::new(robot, initial, config.watchdog_s);
+    let backend = config.backend(&robot).map_err(anyhow::Error::msg)?;
     let base_settings: Option<BaseSettings> = edgetrace_cell::section(config_path, "base")?;
     if let Some(s) = &base_settings {
         s.validate().map_err(anyhow::Error::msg)?;
@@ -73,8 +38,59 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
     let base_height = t_world_base.translation.z;
     let mut base = base_settings.map(|s| SimBase::new(s, Pose2::from_isometry(&t_world_base)));
 
+    let clock = Instant::now();
+    let (mut plant, driver) = match backend {
+        Backend::Sim { initial } => (Plant::Sim(SimPlant::new(initial)), "simulated".to_string()),
+        Backend::Cri { host, port, config } => {
+            let driver = format!("CRI robot at {host}:{port}");
+            (
+                Plant::Remote(cri_plant::spawn(host, port, config, clock)),
+                driver,
+            )
+        }
+        Backend::Ros2 {
+            arm,
+            connect,
+            goal_tolerance_rad,
+        } => {
+            let driver = format!(
+                "ROS 2 arm on {} via {}",
+                arm.trajectory_topic(),
+                connect.join(", ")
+            );
+            (
+                Plant::Remote(ros2_plant::spawn(arm, connect, goal_tolerance_rad, clock)),
+                driver,
+            )
+        }
+    };
     let bus = Bus::open(&common.bus, &common.cell).await?;
-    let _alive = bus.announce("arm-driver").await?;
+    // Up only once it knows where the arm is.
+    tracing::info!("waiting for the first joint positions from the {driver}");
+    tokio::select! {
+        measured = plant.measured() => measured?,
+        _ = shutdown.requested() => {
+            plant.shutdown().await;
+            bus.close().await;
+            return Ok(());
+        }
+    }
+    let initial = plant.feedback().positions.clone();
+    anyhow::ensure!(
+        initial.len() == robot.dof(),
+        "the {driver} reports {} joints, the {} has {}",
+        initial.len(),
+        robot.name,
+        robot.dof()
+    );
+    if let Some(v) = robot.limit_violation(&initial) {
+        tracing::warn!(
+            "the {driver} reports joints outside the model's limits ({v}): check the joint offsets and signs"
+        );
+    }
+    let mut arm = Supervisor::new(robot, initial, config.watchdog_s);
+
+    let alive = bus.announce("arm-driver").await?;
     ready.report(&bus, None).await?;
     let commands = bus
         .subscribe::<ArmCommand>(keys::arm_command(&common.cell))
@@ -93,18 +109,18 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
     tracing::info!(
         cell = %common.cell,
         mobile_base = base.is_some(),
-        "arm driver (simulated {}) running",
+        "arm driver ({driver}, {}) running",
         arm.robot().name
     );
 
-    let clock = Instant::now();
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     loop {
         tokio::select! {
+            _ = shutdown.requested() => break,
             command = commands.recv() => {
                 let command = command.context("arm command subscription")?;
-                apply(&mut arm, command, clock.elapsed().as_secs_f64());
+                apply(&mut arm, &mut plant, command, clock.elapsed().as_secs_f64());
             }
             command = base_commands.recv() => {
                 let command = command.context("base command subscription")?;
@@ -112,7 +128,7 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
             }
             _ = tick.tick() => {
                 let now = clock.elapsed().as_secs_f64();
-                arm.step(now);
+                step(&mut arm, &mut plant, now);
                 if let Some(base) = base.as_mut() {
                     let was_moving = base.is_moving();
                     base.step(now);
@@ -130,13 +146,40 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
                     base_out.put(&base_message(base, &base_header)).await?;
                 }
                 let truth = base.as_ref().map(|b| b.truth().isometry(base_height));
-                state_out.put(&state_message(&arm, truth, now, &header)?).await?;
+                state_out.put(&state_message(&arm, &plant, truth, now, &header)?).await?;
             }
         }
     }
+
+    // Shutting down: the arm stops before anything else lets go.
+    tracing::info!("stopping the arm before shutting down");
+    arm.stop("the arm-driver is shutting down");
+    plant.shutdown().await;
+    let now = clock.elapsed().as_secs_f64();
+    plant.step(now);
+    arm.observe(plant.feedback());
+    let truth = base.as_ref().map(|b| b.truth().isometry(base_height));
+    state_out
+        .put(&state_message(&arm, &plant, truth, now, &header)?)
+        .await?;
+    drop(alive);
+    bus.close().await;
+    tracing::info!("arm driver stopped");
+    Ok(())
 }
 
-fn apply(arm: &mut SimArm, command: ArmCommand, now: f64) {
+/// One tick: the watchdog, the plant's motion and its report.
+fn step(arm: &mut Supervisor, plant: &mut Plant, now: f64) {
+    if arm.tick(now) {
+        plant.hold();
+    }
+    plant.step(now);
+    if arm.observe(plant.feedback()) {
+        plant.hold();
+    }
+}
+
+fn apply(arm: &mut Supervisor, plant: &mut Plant, command: ArmCommand, now: f64) {
     match command.command {
         Some(Command::Trajectory(t)) => {
             let points = edgetrace_proto::timed_points(t.points);
@@ -152,8 +195,9 @@ fn apply(arm: &mut SimArm, command: ArmCommand, now: f64) {
                 )
             };
             match outcome {
-                Ok(()) => {
-                    tracing::debug!(id = t.trajectory_id, n = points.len(), "trajectory started")
+                Ok(plan) => {
+                    tracing::debug!(id = t.trajectory_id, n = points.len(), "trajectory started");
+                    plant.follow(plan);
                 }
                 Err(e) => tracing::warn!("rejected trajectory {}: {e}", t.trajectory_id),
             }
@@ -162,6 +206,7 @@ fn apply(arm: &mut SimArm, command: ArmCommand, now: f64) {
         Some(Command::Stop(s)) => {
             tracing::info!("stop: {}", s.reason);
             arm.stop(&s.reason);
+            plant.hold();
         }
         None => tracing::warn!("arm command with no command in it ignored"),
     }
@@ -216,31 +261,35 @@ fn base_message(base: &SimBase, header: &Header) -> BaseState {
 }
 
 fn state_message(
-    arm: &SimArm,
+    arm: &Supervisor,
+    plant: &Plant,
     t_world_base: Option<nalgebra::Isometry3<f64>>,
     now: f64,
     header: &Header,
 ) -> anyhow::Result<ArmState> {
-    let flange = arm.robot().forward(arm.positions())?;
-    let status = match arm.motion() {
+    let measured = plant.feedback();
+    let flange = arm.robot().forward(&measured.positions)?;
+    let (motion, message) = arm.status();
+    let status = match motion {
         Motion::Idle => ArmStatus::Idle,
         Motion::Moving => ArmStatus::Moving,
         Motion::Stopped => ArmStatus::Stopped,
         Motion::Watchdog => ArmStatus::Watchdog,
-        Motion::Refused => ArmStatus::Fault,
+        Motion::Refused | Motion::Fault => ArmStatus::Fault,
     };
+    let refusals = arm.refusals();
     Ok(ArmState {
         header: Some(header.now()),
-        positions: arm.positions().to_vec(),
-        velocities: arm.velocities().to_vec(),
+        positions: measured.positions.clone(),
+        velocities: measured.velocities.clone(),
         t_base_flange: Some(pose_from_isometry(&flange)),
         status: status as i32,
         trajectory_id: arm.trajectory_id(),
-        message: arm.message().to_string(),
-        rejected_commands: arm.refusals().total,
-        rejected_position: arm.refusals().position,
-        rejected_velocity: arm.refusals().velocity,
-        rejected_acceleration: arm.refusals().acceleration,
+        message,
+        rejected_commands: refusals.total,
+        rejected_position: refusals.position,
+        rejected_velocity: refusals.velocity,
+        rejected_acceleration: refusals.acceleration,
         trajectory_time_s: arm.trajectory_time(now),
         sim_t_world_base: t_world_base.as_ref().map(pose_from_isometry),
     })

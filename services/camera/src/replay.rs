@@ -8,7 +8,7 @@
 //! index, or the latest earlier one when the colour stream has fewer frames (as in a recording
 //! whose colour ran slower than its depth).
 
-use crate::align::{align_depth_to_color, extrinsics_from_rs2};
+use crate::align::{Extrinsics, align_depth_to_color};
 use crate::source::{Capture, FrameSource};
 use anyhow::{Context, bail, ensure};
 use edgetrace_optics::{DistortionModel, Intrinsics};
@@ -61,8 +61,8 @@ pub struct Recording {
     pub color: Intrinsics,
     /// Metres per depth unit.
     pub depth_scale_m: f64,
-    /// T_color_depth: maps depth-camera points into the colour camera frame.
-    pub t_color_depth: Isometry3<f64>,
+    /// Depth-to-colour extrinsics: map depth-camera points into the colour camera frame.
+    pub depth_to_color: Extrinsics,
 }
 
 /// `distortion.brown_conrady` (pyrealsense2's spelling) or `brown_conrady`.
@@ -126,7 +126,11 @@ impl Recording {
                 depth: stream_intrinsics(&file.streams.depth, "depth", "z16")?,
                 color: stream_intrinsics(&file.streams.color, "color", "rgb8")?,
                 depth_scale_m: scale,
-                t_color_depth: extrinsics_from_rs2(&ext.rotation_col_major, &ext.translation_m),
+                // librealsense's values are f32, written out in full.
+                depth_to_color: Extrinsics {
+                    rotation: ext.rotation_col_major.map(|v| v as f32),
+                    translation: ext.translation_m.map(|v| v as f32),
+                },
             })
         };
         parse().with_context(|| format!("{}", path.display()))
@@ -259,7 +263,7 @@ impl ReplaySource {
                 &raw,
                 &recording.depth,
                 &recording.color,
-                &recording.t_color_depth,
+                &recording.depth_to_color,
                 recording.depth_scale_m,
             );
             frames.push(Capture { color_rgb, depth });
@@ -415,25 +419,27 @@ mod tests {
                     continue;
                 }
                 let (x, y) = (x as usize, y as usize);
-                let error_mm = (f64::from(aligned[y * 640 + x]) - q.z * 1000.0).abs();
+                // The aligned value is the depth pixel's own (librealsense's convention), or a
+                // nearer neighbour's that landed on the same colour pixel (footprints overlap
+                // by about a pixel: on a slanted wall a few mm nearer).
+                let error_mm = f64::from(d) - f64::from(aligned[y * 640 + x]);
                 checked += 1;
-                if error_mm <= 3.0 {
+                if (0.0..=10.0).contains(&error_mm) {
                     close += 1;
                 } else {
                     println!(
-                        "depth ({u}, {v}) {d} mm -> colour ({x}, {y}) z {:.1} mm, aligned {}",
-                        q.z * 1000.0,
+                        "depth ({u}, {v}) {d} mm -> colour ({x}, {y}), aligned {}",
                         aligned[y * 640 + x]
                     );
                 }
-                worst = worst.max(error_mm);
+                worst = worst.max(error_mm.abs());
             }
         }
-        println!("{close} of {checked} samples within 3 mm; worst {worst:.1} mm");
+        println!("{close} of {checked} samples within 10 mm nearer; worst {worst:.1} mm");
         assert!(checked > 300, "only {checked} samples");
         assert!(
             close as f64 >= 0.95 * checked as f64,
-            "{close} of {checked} within 3 mm"
+            "{close} of {checked} within 10 mm nearer"
         );
     }
 

@@ -21,8 +21,9 @@ use std::time::Duration;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
-    /// "sim", "replay" (a recorded folder, see `replay_dir`) or "realsense" (a live D435; needs
-    /// a build with the `realsense` cargo feature and librealsense2).
+    /// "sim", "replay" (a recorded folder, see `replay_dir`) or "realsense" (a live D435, or the
+    /// `.bag` recording `bag`, through librealsense2; the `realsense` cargo feature, on by
+    /// default).
     pub source: String,
     /// Scene for the simulated source.
     pub scene: String,
@@ -33,14 +34,25 @@ pub struct CameraConfig {
     pub noise: String,
     /// Frames per second to publish (a replay loops through its frames at this rate).
     pub rate_hz: f64,
-    /// Image size of the simulated and the live source; a replay has its recording's size.
+    /// Image size of the simulated and the live source; a replay or a bag has its recording's
+    /// size.
     pub width: u32,
     pub height: u32,
+    /// Frames per second the live RealSense streams depth at (a D435 offers 6, 15, 30, 60 and
+    /// 90 at 848x480); frames are published at `rate_hz`.
+    pub fps: u32,
+    /// Frames per second of the live RealSense's colour stream; unset, `fps` (a D435's colour
+    /// camera streams 848x480 at up to 60, so depth at 90 needs this at 30 or 60).
+    pub color_fps: Option<u32>,
     /// Folder the "replay" source plays (color_NNN.png, depth_NNN.png, intrinsics.json); a
     /// relative path is taken from the cell file's folder.
     pub replay_dir: PathBuf,
     /// Serial number of the RealSense to open; empty: the first one found.
     pub serial: String,
+    /// A RealSense recording (`.bag`) for the "realsense" source to play instead of a live
+    /// device, through librealsense's playback device, in a loop and not in real time; a
+    /// relative path is taken from the cell file's folder. Empty: a live device.
+    pub bag: PathBuf,
     /// `[camera.sim]`: simulation-only truths the cell itself does not know.
     pub sim: SimTruth,
 }
@@ -111,8 +123,11 @@ impl Default for CameraConfig {
             rate_hz: 30.0,
             width: 848,
             height: 480,
+            fps: 30,
+            color_fps: None,
             replay_dir: PathBuf::new(),
             serial: String::new(),
+            bag: PathBuf::new(),
             sim: SimTruth::default(),
         }
     }
@@ -206,20 +221,31 @@ fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<d
         }
         #[cfg(feature = "realsense")]
         "realsense" => {
-            let serial = (!config.serial.is_empty()).then_some(config.serial.as_str());
-            let source = crate::realsense::RealSenseSource::open(
-                serial,
-                config.width,
-                config.height,
-                config.rate_hz,
-            )
-            .context("[camera] realsense")?;
+            use crate::realsense::{Input, RealSenseSource};
+            let bag = config_dir.join(&config.bag);
+            let input = if config.bag.as_os_str().is_empty() {
+                Input::Live {
+                    serial: (!config.serial.is_empty()).then_some(config.serial.as_str()),
+                    width: config.width,
+                    height: config.height,
+                    fps: config.fps,
+                    color_fps: config.color_fps.unwrap_or(config.fps),
+                }
+            } else {
+                anyhow::ensure!(
+                    config.serial.is_empty(),
+                    "[camera] bag and serial exclude each other: a recording plays the device \
+                     it was recorded from"
+                );
+                Input::Bag(&bag)
+            };
+            let source = RealSenseSource::open(input).context("[camera] realsense")?;
             Ok(Box::new(source))
         }
         #[cfg(not(feature = "realsense"))]
         "realsense" => anyhow::bail!(
-            "[camera] source \"realsense\" needs a build with the `realsense` cargo feature \
-             (and librealsense2); valid here: {SOURCES}"
+            "[camera] source \"realsense\" needs edgetrace-camera's `realsense` cargo feature \
+             (on by default, left out of this build); valid here: {SOURCES}"
         ),
         other => anyhow::bail!("[camera] unknown source {other:?}; valid: {SOURCES}"),
     }
@@ -381,6 +407,25 @@ mod tests {
         let info = camera_info(source.as_ref(), &Header::new("test"));
         assert_eq!((info.width, info.height), (640, 480));
         assert_eq!(info.model, v1::DistortionModel::BrownConrady as i32);
+    }
+
+    #[cfg(feature = "realsense")]
+    #[test]
+    fn a_bag_is_taken_from_the_config_folder_and_excludes_a_serial() {
+        let config = CameraConfig {
+            bag: "../../../shared/data/realsense-d435-office/single_depth_color_640x480.bag".into(),
+            ..config("realsense")
+        };
+        let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
+        assert!(source.describe().starts_with("realsense-bag:"));
+        let info = camera_info(source.as_ref(), &Header::new("test"));
+        assert_eq!((info.width, info.height), (640, 480));
+        let both = CameraConfig {
+            serial: "728612070259".into(),
+            ..config
+        };
+        let e = open_err(&both);
+        assert!(e.contains("bag and serial exclude each other"), "{e}");
     }
 
     #[test]

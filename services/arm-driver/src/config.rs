@@ -1,0 +1,402 @@
+//! The `[arm]` section of the cell file, with `[arm.cri]` and `[arm.ros2]` for the real arms,
+//! and its checks: [`ArmConfig::backend`] turns it into the settings of the plant it names, or
+//! fails naming the field. Unknown fields are refused when the file is read.
+
+use edgetrace_kinematics::robot::RobotModel;
+use serde::Deserialize;
+use std::time::Duration;
+
+/// Which plant moves the joints.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Driver {
+    /// The simulated arm: the joints follow the accepted trajectory exactly.
+    #[default]
+    Sim,
+    /// An igus Robot Control (a CPR Mover6) over CRI: `[arm.cri]`.
+    Cri,
+    /// A ROS 2 arm's joint_trajectory_controller over rmw_zenoh: `[arm.ros2]`.
+    Ros2,
+}
+
+/// The `[arm]` section of the cell file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmConfig {
+    /// "sim" (default), "cri" or "ros2".
+    pub driver: Driver,
+    /// How often the state is published (and the simulated arm stepped), Hz (50..1000).
+    pub rate_hz: f64,
+    /// A motion stops when no command for it arrives for this long, seconds.
+    pub watchdog_s: f64,
+    /// Where the simulated arm starts, degrees; the robot's home if absent. A real arm starts
+    /// where it is.
+    pub initial_joints_deg: Option<Vec<f64>>,
+    /// `[arm.cri]`, for driver = "cri".
+    pub cri: Option<CriSection>,
+    /// `[arm.ros2]`, for driver = "ros2".
+    pub ros2: Option<Ros2Section>,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        Self {
+            driver: Driver::Sim,
+            rate_hz: 100.0,
+            watchdog_s: 0.5,
+            initial_joints_deg: None,
+            cri: None,
+            ros2: None,
+        }
+    }
+}
+
+/// `[arm.cri]`: where the robot controller listens.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CriSection {
+    /// The controller's address, e.g. "192.168.3.11".
+    pub host: String,
+    /// Its CRI port (3920 on the embedded controller).
+    #[serde(default = "default_cri_port")]
+    pub port: u16,
+    /// Added to the robot's joint angles to give the model's, degrees (A1..A6).
+    #[serde(default)]
+    pub joint_offsets_deg: [f64; 6],
+    /// A motion has ended when every joint is this close to its end, degrees.
+    #[serde(default = "default_settle_tolerance_deg")]
+    pub settle_tolerance_deg: f64,
+    /// Ask for active control when connecting (`CMD SetActive true`): newer Robot Control
+    /// versions give motion control to one client at a time.
+    #[serde(default)]
+    pub request_active_control: bool,
+}
+
+fn default_cri_port() -> u16 {
+    edgetrace_cri::DEFAULT_PORT
+}
+
+/// The ROS 2 release of the arm's stack.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Distro {
+    Humble,
+    #[default]
+    Jazzy,
+}
+
+/// `[arm.ros2]`: the arm's controller, its joints and how to reach its ROS 2 graph.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ros2Section {
+    /// The joint_trajectory_controller's name (with its namespace, if any): trajectories go to
+    /// `/<controller>/joint_trajectory`.
+    pub controller: String,
+    /// The arm's ROS joint names, in the robot model's joint order.
+    pub joint_names: Vec<String>,
+    /// `ROS_DOMAIN_ID` of the arm's stack.
+    #[serde(default)]
+    pub domain_id: u32,
+    /// "jazzy" (default) or "humble".
+    #[serde(default)]
+    pub distro: Distro,
+    /// Zenoh endpoints of the ROS 2 side: its `rmw_zenohd` router, e.g. "tcp/10.0.0.2:7447".
+    pub connect: Vec<String>,
+    /// No joint state on /joint_states for this long is a fault, seconds.
+    #[serde(default = "default_state_timeout_s")]
+    pub state_timeout_s: f64,
+    /// A motion has ended when every joint is this close to its end, degrees.
+    #[serde(default = "default_goal_tolerance_deg")]
+    pub goal_tolerance_deg: f64,
+}
+
+fn default_state_timeout_s() -> f64 {
+    0.5
+}
+
+/// How close to its end a motion must come, degrees. A commander plans the next trajectory
+/// from where the last one ended; from rest, its first 40 ms sample reads an offset of a
+/// twentieth of a degree as an acceleration of about 1 rad/s², so the arm has to be there
+/// closely for the limit check to pass.
+const SETTLE_TOLERANCE_DEG: f64 = 0.005;
+
+fn default_settle_tolerance_deg() -> f64 {
+    SETTLE_TOLERANCE_DEG
+}
+
+fn default_goal_tolerance_deg() -> f64 {
+    SETTLE_TOLERANCE_DEG
+}
+
+fn positive(value: f64) -> bool {
+    value > 0.0 && value.is_finite()
+}
+
+/// What the plant is made from, checked.
+pub enum Backend {
+    /// The simulated arm, starting at these joints (radians).
+    Sim { initial: Vec<f64> },
+    Cri {
+        host: String,
+        port: u16,
+        config: edgetrace_cri::CriConfig,
+    },
+    Ros2 {
+        arm: edgetrace_ros2::ArmConfig,
+        connect: Vec<String>,
+        goal_tolerance_rad: f64,
+    },
+}
+
+impl ArmConfig {
+    /// Checks the section for `robot` and returns the plant's settings; an error names the
+    /// field at fault.
+    pub fn backend(&self, robot: &RobotModel) -> Result<Backend, String> {
+        if !(50.0..=1000.0).contains(&self.rate_hz) {
+            return Err(format!(
+                "[arm] rate_hz must be within 50..1000, got {}",
+                self.rate_hz
+            ));
+        }
+        if !positive(self.watchdog_s) {
+            return Err(format!(
+                "[arm] watchdog_s must be > 0, got {}",
+                self.watchdog_s
+            ));
+        }
+        let name = |d: Driver| match d {
+            Driver::Sim => "sim",
+            Driver::Cri => "cri",
+            Driver::Ros2 => "ros2",
+        };
+        let driver = name(self.driver);
+        for (section, given, wanted) in [
+            ("cri", self.cri.is_some(), Driver::Cri),
+            ("ros2", self.ros2.is_some(), Driver::Ros2),
+        ] {
+            if given && self.driver != wanted {
+                return Err(format!(
+                    "[arm.{section}] is only for driver = \"{section}\"; this cell's driver is \"{driver}\""
+                ));
+            }
+        }
+        if self.driver != Driver::Sim && self.initial_joints_deg.is_some() {
+            return Err(format!(
+                "[arm] initial_joints_deg is only for driver = \"sim\": a real arm ({driver}) starts where it is"
+            ));
+        }
+        match self.driver {
+            Driver::Sim => {
+                let initial: Vec<f64> = match &self.initial_joints_deg {
+                    Some(deg) => deg.iter().map(|d| d.to_radians()).collect(),
+                    None => robot.home(),
+                };
+                if initial.len() != robot.dof() {
+                    return Err(format!(
+                        "[arm] initial_joints_deg needs {} values",
+                        robot.dof()
+                    ));
+                }
+                if let Some(v) = robot.limit_violation(&initial) {
+                    return Err(format!("[arm] initial_joints_deg: {v}"));
+                }
+                Ok(Backend::Sim { initial })
+            }
+            Driver::Cri => {
+                let cri = self.cri.as_ref().ok_or(
+                    "[arm] driver = \"cri\" needs an [arm.cri] section with the robot's host (and port)",
+                )?;
+                if cri.host.trim().is_empty() {
+                    return Err("[arm.cri] host must not be empty".into());
+                }
+                if cri.port == 0 {
+                    return Err("[arm.cri] port must be > 0".into());
+                }
+                if robot.dof() != edgetrace_cri::control::JOINTS {
+                    return Err(format!(
+                        "[arm] driver = \"cri\" drives six joints; the {} has {}",
+                        robot.name,
+                        robot.dof()
+                    ));
+                }
+                if !positive(cri.settle_tolerance_deg) {
+                    return Err(format!(
+                        "[arm.cri] settle_tolerance_deg must be > 0, got {}",
+                        cri.settle_tolerance_deg
+                    ));
+                }
+                if let Some(j) = cri.joint_offsets_deg.iter().position(|o| !o.is_finite()) {
+                    return Err(format!(
+                        "[arm.cri] joint_offsets_deg: value {} is not finite",
+                        j + 1
+                    ));
+                }
+                Ok(Backend::Cri {
+                    host: cri.host.clone(),
+                    port: cri.port,
+                    config: edgetrace_cri::CriConfig {
+                        joint_offsets_deg: cri.joint_offsets_deg,
+                        settle_tolerance_deg: cri.settle_tolerance_deg,
+                        request_active_control: cri.request_active_control,
+                        ..Default::default()
+                    },
+                })
+            }
+            Driver::Ros2 => {
+                let ros2 = self.ros2.as_ref().ok_or(
+                    "[arm] driver = \"ros2\" needs an [arm.ros2] section with controller, joint_names and connect",
+                )?;
+                if ros2.joint_names.len() != robot.dof() {
+                    return Err(format!(
+                        "[arm.ros2] joint_names has {} names; the {} has {} joints",
+                        ros2.joint_names.len(),
+                        robot.name,
+                        robot.dof()
+                    ));
+                }
+                if ros2.connect.is_empty() {
+                    return Err(
+                        "[arm.ros2] connect must list the Zenoh endpoint of the arm's rmw_zenohd, e.g. \"tcp/10.0.0.2:7447\""
+                            .into(),
+                    );
+                }
+                if let Some(bad) = ros2.connect.iter().find(|e| {
+                    !e.split_once('/')
+                        .is_some_and(|(proto, addr)| !proto.is_empty() && !addr.is_empty())
+                }) {
+                    return Err(format!(
+                        "[arm.ros2] connect: {bad:?} is not of the form proto/address, e.g. tcp/10.0.0.2:7447"
+                    ));
+                }
+                if !positive(ros2.state_timeout_s) {
+                    return Err(format!(
+                        "[arm.ros2] state_timeout_s must be > 0, got {}",
+                        ros2.state_timeout_s
+                    ));
+                }
+                if !positive(ros2.goal_tolerance_deg) {
+                    return Err(format!(
+                        "[arm.ros2] goal_tolerance_deg must be > 0, got {}",
+                        ros2.goal_tolerance_deg
+                    ));
+                }
+                let names: Vec<&str> = ros2.joint_names.iter().map(String::as_str).collect();
+                let mut arm = edgetrace_ros2::ArmConfig::new(&ros2.controller, &names);
+                arm.node_name = "edgetrace_arm_driver".into();
+                arm.domain_id = ros2.domain_id;
+                arm.distro = match ros2.distro {
+                    Distro::Humble => edgetrace_ros2::Distro::Humble,
+                    Distro::Jazzy => edgetrace_ros2::Distro::Jazzy,
+                };
+                arm.state_timeout = Duration::from_secs_f64(ros2.state_timeout_s);
+                arm.validate().map_err(|e| format!("[arm.ros2] {e}"))?;
+                Ok(Backend::Ros2 {
+                    arm,
+                    connect: ros2.connect.clone(),
+                    goal_tolerance_rad: ros2.goal_tolerance_deg.to_radians(),
+                })
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    const COMMON: &str = r#"
+cell = "cell-1"
+[robot]
+t_flange_camera = { xyz = [0.0, 0.05, 0.0] }
+t_flange_tool = { xyz = [0.0, 0.0, 0.1] }
+"#;
+
+    fn backend(arm: &str) -> Result<Backend, String> {
+        let mut f = tempfile::NamedTempFile::new().unwrap();
+        write!(f, "{COMMON}{arm}").unwrap();
+        let config: ArmConfig =
+            edgetrace_cell::section(f.path(), "arm").map_err(|e| e.to_string())?;
+        config.backend(&RobotModel::mover6())
+    }
+
+    fn error(arm: &str) -> String {
+        match backend(arm) {
+            Ok(_) => panic!("accepted: {arm}"),
+            Err(e) => e,
+        }
+    }
+
+    #[test]
+    fn the_default_is_the_simulated_arm_at_home() {
+        let Ok(Backend::Sim { initial }) = backend("") else {
+            panic!("not sim")
+        };
+        assert_eq!(initial, RobotModel::mover6().home());
+    }
+
+    #[test]
+    fn cri_and_ros2_sections_are_read() {
+        let Ok(Backend::Cri { host, port, config }) = backend(
+            "[arm]\ndriver = \"cri\"\n[arm.cri]\nhost = \"10.0.0.5\"\njoint_offsets_deg = [0, 0, 90, 0, 0, 0]\nrequest_active_control = true\n",
+        ) else {
+            panic!("not cri")
+        };
+        assert_eq!((host.as_str(), port), ("10.0.0.5", 3920));
+        assert_eq!(config.joint_offsets_deg[2], 90.0);
+        assert!(config.request_active_control);
+        assert_eq!(config.settle_tolerance_deg, 0.005);
+        let Ok(Backend::Ros2 { arm, connect, .. }) = backend(
+            "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"arm_controller\"\njoint_names = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\"]\ndomain_id = 7\ndistro = \"humble\"\nconnect = [\"tcp/10.0.0.2:7447\"]\n",
+        ) else {
+            panic!("not ros2")
+        };
+        assert_eq!(arm.trajectory_topic(), "/arm_controller/joint_trajectory");
+        assert_eq!(
+            (arm.domain_id, arm.distro),
+            (7, edgetrace_ros2::Distro::Humble)
+        );
+        assert_eq!(connect, vec!["tcp/10.0.0.2:7447".to_string()]);
+    }
+
+    #[test]
+    fn mistakes_name_the_field() {
+        let cases = [
+            ("[arm]\ndriver = \"kuka\"\n", "kuka"),
+            ("[arm]\ndriver = \"cri\"\n[arm.cri]\nhots = \"x\"\n", "hots"),
+            (
+                "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"c\"\njoint_names = []\nconnect = []\ndomian_id = 1\n",
+                "domian_id",
+            ),
+            ("[arm]\ndriver = \"cri\"\n", "[arm.cri]"),
+            (
+                "[arm]\n[arm.cri]\nhost = \"x\"\n",
+                "[arm.cri] is only for driver = \"cri\"",
+            ),
+            (
+                "[arm]\ndriver = \"cri\"\ninitial_joints_deg = [0, 0, 0, 0, 0, 0]\n[arm.cri]\nhost = \"x\"\n",
+                "initial_joints_deg",
+            ),
+            (
+                "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"c\"\njoint_names = [\"a\"]\nconnect = [\"tcp/h:1\"]\n",
+                "joint_names",
+            ),
+            (
+                "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"c\"\njoint_names = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\"]\nconnect = [\"h:1\"]\n",
+                "connect",
+            ),
+            (
+                "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"bad name\"\njoint_names = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\"]\nconnect = [\"tcp/h:1\"]\n",
+                "controller",
+            ),
+            ("[arm]\nrate_hz = 10\n", "rate_hz"),
+        ];
+        for (arm, named) in cases {
+            let e = error(arm);
+            assert!(
+                e.contains(named),
+                "{arm:?} gave {e:?}, which does not name {named:?}"
+            );
+        }
+    }
+}
