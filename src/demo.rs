@@ -474,71 +474,14 @@ fn start_standin(
     ))
 }
 
-/// The Python of the venv (`EDGETRACE_VENV`, by default `~/.cache/edgetrace/venv`, the one
-/// `make test` and `edgetrace eval` use) with what the ROS 2 stand-in imports: eclipse-zenoh
-/// 1.10 and rosbags 0.11, installed from PyPI the first time they are missing (the same pins
-/// as scripts/install-python-tools.sh).
+/// The venv's Python (see [`crate::venv`]) with what the ROS 2 stand-in imports: eclipse-zenoh
+/// 1.10 and rosbags 0.11 (the same pins as scripts/install-python-tools.sh).
 fn python_for_ros2() -> anyhow::Result<PathBuf> {
-    const CHECK: &str = "import sys, zenoh, rosbags.typesys\nfrom importlib.metadata import version\nsys.exit(not (version('eclipse-zenoh').startswith('1.10.') and version('rosbags').startswith('0.11.')))";
-    let venv = match std::env::var_os("EDGETRACE_VENV") {
-        Some(v) => PathBuf::from(v),
-        None => std::env::var_os("HOME")
-            .map(|h| PathBuf::from(h).join(".cache/edgetrace/venv"))
-            .context("neither EDGETRACE_VENV nor HOME is set")?,
-    };
-    let python = venv.join("bin/python3");
-    let ready = |python: &Path| {
-        Command::new(python)
-            .args(["-c", CHECK])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if ready(&python) {
-        return Ok(python);
-    }
-    eprintln!(
-        "setting up the ROS 2 stand-in: eclipse-zenoh and rosbags into {} (once)",
-        venv.display()
-    );
-    if !python.exists() {
-        set_up(Command::new("python3").arg("-m").arg("venv").arg(&venv))?;
-    }
-    set_up(Command::new(&python).args([
-        "-m",
-        "pip",
-        "install",
-        "--quiet",
-        "--disable-pip-version-check",
-        "eclipse-zenoh>=1.10,<1.11",
-        "rosbags>=0.11,<0.12",
-    ]))?;
-    anyhow::ensure!(
-        ready(&python),
-        "{} still lacks eclipse-zenoh 1.10 or rosbags 0.11 after installing them",
-        python.display()
-    );
-    Ok(python)
-}
-
-/// Runs one set-up step, failing with its command line and the end of what it printed.
-fn set_up(command: &mut Command) -> anyhow::Result<()> {
-    let shown = format!("{command:?}");
-    let run = command
-        .stdin(Stdio::null())
-        .output()
-        .with_context(|| format!("cannot run {shown}"))?;
-    if !run.status.success() {
-        let stderr = String::from_utf8_lossy(&run.stderr);
-        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
-        bail!(
-            "{shown} failed ({}): {}",
-            run.status,
-            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
-        );
-    }
-    Ok(())
+    crate::venv::python_with(&crate::venv::Requirement {
+        purpose: "the ROS 2 stand-in",
+        check: "import sys, zenoh, rosbags.typesys\nfrom importlib.metadata import version\nsys.exit(not (version('eclipse-zenoh').startswith('1.10.') and version('rosbags').startswith('0.11.')))",
+        packages: &["eclipse-zenoh>=1.10,<1.11", "rosbags>=0.11,<0.12"],
+    })
 }
 
 pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {

@@ -57,71 +57,17 @@ for case in json.load(sys.stdin):
 json.dump(points, sys.stdout)
 "#;
 
-/// The Python that has pyrealsense2: `EDGETRACE_PYTHON` as it is, else the venv
-/// `EDGETRACE_VENV` (by default `~/.cache/edgetrace/venv`, the one `make test` uses), which is
-/// made and given pyrealsense2 from PyPI the first time it lacks it.
+/// The Python that has pyrealsense2: `EDGETRACE_PYTHON` as it is, else the venv's (see
+/// [`crate::venv`]), given pyrealsense2 from PyPI the first time it lacks it.
 fn python_with_pyrealsense2() -> anyhow::Result<PathBuf> {
     if let Some(python) = std::env::var_os("EDGETRACE_PYTHON") {
         return Ok(python.into());
     }
-    let venv = match std::env::var_os("EDGETRACE_VENV") {
-        Some(v) => PathBuf::from(v),
-        None => std::env::var_os("HOME")
-            .map(|h| PathBuf::from(h).join(".cache/edgetrace/venv"))
-            .ok_or_else(|| anyhow::anyhow!("neither EDGETRACE_VENV nor HOME is set"))?,
-    };
-    let python = venv.join("bin/python3");
-    let has_pyrealsense2 = |python: &Path| {
-        Command::new(python)
-            .args(["-c", "import pyrealsense2"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if has_pyrealsense2(&python) {
-        return Ok(python);
-    }
-    eprintln!(
-        "setting up the librealsense reference: pyrealsense2 into {} (once)",
-        venv.display()
-    );
-    if !python.exists() {
-        run_setup(Command::new("python3").arg("-m").arg("venv").arg(&venv))?;
-    }
-    run_setup(Command::new(&python).args([
-        "-m",
-        "pip",
-        "install",
-        "--quiet",
-        "--disable-pip-version-check",
-        "pyrealsense2",
-    ]))?;
-    anyhow::ensure!(
-        has_pyrealsense2(&python),
-        "{} still cannot import pyrealsense2 after installing it",
-        python.display()
-    );
-    Ok(python)
-}
-
-/// Runs one set-up step, failing with its command line and the end of what it printed.
-fn run_setup(command: &mut Command) -> anyhow::Result<()> {
-    let shown = format!("{command:?}");
-    let run = command
-        .stdin(Stdio::null())
-        .output()
-        .map_err(|e| anyhow::anyhow!("cannot run {shown}: {e}"))?;
-    if !run.status.success() {
-        let stderr = String::from_utf8_lossy(&run.stderr);
-        let tail: Vec<&str> = stderr.lines().rev().take(3).collect();
-        anyhow::bail!(
-            "{shown} failed ({}): {}",
-            run.status,
-            tail.into_iter().rev().collect::<Vec<_>>().join(" / ")
-        );
-    }
-    Ok(())
+    crate::venv::python_with(&crate::venv::Requirement {
+        purpose: "the librealsense reference",
+        check: "import pyrealsense2",
+        packages: &["pyrealsense2"],
+    })
 }
 
 /// librealsense's `rs2_deproject_pixel_to_point` for each case, through pyrealsense2.

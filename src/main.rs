@@ -9,6 +9,7 @@ mod demo;
 mod evaluate;
 mod plot;
 mod summary;
+mod venv;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
