@@ -48,7 +48,13 @@ pub fn python_with(need: &Requirement) -> anyhow::Result<PathBuf> {
     }
     run_step(
         Command::new(&python)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+            ])
             .args(need.packages),
     )?;
     anyhow::ensure!(
