@@ -28,7 +28,7 @@ lint: deps
 	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
 
 bench: deps
-	$(CARGO) bench -p edgetrace-kinematics --bench ik
+	$(CARGO) bench -p edgetrace-robot --bench ik
 	$(CARGO) bench -p edgetrace-detector --bench detect
 
 clean:

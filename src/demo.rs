@@ -410,7 +410,7 @@ fn start_standin(
     out: &Path,
     logs: &Path,
 ) -> anyhow::Result<(String, String)> {
-    let home = edgetrace_kinematics::robot::RobotModel::mover6().home();
+    let home = edgetrace_robot::robot::RobotModel::mover6().home();
     let list = |values: Vec<f64>| {
         values
             .iter()

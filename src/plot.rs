@@ -2,7 +2,7 @@
 //! each traced point's error, as a PNG.
 
 use anyhow::bail;
-use edgetrace_sim::distance_to_polyline;
+use edgetrace_accuracy::distance_to_polyline;
 use nalgebra::{Point3, Vector3};
 use plotters::prelude::*;
 use serde_json::Value;

@@ -35,7 +35,7 @@ fn script(name: &str) -> PathBuf {
 
 /// The Mover6's home (mid-range of every joint), where the simulated arm starts, radians.
 pub fn mover6_home() -> Vec<f64> {
-    edgetrace_kinematics::robot::RobotModel::mover6().home()
+    edgetrace_robot::robot::RobotModel::mover6().home()
 }
 
 /// A running stand-in; killed when dropped.

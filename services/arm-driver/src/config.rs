@@ -2,7 +2,7 @@
 //! and its checks: [`ArmConfig::backend`] turns it into the settings of the plant it names, or
 //! fails naming the field. Unknown fields are refused when the file is read.
 
-use edgetrace_kinematics::robot::RobotModel;
+use edgetrace_robot::robot::RobotModel;
 use serde::Deserialize;
 use std::time::Duration;
 

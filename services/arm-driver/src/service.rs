@@ -12,11 +12,11 @@ use crate::{cri_plant, ros2_plant};
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Shutdown, keys};
 use edgetrace_kinematics::mobile::{BaseSettings, Pose2};
-use edgetrace_kinematics::robot::RobotModel;
 use edgetrace_proto::pose_from_isometry;
 use edgetrace_proto::v1::{
     ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, arm_command::Command,
 };
+use edgetrace_robot::robot::RobotModel;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -28,7 +28,7 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
     let shutdown = Shutdown::on_signals().context("listening for SIGTERM and SIGINT")?;
     let common = edgetrace_cell::load_common(config_path)?;
     let config: ArmConfig = edgetrace_cell::section(config_path, "arm")?;
-    let robot = RobotModel::for_cell(&common.robot)?;
+    let robot = RobotModel::load(common.robot.source())?;
     let backend = config.backend(&robot).map_err(anyhow::Error::msg)?;
     let base_settings: Option<BaseSettings> = edgetrace_cell::section(config_path, "base")?;
     if let Some(s) = &base_settings {

@@ -14,8 +14,8 @@ pub const COVERAGE_TOLERANCE_M: f64 = 0.005;
 /// Accuracy of a trace against the truth, or why it cannot be scored (e.g. nothing traced).
 pub fn accuracy(traced: &[Point3<f64>], truth: &GroundTruth) -> Result<Value, String> {
     let truth: Vec<Point3<f64>> = truth.edge_world.iter().map(point_from_vec3).collect();
-    let a =
-        edgetrace_sim::accuracy(traced, &truth, COVERAGE_TOLERANCE_M).map_err(|e| e.to_string())?;
+    let a = edgetrace_accuracy::accuracy(traced, &truth, COVERAGE_TOLERANCE_M)
+        .map_err(|e| e.to_string())?;
     Ok(json!({
         "rms_mm": a.rms_mm,
         "max_mm": a.max_mm,

@@ -1,7 +1,5 @@
-//! The kinematics service of a cell: serial-chain models ([`robot`], built in or loaded from a
-//! URDF by [`urdf`]),
-//! damped-least-squares inverse kinematics ([`ik`]), the paper's reachability check
-//! ([`reach`]), edge-path geometry ([`path`]), the edge seen so far, fused across observations
+//! The kinematics service of a cell, on the robot models of `edgetrace-robot`: edge-path
+//! geometry ([`path`]), the edge seen so far, fused across observations
 //! ([`edge_map`]), motion planning along an edge ([`plan`]),
 //! a smooth, rate-limited tool axis along it ([`tool_axis`]),
 //! time-parameterised trajectories within velocity and acceleration limits ([`trajectory`]),
@@ -11,14 +9,10 @@
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
 pub mod edge_map;
-pub mod ik;
 pub mod mobile;
 pub mod path;
 pub mod plan;
-pub mod reach;
 pub mod region;
-pub mod robot;
 pub mod service;
 pub mod tool_axis;
 pub mod trajectory;
-pub mod urdf;

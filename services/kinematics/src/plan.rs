@@ -4,10 +4,10 @@
 //! inverse kinematics for each (the timing is [`crate::trajectory`]'s). Pure logic: no bus, no
 //! clock.
 
-use crate::ik::{self, IkOptions};
-use crate::reach::check_reach;
-use crate::robot::RobotModel;
 use crate::tool_axis::Turning;
+use edgetrace_robot::ik::{self, IkOptions};
+use edgetrace_robot::reach::check_reach;
+use edgetrace_robot::robot::RobotModel;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use thiserror::Error;
@@ -265,7 +265,7 @@ impl ToolGeometry<'_> {
             })?;
         let target = self.flange_target_along(edge_point, rotation);
         check_reach(self.robot, &Point3::from(target.translation.vector)).map_err(|e| match e {
-            crate::reach::ReachError::OutOfReach {
+            edgetrace_robot::reach::ReachError::OutOfReach {
                 distance_m,
                 reach_m,
             } => PlanError::OutOfReach {
@@ -286,7 +286,7 @@ impl ToolGeometry<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::RobotModel;
+    use edgetrace_robot::robot::RobotModel;
 
     fn geometry(robot: &RobotModel) -> ToolGeometry<'_> {
         let settings = TraceSettings::default();
@@ -331,7 +331,8 @@ mod tests {
             let reached = g.edge_point_at(&q).unwrap();
             assert!((reached - p).norm() < 3e-5, "point {i}: {reached} vs {p}");
             if i > 0 {
-                largest_step = largest_step.max(crate::ik::max_joint_change(&q, &previous));
+                largest_step =
+                    largest_step.max(edgetrace_robot::ik::max_joint_change(&q, &previous));
             }
             previous = q;
         }
@@ -348,7 +349,7 @@ mod tests {
         assert_continuous_along(&geometry(&mover6), &cylinder_edge(0.80, 0.22));
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/robots/ur5e.urdf");
-        let ur5e = crate::urdf::load(&path).unwrap();
+        let ur5e = edgetrace_robot::urdf::load(&path).unwrap();
         assert_continuous_along(&geometry(&ur5e), &cylinder_edge(0.95, 0.30));
     }
 

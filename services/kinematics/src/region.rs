@@ -5,7 +5,7 @@
 //! off, so the trace begins where its part begins and ends where its part ends. Also what the
 //! cell tells the fleet of its reach.
 
-use crate::robot::RobotModel;
+use edgetrace_robot::robot::RobotModel;
 use nalgebra::{Isometry3, Point3, Vector3};
 
 /// A part of the edge, in the frame the points it cuts are in.
@@ -174,7 +174,7 @@ mod tests {
         let flange_for = |edge: Point3<f64>| edge - axis * 0.20;
         let inside = centre + Vector3::new(0.2, 0.3, 0.1).normalize() * (radius - 1e-3);
         let outside = centre + Vector3::new(0.2, 0.3, 0.1).normalize() * (radius + 1e-3);
-        assert!(crate::reach::check_reach(&robot, &flange_for(inside)).is_ok());
-        assert!(crate::reach::check_reach(&robot, &flange_for(outside)).is_err());
+        assert!(edgetrace_robot::reach::check_reach(&robot, &flange_for(inside)).is_ok());
+        assert!(edgetrace_robot::reach::check_reach(&robot, &flange_for(outside)).is_err());
     }
 }

@@ -13,7 +13,6 @@ use crate::mobile::{self, BaseSettings, Correction, Pose2};
 use crate::path;
 use crate::plan::{PlanError, ToolGeometry, TraceSettings};
 use crate::region::Region;
-use crate::robot::RobotModel;
 use crate::tool_axis::AxisAngles;
 use crate::trajectory;
 use anyhow::Context;
@@ -24,6 +23,7 @@ use edgetrace_proto::v1::{
     TraceProgress, TraceResult, TraceStart, arm_command::Command,
 };
 use edgetrace_proto::{point_from_vec3, pose_from_isometry, vec3_from_point};
+use edgetrace_robot::robot::RobotModel;
 use nalgebra::{Isometry3, Point3, Vector3};
 use std::path::Path;
 use std::sync::Arc;
@@ -130,7 +130,7 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
     let common = edgetrace_cell::load_common(config_path)?;
     let settings: TraceSettings = edgetrace_cell::section(config_path, "trace")?;
     settings.validate().map_err(anyhow::Error::msg)?;
-    let robot = RobotModel::for_cell(&common.robot)?;
+    let robot = RobotModel::load(common.robot.source())?;
     let base_settings: Option<BaseSettings> = edgetrace_cell::section(config_path, "base")?;
     if let Some(s) = &base_settings {
         s.validate().map_err(anyhow::Error::msg)?;
@@ -503,9 +503,9 @@ async fn run_trace(
     // 1. The observation pose, checked for reach before the arm moves at all.
     let t_base_tool = settings.observation_tool_pose.isometry();
     let look = t_base_tool * cell.t_flange_tool.inverse();
-    crate::reach::check_reach(&cell.robot, &Point3::from(look.translation.vector))
+    edgetrace_robot::reach::check_reach(&cell.robot, &Point3::from(look.translation.vector))
         .map_err(|e| format!("observation pose is out of reach (eq. 1): {e}"))?;
-    let q_look = crate::ik::solve(&cell.robot, &look, &q, &Default::default())
+    let q_look = edgetrace_robot::ik::solve(&cell.robot, &look, &q, &Default::default())
         .map_err(|e| format!("observation pose: {e}"))?;
     publish_progress(cell, "moving", progress, 0.0, "to the observation pose").await;
     let to_look = trajectory::joint_move(&cell.robot, &q, &q_look, settings.joint_speed_fraction);

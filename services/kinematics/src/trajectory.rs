@@ -5,10 +5,10 @@
 //! same limit check ([`check`]) is used by the planner on its own output and by the arm driver
 //! on every command it receives. Pure logic: no bus, no clock.
 
-use crate::ik::{self, IkOptions};
 use crate::plan::{PlanError, ToolGeometry};
-use crate::robot::{JointSpec, RobotModel};
 use crate::tool_axis::{AxisAngles, AxisProfile, Kept, Turning};
+use edgetrace_robot::ik::{self, IkOptions};
+use edgetrace_robot::robot::{JointSpec, RobotModel};
 use nalgebra::{Point3, Vector3};
 
 /// A joint without a stated acceleration limit may reach its speed limit in this time, seconds.
@@ -1014,7 +1014,7 @@ mod tests {
                 "at {t:.2} s the tool axis is {:.3}° off",
                 axis.angle(&wanted).to_degrees()
             );
-            let step = crate::ik::max_joint_change(q, &previous);
+            let step = edgetrace_robot::ik::max_joint_change(q, &previous);
             assert!(step < 0.02, "a joint jumps {step:.3} rad at {t:.2} s");
             previous = q.clone();
         }
@@ -1233,7 +1233,7 @@ mod tests {
         assert!((end - edge.last().unwrap()).norm() < 1e-4);
     }
 
-    /// The curved MDF sheet of `mdf-curved` (services/sim/src/catalog.rs) in the Mover6's base
+    /// The curved MDF sheet of `mdf-curved` (crates/sim/src/catalog.rs) in the Mover6's base
     /// frame, as the edge map holds it: its outer top edge, an arc of radius 0.5 m about
     /// (1.0, 0, 0.25) m convex towards the arm, from y = `from_y` to `to_y` (the sheet spans
     /// ±0.3 m), about 5 mm apart, with its outward normals (35° off the fixed tool axis, +x, at
@@ -1258,7 +1258,7 @@ mod tests {
     fn looking(g: &ToolGeometry) -> Vec<f64> {
         let look =
             TraceSettings::default().observation_tool_pose.isometry() * g.t_flange_tool.inverse();
-        crate::ik::solve(g.robot, &look, &g.robot.home(), &Default::default()).unwrap()
+        edgetrace_robot::ik::solve(g.robot, &look, &g.robot.home(), &Default::default()).unwrap()
     }
 
     /// The whole sheet traced as the kinematics service plans it (`run_trace` and `extend`,

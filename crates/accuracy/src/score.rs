@@ -3,7 +3,7 @@
 
 use nalgebra::Point3;
 
-use crate::SimError;
+use crate::AccuracyError;
 use crate::polyline::{distance_to_polyline, within_polyline};
 
 /// Coverage is measured on pieces of the true curve at most this long (m).
@@ -30,15 +30,15 @@ pub fn accuracy(
     traced: &[Point3<f64>],
     truth: &[Point3<f64>],
     coverage_tolerance_m: f64,
-) -> Result<Accuracy, SimError> {
+) -> Result<Accuracy, AccuracyError> {
     if traced.is_empty() {
-        return Err(SimError::EmptyTrace);
+        return Err(AccuracyError::EmptyTrace);
     }
     if truth.is_empty() {
-        return Err(SimError::EmptyTruth);
+        return Err(AccuracyError::EmptyTruth);
     }
     if !(coverage_tolerance_m.is_finite() && coverage_tolerance_m >= 0.0) {
-        return Err(SimError::InvalidTolerance(coverage_tolerance_m));
+        return Err(AccuracyError::InvalidTolerance(coverage_tolerance_m));
     }
     check_finite("traced", traced)?;
     check_finite("true", truth)?;
@@ -55,12 +55,12 @@ pub fn accuracy(
     })
 }
 
-fn check_finite(which: &'static str, points: &[Point3<f64>]) -> Result<(), SimError> {
+fn check_finite(which: &'static str, points: &[Point3<f64>]) -> Result<(), AccuracyError> {
     match points
         .iter()
         .position(|p| !p.coords.iter().all(|c| c.is_finite()))
     {
-        Some(index) => Err(SimError::NonFinitePoint { which, index }),
+        Some(index) => Err(AccuracyError::NonFinitePoint { which, index }),
         None => Ok(()),
     }
 }
@@ -99,15 +99,21 @@ fn coverage(traced: &[Point3<f64>], truth: &[Point3<f64>], tol: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene_by_name;
     use nalgebra::Vector3;
 
+    /// A 600 mm edge in the plane x = 0, sampled every millimetre: 300 mm along y, then a
+    /// right-angle bend and 300 mm along z.
     fn truth() -> Vec<Point3<f64>> {
-        scene_by_name("aerostructure-600")
-            .unwrap()
-            .ground_truth()
-            .unwrap()
-            .to_vec()
+        (0..=600)
+            .map(|i| {
+                let s = f64::from(i) * 0.001;
+                if s <= 0.3 {
+                    Point3::new(0.0, s, 0.0)
+                } else {
+                    Point3::new(0.0, 0.3, s - 0.3)
+                }
+            })
+            .collect()
     }
 
     #[test]
@@ -122,7 +128,7 @@ mod tests {
     #[test]
     fn offset_copy_measures_the_offset() {
         let t = truth();
-        // The front face normal is -x, so a 2 mm shift along x is 2 mm off the edge.
+        // The edge lies in the plane x = 0, so a 2 mm shift along x is 2 mm off it.
         let shifted: Vec<_> = t
             .iter()
             .map(|p| p + Vector3::new(-0.002, 0.0, 0.0))
@@ -161,25 +167,25 @@ mod tests {
         let t = truth();
         assert!(matches!(
             accuracy(&[], &t, 0.005),
-            Err(SimError::EmptyTrace)
+            Err(AccuracyError::EmptyTrace)
         ));
         assert!(matches!(
             accuracy(&t, &[], 0.005),
-            Err(SimError::EmptyTruth)
+            Err(AccuracyError::EmptyTruth)
         ));
         assert!(matches!(
             accuracy(&t, &t, -1.0),
-            Err(SimError::InvalidTolerance(_))
+            Err(AccuracyError::InvalidTolerance(_))
         ));
         assert!(matches!(
             accuracy(&t, &t, f64::NAN),
-            Err(SimError::InvalidTolerance(_))
+            Err(AccuracyError::InvalidTolerance(_))
         ));
         let mut bad = t.clone();
         bad[7].z = f64::NAN;
         assert!(matches!(
             accuracy(&bad, &t, 0.005),
-            Err(SimError::NonFinitePoint {
+            Err(AccuracyError::NonFinitePoint {
                 which: "traced",
                 index: 7
             })

@@ -81,8 +81,8 @@ impl CalibrationConfig {
 mod tests {
     use super::*;
     use crate::poses;
-    use edgetrace_kinematics::robot::RobotModel;
     use edgetrace_optics::Intrinsics;
+    use edgetrace_robot::robot::RobotModel;
     use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
     #[test]

@@ -14,7 +14,6 @@ use crate::poses::{self, Target};
 use crate::settings::CalibrationConfig;
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
-use edgetrace_kinematics::robot::RobotModel;
 use edgetrace_kinematics::trajectory;
 use edgetrace_optics::Intrinsics;
 use edgetrace_proto::isometry_from_pose;
@@ -22,6 +21,7 @@ use edgetrace_proto::v1::{
     ArmCommand, ArmState, ArmStatus, CameraInfo, JointTrajectory, KeepAlive, RgbdFrame, Stop,
     arm_command::Command,
 };
+use edgetrace_robot::robot::RobotModel;
 use nalgebra::Isometry3;
 use std::future::Future;
 use std::path::Path;
@@ -114,7 +114,7 @@ pub async fn calibrate(
     let common = edgetrace_cell::load_common(config)?;
     let settings: CalibrationConfig = edgetrace_cell::section(config, "calibration")?;
     let target = settings.target()?;
-    let robot = RobotModel::for_cell(&common.robot).context("[robot]")?;
+    let robot = RobotModel::load(common.robot.source()).context("[robot]")?;
     let bus = Bus::open(&common.bus, &common.cell).await?;
     let name = common.cell.clone();
     let infos = bus

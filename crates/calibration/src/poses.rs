@@ -4,9 +4,9 @@
 //! inverse kinematics reaches it within the joint limits and the whole board (with a margin for
 //! a wrong belief) projects inside the image; and the order to visit them in.
 
-use edgetrace_kinematics::ik::{self, IkOptions};
-use edgetrace_kinematics::robot::RobotModel;
 use edgetrace_optics::Intrinsics;
+use edgetrace_robot::ik::{self, IkOptions};
+use edgetrace_robot::robot::RobotModel;
 use edgetrace_sim::Checkerboard;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng, rngs::StdRng};

@@ -125,6 +125,15 @@ impl JointSpec {
     }
 }
 
+/// Where a robot model comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotSource<'a> {
+    /// A model built into edgetrace, by name.
+    Builtin(&'a str),
+    /// A URDF file.
+    Urdf(&'a std::path::Path),
+}
+
 /// A serial chain of revolute joints from the robot base to its flange.
 #[derive(Debug, Clone)]
 pub struct RobotModel {
@@ -375,10 +384,10 @@ impl RobotModel {
     }
 
     /// The model a cell's `[robot]` section names: its URDF, or a built-in model.
-    pub fn for_cell(placement: &edgetrace_cell::RobotPlacement) -> Result<Self, RobotError> {
-        match placement.source() {
-            edgetrace_cell::RobotSource::Builtin(name) => Self::by_name(name),
-            edgetrace_cell::RobotSource::Urdf(path) => Ok(crate::urdf::load(path)?),
+    pub fn load(source: RobotSource) -> Result<Self, RobotError> {
+        match source {
+            RobotSource::Builtin(name) => Self::by_name(name),
+            RobotSource::Urdf(path) => Ok(crate::urdf::load(path)?),
         }
     }
 
@@ -576,38 +585,6 @@ mod tests {
         let mut clamped = vec![10.0; 6];
         robot.clamp_to_limits(&mut clamped);
         assert_eq!(robot.limit_violation(&clamped), None);
-    }
-
-    #[test]
-    fn a_cell_file_names_a_built_in_model_or_a_urdf_beside_it() {
-        let dir = tempfile::tempdir().unwrap();
-        let cell = dir.path().join("cell.toml");
-        let write = |robot_line: &str| {
-            let text = format!(
-                "cell = \"c\"\n[robot]\n{robot_line}\nt_flange_camera = {{ xyz = [0.0, 0.0, 0.0] }}\nt_flange_tool = {{ xyz = [0.0, 0.0, 0.1] }}\n"
-            );
-            std::fs::write(&cell, text).unwrap();
-            let common = edgetrace_cell::load_common(&cell).unwrap();
-            RobotModel::for_cell(&common.robot)
-        };
-        assert_eq!(write("").unwrap().name, "CPRMover6");
-        let err = write("model = \"ur10\"").unwrap_err().to_string();
-        assert!(err.contains("ur10") && err.contains("mover6"), "{err}");
-
-        let shipped =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/robots/ur5e.urdf");
-        std::fs::create_dir(dir.path().join("robots")).unwrap();
-        std::fs::copy(shipped, dir.path().join("robots/arm.urdf")).unwrap();
-        let ur5e = write("urdf = \"robots/arm.urdf\"").unwrap();
-        assert_eq!((ur5e.name.as_str(), ur5e.dof()), ("UR5e", 6));
-        let err = write("urdf = \"robots/missing.urdf\"")
-            .unwrap_err()
-            .to_string();
-        let missing = dir.path().join("robots/missing.urdf");
-        assert!(
-            err.contains(&missing.display().to_string()) && err.contains("cannot read"),
-            "{err}"
-        );
     }
 
     #[test]

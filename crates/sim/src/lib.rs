@@ -1,15 +1,13 @@
 //! Simulation for edgetrace: workpiece scenes with their true edges (world frame, z up,
 //! metres), a ray-cast RGB-D renderer that sees them through librealsense-style intrinsics,
-//! optional D435-style depth noise and Gaussian colour noise, and the accuracy metrics (RMS,
-//! max, coverage) every trace is judged by; and a checkerboard target for hand-eye calibration,
-//! rendered alone or standing in a scene.
+//! optional D435-style depth noise and Gaussian colour noise; and a checkerboard target for
+//! hand-eye calibration, rendered alone or standing in a scene. Traces are scored against the
+//! scenes' true edges by `edgetrace-accuracy`.
 
-mod accuracy;
 mod catalog;
 mod checkerboard;
 mod error;
 mod noise;
-mod polyline;
 mod profile;
 mod ray;
 mod render;
@@ -17,11 +15,9 @@ mod scene;
 mod shading;
 mod shapes;
 
-pub use accuracy::{Accuracy, accuracy};
 pub use catalog::{scene_by_name, scene_names, target_scene};
 pub use checkerboard::{Checkerboard, render_checkerboard};
 pub use error::SimError;
 pub use noise::{ColorNoise, DepthNoise, NoiseModel, render_noisy, render_noisy_with_board};
-pub use polyline::distance_to_polyline;
 pub use render::{RenderedFrame, render};
 pub use scene::Scene;

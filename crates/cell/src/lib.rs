@@ -4,6 +4,7 @@
 //! that name the file, the section and the field, so a typo never passes silently.
 
 use edgetrace_bus::BusConfig;
+pub use edgetrace_robot::RobotSource;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -90,15 +91,6 @@ pub struct RobotPlacement {
 
 /// The built-in model used when a cell names none.
 pub const DEFAULT_MODEL: &str = "mover6";
-
-/// Where a cell's robot model comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RobotSource<'a> {
-    /// A model built into edgetrace, by name.
-    Builtin(&'a str),
-    /// A URDF file.
-    Urdf(&'a Path),
-}
 
 impl RobotPlacement {
     /// The robot model to load: the URDF if one is given, else the named (or default) model.
@@ -296,5 +288,37 @@ rate_hz = 100.0
         };
         let p = t.isometry() * nalgebra::Point3::new(1.0, 0.0, 0.0);
         assert!((p - nalgebra::Point3::new(1.0, 3.0, 3.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_cell_file_names_a_built_in_model_or_a_urdf_beside_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let cell = dir.path().join("cell.toml");
+        let write = |robot_line: &str| {
+            let text = format!(
+                "cell = \"c\"\n[robot]\n{robot_line}\nt_flange_camera = {{ xyz = [0.0, 0.0, 0.0] }}\nt_flange_tool = {{ xyz = [0.0, 0.0, 0.1] }}\n"
+            );
+            std::fs::write(&cell, text).unwrap();
+            let common = load_common(&cell).unwrap();
+            edgetrace_robot::RobotModel::load(common.robot.source())
+        };
+        assert_eq!(write("").unwrap().name, "CPRMover6");
+        let err = write("model = \"ur10\"").unwrap_err().to_string();
+        assert!(err.contains("ur10") && err.contains("mover6"), "{err}");
+
+        let shipped =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/robots/ur5e.urdf");
+        std::fs::create_dir(dir.path().join("robots")).unwrap();
+        std::fs::copy(shipped, dir.path().join("robots/arm.urdf")).unwrap();
+        let ur5e = write("urdf = \"robots/arm.urdf\"").unwrap();
+        assert_eq!((ur5e.name.as_str(), ur5e.dof()), ("UR5e", 6));
+        let err = write("urdf = \"robots/missing.urdf\"")
+            .unwrap_err()
+            .to_string();
+        let missing = dir.path().join("robots/missing.urdf");
+        assert!(
+            err.contains(&missing.display().to_string()) && err.contains("cannot read"),
+            "{err}"
+        );
     }
 }

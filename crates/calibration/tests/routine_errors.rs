@@ -5,10 +5,10 @@
 
 use edgetrace_bus::{Bus, BusConfig, Header, keys};
 use edgetrace_calibration::routine;
-use edgetrace_kinematics::robot::RobotModel;
 use edgetrace_proto::v1::{
     ArmCommand, ArmState, ArmStatus, CameraInfo, DistortionModel, arm_command::Command,
 };
+use edgetrace_robot::robot::RobotModel;
 use std::net::TcpListener;
 use std::path::Path;
 use std::sync::{Arc, Mutex};

@@ -26,7 +26,11 @@ const SETUPS: [(&str, &str, f64, &str); 3] = [
 ];
 
 /// RMS and max distance (mm) of the detected curve start to the true line, and the coverage.
-pub fn measure(scene: &str, distance_m: f64, seed: u64) -> anyhow::Result<edgetrace_sim::Accuracy> {
+pub fn measure(
+    scene: &str,
+    distance_m: f64,
+    seed: u64,
+) -> anyhow::Result<edgetrace_accuracy::Accuracy> {
     let scene = scene_by_name(scene)?;
     let intrinsics = Intrinsics::d435_848x480();
     let pose = camera_looking(
@@ -40,7 +44,7 @@ pub fn measure(scene: &str, distance_m: f64, seed: u64) -> anyhow::Result<edgetr
     let truth = scene
         .ground_truth()
         .ok_or_else(|| anyhow::anyhow!("{} has no ground truth", scene.name()))?;
-    Ok(edgetrace_sim::accuracy(&world, truth, 0.005)?)
+    Ok(edgetrace_accuracy::accuracy(&world, truth, 0.005)?)
 }
 
 pub fn run(options: &EvalOptions, progress: &dyn Fn(&str)) -> anyhow::Result<Vec<Row>> {

@@ -4,8 +4,8 @@
 //! from the home configuration.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use edgetrace_kinematics::ik::{IkOptions, solve};
-use edgetrace_kinematics::robot::RobotModel;
+use edgetrace_robot::ik::{IkOptions, solve};
+use edgetrace_robot::robot::RobotModel;
 use std::hint::black_box;
 use std::path::Path;
 
@@ -29,7 +29,7 @@ fn bench_ik(c: &mut Criterion) {
     let mover6 = RobotModel::mover6();
     bench_arm(c, "mover6", &mover6, &[0.4, 0.3, 0.5, -0.6, -0.7, 0.9]);
     let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/robots/ur5e.urdf");
-    let ur5e = edgetrace_kinematics::urdf::load(&urdf).expect("the shipped UR5e URDF");
+    let ur5e = edgetrace_robot::urdf::load(&urdf).expect("the shipped UR5e URDF");
     bench_arm(c, "ur5e", &ur5e, &[0.4, -1.2, 1.5, -1.9, -1.6, 0.9]);
 }
 

@@ -1,11 +1,8 @@
-//! Errors of the simulator's public functions.
+//! What makes a trace impossible to score.
 
-/// What went wrong in a simulator call.
+/// Why [`crate::accuracy`] cannot score a trace.
 #[derive(Debug, thiserror::Error)]
-pub enum SimError {
-    /// No scene has this name.
-    #[error("unknown scene {name:?}; valid scenes: {valid}")]
-    UnknownScene { name: String, valid: String },
+pub enum AccuracyError {
     /// Accuracy needs at least one traced point.
     #[error("the traced path has no points")]
     EmptyTrace,
@@ -18,7 +15,4 @@ pub enum SimError {
     /// A traced or true point has a NaN or infinite coordinate.
     #[error("{which} point {index} is not finite")]
     NonFinitePoint { which: &'static str, index: usize },
-    /// A calibration target that cannot be built.
-    #[error("checkerboard: {0}")]
-    BadTarget(String),
 }

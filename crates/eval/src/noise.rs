@@ -32,7 +32,7 @@ pub struct LevelResult {
     pub mean: f64,
     pub variance: f64,
     /// `None` when no edge was found.
-    pub accuracy: Option<edgetrace_sim::Accuracy>,
+    pub accuracy: Option<edgetrace_accuracy::Accuracy>,
     pub blur_kernel: i32,
 }
 
@@ -74,7 +74,7 @@ pub fn measure(scene: &Scene, mean: f64, variance: f64, seed: u64) -> anyhow::Re
         Ok(edge) => {
             let world: Vec<Point3<f64>> = edge.points_camera.iter().map(|p| pose * p).collect();
             let smoothed = edgetrace_kinematics::path::smooth(&world, 4);
-            Some(edgetrace_sim::accuracy(&smoothed, truth, 0.005)?)
+            Some(edgetrace_accuracy::accuracy(&smoothed, truth, 0.005)?)
         }
         Err(_) => None,
     };
