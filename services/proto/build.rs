@@ -9,5 +9,10 @@ fn main() -> std::io::Result<()> {
     for file in &files {
         println!("cargo:rerun-if-changed={}", file.display());
     }
-    prost_build::Config::new().compile_protos(&files, &[root])
+    // The descriptor set (with imports) is what an MCAP recording carries as each channel's
+    // protobuf schema.
+    let out = std::path::PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
+    prost_build::Config::new()
+        .file_descriptor_set_path(out.join("edgetrace.v1.bin"))
+        .compile_protos(&files, &[root])
 }

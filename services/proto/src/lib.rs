@@ -7,6 +7,11 @@ pub mod v1 {
     include!(concat!(env!("OUT_DIR"), "/edgetrace.v1.rs"));
 }
 
+/// The `FileDescriptorSet` of `proto/edgetrace/v1` (every file, imports included), serialized:
+/// the schema a recording gives each of the project's channels.
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/edgetrace.v1.bin"));
+
 mod geometry;
 mod trajectory;
 
