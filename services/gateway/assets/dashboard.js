@@ -231,6 +231,10 @@ function renderJobs() {
     if (job.result && job.result.points) {
       files.append(el("a", { href: `/v1/jobs/${job.id}/result.csv` }, "csv"), " ", el("a", { href: `/v1/jobs/${job.id}/result.ply` }, "ply"));
     }
+    // Every ended cell job has a recording of its cell (MCAP: Foxglove, `edgetrace replay`).
+    if (job.kind !== "fleet" && ["succeeded", "failed", "cancelled"].includes(job.state)) {
+      files.append(" ", el("a", { href: `/v1/jobs/${job.id}/recording.mcap`, class: "recording" }, "recording"));
+    }
     row.append(files);
     row.addEventListener("click", () => selectJob(job.id));
     body.append(row);

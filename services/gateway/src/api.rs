@@ -44,6 +44,7 @@ pub fn router(state: AppState, auth: Auth) -> Router {
         .route("/v1/jobs/{id}/events", get(events::job_events))
         .route("/v1/jobs/{id}/result.csv", get(result_csv))
         .route("/v1/jobs/{id}/result.ply", get(result_ply))
+        .route("/v1/jobs/{id}/recording.mcap", get(recording_mcap))
         .route("/v1/cells", get(cells::list_cells))
         .route("/v1/cells/{id}/estop", post(cells::estop_cell))
         .route("/v1/estop", post(cells::estop_fleet))
@@ -533,6 +534,57 @@ pub async fn result_ply(
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Response, ApiError> {
     download(&state, path, "application/x-ply", export::to_ply)
+}
+
+/// The job's recording: the cell's traffic while it ran, as MCAP (open it in Foxglove, or
+/// replay it with `edgetrace replay`). 409 while the job is queued or running (the file is
+/// completed when the job ends); 404 when there is none (recording off, or a fleet job: each
+/// part has its own).
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/recording.mcap", tag = "results",
+    params(("id" = String, Path, description = "The job id")),
+    responses(
+        (status = 200, description = "The MCAP recording", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 404, description = "No such job, or it has no recording", body = ErrorBody),
+        (status = 409, description = "The job has not ended: its recording is not complete", body = ErrorBody),
+    )
+)]
+pub async fn recording_mcap(
+    State(state): State<AppState>,
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Response, ApiError> {
+    let id = path_id(path)?;
+    let job = find_job(&state, &id)?;
+    let none = |why: &str| ApiError::field(StatusCode::NOT_FOUND, "id", format!("job {id} has no recording: {why}"));
+    let Some(settings) = state.runner.recording() else {
+        return Err(none("this gateway does not record jobs ([recording] enabled = false)"));
+    };
+    if !job.state.is_terminal() {
+        return Err(ApiError::field(
+            StatusCode::CONFLICT,
+            "id",
+            format!("job {id} is {}: its recording is complete once it ends", job.state.as_str()),
+        ));
+    }
+    let file = settings.path_of(&id);
+    let bytes = match tokio::fs::read(&file).await {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(none("none was written (a fleet job's parts each have their own)"));
+        }
+        Err(e) => return Err(ApiError::internal(format!("{}: {e}", file.display()))),
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.mcap\""),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
 }
 
 #[cfg(test)]

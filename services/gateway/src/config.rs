@@ -15,6 +15,30 @@ pub struct GatewayConfig {
     pub bus: edgetrace_bus::BusConfig,
     #[serde(default)]
     pub auth: AuthConfig,
+    #[serde(default)]
+    pub recording: RecordingConfig,
+}
+
+/// Each job's recording (`<dir>/<job id>.mcap`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordingConfig {
+    /// Record jobs at all.
+    pub enabled: bool,
+    /// Where recordings go; unset: a `recordings` folder beside the job store.
+    pub dir: Option<String>,
+    /// At most one frame (with the edge found in it) per this many seconds; > 0.
+    pub frame_interval_s: f64,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            dir: None,
+            frame_interval_s: 1.0,
+        }
+    }
 }
 
 /// Where the bearer token for mutating requests comes from: an environment variable or a file
@@ -68,6 +92,28 @@ impl GatewayConfig {
             .bus
             .validate()
             .map_err(|e| anyhow::anyhow!("{}: [bus] {e}", path.display()))?;
+        let interval = config.recording.frame_interval_s;
+        if !(interval.is_finite() && interval > 0.0) {
+            anyhow::bail!(
+                "{}: [recording] frame_interval_s must be a positive number of seconds, got {interval}",
+                path.display()
+            );
+        }
         Ok(config)
+    }
+
+    /// Where recordings go and how densely, or `None` when recording is off.
+    pub fn recording_settings(&self) -> Option<crate::recorder::RecordingSettings> {
+        let r = &self.recording;
+        r.enabled.then(|| crate::recorder::RecordingSettings {
+            dir: match &r.dir {
+                Some(dir) => dir.into(),
+                None => Path::new(&self.store.path)
+                    .parent()
+                    .unwrap_or(Path::new("."))
+                    .join("recordings"),
+            },
+            frame_interval_s: r.frame_interval_s,
+        })
     }
 }

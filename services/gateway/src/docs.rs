@@ -28,6 +28,7 @@ use utoipa::{Modify, OpenApi};
         events::job_events,
         api::result_csv,
         api::result_ply,
+        api::recording_mcap,
         cells::list_cells,
         cells::estop_cell,
         cells::estop_fleet,

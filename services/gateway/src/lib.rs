@@ -21,6 +21,7 @@ pub mod fleet;
 pub mod fleet_jobs;
 pub mod fleet_plan;
 pub mod metrics;
+pub mod recorder;
 pub mod report;
 pub mod runner;
 pub mod snapshot;
@@ -62,7 +63,8 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
         .map_err(|e| anyhow::anyhow!("[http] listen {}: {e}", config.http.listen))?;
     tracing::info!("gateway listening on http://{}", listener.local_addr()?);
     ready.report(&bus, Some(listener.local_addr()?)).await?;
-    let runner = runner::Runner::new(bus.clone(), store.clone());
+    let runner = runner::Runner::new(bus.clone(), store.clone())
+        .with_recording(config.recording_settings());
     tokio::spawn(runner.clone().dispatch_forever());
     let app = api::router(
         api::AppState {

@@ -13,6 +13,7 @@
 //! parts ([`crate::fleet_jobs`]).
 
 use crate::fleet_jobs::{self, point_of};
+use crate::recorder::{Recorder, RecordingSettings};
 use crate::report;
 use crate::store::{Job, JobState, JobStore};
 use edgetrace_bus::{Bus, keys};
@@ -111,6 +112,7 @@ pub struct Runner {
     busy_cells: Arc<Mutex<HashSet<String>>>,
     active: Arc<Mutex<HashMap<String, Active>>>,
     wake: Arc<Notify>,
+    recording: Option<RecordingSettings>,
 }
 
 /// Waits until `deadline`, or forever without one.
@@ -129,6 +131,41 @@ impl Runner {
             busy_cells: Arc::new(Mutex::new(HashSet::new())),
             active: Arc::new(Mutex::new(HashMap::new())),
             wake: Arc::new(Notify::new()),
+            recording: None,
+        }
+    }
+
+    /// Records each job's cell traffic as set out ([`crate::recorder`]); `None`: no recordings.
+    pub fn with_recording(mut self, recording: Option<RecordingSettings>) -> Self {
+        self.recording = recording;
+        self
+    }
+
+    /// Where recordings go, when jobs are recorded.
+    pub fn recording(&self) -> Option<&RecordingSettings> {
+        self.recording.as_ref()
+    }
+
+    /// Starts recording `job`'s cell, if recordings are on. A recording that cannot start is
+    /// logged and the job runs without one.
+    async fn start_recording(&self, job: &Job) -> Option<Recorder> {
+        let settings = self.recording.as_ref()?;
+        let t_world_base = self.cell_info(&job.cell).await.ok().and_then(|i| i.t_world_base);
+        match Recorder::start(
+            &self.bus,
+            &job.cell,
+            &job.id,
+            settings.path_of(&job.id),
+            settings.frame_interval_s,
+            t_world_base,
+        )
+        .await
+        {
+            Ok(recorder) => Some(recorder),
+            Err(e) => {
+                tracing::error!(job = %job.id, "not recording: {e}");
+                None
+            }
         }
     }
 
@@ -349,7 +386,18 @@ impl Runner {
                 cancel,
             },
         );
-        if let Some(ended) = self.drive(&job, start, cancelled).await {
+        let recorder = self.start_recording(&job).await;
+        let ended = self.drive(&job, start, cancelled).await;
+        // The recording is complete before the job's end is stored: an ended job's file can be
+        // downloaded at once.
+        if let Some(recorder) = recorder {
+            let path = recorder.path().display().to_string();
+            match recorder.finish().await {
+                Ok(bytes) => tracing::info!(job = %job.id, "recorded {path} ({bytes} bytes)"),
+                Err(e) => tracing::error!(job = %job.id, "recording {path}: {e}"),
+            }
+        }
+        if let Some(ended) = ended {
             let stored = self.store.finish(
                 &job.id,
                 ended.state,

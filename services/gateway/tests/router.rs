@@ -157,3 +157,67 @@ async fn reads_are_open_and_documented() {
         assert!(doc["paths"][path].is_object(), "{path} undocumented");
     }
 }
+
+/// `GET /v1/jobs/{id}/recording.mcap`: 404 for an unknown job, 409 while the job has not
+/// ended (its file is completed when it ends), the bytes once it has, and 404 naming why when
+/// an ended job has none.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_jobs_recording_downloads_once_the_job_has_ended() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(store::JobStore::open(&dir.path().join("jobs.db")).unwrap());
+    let bus = edgetrace_bus::Bus::open(&Default::default(), "gateway")
+        .await
+        .unwrap();
+    let settings = edgetrace_gateway::recorder::RecordingSettings {
+        dir: dir.path().join("recordings"),
+        frame_interval_s: 1.0,
+    };
+    let runner = runner::Runner::new(bus, store.clone()).with_recording(Some(settings.clone()));
+    let app = api::router(
+        AppState {
+            store: store.clone(),
+            runner,
+            fleet: fleet::Fleet::new(Arc::new(metrics::Metrics::new())),
+        },
+        Auth::with_token(TOKEN),
+    );
+    let get = |path: String| {
+        let app = app.clone();
+        async move {
+            let response = app
+                .oneshot(Request::get(path).body(Body::empty()).unwrap())
+                .await
+                .unwrap();
+            let status = response.status();
+            let kind = response.headers().get(header::CONTENT_TYPE).cloned();
+            let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
+                .await
+                .unwrap();
+            (status, kind, bytes)
+        }
+    };
+    let (status, _, body) = get("/v1/jobs/no-such-job/recording.mcap".into()).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{body:?}");
+
+    let job = store.create("cell-1", "acute").unwrap();
+    let path = format!("/v1/jobs/{}/recording.mcap", job.id);
+    let (status, _, body) = get(path.clone()).await;
+    assert_eq!(status, StatusCode::CONFLICT);
+    let error: Value = serde_json::from_slice(&body).unwrap();
+    assert!(error["error"].as_str().unwrap().contains("queued"), "{error}");
+
+    store
+        .finish(&job.id, store::JobState::Failed, None, Some("test"))
+        .unwrap();
+    let (status, _, body) = get(path.clone()).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    let error: Value = serde_json::from_slice(&body).unwrap();
+    assert!(error["error"].as_str().unwrap().contains("has no recording"), "{error}");
+
+    std::fs::create_dir_all(&settings.dir).unwrap();
+    std::fs::write(settings.path_of(&job.id), b"\x89MCAP0\r\n...").unwrap();
+    let (status, kind, body) = get(path).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(kind.unwrap(), "application/octet-stream");
+    assert!(body.starts_with(b"\x89MCAP0\r\n"));
+}

@@ -1,0 +1,283 @@
+//! Records a job's cell traffic into `<recordings dir>/<job id>.mcap` while the job runs
+//! ([`edgetrace_recording`] does the file). The recorder lives in the gateway because the
+//! gateway already knows when each job starts and ends and which cell it runs on; the file is
+//! complete (summary and footer written) before the job's end is stored, so a job that has
+//! ended has a recording that can be downloaded at once.
+//!
+//! One async task forwards what the cell publishes to a writer thread (PNG encoding and zstd
+//! compression stay off the runtime). The thread keeps every progress report, command and
+//! result, the arm state at [`ARM_STATE_HZ`], each frame the detector found an edge in at most
+//! once per `frame_interval_s` (with its observation), and the other observations at
+//! [`OBSERVATION_HZ`].
+
+use edgetrace_bus::{Bus, keys};
+use edgetrace_proto::v1::{
+    ArmCommand, ArmState, BaseState, CameraInfo, EdgeObservation, Pose, RgbdFrame, TraceProgress,
+    TraceResult,
+};
+use edgetrace_proto::{isometry_from_pose, pose_from_isometry};
+use edgetrace_recording::{FrameMatcher, RateLimit, RecordingWriter, frames};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::sync::oneshot;
+
+/// How often the arm state is kept.
+pub const ARM_STATE_HZ: f64 = 10.0;
+/// How often an observation whose frame is not kept is kept.
+pub const OBSERVATION_HZ: f64 = 2.0;
+/// Frames remembered while the detector works on one.
+const FRAMES_REMEMBERED: usize = 8;
+
+/// Where recordings go and how densely frames are kept.
+#[derive(Debug, Clone)]
+pub struct RecordingSettings {
+    pub dir: PathBuf,
+    /// At most one frame per this many seconds of capture time.
+    pub frame_interval_s: f64,
+}
+
+impl RecordingSettings {
+    /// The recording of job `id`.
+    pub fn path_of(&self, id: &str) -> PathBuf {
+        self.dir.join(format!("{id}.mcap"))
+    }
+}
+
+/// One message from the cell, with when it arrived.
+enum Entry {
+    Info(CameraInfo),
+    Frame(RgbdFrame),
+    Edge(EdgeObservation),
+    Arm(ArmState),
+    Command(ArmCommand),
+    Base(BaseState),
+    Progress(TraceProgress),
+    Result(TraceResult),
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn stamp(header: Option<&edgetrace_proto::v1::Header>, fallback: u64) -> u64 {
+    header.map_or(fallback, |h| h.stamp_ns)
+}
+
+/// A recording in progress.
+pub struct Recorder {
+    path: PathBuf,
+    stop: oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<u64, String>>,
+}
+
+impl Recorder {
+    /// Subscribes to `cell`'s keys and starts writing `path`. `t_world_base`, when known, is
+    /// written as the world → base transform at the start.
+    pub async fn start(
+        bus: &Bus,
+        cell: &str,
+        job_id: &str,
+        path: PathBuf,
+        frame_interval_s: f64,
+        t_world_base: Option<Pose>,
+    ) -> Result<Self, String> {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        }
+        let mut about = BTreeMap::new();
+        about.insert("cell".to_string(), cell.to_string());
+        about.insert("job_id".to_string(), job_id.to_string());
+        about.insert("started_ns".to_string(), now_ns().to_string());
+        let mut writer = RecordingWriter::create(&path, &about).map_err(|e| e.to_string())?;
+        if let Some(pose) = &t_world_base {
+            let t = now_ns();
+            writer
+                .transform(frames::WORLD, frames::BASE, pose, t, t)
+                .map_err(|e| e.to_string())?;
+        }
+        let e = |e: edgetrace_bus::BusError| e.to_string();
+        let info = bus.subscribe::<CameraInfo>(keys::camera_info(cell)).await.map_err(e)?;
+        let frame = bus.subscribe::<RgbdFrame>(keys::camera_frame(cell)).await.map_err(e)?;
+        let edge = bus
+            .subscribe::<EdgeObservation>(keys::detector_edge(cell))
+            .await
+            .map_err(e)?;
+        let arm = bus
+            .subscribe_latest::<ArmState>(keys::arm_state(cell))
+            .await
+            .map_err(e)?;
+        let command = bus.subscribe::<ArmCommand>(keys::arm_command(cell)).await.map_err(e)?;
+        let base = bus
+            .subscribe_latest::<BaseState>(keys::base_state(cell))
+            .await
+            .map_err(e)?;
+        let progress = bus
+            .subscribe::<TraceProgress>(keys::trace_progress(cell))
+            .await
+            .map_err(e)?;
+        let result = bus.subscribe::<TraceResult>(keys::trace_result(cell)).await.map_err(e)?;
+        let (send, receive) = mpsc::channel::<(u64, Entry)>();
+        let interval_ns = (frame_interval_s.max(0.0) * 1e9) as u64;
+        let cell_name = cell.to_string();
+        let thread = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || write_all(writer, &cell_name, receive, interval_ns))
+            .map_err(|e| e.to_string())?;
+        let (stop, mut stopped) = oneshot::channel();
+        let task = tokio::spawn(async move {
+            loop {
+                let entry = tokio::select! {
+                    _ = &mut stopped => break,
+                    m = info.recv() => m.map(Entry::Info),
+                    m = frame.recv() => m.map(Entry::Frame),
+                    m = edge.recv() => m.map(Entry::Edge),
+                    m = arm.recv() => m.map(Entry::Arm),
+                    m = command.recv() => m.map(Entry::Command),
+                    m = base.recv() => m.map(Entry::Base),
+                    m = progress.recv() => m.map(Entry::Progress),
+                    m = result.recv() => m.map(Entry::Result),
+                };
+                match entry {
+                    Ok(entry) => {
+                        if send.send((now_ns(), entry)).is_err() {
+                            break; // the writer gave up; its error is reported below
+                        }
+                    }
+                    Err(e) => {
+                        tracing::warn!("recorder: {e}");
+                        break;
+                    }
+                }
+            }
+            drop(send);
+            tokio::task::spawn_blocking(move || {
+                thread
+                    .join()
+                    .unwrap_or_else(|_| Err("the recording thread panicked".into()))
+            })
+            .await
+            .unwrap_or_else(|e| Err(e.to_string()))
+        });
+        Ok(Self { path, stop, task })
+    }
+
+    /// Stops recording and completes the file; its size in bytes.
+    pub async fn finish(self) -> Result<u64, String> {
+        let _ = self.stop.send(());
+        match tokio::time::timeout(Duration::from_secs(30), self.task).await {
+            Ok(Ok(done)) => done,
+            Ok(Err(e)) => Err(e.to_string()),
+            Err(_) => Err(format!(
+                "{}: not completed within 30 s",
+                self.path.display()
+            )),
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+/// The writer thread: decides what is kept (see the module documentation) and writes it.
+fn write_all(
+    mut w: RecordingWriter,
+    cell: &str,
+    entries: mpsc::Receiver<(u64, Entry)>,
+    frame_interval_ns: u64,
+) -> Result<u64, String> {
+    let mut matcher = FrameMatcher::new(FRAMES_REMEMBERED, frame_interval_ns);
+    let mut arm_rate = RateLimit::new((1e9 / ARM_STATE_HZ) as u64);
+    let mut observation_rate = RateLimit::new((1e9 / OBSERVATION_HZ) as u64);
+    let mut base_rate = RateLimit::new((1e9 / ARM_STATE_HZ) as u64);
+    let mut t_base_flange: Option<Pose> = None;
+    let mut world_base_sent = false;
+    for (log, entry) in entries {
+        let written = match entry {
+            Entry::Info(info) => w.camera_info(&keys::camera_info(cell), &info, log),
+            Entry::Frame(frame) => {
+                matcher.frame(frame);
+                Ok(())
+            }
+            Entry::Edge(observation) => (|| {
+                let key = keys::detector_edge(cell);
+                let t = stamp(observation.header.as_ref(), log);
+                if let Some(frame) = matcher.observation(&observation) {
+                    w.frame(&keys::camera_frame(cell), &frame, log)?;
+                    if let Some(pose) = flange_camera(t_base_flange.as_ref(), frame.t_base_camera.as_ref()) {
+                        w.transform(frames::FLANGE, frames::CAMERA, &pose, log, t)?;
+                    }
+                    w.edge(&key, &observation, log)
+                } else if observation_rate.admit(t) {
+                    w.edge(&key, &observation, log)
+                } else {
+                    Ok(())
+                }
+            })(),
+            Entry::Arm(state) => (|| {
+                let t = stamp(state.header.as_ref(), log);
+                if !arm_rate.admit(t) {
+                    return Ok(());
+                }
+                w.project(&keys::arm_state(cell), "edgetrace.v1.ArmState", &state, log, t)?;
+                if let Some(pose) = &state.t_base_flange {
+                    w.transform(frames::BASE, frames::FLANGE, pose, log, t)?;
+                    t_base_flange = Some(*pose);
+                }
+                if let Some(pose) = &state.sim_t_world_base {
+                    w.transform(frames::WORLD, frames::BASE, pose, log, t)?;
+                    world_base_sent = true;
+                }
+                Ok(())
+            })(),
+            Entry::Command(command) => {
+                let t = stamp(command.header.as_ref(), log);
+                w.project(&keys::arm_command(cell), "edgetrace.v1.ArmCommand", &command, log, t)
+            }
+            Entry::Base(state) => {
+                let t = stamp(state.header.as_ref(), log);
+                if base_rate.admit(t) {
+                    w.project(&keys::base_state(cell), "edgetrace.v1.BaseState", &state, log, t)
+                } else {
+                    Ok(())
+                }
+            }
+            Entry::Progress(progress) => {
+                let t = stamp(progress.header.as_ref(), log);
+                w.project(
+                    &keys::trace_progress(cell),
+                    "edgetrace.v1.TraceProgress",
+                    &progress,
+                    log,
+                    t,
+                )
+            }
+            Entry::Result(result) => {
+                // The result's T_world_base is the cell's own estimate; a simulated mobile
+                // base's truth, when it was heard, stays the world → base transform.
+                let result = if world_base_sent {
+                    TraceResult {
+                        t_world_base: None,
+                        ..result
+                    }
+                } else {
+                    result
+                };
+                w.result(&keys::trace_result(cell), &result, log)
+            }
+        };
+        written.map_err(|e| e.to_string())?;
+    }
+    w.finish().map_err(|e| e.to_string())
+}
+
+/// T_flange_camera from the arm's latest T_base_flange and a frame's T_base_camera.
+fn flange_camera(t_base_flange: Option<&Pose>, t_base_camera: Option<&Pose>) -> Option<Pose> {
+    let flange = isometry_from_pose(t_base_flange?)?;
+    let camera = isometry_from_pose(t_base_camera?)?;
+    Some(pose_from_isometry(&(flange.inverse() * camera)))
+}
