@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Creates the Python virtual environment of the tools the tests call, and installs into it what
 # is missing: pyrealsense2 (librealsense's own deprojection, the reference `edgetrace eval`
-# compares ours with) and schemathesis 4 (scripts/api-fuzz.sh). Idempotent: a second run
+# compares ours with), schemathesis 4 (scripts/api-fuzz.sh), and mcap with mcap-protobuf-support
+# (tests/recording*.rs read a job's recording with the Python MCAP reader). Idempotent: a second run
 # installs nothing. Prints the venv's python.
 set -euo pipefail
 
@@ -24,5 +25,9 @@ fi
 if ! "$venv/bin/python3" -c "import rosbags.typesys, sys; from importlib.metadata import version; sys.exit(not version('rosbags').startswith('0.11.'))" 2>/dev/null; then
   echo "installing rosbags 0.11.x into $venv" >&2
   "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'rosbags>=0.11,<0.12' >&2
+fi
+if ! "$venv/bin/python3" -c "import mcap, mcap_protobuf.decoder, sys; from importlib.metadata import version; sys.exit(not (version('mcap').startswith('1.') and version('mcap-protobuf-support').startswith('0.6.')))" 2>/dev/null; then
+  echo "installing mcap 1.x and mcap-protobuf-support 0.6.x into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'mcap>=1.2,<2' 'mcap-protobuf-support>=0.6,<0.7' >&2
 fi
 echo "$venv/bin/python3"

@@ -681,6 +681,10 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     if let Err(e) = &drawn {
         say(format!("could not draw {}: {e:#}", png.display()));
     }
+    let recording = download_recording(&http, &base, &id, &args.out).await;
+    if let Err(e) = &recording {
+        say(format!("no recording: {e:#}"));
+    }
     let wall = started.elapsed().as_secs_f64();
     let succeeded = job["state"] == "succeeded";
     if args.json {
@@ -720,12 +724,16 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             "scenario": args.scenario,
             "driver": args.driver.name(),
             "plot": drawn.is_ok().then(|| png.display().to_string()),
+            "recording": recording.as_ref().ok().map(|p| p.display().to_string()),
         });
         println!("{out}");
     } else {
         println!("{}", summary::table(&job, wall));
         if drawn.is_ok() {
             println!("plot: {}", png.display());
+        }
+        if let Ok(path) = &recording {
+            println!("recording: {}", path.display());
         }
     }
     if args.serve {
@@ -800,4 +808,40 @@ async fn follow_job(
         }
         tokio::time::sleep(Duration::from_millis(500)).await;
     }
+}
+
+/// Downloads the job's recording (`GET /v1/jobs/{id}/recording.mcap`) into `out` (a fleet job:
+/// its first part's, the parts being the cell jobs that are recorded).
+async fn download_recording(
+    http: &reqwest::Client,
+    base: &str,
+    id: &str,
+    out: &Path,
+) -> anyhow::Result<PathBuf> {
+    let job: Value = http
+        .get(format!("{base}/v1/jobs/{id}"))
+        .send()
+        .await?
+        .json()
+        .await?;
+    let recorded = match job["plan"]["parts"].as_array().and_then(|p| p.first()) {
+        Some(part) => part["job"].as_str().unwrap_or(id).to_string(),
+        None => id.to_string(),
+    };
+    let response = http
+        .get(format!("{base}/v1/jobs/{recorded}/recording.mcap"))
+        .timeout(Duration::from_secs(60))
+        .send()
+        .await?;
+    let status = response.status();
+    let bytes = response.bytes().await?;
+    if !status.is_success() {
+        bail!(
+            "GET /v1/jobs/{recorded}/recording.mcap: {status}: {}",
+            String::from_utf8_lossy(&bytes)
+        );
+    }
+    let path = out.join("recording.mcap");
+    std::fs::write(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
 }

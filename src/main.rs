@@ -2,12 +2,15 @@
 //! simulated cell's four services and the gateway as separate processes, submits a trace job
 //! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
 //! paper's experiments in simulation; and `edgetrace calibrate`, hand-eye calibration of a
-//! running cell's camera over the bus.
+//! running cell's camera over the bus; `edgetrace replay`, a job's recording run through the
+//! detector again; and `edgetrace detect`, the detector on a user's own files.
 
 mod calibrate;
 mod demo;
+mod detect;
 mod evaluate;
 mod plot;
+mod replay;
 mod summary;
 
 use clap::{Parser, Subcommand};
@@ -42,6 +45,10 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// Hand-eye calibration of a simulated cell's camera from views of a checkerboard.
     Calibrate(calibrate::CalibrateArgs),
+    /// Runs the detector on a job's recording (.mcap) and compares with what was recorded.
+    Replay(replay::ReplayArgs),
+    /// Runs the detector on your own files: colour + depth PNGs, a folder, a .bag or a .mcap.
+    Detect(detect::DetectArgs),
 }
 
 #[derive(clap::Args)]
@@ -77,6 +84,8 @@ async fn main() -> std::process::ExitCode {
         Command::Demo(args) => demo::run(args).await,
         Command::Eval(args) => evaluate::run(args),
         Command::Calibrate(args) => calibrate::run(args).await,
+        Command::Replay(args) => replay::run(args),
+        Command::Detect(args) => detect::run(args),
         service => {
             init_logging();
             let ran = match service {
@@ -91,7 +100,11 @@ async fn main() -> std::process::ExitCode {
                     edgetrace_arm_driver::service::run(&a.config, &a.ready()).await
                 }
                 Command::Gateway(a) => edgetrace_gateway::run(&a.config, &a.ready()).await,
-                Command::Demo(_) | Command::Eval(_) | Command::Calibrate(_) => {
+                Command::Demo(_)
+                | Command::Eval(_)
+                | Command::Calibrate(_)
+                | Command::Replay(_)
+                | Command::Detect(_) => {
                     unreachable!("handled above")
                 }
             };
