@@ -1,10 +1,12 @@
 //! Acute-edge detection on one RGB-D frame: auto-Canny, edge following, deprojection.
 
+use std::cell::Cell;
+
 use edgetrace_optics::Intrinsics;
 use nalgebra::Point3;
 
 use crate::canny::with_edge_map;
-use crate::depth::{DepthMap, add_occluding_boundaries, deproject_polyline, near_edges};
+use crate::depth::{DepthMap, NearEdges, UNDECIDED, add_occluding_boundaries, deproject_polyline};
 use crate::trace::{EdgeMap, trace_acute};
 use crate::{DetectError, DetectorConfig, ImageView};
 
@@ -51,20 +53,26 @@ pub fn detect_acute(
     let max_depth = (cfg.max_depth_m / image.depth_scale_m).min(u16::MAX as f64) as u16;
     with_edge_map(image, cfg, |edges, canny_thresholds| {
         let silhouette = cfg.silhouette_only.then_some(cfg.silhouette_jump_frac);
-        let mut near = near_edges(
-            edges,
-            &depth,
-            cfg.hole_window as usize,
+        let mut decided = vec![UNDECIDED; width * height];
+        let decided = Cell::from_mut(&mut decided[..]).as_slice_of_cells();
+        // With silhouettes, the occluding boundaries are edges too (on a copy of Canny's map).
+        let with_boundaries = silhouette.map(|frac| {
+            let mut all = edges.to_vec();
+            add_occluding_boundaries(&mut all, decided, &depth, frac, max_depth);
+            all
+        });
+        let near = NearEdges {
+            depth: &depth,
+            radius: cfg.hole_window as usize,
             max_depth,
-            silhouette,
-        );
-        if let Some(frac) = silhouette {
-            add_occluding_boundaries(&mut near, &depth, frac, max_depth);
-        }
+            silhouette_jump: silhouette,
+            decided,
+        };
         let map = EdgeMap {
             width,
             height,
-            data: &near,
+            data: with_boundaries.as_deref().unwrap_or(edges),
+            keep: &|i| near.keeps(i),
         };
         let traced = trace_acute(&map, cfg.corner_angle_deg, cfg.min_edge_pixels)
             .ok_or(DetectError::NoEdge)?;

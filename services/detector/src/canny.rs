@@ -19,6 +19,13 @@ pub fn auto_canny_thresholds(median: f64, sigma: f64) -> (f64, f64) {
     (lower, upper)
 }
 
+/// Runs OpenCV's image functions (grey, blur, Canny) on at most `threads` threads; 1 measures
+/// the detector's cost on one core.
+pub fn set_opencv_threads(threads: i32) -> Result<(), DetectError> {
+    core::set_num_threads(threads)?;
+    Ok(())
+}
+
 /// Median of 8-bit values given as a 256-bin histogram; for an even count the mean of the two
 /// middle values (as numpy's median). `None` when the histogram is empty.
 pub(crate) fn median_from_histogram(hist: &[u64; 256]) -> Option<f64> {

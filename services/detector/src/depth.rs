@@ -6,6 +6,8 @@
 //! noise is biased towards the camera (the low tail of many samples), but the median of the
 //! values within [`FOREGROUND_BAND`] of the nearest.
 
+use std::cell::Cell;
+
 use nalgebra::Point3;
 
 /// A row-major depth image in sensor units (0 = no data).
@@ -21,16 +23,30 @@ pub(crate) const FOREGROUND_BAND: f64 = 0.03;
 
 impl DepthMap<'_> {
     /// Depth of the foreground surface within the square window of `radius` around (u, v): the
-    /// median of the non-zero depths within [`FOREGROUND_BAND`] of the smallest one.
-    pub fn foreground_depth(&self, u: usize, v: usize, radius: usize) -> Option<u16> {
+    /// median of the non-zero depths within [`FOREGROUND_BAND`] of the smallest one. `values`
+    /// is scratch space, reused from pixel to pixel.
+    pub fn foreground_depth(
+        &self,
+        u: usize,
+        v: usize,
+        radius: usize,
+        values: &mut Vec<u16>,
+    ) -> Option<u16> {
         let (u0, u1) = (u.saturating_sub(radius), (u + radius).min(self.width - 1));
         let (v0, v1) = (v.saturating_sub(radius), (v + radius).min(self.height - 1));
-        let mut values: Vec<u16> = (v0..=v1)
-            .flat_map(|y| self.data[y * self.width + u0..=y * self.width + u1].iter())
-            .copied()
-            .filter(|&d| d != 0)
-            .collect();
-        let nearest = *values.iter().min()?;
+        values.clear();
+        let mut nearest = u16::MAX;
+        for y in v0..=v1 {
+            for &d in &self.data[y * self.width + u0..=y * self.width + u1] {
+                if d != 0 {
+                    nearest = nearest.min(d);
+                    values.push(d);
+                }
+            }
+        }
+        if values.is_empty() {
+            return None;
+        }
         let limit = nearest as f64 * (1.0 + FOREGROUND_BAND);
         values.retain(|&d| d as f64 <= limit);
         let middle = values.len() / 2;
@@ -57,42 +73,64 @@ fn window_range(depth: &DepthMap, u: usize, v: usize, radius: usize) -> (Option<
     ((hi > 0).then_some((lo, hi)), holes)
 }
 
-/// A copy of the edge map without the edge pixels whose foreground depth (see
-/// [`DepthMap::foreground_depth`]) is beyond `max_depth` sensor units. Pixels with no depth at
-/// all stay: a hole must not cut an edge in two (they are dropped, and counted, when deprojected).
+/// What [`NearEdges`] has decided about a pixel.
+pub(crate) const UNDECIDED: u8 = 0;
+const KEPT: u8 = 1;
+const DROPPED: u8 = 2;
+
+/// Which edge pixels are the workpiece's, decided lazily: edge following asks about a few
+/// hundred pixels of a frame's tens of thousands of edge pixels, so only those get their depth
+/// window looked at, once each.
 ///
-/// With `silhouette_jump` = Some(frac), edge pixels with depth are also dropped unless their
-/// window is at an occluding boundary: its farthest depth exceeds the nearest by more than
-/// `frac` of the nearest, or it mixes depth and holes.
-pub(crate) fn near_edges(
-    edges: &[u8],
-    depth: &DepthMap,
-    radius: usize,
-    max_depth: u16,
-    silhouette_jump: Option<f64>,
-) -> Vec<u8> {
-    let mut near = edges.to_vec();
-    for (i, e) in near.iter_mut().enumerate() {
-        if *e != 0 {
-            let (u, v) = (i % depth.width, i / depth.width);
-            let (range, holes) = window_range(depth, u, v, radius);
-            let Some((lo, hi)) = range else {
-                continue;
-            };
-            let occluding = |frac: f64| holes || f64::from(hi) > f64::from(lo) * (1.0 + frac);
-            if lo > max_depth || silhouette_jump.is_some_and(|frac| !occluding(frac)) {
-                *e = 0;
+/// An edge pixel is dropped when its foreground depth (see [`DepthMap::foreground_depth`]) is
+/// beyond `max_depth` sensor units; pixels with no depth at all stay: a hole must not cut an
+/// edge in two (they are dropped, and counted, when deprojected). With `silhouette_jump` =
+/// Some(frac), edge pixels with depth are also dropped unless their window is at an occluding
+/// boundary: its farthest depth exceeds the nearest by more than `frac` of the nearest, or it
+/// mixes depth and holes.
+pub(crate) struct NearEdges<'a> {
+    pub depth: &'a DepthMap<'a>,
+    pub radius: usize,
+    pub max_depth: u16,
+    pub silhouette_jump: Option<f64>,
+    /// Per pixel: [`UNDECIDED`], [`KEPT`] or [`DROPPED`]; `width * height` long, all undecided
+    /// to begin with.
+    pub decided: &'a [Cell<u8>],
+}
+
+impl NearEdges<'_> {
+    /// Whether the edge pixel at index `i` (row-major) is kept.
+    pub fn keeps(&self, i: usize) -> bool {
+        match self.decided[i].get() {
+            KEPT => true,
+            DROPPED => false,
+            _ => {
+                let kept = self.decide(i);
+                self.decided[i].set(if kept { KEPT } else { DROPPED });
+                kept
             }
         }
     }
-    near
+
+    fn decide(&self, i: usize) -> bool {
+        let w = self.depth.width;
+        let (range, holes) = window_range(self.depth, i % w, i / w, self.radius);
+        let Some((lo, hi)) = range else {
+            return true;
+        };
+        let occluding = |frac: f64| holes || f64::from(hi) > f64::from(lo) * (1.0 + frac);
+        lo <= self.max_depth && self.silhouette_jump.is_none_or(occluding)
+    }
 }
 
 /// Marks in `edges` the occluding depth boundaries: the near pixel of every pair of
 /// 4-neighbours whose depths differ by more than `frac` of the nearer (within `max_depth`).
 /// The workpiece's outline is such a boundary even where its colour matches the background.
+/// The marked pixels are kept as they are, whatever [`NearEdges`] would say: `decided` is set
+/// to kept for them.
 pub(crate) fn add_occluding_boundaries(
     edges: &mut [u8],
+    decided: &[Cell<u8>],
     depth: &DepthMap,
     frac: f64,
     max_depth: u16,
@@ -101,22 +139,29 @@ pub(crate) fn add_occluding_boundaries(
     let jump = |near: u16, far: u16| {
         near != 0 && near <= max_depth && f64::from(far) > f64::from(near) * (1.0 + frac)
     };
+    let mut mark = |i: usize| {
+        edges[i] = 255;
+        decided[i].set(KEPT);
+    };
     for v in 0..h {
+        let row = &depth.data[v * w..(v + 1) * w];
+        let below = (v + 1 < h).then(|| &depth.data[(v + 1) * w..(v + 2) * w]);
         for u in 0..w {
             let i = v * w + u;
-            let d = depth.data[i];
-            for j in [(u + 1 < w).then_some(i + 1), (v + 1 < h).then_some(i + w)]
-                .into_iter()
-                .flatten()
-            {
-                let n = depth.data[j];
-                if n == 0 || d == 0 {
+            let d = row[u];
+            if d == 0 {
+                continue;
+            }
+            let right = (u + 1 < w).then(|| (i + 1, row[u + 1]));
+            let down = below.map(|b| (i + w, b[u]));
+            for (j, n) in [right, down].into_iter().flatten() {
+                if n == 0 {
                     continue;
                 }
                 if jump(d, n) {
-                    edges[i] = 255;
+                    mark(i);
                 } else if jump(n, d) {
-                    edges[j] = 255;
+                    mark(j);
                 }
             }
         }
@@ -144,8 +189,9 @@ pub(crate) fn deproject_polyline(
         points: Vec::with_capacity(pixels.len()),
         dropped: 0,
     };
+    let mut values = Vec::with_capacity((2 * radius + 1).pow(2));
     for &[u, v] in pixels {
-        match depth.foreground_depth(u as usize, v as usize, radius) {
+        match depth.foreground_depth(u as usize, v as usize, radius, &mut values) {
             Some(d) => {
                 out.pixels.push([u, v]);
                 out.points
@@ -176,6 +222,33 @@ mod tests {
             .collect()
     }
 
+    /// Every pixel of `edges` that [`NearEdges`] keeps (255), the others 0.
+    fn near_edges(
+        edges: &[u8],
+        depth: &DepthMap,
+        radius: usize,
+        max_depth: u16,
+        silhouette_jump: Option<f64>,
+    ) -> Vec<u8> {
+        let decided = vec![Cell::new(UNDECIDED); edges.len()];
+        let near = NearEdges {
+            depth,
+            radius,
+            max_depth,
+            silhouette_jump,
+            decided: &decided,
+        };
+        (0..edges.len())
+            .map(|i| {
+                if edges[i] != 0 && near.keeps(i) {
+                    255
+                } else {
+                    0
+                }
+            })
+            .collect()
+    }
+
     #[test]
     fn noisy_foreground_depth_is_not_pulled_towards_the_camera() {
         // A face at 700 units with +-4 units of alternating noise, a background at 1500 beside it.
@@ -197,7 +270,7 @@ mod tests {
             height: h,
             data: &data,
         };
-        let d = map.foreground_depth(5, 4, 3).unwrap();
+        let d = map.foreground_depth(5, 4, 3, &mut Vec::new()).unwrap();
         assert!(
             (696..=704).contains(&d) && d != 696,
             "{d}: the nearest sample, not the surface"
@@ -213,9 +286,9 @@ mod tests {
             data: &data,
         };
         // Two rows below the boundary, on the background: the window reaches the foreground.
-        assert_eq!(map.foreground_depth(10, 16, 3), Some(500));
+        assert_eq!(map.foreground_depth(10, 16, 3, &mut Vec::new()), Some(500));
         // Too far for the window: background depth.
-        assert_eq!(map.foreground_depth(10, 19, 3), Some(900));
+        assert_eq!(map.foreground_depth(10, 19, 3, &mut Vec::new()), Some(900));
         let out = deproject_polyline(&[[10, 16]], &map, 3, 0.001, pinhole);
         assert_eq!(out.dropped, 0);
         let p = out.points[0];
@@ -238,8 +311,8 @@ mod tests {
             height: H,
             data: &data,
         };
-        assert_eq!(map.foreground_depth(20, 14, 0), None);
-        assert_eq!(map.foreground_depth(20, 14, 3), Some(500));
+        assert_eq!(map.foreground_depth(20, 14, 0, &mut Vec::new()), None);
+        assert_eq!(map.foreground_depth(20, 14, 3, &mut Vec::new()), Some(500));
         let out = deproject_polyline(&[[20, 14]], &map, 3, 0.001, pinhole);
         assert_eq!(out.pixels, vec![[20, 14]]);
         assert!((out.points[0].z - 0.5).abs() < 1e-12);
@@ -305,8 +378,11 @@ mod tests {
             height: H,
             data: &data,
         };
-        assert_eq!(map.foreground_depth(W - 1, H - 1, 5), Some(900));
-        assert_eq!(map.foreground_depth(0, 0, 100), Some(500));
+        assert_eq!(
+            map.foreground_depth(W - 1, H - 1, 5, &mut Vec::new()),
+            Some(900)
+        );
+        assert_eq!(map.foreground_depth(0, 0, 100, &mut Vec::new()), Some(500));
     }
 
     #[test]
@@ -322,16 +398,19 @@ mod tests {
             data: &data,
         };
         let mut edges = vec![0u8; w * h];
-        add_occluding_boundaries(&mut edges, &depth, 0.1, 1000);
+        let decided = vec![Cell::new(UNDECIDED); w * h];
+        add_occluding_boundaries(&mut edges, &decided, &depth, 0.1, 1000);
         let marked: Vec<usize> = (0..w * h).filter(|&i| edges[i] != 0).collect();
         assert_eq!(
             marked,
             vec![2, w + 2],
             "only the near pixel next to the jump"
         );
+        let kept: Vec<usize> = (0..w * h).filter(|&i| decided[i].get() == KEPT).collect();
+        assert_eq!(kept, marked, "and they are kept whatever their window");
         // Beyond max_depth nothing counts as a workpiece boundary.
         let mut edges = vec![0u8; w * h];
-        add_occluding_boundaries(&mut edges, &depth, 0.1, 400);
+        add_occluding_boundaries(&mut edges, &decided, &depth, 0.1, 400);
         assert!(edges.iter().all(|&e| e == 0));
     }
 

@@ -28,8 +28,10 @@ pub mod service;
 mod trace;
 
 pub use acute::{AcuteEdge, detect_acute};
-pub use canny::auto_canny_thresholds;
+pub use canny::{auto_canny_thresholds, set_opencv_threads};
 pub use config::DetectorConfig;
+/// The camera model the detectors take, from edgetrace-optics.
+pub use edgetrace_optics::Intrinsics;
 pub use error::DetectError;
 pub use frame::ImageView;
 pub use obtuse::{ObtuseConfig, ObtuseEdge, detect_obtuse};

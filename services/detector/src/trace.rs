@@ -23,11 +23,13 @@ const MAX_START_ATTEMPTS: usize = 8;
 /// Direction preferred at a start pixel: right (+u), and up rather than down on a tie.
 const START_DIR: [f64; 2] = [0.995_037_190_209_989, -0.099_503_719_020_998_9];
 
-/// A binary edge map, row-major, non-zero = edge.
+/// A binary edge map, row-major: a pixel is an edge where `data` is non-zero and `keep` says
+/// so (a filter asked only about those pixels edge following looks at).
 pub(crate) struct EdgeMap<'a> {
     pub width: usize,
     pub height: usize,
     pub data: &'a [u8],
+    pub keep: &'a dyn Fn(usize) -> bool,
 }
 
 type Px = [i64; 2];
@@ -41,7 +43,7 @@ impl EdgeMap<'_> {
 
     fn is_free_edge(&self, visited: &[bool], p: Px) -> bool {
         self.index(p)
-            .is_some_and(|i| self.data[i] != 0 && !visited[i])
+            .is_some_and(|i| self.data[i] != 0 && !visited[i] && (self.keep)(i))
     }
 }
 
@@ -92,7 +94,13 @@ fn leftmost_free(map: &EdgeMap, visited: &[bool]) -> Option<Px> {
     for v in 0..map.height {
         let limit = best.map_or(map.width, |b| b[0] as usize);
         let row = v * map.width;
-        if let Some(u) = (0..limit).find(|&u| map.data[row + u] != 0 && !visited[row + u]) {
+        let found = map.data[row..row + limit]
+            .iter()
+            .enumerate()
+            .filter(|&(_, &e)| e != 0)
+            .map(|(u, _)| u)
+            .find(|&u| !visited[row + u] && (map.keep)(row + u));
+        if let Some(u) = found {
             best = Some([u as i64, v as i64]);
         }
     }
@@ -303,6 +311,7 @@ mod tests {
                 width: self.w,
                 height: self.h,
                 data: &self.data,
+                keep: &|_| true,
             };
             trace_acute(&map, 55.0, 30)
         }
