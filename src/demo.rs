@@ -52,6 +52,10 @@ pub struct DemoArgs {
     /// "spar-3000-fleet", three Mover6 cells on mobile bases tracing a 3 m spar in one fleet job.
     #[arg(long)]
     scenario: Option<String>,
+    /// The tool speed asked for along the edge, m/s ([trace] tool_speed_m_s); the arm goes
+    /// slower where its joint limits require.
+    #[arg(long, default_value_t = 0.02)]
+    tool_speed: f64,
 }
 
 /// What a named scenario sets.
@@ -206,6 +210,7 @@ fn cell_config(
     noise: &str,
     robot_placement: &str,
     extra_sections: &str,
+    tool_speed_m_s: f64,
 ) -> String {
     format!(
         r#"# A simulated Mover6 with an eye-in-hand D435, looking along +x at the workpiece.
@@ -229,7 +234,7 @@ noise = "{noise}"
 
 [trace]
 standoff_m = 0.10
-tool_speed_m_s = 0.02
+tool_speed_m_s = {tool_speed_m_s}
 segment_length_m = 0.20
 {extra_sections}"#
     )
@@ -617,6 +622,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             noise,
             placement,
             chosen.as_ref().map_or("", |s| s.extra_sections),
+            args.tool_speed,
         );
         std::fs::write(&cell_file, text + &arm_section)?;
         configure_robot(&args.robot, &cell_file)?;

@@ -15,8 +15,19 @@ use nalgebra::{Point3, Vector3};
 pub const TIME_TO_FULL_SPEED_S: f64 = 0.5;
 /// Time between the samples of a planned trajectory, seconds.
 pub const SAMPLE_S: f64 = 0.04;
-/// Acceleration of the tool along the edge at the start and end of a stretch, m/s².
+/// Least acceleration of the tool along the edge at the start and end of a stretch, m/s².
 pub const TOOL_ACCELERATION_M_S2: f64 = 0.05;
+/// Longest time the tool takes to reach its speed along the edge (and to stop from it),
+/// seconds: faster tools accelerate harder, so the ramps do not dominate a stretch (at a fixed
+/// 0.05 m/s² a tool asked for 0.1 m/s took 2 s and 0.1 m to get there, and a 0.2 m stretch
+/// never got past it).
+pub const TOOL_RAMP_S: f64 = 0.25;
+
+/// The tool's acceleration along the edge at `speed`, m/s²: [`TOOL_ACCELERATION_M_S2`], or
+/// steeper so the ramp takes at most [`TOOL_RAMP_S`].
+pub fn tool_acceleration(speed: f64) -> f64 {
+    TOOL_ACCELERATION_M_S2.max(speed / TOOL_RAMP_S)
+}
 /// Fractions of the velocity and acceleration limits the planner uses, leaving margin for the
 /// sampling of the profile.
 const VELOCITY_FRACTION: f64 = 0.95;
@@ -373,7 +384,7 @@ fn along_edge_on(
     let mut cruise = speed;
     for _ in 0..SPEED_HALVINGS {
         let length = crate::path::length(&reachable);
-        let profile = Trapezoid::new(length, cruise, TOOL_ACCELERATION_M_S2);
+        let profile = Trapezoid::new(length, cruise, tool_acceleration(cruise));
         let points = sample_path(geometry, &start, &reachable, axes, &profile)?;
         let from_rest = StartState {
             positions: &start,
@@ -453,7 +464,7 @@ fn continue_on(
     let first = path.first().ok_or(PlanError::EmptyPath)?;
     let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, axes);
     let length = crate::path::length(&reachable);
-    let profile = Trapezoid::at_speed(length, speed, TOOL_ACCELERATION_M_S2);
+    let profile = Trapezoid::at_speed(length, speed, tool_acceleration(speed));
     let points = sample_path(geometry, start.positions, &reachable, axes, &profile)?;
     check(geometry.robot, start, &points, 1.0).map_err(|e| PlanError::NoSolution {
         point: *first,
@@ -988,8 +999,8 @@ mod tests {
         let (v, a) = sampled_extremes(&robot, &plan.start, &plan.points);
         assert!(v <= 1.0, "velocity at {v:.3} of its limit");
         assert!(a <= 1.0, "acceleration at {a:.3} of its limit");
-        // Between the ramps (0.4 s each at 20 mm/s), the tool holds the set speed within 5 %.
-        let ramp_samples = (speed / TOOL_ACCELERATION_M_S2 / SAMPLE_S).ceil() as usize + 1;
+        // Between the ramps (0.25 s each at 20 mm/s), the tool holds the set speed within 5 %.
+        let ramp_samples = (speed / tool_acceleration(speed) / SAMPLE_S).ceil() as usize + 1;
         let speeds = tool_speeds(&g, &plan.points);
         let steady = &speeds[ramp_samples..speeds.len() - ramp_samples];
         assert!(steady.len() > 50);
@@ -1221,7 +1232,7 @@ mod tests {
         // No slow-down across the join: steady speed from the end of the first ramp until the
         // final one.
         let speeds = tool_speeds(&g, &joined);
-        let ramp_samples = (speed / TOOL_ACCELERATION_M_S2 / SAMPLE_S).ceil() as usize + 1;
+        let ramp_samples = (speed / tool_acceleration(speed) / SAMPLE_S).ceil() as usize + 1;
         for s in &speeds[ramp_samples..speeds.len() - ramp_samples] {
             assert!(
                 (s - speed).abs() < 0.05 * speed,
