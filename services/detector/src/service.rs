@@ -8,7 +8,7 @@ use crate::depth::DepthMap;
 use crate::normals::surface_normals;
 use crate::{DetectorConfig, ImageView, ObtuseConfig, detect_acute, detect_obtuse};
 use anyhow::Context;
-use edgetrace_bus::{Bus, keys};
+use edgetrace_bus::{Bus, clock, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use edgetrace_proto::v1::{
     self, Ack, CameraInfo, DetectorMethod, EdgeObservation, Pixel, RgbdFrame,
@@ -255,8 +255,9 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
                     continue;
                 };
                 let config = config.clone();
-                let observation =
+                let mut observation =
                     tokio::task::spawn_blocking(move || observe(&frame, &k, &config, method)).await?;
+                observation.published_ns = clock::now_ns();
                 if !observation.error.is_empty() {
                     tracing::debug!("no edge: {}", observation.error);
                 }

@@ -6,12 +6,14 @@
 //! a smooth, rate-limited tool axis along it ([`tool_axis`]),
 //! time-parameterised trajectories within velocity and acceleration limits ([`trajectory`]),
 //! a mobile base's moves and the re-acquisition of the edge after one ([`mobile`]), a trace
-//! limited to a region of the edge ([`region`]) — all pure logic — and the cell's trace loop on the bus ([`service`]).
+//! limited to a region of the edge ([`region`]) — all pure logic — and the cell's trace loop on the bus ([`service`]),
+//! whose frame-to-command latency [`latency`] records from outside.
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
 pub mod edge_map;
 pub mod ik;
+pub mod latency;
 pub mod mobile;
 pub mod path;
 pub mod plan;

@@ -52,11 +52,13 @@ const REGISTRATION_TAIL_M: f64 = 0.2;
 const REACQUIRE_BEHIND_M: f64 = 0.08;
 /// A motion along the edge is extended when less than this is left of it, seconds.
 const EXTEND_BEFORE_END_S: f64 = 2.5;
-/// How far ahead of the arm's clock a continuation is spliced, seconds: time for it to arrive.
-const SPLICE_LEAD_S: f64 = 0.5;
-/// A splice must leave at least this much of the running trajectory after it (its stop ramp is
-/// 0.4 s at 20 mm/s), seconds.
-const MIN_TIME_AFTER_SPLICE_S: f64 = 0.8;
+/// How far ahead of the arm's clock a continuation is spliced, seconds: time for the
+/// observation, the plan and the command to arrive. Short, because what the camera sees ahead
+/// of the tool (about 0.1 m) must hold the lead, the running trajectory's stop ramp and
+/// [`SPLICE_MARGIN_S`] at the tool's speed: at 0.1 m/s, 0.5 s of lead left no room.
+const SPLICE_LEAD_S: f64 = 0.3;
+/// A splice must come this long before the running trajectory's stop ramp begins, seconds.
+const SPLICE_MARGIN_S: f64 = 0.1;
 /// A continuation shorter than this is not worth splicing, metres.
 const MIN_CONTINUATION_M: f64 = 0.03;
 /// Over this length the continuation's path moves from the tool onto the newly seen edge, metres.
@@ -662,7 +664,6 @@ async fn run_trace(
                 mode: mode.to_string(),
                 cruise_m_s: plan.cruise_m_s,
                 cut_short: plan.cut_short.clone(),
-                last: !ends_at_border && usable <= settings.segment_length_m,
                 map: map.take().expect("a map exists once an edge is seen"),
                 region: region_base,
             };
@@ -965,8 +966,6 @@ struct Along {
     cruise_m_s: f64,
     /// Why the latest plan stops before the edge does (reach), if it does: it is not extended.
     cut_short: Option<PlanError>,
-    /// The latest plan runs to where the edge ends in view: it is not extended.
-    last: bool,
     /// The edge seen so far from this base pose; each observation while moving is fused in.
     map: EdgeMap,
     /// The region the trace is limited to, base frame, if it is.
@@ -1105,7 +1104,6 @@ async fn follow(
                     && tried != running.id
                     && state.trajectory_id == running.id
                     && a.cut_short.is_none()
-                    && !a.last
                     && left < EXTEND_BEFORE_END_S
                 {
                     tried = running.id;
@@ -1132,7 +1130,8 @@ async fn follow(
                         let old_along = along.replace(next.along);
                         superseded = Some((old, old_along));
                     }
-                    Ok(None) => {}
+                    // Nothing new in view yet: try again on the next frame while there is time.
+                    Ok(None) => tried = 0,
                     Err(e) => tracing::warn!("no continuation: {e}; the stretch ends"),
                 }
             }
@@ -1166,6 +1165,7 @@ async fn extend(
     cancelled: HaltSwitch,
 ) -> Result<Option<Extension>, String> {
     let settings = &cell.settings;
+    let started = Instant::now();
     let observation = observe(cell, &along.mode, clock::now_ns(), &cancelled).await?;
     let seen: Vec<Point3<f64>> = observation
         .points_base
@@ -1193,7 +1193,11 @@ async fn extend(
         return Ok(None);
     };
     let at = t_now + SPLICE_LEAD_S;
-    if at > running.points.last().map_or(0.0, |p| p.0) - MIN_TIME_AFTER_SPLICE_S {
+    let stop_ramp_s = along.cruise_m_s / trajectory::tool_acceleration(along.cruise_m_s);
+    let Some((end_s, end_q)) = running.points.last() else {
+        return Ok(None);
+    };
+    if at > end_s - stop_ramp_s - SPLICE_MARGIN_S {
         return Ok(None);
     }
     let (q_at, v_at, interval_s) = trajectory::state_at(&running.start, &running.points, at);
@@ -1217,7 +1221,14 @@ async fn extend(
     } else {
         remaining
     };
-    if usable < MIN_CONTINUATION_M {
+    // Nothing worth splicing unless the edge seen now goes on beyond where the running motion
+    // stops (a stretch planned to where the edge seemed to end in view continues when depth
+    // noise had cut the detected edge short).
+    let beyond = geometry
+        .edge_point_at(end_q)
+        .and_then(|end| path::ahead_of(&ahead, &end))
+        .map_or(remaining, |(rest, _)| path::length(&rest));
+    if usable < MIN_CONTINUATION_M || usable - (remaining - beyond) < MIN_CONTINUATION_M {
         return Ok(None);
     }
     let stretch = path::resample(
@@ -1247,7 +1258,7 @@ async fn extend(
         }
     };
     let id = cell.next_trajectory.fetch_add(1, Ordering::Relaxed);
-    send(
+    send_planned(
         cell,
         Command::Trajectory(JointTrajectory {
             trajectory_id: id,
@@ -1255,6 +1266,7 @@ async fn extend(
             continues_trajectory_id: running.id,
             splice_at_s: at,
         }),
+        captured_ns(&observation),
     )
     .await?;
     let mut points: trajectory::Timed = running
@@ -1265,7 +1277,13 @@ async fn extend(
         .collect();
     points.push((at, q_at));
     points.extend(plan.points.iter().map(|(t, q)| (at + t, q.clone())));
-    tracing::debug!(id, at, length_m = plan.length_m, "continuation spliced");
+    tracing::debug!(
+        id,
+        at,
+        length_m = plan.length_m,
+        took_ms = started.elapsed().as_secs_f64() * 1e3,
+        "continuation spliced"
+    );
     Ok(Some(Extension {
         running: InMotion {
             id,
@@ -1274,7 +1292,6 @@ async fn extend(
         },
         along: Along {
             cut_short: plan.cut_short,
-            last: !ends_at_border && usable <= settings.segment_length_m,
             map,
             ..along
         },
@@ -1283,13 +1300,24 @@ async fn extend(
 }
 
 async fn send(cell: &Cell, command: Command) -> Result<(), String> {
+    send_planned(cell, command, clock::now_ns()).await
+}
+
+/// Sends a command planned from the frame captured at `captured_ns`: its header carries that
+/// stamp (the data it was made from), so the frame-to-command latency can be measured.
+async fn send_planned(cell: &Cell, command: Command, captured_ns: u64) -> Result<(), String> {
     cell.commands
         .put(&ArmCommand {
-            header: Some(cell.header.now()),
+            header: Some(cell.header.next(captured_ns)),
             command: Some(command),
         })
         .await
         .map_err(|e| e.to_string())
+}
+
+/// The capture stamp of the frame an observation was made from.
+fn captured_ns(observation: &EdgeObservation) -> u64 {
+    observation.header.as_ref().map_or(0, |h| h.stamp_ns)
 }
 
 /// Publishes the trace's progress: what is traced of the `known_length` (metres) so far.
