@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Creates the Python virtual environment of the tools the tests call, and installs into it what
 # is missing: pyrealsense2 (librealsense's own deprojection, the reference `edgetrace eval`
-# compares ours with) and schemathesis 4 (scripts/api-fuzz.sh). Idempotent: a second run
-# installs nothing. Prints the venv's python.
+# compares ours with), schemathesis 4 (scripts/api-fuzz.sh), and numpy + opencv-python (the
+# Python reference detector, tools/detect_reference.py, that `edgetrace bench detector` compares
+# ours with). Idempotent: a second run installs nothing. Prints the venv's python.
 set -euo pipefail
 
 venv="${EDGETRACE_VENV:-$HOME/.cache/edgetrace/venv}"
@@ -24,5 +25,9 @@ fi
 if ! "$venv/bin/python3" -c "import rosbags.typesys, sys; from importlib.metadata import version; sys.exit(not version('rosbags').startswith('0.11.'))" 2>/dev/null; then
   echo "installing rosbags 0.11.x into $venv" >&2
   "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'rosbags>=0.11,<0.12' >&2
+fi
+if ! "$venv/bin/python3" -c "import numpy, cv2" 2>/dev/null; then
+  echo "installing numpy and opencv-python into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check numpy opencv-python >&2
 fi
 echo "$venv/bin/python3"

@@ -2,8 +2,9 @@
 //! simulated cell's four services and the gateway as separate processes, submits a trace job
 //! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
 //! paper's experiments in simulation; and `edgetrace calibrate`, hand-eye calibration of a
-//! running cell's camera over the bus.
+//! running cell's camera over the bus; and `edgetrace bench`, performance figures.
 
+mod bench;
 mod calibrate;
 mod demo;
 mod evaluate;
@@ -42,6 +43,10 @@ enum Command {
     Eval(evaluate::EvalArgs),
     /// Hand-eye calibration of a simulated cell's camera from views of a checkerboard.
     Calibrate(calibrate::CalibrateArgs),
+    /// Performance figures, each measured in one run: the detector against a Python reference,
+    /// the frame-to-command latency.
+    #[command(subcommand)]
+    Bench(bench::Bench),
 }
 
 #[derive(clap::Args)]
@@ -77,6 +82,7 @@ async fn main() -> std::process::ExitCode {
         Command::Demo(args) => demo::run(args).await,
         Command::Eval(args) => evaluate::run(args),
         Command::Calibrate(args) => calibrate::run(args).await,
+        Command::Bench(bench) => bench::run(bench).await,
         service => {
             init_logging();
             let ran = match service {
@@ -91,7 +97,7 @@ async fn main() -> std::process::ExitCode {
                     edgetrace_arm_driver::service::run(&a.config, &a.ready()).await
                 }
                 Command::Gateway(a) => edgetrace_gateway::run(&a.config, &a.ready()).await,
-                Command::Demo(_) | Command::Eval(_) | Command::Calibrate(_) => {
+                Command::Demo(_) | Command::Eval(_) | Command::Calibrate(_) | Command::Bench(_) => {
                     unreachable!("handled above")
                 }
             };
