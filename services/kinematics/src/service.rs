@@ -53,10 +53,14 @@ const REACQUIRE_BEHIND_M: f64 = 0.08;
 /// A motion along the edge is extended when less than this is left of it, seconds.
 const EXTEND_BEFORE_END_S: f64 = 2.5;
 /// How far ahead of the arm's clock a continuation is spliced, seconds: time for the
-/// observation, the plan and the command to arrive. Short, because what the camera sees ahead
-/// of the tool (about 0.1 m) must hold the lead, the running trajectory's stop ramp and
-/// [`SPLICE_MARGIN_S`] at the tool's speed: at 0.1 m/s, 0.5 s of lead left no room.
-const SPLICE_LEAD_S: f64 = 0.3;
+/// observation, the plan and the command to arrive ([`splice_lead_s`]): at most this...
+const MAX_SPLICE_LEAD_S: f64 = 0.5;
+/// ...but no more than the time the tool takes for this distance, metres: what the camera sees
+/// ahead of the tool (about 0.1 m) must hold the lead, the running trajectory's stop ramp and
+/// [`SPLICE_MARGIN_S`] at the tool's speed (at 0.1 m/s, 0.5 s of lead left no room)...
+const SPLICE_LEAD_M: f64 = 0.03;
+/// ...and never less than this, seconds (a loaded host takes about this long to plan).
+const MIN_SPLICE_LEAD_S: f64 = 0.3;
 /// A splice must come this long before the running trajectory's stop ramp begins, seconds.
 const SPLICE_MARGIN_S: f64 = 0.1;
 /// A continuation shorter than this is not worth splicing, metres.
@@ -1123,7 +1127,7 @@ async fn follow(
                     Ok(Some(next)) => {
                         progress.observations += 1;
                         progress.known_length_m = path::length(&progress.traced_world)
-                            + next.along.cruise_m_s * SPLICE_LEAD_S
+                            + next.along.cruise_m_s * splice_lead_s(next.along.cruise_m_s)
                             + next.seen_ahead_m;
                         deadline = Instant::now() + Duration::from_secs_f64(end_of(&next.running) + 5.0);
                         let old = std::mem::replace(&mut running, next.running);
@@ -1154,8 +1158,13 @@ async fn follow(
     }
 }
 
+/// How far ahead of the arm's clock a continuation at `speed` (m/s) is spliced, seconds.
+fn splice_lead_s(speed: f64) -> f64 {
+    (SPLICE_LEAD_M / speed).clamp(MIN_SPLICE_LEAD_S, MAX_SPLICE_LEAD_S)
+}
+
 /// Observes ahead while the tool moves and splices the next stretch onto `running`
-/// [`SPLICE_LEAD_S`] ahead of the arm; `None` when there is nothing to continue with (the edge
+/// [`splice_lead_s`] ahead of the arm; `None` when there is nothing to continue with (the edge
 /// ends, the view is lost, the continuation would break a limit), so the running stretch ends.
 async fn extend(
     cell: &Cell,
@@ -1192,7 +1201,7 @@ async fn extend(
     let (Some(t_now), true) = (t_now, seen.len() >= 2) else {
         return Ok(None);
     };
-    let at = t_now + SPLICE_LEAD_S;
+    let at = t_now + splice_lead_s(along.cruise_m_s);
     let stop_ramp_s = along.cruise_m_s / trajectory::tool_acceleration(along.cruise_m_s);
     let Some((end_s, end_q)) = running.points.last() else {
         return Ok(None);
