@@ -201,7 +201,8 @@ impl Drop for Processes {
 }
 
 /// The cell file of the demo's simulated Mover6 cell: the base placement line (empty: at the
-/// world origin) and any further sections (e.g. a mobile base's) are the scenario's.
+/// world origin) and what follows the [trace] section's fixed lines (the tool speed, and any
+/// further sections, e.g. a scenario's mobile base) are the caller's.
 fn cell_config(
     cell: &str,
     gateway_zenoh: &str,
@@ -210,7 +211,6 @@ fn cell_config(
     noise: &str,
     robot_placement: &str,
     extra_sections: &str,
-    tool_speed_m_s: f64,
 ) -> String {
     format!(
         r#"# A simulated Mover6 with an eye-in-hand D435, looking along +x at the workpiece.
@@ -234,7 +234,6 @@ noise = "{noise}"
 
 [trace]
 standoff_m = 0.10
-tool_speed_m_s = {tool_speed_m_s}
 segment_length_m = 0.20
 {extra_sections}"#
     )
@@ -621,8 +620,11 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             camera_rate_hz,
             noise,
             placement,
-            chosen.as_ref().map_or("", |s| s.extra_sections),
-            args.tool_speed,
+            &format!(
+                "tool_speed_m_s = {}\n{}",
+                args.tool_speed,
+                chosen.as_ref().map_or("", |s| s.extra_sections)
+            ),
         );
         std::fs::write(&cell_file, text + &arm_section)?;
         configure_robot(&args.robot, &cell_file)?;
