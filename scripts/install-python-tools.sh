@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Creates the Python virtual environment of the tools the tests call, and installs into it what
 # is missing: pyrealsense2 (librealsense's own deprojection, the reference `edgetrace eval`
-# compares ours with), schemathesis 4 (scripts/api-fuzz.sh), and mcap with mcap-protobuf-support
-# (tests/recording*.rs read a job's recording with the Python MCAP reader). Idempotent: a second run
-# installs nothing. Prints the venv's python.
+# compares ours with), schemathesis 4 (scripts/api-fuzz.sh), mcap with mcap-protobuf-support
+# (tests/recording*.rs read a job's recording with the Python MCAP reader), and numpy +
+# opencv-python (the Python reference detector, tools/detect_reference.py, that `edgetrace bench
+# detector` compares ours with). Idempotent: a second run installs nothing. Prints the venv's
+# python.
 set -euo pipefail
 
 venv="${EDGETRACE_VENV:-$HOME/.cache/edgetrace/venv}"
@@ -29,5 +31,9 @@ fi
 if ! "$venv/bin/python3" -c "import mcap, mcap_protobuf.decoder, sys; from importlib.metadata import version; sys.exit(not (version('mcap').startswith('1.') and version('mcap-protobuf-support').startswith('0.6.')))" 2>/dev/null; then
   echo "installing mcap 1.x and mcap-protobuf-support 0.6.x into $venv" >&2
   "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check 'mcap>=1.2,<2' 'mcap-protobuf-support>=0.6,<0.7' >&2
+fi
+if ! "$venv/bin/python3" -c "import numpy, cv2" 2>/dev/null; then
+  echo "installing numpy and opencv-python into $venv" >&2
+  "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check numpy opencv-python >&2
 fi
 echo "$venv/bin/python3"

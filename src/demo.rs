@@ -52,6 +52,10 @@ pub struct DemoArgs {
     /// "spar-3000-fleet", three Mover6 cells on mobile bases tracing a 3 m spar in one fleet job.
     #[arg(long)]
     scenario: Option<String>,
+    /// The tool speed asked for along the edge, m/s ([trace] tool_speed_m_s); the arm goes
+    /// slower where its joint limits require.
+    #[arg(long, default_value_t = 0.02)]
+    tool_speed: f64,
 }
 
 /// What a named scenario sets.
@@ -197,7 +201,8 @@ impl Drop for Processes {
 }
 
 /// The cell file of the demo's simulated Mover6 cell: the base placement line (empty: at the
-/// world origin) and any further sections (e.g. a mobile base's) are the scenario's.
+/// world origin) and what follows the [trace] section's fixed lines (the tool speed, and any
+/// further sections, e.g. a scenario's mobile base) are the caller's.
 fn cell_config(
     cell: &str,
     gateway_zenoh: &str,
@@ -229,7 +234,6 @@ noise = "{noise}"
 
 [trace]
 standoff_m = 0.10
-tool_speed_m_s = 0.02
 segment_length_m = 0.20
 {extra_sections}"#
     )
@@ -559,7 +563,11 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             camera_rate_hz,
             noise,
             placement,
-            chosen.as_ref().map_or("", |s| s.extra_sections),
+            &format!(
+                "tool_speed_m_s = {}\n{}",
+                args.tool_speed,
+                chosen.as_ref().map_or("", |s| s.extra_sections)
+            ),
         );
         std::fs::write(&cell_file, text + &arm_section)?;
         configure_robot(&args.robot, &cell_file)?;

@@ -3,8 +3,10 @@
 //! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
 //! paper's experiments in simulation; and `edgetrace calibrate`, hand-eye calibration of a
 //! running cell's camera over the bus; `edgetrace replay`, a job's recording run through the
-//! detector again; and `edgetrace detect`, the detector on a user's own files.
+//! detector again; `edgetrace detect`, the detector on a user's own files; and `edgetrace
+//! bench`, performance figures.
 
+mod bench;
 mod calibrate;
 mod demo;
 mod detect;
@@ -50,6 +52,10 @@ enum Command {
     Replay(replay::ReplayArgs),
     /// Runs the detector on your own files: colour + depth PNGs, a folder, a .bag or a .mcap.
     Detect(detect::DetectArgs),
+    /// Performance figures, each measured in one run: the detector against a Python reference,
+    /// the frame-to-command latency.
+    #[command(subcommand)]
+    Bench(bench::Bench),
 }
 
 #[derive(clap::Args)]
@@ -87,6 +93,7 @@ async fn main() -> std::process::ExitCode {
         Command::Calibrate(args) => calibrate::run(args).await,
         Command::Replay(args) => replay::run(args),
         Command::Detect(args) => detect::run(args),
+        Command::Bench(bench) => bench::run(bench).await,
         service => {
             init_logging();
             let ran = match service {
@@ -105,7 +112,8 @@ async fn main() -> std::process::ExitCode {
                 | Command::Eval(_)
                 | Command::Calibrate(_)
                 | Command::Replay(_)
-                | Command::Detect(_) => {
+                | Command::Detect(_)
+                | Command::Bench(_) => {
                     unreachable!("handled above")
                 }
             };
