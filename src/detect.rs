@@ -8,7 +8,9 @@
 
 use anyhow::{Context, bail, ensure};
 use edgetrace_camera::align::align_depth_to_color;
-use edgetrace_camera::replay::{INTRINSICS_FILE, Recording, ReplaySource, load_color_png, load_depth_png};
+use edgetrace_camera::replay::{
+    INTRINSICS_FILE, Recording, ReplaySource, load_color_png, load_depth_png,
+};
 use edgetrace_camera::source::FrameSource;
 use edgetrace_detector::service::{DetectorSection, Method, intrinsics_from_info, observe};
 use edgetrace_optics::Intrinsics;
@@ -92,8 +94,8 @@ fn load_pair(color: &Path, depth: &Path, intrinsics: &Path) -> anyhow::Result<In
             .with_context(|| format!("{}: cannot read", intrinsics.display()))?;
         copy.path().to_path_buf()
     };
-    let recording = Recording::load(&dir)
-        .with_context(|| format!("--intrinsics {}", intrinsics.display()))?;
+    let recording =
+        Recording::load(&dir).with_context(|| format!("--intrinsics {}", intrinsics.display()))?;
     let color_rgb = load_color_png(color, &recording.color)?;
     let raw = load_depth_png(depth, &recording.depth)?;
     let aligned = align_depth_to_color(
@@ -108,13 +110,22 @@ fn load_pair(color: &Path, depth: &Path, intrinsics: &Path) -> anyhow::Result<In
         .map_or("frame".into(), |s| s.to_string_lossy().into_owned());
     Ok(Input {
         name,
-        frame: frame_of(color_rgb, &aligned, &recording.color, recording.depth_scale_m),
+        frame: frame_of(
+            color_rgb,
+            &aligned,
+            &recording.color,
+            recording.depth_scale_m,
+        ),
         intrinsics: recording.color,
     })
 }
 
 /// Every frame of a source that captures colour with depth aligned to it.
-fn capture_all(source: &mut dyn FrameSource, count: usize, prefix: &str) -> anyhow::Result<Vec<Input>> {
+fn capture_all(
+    source: &mut dyn FrameSource,
+    count: usize,
+    prefix: &str,
+) -> anyhow::Result<Vec<Input>> {
     let k = source.intrinsics().clone();
     let scale = source.depth_scale_m();
     (0..count)
@@ -136,7 +147,11 @@ fn load_inputs(args: &DetectArgs) -> anyhow::Result<Vec<Input>> {
     let Some(input) = &args.input else {
         bail!("give a folder, a .bag or a .mcap, or --color, --depth and --intrinsics");
     };
-    ensure!(input.exists(), "{}: no such file or folder", input.display());
+    ensure!(
+        input.exists(),
+        "{}: no such file or folder",
+        input.display()
+    );
     if input.is_dir() {
         let mut source = ReplaySource::open(input)?;
         let count = source.frame_count();
@@ -277,8 +292,14 @@ pub fn run(args: DetectArgs) -> anyhow::Result<bool> {
             "{}: OpenCV could not write it",
             image.display()
         );
-        let csv = write(&args.out.join(format!("{}_edge.csv", input.name)), &points_csv(&o))?;
-        let ply = write(&args.out.join(format!("{}_edge.ply", input.name)), &points_ply(&o))?;
+        let csv = write(
+            &args.out.join(format!("{}_edge.csv", input.name)),
+            &points_csv(&o),
+        )?;
+        let ply = write(
+            &args.out.join(format!("{}_edge.ply", input.name)),
+            &points_ply(&o),
+        )?;
         total += o.points_camera.len();
         let depths: Vec<f64> = o.points_camera.iter().map(|p| p.z).collect();
         frames.push(json!({
@@ -338,8 +359,16 @@ mod tests {
         let o = EdgeObservation {
             pixels: vec![Pixel { u: 3, v: 4 }, Pixel { u: 4, v: 4 }],
             points_camera: vec![
-                Vec3 { x: 0.1, y: 0.2, z: 1.0 },
-                Vec3 { x: 0.11, y: 0.2, z: 1.0 },
+                Vec3 {
+                    x: 0.1,
+                    y: 0.2,
+                    z: 1.0,
+                },
+                Vec3 {
+                    x: 0.11,
+                    y: 0.2,
+                    z: 1.0,
+                },
             ],
             ..Default::default()
         };

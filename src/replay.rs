@@ -51,8 +51,16 @@ pub fn compare(recorded: &EdgeObservation, replayed: &EdgeObservation) -> Compar
     if recorded.error != replayed.error {
         c.differences.push(format!(
             "outcome: recorded {:?}, replayed {:?}",
-            if recorded.error.is_empty() { "edge found" } else { &recorded.error },
-            if replayed.error.is_empty() { "edge found" } else { &replayed.error },
+            if recorded.error.is_empty() {
+                "edge found"
+            } else {
+                &recorded.error
+            },
+            if replayed.error.is_empty() {
+                "edge found"
+            } else {
+                &replayed.error
+            },
         ));
     }
     if recorded.pixels.len() != replayed.pixels.len() {
@@ -112,8 +120,8 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<bool> {
             args.file.display()
         )
     })?;
-    let intrinsics = intrinsics_from_info(info)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", args.file.display()))?;
+    let intrinsics =
+        intrinsics_from_info(info).map_err(|e| anyhow::anyhow!("{}: {e}", args.file.display()))?;
     if recording.frames.is_empty() {
         bail!(
             "{}: the recording holds no frames (edgetrace.v1.RgbdFrame) to replay",
@@ -132,9 +140,8 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<bool> {
         else {
             continue;
         };
-        let method = Method::parse(&recorded.method).map_err(|e| {
-            anyhow::anyhow!("{}: frame {sequence}: {e}", args.file.display())
-        })?;
+        let method = Method::parse(&recorded.method)
+            .map_err(|e| anyhow::anyhow!("{}: frame {sequence}: {e}", args.file.display()))?;
         let replayed = observe(frame, &intrinsics, &config, method);
         let c = compare(recorded, &replayed);
         worst_px = worst_px.max(c.max_pixel_px);

@@ -100,7 +100,9 @@ print(json.dumps({"channels": channels, "counts": counts, "schemas": schemas, "s
 fn venv_python() -> PathBuf {
     let venv = std::env::var_os("EDGETRACE_VENV")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/edgetrace/venv"));
+        .unwrap_or_else(|| {
+            PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/edgetrace/venv")
+        });
     let python = venv.join("bin/python3");
     assert!(
         python.exists(),
@@ -129,7 +131,10 @@ fn the_recording_opens_with_the_python_mcap_reader_every_channel_decoding() {
             "channel {topic} decoded no message: {read}"
         );
     }
-    let cell = demo().1["cells"][0]["cell"].as_str().unwrap_or("cell-1").to_string();
+    let cell = demo().1["cells"][0]["cell"]
+        .as_str()
+        .unwrap_or("cell-1")
+        .to_string();
     let key = |k: &str| format!("edgetrace/cell/{cell}/{k}");
     let schemas = &read["schemas"];
     for (topic, schema) in [
@@ -151,7 +156,10 @@ fn the_recording_opens_with_the_python_mcap_reader_every_channel_decoding() {
     let samples = &read["samples"];
     assert_eq!(samples["/camera/depth"][0], "16UC1", "{samples}");
     assert_eq!(samples["/camera/color"][0], "png", "{samples}");
-    assert_eq!(samples["/camera/color"][1], "89504e47", "PNG signature: {samples}");
+    assert_eq!(
+        samples["/camera/color"][1], "89504e47",
+        "PNG signature: {samples}"
+    );
     let tf: Vec<&str> = samples["/tf"]
         .as_array()
         .unwrap()
@@ -161,7 +169,10 @@ fn the_recording_opens_with_the_python_mcap_reader_every_channel_decoding() {
     for link in ["world>base", "base>flange", "flange>camera"] {
         assert!(tf.contains(&link), "{link} missing from {tf:?}");
     }
-    assert!(samples[key("detector/edge")].as_u64().unwrap() > 10, "{samples}");
+    assert!(
+        samples[key("detector/edge")].as_u64().unwrap() > 10,
+        "{samples}"
+    );
 }
 
 #[test]

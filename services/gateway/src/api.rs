@@ -555,22 +555,35 @@ pub async fn recording_mcap(
 ) -> Result<Response, ApiError> {
     let id = path_id(path)?;
     let job = find_job(&state, &id)?;
-    let none = |why: &str| ApiError::field(StatusCode::NOT_FOUND, "id", format!("job {id} has no recording: {why}"));
+    let none = |why: &str| {
+        ApiError::field(
+            StatusCode::NOT_FOUND,
+            "id",
+            format!("job {id} has no recording: {why}"),
+        )
+    };
     let Some(settings) = state.runner.recording() else {
-        return Err(none("this gateway does not record jobs ([recording] enabled = false)"));
+        return Err(none(
+            "this gateway does not record jobs ([recording] enabled = false)",
+        ));
     };
     if !job.state.is_terminal() {
         return Err(ApiError::field(
             StatusCode::CONFLICT,
             "id",
-            format!("job {id} is {}: its recording is complete once it ends", job.state.as_str()),
+            format!(
+                "job {id} is {}: its recording is complete once it ends",
+                job.state.as_str()
+            ),
         ));
     }
     let file = settings.path_of(&id);
     let bytes = match tokio::fs::read(&file).await {
         Ok(bytes) => bytes,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(none("none was written (a fleet job's parts each have their own)"));
+            return Err(none(
+                "none was written (a fleet job's parts each have their own)",
+            ));
         }
         Err(e) => return Err(ApiError::internal(format!("{}: {e}", file.display()))),
     };

@@ -63,8 +63,8 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
         .map_err(|e| anyhow::anyhow!("[http] listen {}: {e}", config.http.listen))?;
     tracing::info!("gateway listening on http://{}", listener.local_addr()?);
     ready.report(&bus, Some(listener.local_addr()?)).await?;
-    let runner = runner::Runner::new(bus.clone(), store.clone())
-        .with_recording(config.recording_settings());
+    let runner =
+        runner::Runner::new(bus.clone(), store.clone()).with_recording(config.recording_settings());
     tokio::spawn(runner.clone().dispatch_forever());
     let app = api::router(
         api::AppState {

@@ -100,8 +100,14 @@ impl Recorder {
                 .map_err(|e| e.to_string())?;
         }
         let e = |e: edgetrace_bus::BusError| e.to_string();
-        let info = bus.subscribe::<CameraInfo>(keys::camera_info(cell)).await.map_err(e)?;
-        let frame = bus.subscribe::<RgbdFrame>(keys::camera_frame(cell)).await.map_err(e)?;
+        let info = bus
+            .subscribe::<CameraInfo>(keys::camera_info(cell))
+            .await
+            .map_err(e)?;
+        let frame = bus
+            .subscribe::<RgbdFrame>(keys::camera_frame(cell))
+            .await
+            .map_err(e)?;
         let edge = bus
             .subscribe::<EdgeObservation>(keys::detector_edge(cell))
             .await
@@ -110,7 +116,10 @@ impl Recorder {
             .subscribe_latest::<ArmState>(keys::arm_state(cell))
             .await
             .map_err(e)?;
-        let command = bus.subscribe::<ArmCommand>(keys::arm_command(cell)).await.map_err(e)?;
+        let command = bus
+            .subscribe::<ArmCommand>(keys::arm_command(cell))
+            .await
+            .map_err(e)?;
         let base = bus
             .subscribe_latest::<BaseState>(keys::base_state(cell))
             .await
@@ -119,7 +128,10 @@ impl Recorder {
             .subscribe::<TraceProgress>(keys::trace_progress(cell))
             .await
             .map_err(e)?;
-        let result = bus.subscribe::<TraceResult>(keys::trace_result(cell)).await.map_err(e)?;
+        let result = bus
+            .subscribe::<TraceResult>(keys::trace_result(cell))
+            .await
+            .map_err(e)?;
         let (send, receive) = mpsc::channel::<(u64, Entry)>();
         let interval_ns = (frame_interval_s.max(0.0) * 1e9) as u64;
         let cell_name = cell.to_string();
@@ -208,7 +220,9 @@ fn write_all(
                 let t = stamp(observation.header.as_ref(), log);
                 if let Some(frame) = matcher.observation(&observation) {
                     w.frame(&keys::camera_frame(cell), &frame, log)?;
-                    if let Some(pose) = flange_camera(t_base_flange.as_ref(), frame.t_base_camera.as_ref()) {
+                    if let Some(pose) =
+                        flange_camera(t_base_flange.as_ref(), frame.t_base_camera.as_ref())
+                    {
                         w.transform(frames::FLANGE, frames::CAMERA, &pose, log, t)?;
                     }
                     w.edge(&key, &observation, log)
@@ -223,7 +237,13 @@ fn write_all(
                 if !arm_rate.admit(t) {
                     return Ok(());
                 }
-                w.project(&keys::arm_state(cell), "edgetrace.v1.ArmState", &state, log, t)?;
+                w.project(
+                    &keys::arm_state(cell),
+                    "edgetrace.v1.ArmState",
+                    &state,
+                    log,
+                    t,
+                )?;
                 if let Some(pose) = &state.t_base_flange {
                     w.transform(frames::BASE, frames::FLANGE, pose, log, t)?;
                     t_base_flange = Some(*pose);
@@ -236,12 +256,24 @@ fn write_all(
             })(),
             Entry::Command(command) => {
                 let t = stamp(command.header.as_ref(), log);
-                w.project(&keys::arm_command(cell), "edgetrace.v1.ArmCommand", &command, log, t)
+                w.project(
+                    &keys::arm_command(cell),
+                    "edgetrace.v1.ArmCommand",
+                    &command,
+                    log,
+                    t,
+                )
             }
             Entry::Base(state) => {
                 let t = stamp(state.header.as_ref(), log);
                 if base_rate.admit(t) {
-                    w.project(&keys::base_state(cell), "edgetrace.v1.BaseState", &state, log, t)
+                    w.project(
+                        &keys::base_state(cell),
+                        "edgetrace.v1.BaseState",
+                        &state,
+                        log,
+                        t,
+                    )
                 } else {
                     Ok(())
                 }

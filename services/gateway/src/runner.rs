@@ -150,7 +150,11 @@ impl Runner {
     /// logged and the job runs without one.
     async fn start_recording(&self, job: &Job) -> Option<Recorder> {
         let settings = self.recording.as_ref()?;
-        let t_world_base = self.cell_info(&job.cell).await.ok().and_then(|i| i.t_world_base);
+        let t_world_base = self
+            .cell_info(&job.cell)
+            .await
+            .ok()
+            .and_then(|i| i.t_world_base);
         match Recorder::start(
             &self.bus,
             &job.cell,

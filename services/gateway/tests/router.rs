@@ -204,7 +204,10 @@ async fn a_jobs_recording_downloads_once_the_job_has_ended() {
     let (status, _, body) = get(path.clone()).await;
     assert_eq!(status, StatusCode::CONFLICT);
     let error: Value = serde_json::from_slice(&body).unwrap();
-    assert!(error["error"].as_str().unwrap().contains("queued"), "{error}");
+    assert!(
+        error["error"].as_str().unwrap().contains("queued"),
+        "{error}"
+    );
 
     store
         .finish(&job.id, store::JobState::Failed, None, Some("test"))
@@ -212,7 +215,13 @@ async fn a_jobs_recording_downloads_once_the_job_has_ended() {
     let (status, _, body) = get(path.clone()).await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     let error: Value = serde_json::from_slice(&body).unwrap();
-    assert!(error["error"].as_str().unwrap().contains("has no recording"), "{error}");
+    assert!(
+        error["error"]
+            .as_str()
+            .unwrap()
+            .contains("has no recording"),
+        "{error}"
+    );
 
     std::fs::create_dir_all(&settings.dir).unwrap();
     std::fs::write(settings.path_of(&job.id), b"\x89MCAP0\r\n...").unwrap();
