@@ -17,11 +17,13 @@ build: deps
 demo: build
 	./target/release/edgetrace demo
 
-## Every test: unit tests of each crate and the end-to-end tests over real processes.
+## Every test: unit tests of each crate, the end-to-end tests over real processes, and the
+## compose stack on the Docker engine (scripts/compose-test.sh).
 test: deps
 	@bash scripts/install-python-tools.sh >/dev/null
 	$(CARGO) test --release --workspace
 	bash scripts/api-fuzz.sh
+	bash scripts/compose-test.sh
 
 lint: deps
 	$(CARGO) fmt --all -- --check

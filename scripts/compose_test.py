@@ -1,0 +1,596 @@
+#!/usr/bin/env python3
+"""The compose test: the repo's docker-compose.yml, for real, on this Docker engine.
+
+scripts/compose-test.sh builds the images (scripts/compose-images.sh) and runs this with the
+tools' venv (PyYAML, eclipse-zenoh). Steps, each waiting on a condition with a deadline:
+
+1. A run folder under target/compose-test/: a copy of deploy/config with fresh certificates
+   (`edgetrace certs`, which also rewrites the router config: it must come out identical to the
+   committed deploy/config/zenohd.json5), and the compose file: docker-compose.yml with
+   deploy/compose.ci.yml's keys replacing its own (images, ephemeral ports, one network each
+   for the gateway and every cell, the router on all).
+2. `docker-compose up`; GET /v1/cells until all three cells are ready; a cell container cannot
+   reach the gateway, only the router.
+3. A trace job on cell-1 with the token: `succeeded`, with its accuracy.
+4. A fleet job across cells 1 and 2 (their workpieces end to end): its state and coverage.
+5. `docker-compose down` (keeping the jobs volume) and `up`: both jobs are still there.
+6. The bus's security, with Zenoh clients from outside the stack on the router's published
+   port: no certificate is refused; cell-2's kinematics certificate cannot move cell-1's arm
+   (measured on cell-1's arm/state: it does not move), while cell-1's own kinematics
+   certificate, as a control, does move it; a stolen read-only certificate can subscribe but
+   cannot publish.
+7. The fault table (unless --no-faults): SIGKILL of each of cell-1's services, and SIGTERM
+   (`docker stop`) of its kinematics, 10 s into a trace: when the arm is still (from
+   arm/state), when the job ends (30 s at most), its state and reason. Measured, not asserted:
+   the bars are issue 11 part 3's.
+8. `docker-compose down -v`, also on failure (unless --keep).
+
+The last line printed is one JSON object with what was measured.
+"""
+
+import argparse
+import json
+import math
+import os
+import secrets
+import shutil
+import struct
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+CELLS = ["cell-1", "cell-2", "cell-3"]
+READER = "viewer"
+
+
+def log(msg):
+    print(f"compose-test: {msg}", file=sys.stderr, flush=True)
+
+
+class Failure(Exception):
+    pass
+
+
+def wait_for(what, deadline_s, probe, interval_s=0.5):
+    """Calls probe() until it returns something truthy; fails naming `what` after deadline_s."""
+    end = time.monotonic() + deadline_s
+    last = None
+    while True:
+        try:
+            value = probe()
+            if value:
+                return value
+        except Exception as e:  # noqa: BLE001 - the last error goes into the failure
+            last = e
+        if time.monotonic() > end:
+            raise Failure(f"{what}: not within {deadline_s} s (last error: {last})")
+        time.sleep(interval_s)
+
+
+# ---------------------------------------------------------------- compose
+
+
+def merged_compose(run_dir, override_path):
+    base = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    override = yaml.safe_load(override_path.read_text())
+    base.pop("name", None)  # Compose v2 only; the test passes -p
+    config = str(run_dir / "config")
+    for name, service in base["services"].items():
+        service.pop("build", None)
+        service.update(override["services"].get(name, {}))
+        service["volumes"] = [
+            v.replace("./deploy/config", config) for v in service.get("volumes", [])
+        ]
+    missing = set(override["services"]) - set(base["services"])
+    if missing:
+        raise Failure(f"deploy/compose.ci.yml names services docker-compose.yml lacks: {missing}")
+    base["networks"] = override["networks"]
+    # docker-compose 1.29 wants a file version for named networks and the rest.
+    base["version"] = "3.8"
+    return {k: v for k, v in base.items() if not k.startswith("x-")}
+
+
+class Stack:
+    def __init__(self, project, compose_file, token):
+        self.project = project
+        self.file = compose_file
+        self.env = dict(os.environ, EDGETRACE_TOKEN=token, COMPOSE_INTERACTIVE_NO_CLI="1")
+
+    def compose(self, *args, check=True, capture=True):
+        cmd = ["docker-compose", "-p", self.project, "-f", str(self.file), *args]
+        run = subprocess.run(cmd, env=self.env, capture_output=capture, text=True)
+        if check and run.returncode != 0:
+            raise Failure(f"{' '.join(cmd)} failed ({run.returncode}): {run.stderr.strip()[-2000:]}")
+        return run.stdout if capture else ""
+
+    def port(self, service, port):
+        out = self.compose("port", service, str(port)).strip()
+        if not out:
+            raise Failure(f"{service}:{port} is not published")
+        return int(out.rsplit(":", 1)[1])
+
+    def container(self, service):
+        return self.compose("ps", "-q", service).strip()
+
+
+# ---------------------------------------------------------------- HTTP
+
+
+def http(method, url, body=None, token=None, timeout=10):
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method=method)
+    req.add_header("content-type", "application/json")
+    if token:
+        req.add_header("authorization", f"Bearer {token}")
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as resp:
+            return resp.status, json.loads(resp.read() or b"null")
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read() or b"null")
+
+
+def cells_ready(base):
+    status, body = http("GET", f"{base}/v1/cells")
+    if status != 200:
+        return False
+    ready = {c["id"] for c in body["cells"] if c.get("ready")}
+    return set(CELLS) <= ready
+
+
+def wait_job_end(base, job_id, deadline_s):
+    def ended():
+        status, job = http("GET", f"{base}/v1/jobs/{job_id}")
+        if status == 200 and job["state"] in ("succeeded", "failed", "cancelled"):
+            return job
+        return None
+
+    return wait_for(f"job {job_id} ends", deadline_s, ended, interval_s=1.0)
+
+
+# ---------------------------------------------------------------- protobuf, by hand
+
+
+def varint(n):
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def field_len(number, payload):
+    return varint(number << 3 | 2) + varint(len(payload)) + payload
+
+
+def field_varint(number, value):
+    return varint(number << 3) + varint(value)
+
+
+def field_double(number, value):
+    return varint(number << 3 | 1) + struct.pack("<d", value)
+
+
+def arm_trajectory(cell, trajectory_id, points):
+    """ArmCommand{header, trajectory: JointTrajectory{trajectory_id, points[{positions, t}]}}."""
+    header = field_len(1, cell.encode()) + field_varint(2, 1) + field_varint(3, time.time_ns())
+    body = field_varint(1, trajectory_id)
+    for positions, t in points:
+        packed = b"".join(struct.pack("<d", p) for p in positions)
+        body += field_len(2, field_len(1, packed) + field_double(2, t))
+    return field_len(1, header) + field_len(2, body)
+
+
+def arm_keep_alive(cell, trajectory_id, sequence):
+    """ArmCommand{header, keep_alive: KeepAlive{trajectory_id}}: feeds the driver's watchdog."""
+    header = field_len(1, cell.encode()) + field_varint(2, sequence) + field_varint(3, time.time_ns())
+    return field_len(1, header) + field_len(4, field_varint(1, trajectory_id))
+
+
+def parse_fields(buf):
+    """Yields (field number, wire type, value) of one protobuf message."""
+    i = 0
+
+    def read_varint():
+        nonlocal i
+        shift = value = 0
+        while True:
+            b = buf[i]
+            i += 1
+            value |= (b & 0x7F) << shift
+            shift += 7
+            if not b & 0x80:
+                return value
+
+    while i < len(buf):
+        key = read_varint()
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            yield number, wire, read_varint()
+        elif wire == 1:
+            yield number, wire, buf[i : i + 8]
+            i += 8
+        elif wire == 2:
+            n = read_varint()
+            yield number, wire, buf[i : i + n]
+            i += n
+        elif wire == 5:
+            yield number, wire, buf[i : i + 4]
+            i += 4
+        else:
+            raise ValueError(f"wire type {wire}")
+
+
+def arm_state(buf):
+    """(positions in rad, trajectory_id) of an ArmState."""
+    positions, trajectory = [], 0
+    for number, wire, value in parse_fields(buf):
+        if number == 2 and wire == 2:
+            positions = list(struct.unpack(f"<{len(value) // 8}d", value))
+        elif number == 2 and wire == 1:
+            positions.append(struct.unpack("<d", value)[0])
+        elif number == 6:
+            trajectory = value
+    return positions, trajectory
+
+
+# ---------------------------------------------------------------- security
+
+
+def zenoh_config(router_port, certs, name, timeout_ms=5000):
+    import zenoh
+
+    tls = {"root_ca_certificate": str(certs / "ca.pem")}
+    if name:
+        tls.update(
+            connect_certificate=str(certs / f"{name}.pem"),
+            connect_private_key=str(certs / f"{name}.key"),
+        )
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([f"tls/localhost:{router_port}"]))
+    config.insert_json5("connect/timeout_ms", str(timeout_ms))
+    config.insert_json5("connect/exit_on_failure", "true")
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("transport/link/tls", json.dumps(tls))
+    return config
+
+
+def watch_arm(session, cell):
+    """Subscribes to a cell's arm/state; returns (list of (t, positions, trajectory), subscriber)."""
+    seen = []
+
+    def on_sample(sample):
+        try:
+            positions, trajectory = arm_state(bytes(sample.payload.to_bytes()))
+            seen.append((time.monotonic(), positions, trajectory))
+        except Exception:  # noqa: BLE001 - a bad sample is just not counted
+            pass
+
+    sub = session.declare_subscriber(f"edgetrace/cell/{cell}/arm/state", on_sample)
+    return seen, sub
+
+
+def moved_deg(seen, since):
+    """The largest joint change (degrees) among arm states after `since`, from the first one."""
+    after = [p for t, p, _ in seen if t >= since and p]
+    if len(after) < 2:
+        raise Failure(f"only {len(after)} arm states after the command: the watch is blind")
+    first = after[0]
+    return max(
+        math.degrees(abs(a - b)) for state in after for a, b in zip(state, first)
+    )
+
+
+def try_to_move(router_port, certs, name, cell, watch_session, trajectory_id, observe_s=3.5):
+    """Sends cell's arm a 10-degree joint-1 move holding `name`'s certificate; the degrees it moved."""
+    import zenoh
+
+    seen, sub = watch_arm(watch_session, cell)
+    try:
+        wait_for(f"{cell} arm states", 10, lambda: len(seen) >= 5, interval_s=0.1)
+        start = list(seen[-1][1])
+        target = list(start)
+        target[0] += 0.1745  # 10 degrees on joint 1
+        session = zenoh.open(zenoh_config(router_port, certs, name))
+        try:
+            pub = session.declare_publisher(f"edgetrace/cell/{cell}/arm/command")
+            sent_at = time.monotonic()
+            # A smooth (cosine) 2 s move, within the driver's velocity and acceleration limits.
+            points = []
+            for k in range(1, 21):
+                t = k * 0.1
+                f = (1 - math.cos(math.pi * t / 2.0)) / 2
+                points.append(([a + f * (b - a) for a, b in zip(start, target)], t))
+            pub.put(arm_trajectory(cell, trajectory_id, points))
+            # Observe for a fixed window (the claim is about what happens in it), feeding the
+            # watchdog at 20 Hz as a real commander would.
+            end = sent_at + observe_s
+            sequence = 2
+            while time.monotonic() < end:
+                pub.put(arm_keep_alive(cell, trajectory_id, sequence))
+                sequence += 1
+                time.sleep(0.05)
+            took = any(tr == trajectory_id for _, _, tr in seen)
+            return moved_deg(seen, sent_at), took
+        finally:
+            session.close()
+    finally:
+        sub.undeclare()
+
+
+def security_checks(router_port, certs):
+    import zenoh
+
+    result = {}
+    # 1. No certificate: the TLS handshake fails (mTLS), so the session never opens.
+    try:
+        s = zenoh.open(zenoh_config(router_port, certs, None, timeout_ms=3000))
+        s.close()
+        result["no_cert"] = "accepted"
+    except Exception as e:  # noqa: BLE001 - the refusal is the expected outcome
+        log(f"no certificate: refused ({e})")
+        result["no_cert"] = "refused"
+
+    # A reader (read-only certificate) watches cell-1's arm throughout.
+    watcher = zenoh.open(zenoh_config(router_port, certs, READER))
+    try:
+        # 2. cell-2's kinematics certificate against cell-1's arm.
+        moved, took = try_to_move(router_port, certs, "cell-2-kinematics", "cell-1", watcher, 900001)
+        result["wrong_cert_arm_moved_deg"] = round(moved, 3)
+        result["wrong_cert_trajectory_taken"] = took
+        # 3. A stolen reader certificate: it can read (the watch above), not publish.
+        moved, took = try_to_move(router_port, certs, READER, "cell-1", watcher, 900002)
+        result["reader_cert_arm_moved_deg"] = round(moved, 3)
+        result["reader_cert_trajectory_taken"] = took
+        result["reader_can_subscribe"] = True
+        # Control: the same command with cell-1's own kinematics certificate does move it, so
+        # the zeros above are the access control's doing, not a blind measurement.
+        moved, took = try_to_move(router_port, certs, "cell-1-kinematics", "cell-1", watcher, 900003)
+        result["control_right_cert_arm_moved_deg"] = round(moved, 3)
+        result["control_trajectory_taken"] = took
+    finally:
+        watcher.close()
+    return result
+
+
+# ---------------------------------------------------------------- faults
+
+
+def arm_still_after(seen, since, tolerance_rad=1e-5, hold_s=0.2):
+    """Milliseconds from `since` until the arm's joints stop changing (and stay still for
+    hold_s), from arm/state; None if no such stretch is seen (or no states come at all)."""
+    states = [(t, p) for t, p, _ in seen if t >= since - 0.05 and p]
+    for i, (t0, p0) in enumerate(states):
+        run_end = t0
+        for t, p in states[i + 1 :]:
+            if max(abs(a - b) for a, b in zip(p, p0)) > tolerance_rad:
+                break
+            run_end = t
+        if run_end - t0 >= hold_s:
+            return max(0, round((t0 - since) * 1000))
+    return None
+
+
+def fault_row(stack, base, token, watcher, cell, service, signal, job_deadline_s):
+    """Starts a trace on `cell`, kills (SIGKILL) or stops (SIGTERM) `service` 10 s into it,
+    and measures when the arm is still and when (and how) the job ends."""
+    seen, sub = watch_arm(watcher, cell)
+    try:
+        status, job = http("POST", f"{base}/v1/jobs", {"cell": cell, "mode": "acute"}, token)
+        if status not in (200, 201, 202):
+            raise Failure(f"fault {service}: POST /v1/jobs {status} {job}")
+        jid = job["id"]
+
+        def running():
+            _, j = http("GET", f"{base}/v1/jobs/{jid}")
+            return j if j["state"] == "running" else None
+
+        wait_for(f"fault {service}: job running", 120, running)
+        t_running = time.monotonic()
+        wait_for("10 s into the trace", 11, lambda: time.monotonic() - t_running >= 10, interval_s=0.1)
+        container = stack.container(f"{cell}-{service}")
+        t_fault = time.monotonic()
+        if signal == "SIGKILL":
+            subprocess.run(["docker", "kill", "-s", "KILL", container], check=True, capture_output=True)
+        else:
+            subprocess.run(["docker", "stop", "-t", "10", container], check=True, capture_output=True)
+        end = t_fault + job_deadline_s
+        state, reason, job_end = "running", None, None
+        while time.monotonic() < end:
+            _, j = http("GET", f"{base}/v1/jobs/{jid}")
+            if j["state"] in ("succeeded", "failed", "cancelled"):
+                state, reason, job_end = j["state"], j.get("error"), round(time.monotonic() - t_fault, 2)
+                break
+            time.sleep(0.2)
+        still = arm_still_after(seen, t_fault) if service != "arm-driver" else None
+        row = {"fault": f"{signal} {cell}-{service}", "arm_still_ms": still, "job_end_s": job_end,
+               "job_state": state, "reason": reason}
+        if state == "running":
+            http("POST", f"{base}/v1/jobs/{jid}/cancel", {}, token)
+            wait_job_end(base, jid, 60)
+        # Back to service: `docker stop` leaves it stopped (restart: unless-stopped), a kill
+        # is restarted by the policy; start it either way and wait for the cell to be ready.
+        subprocess.run(["docker", "start", container], check=True, capture_output=True)
+        wait_for(f"{cell} ready again after {service}", 120, lambda: cells_ready(base))
+        log(f"fault: {row}")
+        return row
+    finally:
+        sub.undeclare()
+
+
+# ---------------------------------------------------------------- main
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--binary", default=str(ROOT / "target/release/edgetrace"))
+    ap.add_argument("--keep", action="store_true", help="leave the stack up (no down -v)")
+    ap.add_argument("--no-faults", action="store_true", help="skip the fault table")
+    args = ap.parse_args()
+
+    started = time.monotonic()
+    project = f"etci{secrets.token_hex(4)}"
+    run_dir = ROOT / "target" / "compose-test" / project
+    run_dir.mkdir(parents=True)
+    token = secrets.token_hex(24)
+    summary = {"project": project}
+
+    # Config: the committed files and fresh certificates.
+    config = run_dir / "config"
+    shutil.copytree(ROOT / "deploy" / "config", config)
+    shutil.rmtree(config / "certs", ignore_errors=True)
+    certs = config / "certs"
+    subprocess.run(
+        [args.binary, "certs", "--out", str(certs), "--cells", ",".join(CELLS),
+         "--readers", READER, "--router-config", str(config / "zenohd.json5")],
+        check=True,
+    )
+    committed = (ROOT / "deploy" / "config" / "zenohd.json5").read_text()
+    if (config / "zenohd.json5").read_text() != committed:
+        raise Failure("deploy/config/zenohd.json5 is not what `edgetrace certs` writes: regenerate it (deploy/README.md)")
+    # The containers run as the image's `edgetrace` user: the files must be readable by it.
+    for path in [run_dir, *run_dir.rglob("*")]:
+        path.chmod(0o755 if path.is_dir() else 0o644)
+
+    compose_file = run_dir / "compose.json"
+    compose_file.write_text(json.dumps(merged_compose(run_dir, ROOT / "deploy" / "compose.ci.yml"), indent=1))
+    stack = Stack(project, compose_file, token)
+    try:
+        t = time.monotonic()
+        stack.compose("up", "-d", "--no-build")
+        gw = stack.port("gateway", 8080)
+        base = f"http://127.0.0.1:{gw}"
+        wait_for("all three cells ready on GET /v1/cells", 240, lambda: cells_ready(base))
+        summary["ready_s"] = round(time.monotonic() - t, 1)
+        log(f"cells ready after {summary['ready_s']} s")
+
+        # Several hosts: a cell container reaches the router, not the gateway.
+        kin = stack.container("cell-1-kinematics")
+
+        def reach(host, port):
+            r = subprocess.run(
+                ["docker", "exec", kin, "bash", "-c", f"timeout 3 bash -c 'exec 3<>/dev/tcp/{host}/{port}'"],
+                capture_output=True,
+            )
+            return r.returncode == 0
+
+        summary["networks"] = {
+            "cell_reaches_router": reach("router", 7447),
+            "cell_reaches_gateway": reach("gateway", 8080),
+        }
+        if not summary["networks"]["cell_reaches_router"] or summary["networks"]["cell_reaches_gateway"]:
+            raise Failure(f"network separation: {summary['networks']}")
+
+        # A trace job; a POST without the token is refused first.
+        status, _ = http("POST", f"{base}/v1/jobs", {"cell": "cell-1", "mode": "acute"})
+        if status != 401:
+            raise Failure(f"POST /v1/jobs without the token: {status}, expected 401")
+        status, job = http("POST", f"{base}/v1/jobs", {"cell": "cell-1", "mode": "acute"}, token)
+        if status not in (200, 201, 202):
+            raise Failure(f"POST /v1/jobs: {status} {job}")
+        t = time.monotonic()
+        done = wait_job_end(base, job["id"], 300)
+        accuracy = (done.get("result") or {}).get("accuracy") or {}
+        summary["job"] = {"id": job["id"], "state": done["state"], "rms_mm": accuracy.get("rms_mm"),
+                          "coverage": accuracy.get("coverage"), "error": done.get("error"),
+                          "took_s": round(time.monotonic() - t, 1)}
+        log(f"job: {summary['job']}")
+        if done["state"] != "succeeded" or accuracy.get("rms_mm") is None:
+            raise Failure(f"the trace job did not succeed with its accuracy: {summary['job']}")
+
+        # A fleet job across cells 1 and 2: their two 600 mm workpieces stand end to end, one
+        # 1.2 m edge along world y from 0.9 to -0.3 (deploy/config/cell-2.toml).
+        region = {"start": [0.5, 0.9, 0.22], "end": [0.5, -0.3, 0.22]}
+        status, fleet = http("POST", f"{base}/v1/jobs", {"cells": ["cell-1", "cell-2"], "region": region}, token)
+        if status not in (200, 201, 202):
+            raise Failure(f"POST fleet job: {status} {fleet}")
+        t = time.monotonic()
+        fdone = wait_job_end(base, fleet["id"], 420)
+        faccuracy = (fdone.get("result") or {}).get("accuracy") or {}
+        summary["fleet"] = {"id": fleet["id"], "state": fdone["state"], "coverage": faccuracy.get("coverage"),
+                            "rms_mm": faccuracy.get("rms_mm"), "error": fdone.get("error"),
+                            "parts": [p.get("cell") for p in (fleet.get("plan") or {}).get("parts", [])],
+                            "took_s": round(time.monotonic() - t, 1)}
+        log(f"fleet: {summary['fleet']}")
+
+        # down (the jobs volume stays) and up: the jobs are still there.
+        stack.compose("down")
+        stack.compose("up", "-d", "--no-build")
+        base = f"http://127.0.0.1:{stack.port('gateway', 8080)}"
+
+        def kept():
+            kept_states = {}
+            for jid in (job["id"], fleet["id"]):
+                status, j = http("GET", f"{base}/v1/jobs/{jid}")
+                if status != 200:
+                    return None
+                kept_states[jid] = j["state"]
+            return kept_states
+
+        states = wait_for("the gateway answers for the jobs after down and up", 120, kept)
+        summary["restart_kept_jobs"] = states == {job["id"]: done["state"], fleet["id"]: fdone["state"]}
+
+        # The bus's security, from outside the stack.
+        wait_for("all three cells ready again", 240, lambda: cells_ready(base))
+        summary["security"] = security_checks(stack.port("router", 7447), certs)
+        log(f"security: {summary['security']}")
+
+        # The fault table: each cell service of cell-1 dies 10 s into a trace. The measured
+        # rows are what the services do today (issue 11 part 3 sets the goals).
+        if not args.no_faults:
+            summary["faults"] = []
+            watcher = __import__("zenoh").open(zenoh_config(stack.port("router", 7447), certs, READER))
+            try:
+                for service, signal in [("kinematics", "SIGKILL"), ("detector", "SIGKILL"),
+                                        ("camera", "SIGKILL"), ("arm-driver", "SIGKILL"),
+                                        ("kinematics", "SIGTERM")]:
+                    summary["faults"].append(
+                        fault_row(stack, base, token, watcher, "cell-1", service, signal, 30))
+            finally:
+                watcher.close()
+    except Exception as e:
+        summary["error"] = f"{type(e).__name__}: {e}"
+        logs = run_dir / "compose.log"
+        logs.write_text(stack.compose("logs", "--no-color", "--tail", "200", check=False))
+        log(f"FAILED: {e}; the stack's logs: {logs}")
+    finally:
+        if not args.keep:
+            stack.compose("down", "-v", "--remove-orphans", check=False)
+        summary["took_s"] = round(time.monotonic() - started, 1)
+    out = {
+        "job": {k: summary.get("job", {}).get(k) for k in ("state", "rms_mm", "coverage")},
+        "fleet": {k: summary.get("fleet", {}).get(k) for k in ("state", "coverage", "rms_mm", "parts")},
+        "restart_kept_jobs": summary.get("restart_kept_jobs", False),
+        "faults": summary.get("faults", []),
+        "security": summary.get("security", {}),
+        "networks": summary.get("networks"),
+        "took_s": summary["took_s"],
+    }
+    if "error" in summary:
+        out["error"] = summary["error"]
+    print(json.dumps(out), flush=True)
+    sec = summary.get("security", {})
+    ok = (
+        "error" not in summary
+        and out["restart_kept_jobs"]
+        and out["fleet"]["state"] == "succeeded"
+        and sec.get("no_cert") == "refused"
+        and sec.get("wrong_cert_arm_moved_deg", 1) < 0.5
+        and sec.get("reader_cert_arm_moved_deg", 1) < 0.5
+        and sec.get("control_right_cert_arm_moved_deg", 0) > 5
+    )
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
