@@ -2,9 +2,11 @@
 //! simulated cell's four services and the gateway as separate processes, submits a trace job
 //! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
 //! paper's experiments in simulation; and `edgetrace calibrate`, hand-eye calibration of a
-//! running cell's camera over the bus.
+//! running cell's camera over the bus; and `edgetrace certs`, the bus's certificates and the
+//! router's access control.
 
 mod calibrate;
+mod certs;
 mod demo;
 mod evaluate;
 mod plot;
@@ -37,11 +39,15 @@ enum Command {
     /// HTTP gateway: REST jobs, SQLite job store.
     Gateway(ServiceArgs),
     /// Runs a simulated cell and the gateway, traces an edge end to end, prints the result.
+    /// Its bus is plain TCP on 127.0.0.1 (no TLS: nothing is reachable from another host); the
+    /// deployment's is mutual TLS with access control (`edgetrace certs`, deploy/README.md).
     Demo(demo::DemoArgs),
     /// Runs the paper's experiments in simulation and prints paper vs edgetrace, with plots.
     Eval(evaluate::EvalArgs),
     /// Hand-eye calibration of a simulated cell's camera from views of a checkerboard.
     Calibrate(calibrate::CalibrateArgs),
+    /// Makes the bus's CA, a certificate per service and the router's mTLS + access-control config.
+    Certs(certs::CertsArgs),
 }
 
 #[derive(clap::Args)]
@@ -73,10 +79,24 @@ fn init_logging() {
 #[tokio::main]
 async fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    // Names the service for `{service}` in `[bus.tls]` certificate paths.
+    let service_name = match &cli.command {
+        Command::Camera(_) => Some("camera"),
+        Command::Detector(_) => Some("detector"),
+        Command::Kinematics(_) => Some("kinematics"),
+        Command::ArmDriver(_) => Some("arm-driver"),
+        Command::Gateway(_) => Some("gateway"),
+        Command::Calibrate(_) => Some("calibration"),
+        _ => None,
+    };
+    if let Some(name) = service_name {
+        edgetrace_bus::set_service_name(name);
+    }
     let outcome = match cli.command {
         Command::Demo(args) => demo::run(args).await,
         Command::Eval(args) => evaluate::run(args),
         Command::Calibrate(args) => calibrate::run(args).await,
+        Command::Certs(args) => certs::run(args),
         service => {
             init_logging();
             let ran = match service {
@@ -91,7 +111,7 @@ async fn main() -> std::process::ExitCode {
                     edgetrace_arm_driver::service::run(&a.config, &a.ready()).await
                 }
                 Command::Gateway(a) => edgetrace_gateway::run(&a.config, &a.ready()).await,
-                Command::Demo(_) | Command::Eval(_) | Command::Calibrate(_) => {
+                Command::Demo(_) | Command::Eval(_) | Command::Calibrate(_) | Command::Certs(_) => {
                     unreachable!("handled above")
                 }
             };

@@ -1,5 +1,6 @@
 //! The Zenoh session configuration every service shares: peer mode, explicit endpoints,
-//! multicast scouting off unless asked for, and a `ZENOH_CONFIG` file override.
+//! multicast scouting off unless asked for, mutual TLS when `[bus.tls]` names a certificate,
+//! and a `ZENOH_CONFIG` file override.
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -12,6 +13,57 @@ pub enum ConfigError {
     Endpoint(String),
     #[error("zenoh configuration: {0}")]
     Zenoh(String),
+    #[error(
+        "bus.tls is set, so every endpoint must be tls/...: {0:?} would be an unauthenticated link"
+    )]
+    PlainEndpoint(String),
+    #[error("bus.tls.{field}: cannot read {path:?}: {reason}")]
+    TlsFile {
+        field: &'static str,
+        path: String,
+        reason: String,
+    },
+}
+
+/// The `[bus.tls]` section: mutual TLS on every link. The service presents `certificate`
+/// (whose common name is what the router's access control knows it by) and trusts only peers
+/// whose certificate `root_ca` signed. `edgetrace certs` makes all three files.
+///
+/// One cell file serves the cell's four services, each with a certificate of its own: `{service}`
+/// in a path stands for the running service's name (`camera`, `detector`, `kinematics`,
+/// `arm-driver`, `calibration`, `gateway`), as the binary sets it with [`set_service_name`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    /// The CA certificate (PEM) that signed the router's and every service's certificate.
+    pub root_ca: String,
+    /// This service's certificate (PEM), e.g. `/etc/edgetrace/certs/cell-1-{service}.pem`.
+    pub certificate: String,
+    /// This service's private key (PEM, PKCS#8), e.g. `/etc/edgetrace/certs/cell-1-{service}.key`.
+    pub private_key: String,
+}
+
+static SERVICE_NAME: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// Names the service this process runs, for `{service}` in `[bus.tls]` paths. The first call wins.
+pub fn set_service_name(name: &str) {
+    let _ = SERVICE_NAME.set(name.to_string());
+}
+
+impl TlsConfig {
+    /// The paths with `{service}` replaced (left as it is when no service name was set, so the
+    /// file check names the unresolved path).
+    pub fn resolved(&self) -> TlsConfig {
+        let fill = |path: &str| match SERVICE_NAME.get() {
+            Some(name) => path.replace("{service}", name),
+            None => path.to_string(),
+        };
+        TlsConfig {
+            root_ca: fill(&self.root_ca),
+            certificate: fill(&self.certificate),
+            private_key: fill(&self.private_key),
+        }
+    }
 }
 
 /// The `[bus]` section of a service's config file.
@@ -29,6 +81,8 @@ pub struct BusConfig {
     /// A Zenoh JSON5 config file used instead of the fields above. The `ZENOH_CONFIG`
     /// environment variable, when set, overrides this too.
     pub zenoh_config_file: Option<String>,
+    /// Mutual TLS (`[bus.tls]`); without it links are plain TCP (the demo's loopback default).
+    pub tls: Option<TlsConfig>,
 }
 
 impl Default for BusConfig {
@@ -39,6 +93,7 @@ impl Default for BusConfig {
             connect: vec![],
             multicast_scouting: false,
             zenoh_config_file: None,
+            tls: None,
         }
     }
 }
@@ -53,6 +108,29 @@ impl BusConfig {
             match endpoint.split_once('/') {
                 Some((proto, addr)) if !proto.is_empty() && !addr.is_empty() => {}
                 _ => return Err(ConfigError::Endpoint(endpoint.clone())),
+            }
+            if self.tls.is_some() && !endpoint.starts_with("tls/") {
+                return Err(ConfigError::PlainEndpoint(endpoint.clone()));
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks that the `[bus.tls]` files can be read, so a missing certificate fails with the
+    /// field and the path before the session tries its links. `Bus::open` calls it.
+    pub fn check_tls_files(&self) -> Result<(), ConfigError> {
+        if let Some(tls) = &self.tls {
+            let tls = tls.resolved();
+            for (field, path) in [
+                ("root_ca", &tls.root_ca),
+                ("certificate", &tls.certificate),
+                ("private_key", &tls.private_key),
+            ] {
+                std::fs::File::open(path).map_err(|e| ConfigError::TlsFile {
+                    field,
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?;
             }
         }
         Ok(())
@@ -88,6 +166,37 @@ impl BusConfig {
         // Keep retrying a connect endpoint that is not up yet instead of failing the start.
         set(&mut config, "connect/timeout_ms", "-1".into())?;
         set(&mut config, "connect/exit_on_failure", "false".into())?;
+        if let Some(tls) = self.tls.as_ref().map(TlsConfig::resolved) {
+            // The same certificate serves both ends of a link: when this service connects
+            // (client side) and when a peer connects to one of its listeners (server side).
+            let base = "transport/link/tls";
+            set(
+                &mut config,
+                &format!("{base}/root_ca_certificate"),
+                json_string(&tls.root_ca),
+            )?;
+            set(
+                &mut config,
+                &format!("{base}/connect_certificate"),
+                json_string(&tls.certificate),
+            )?;
+            set(
+                &mut config,
+                &format!("{base}/connect_private_key"),
+                json_string(&tls.private_key),
+            )?;
+            set(
+                &mut config,
+                &format!("{base}/listen_certificate"),
+                json_string(&tls.certificate),
+            )?;
+            set(
+                &mut config,
+                &format!("{base}/listen_private_key"),
+                json_string(&tls.private_key),
+            )?;
+            set(&mut config, &format!("{base}/enable_mtls"), "true".into())?;
+        }
         Ok(config)
     }
 }
@@ -117,6 +226,52 @@ mod tests {
                 .get_json("listen/endpoints")
                 .unwrap()
                 .contains("tcp/127.0.0.1:0")
+        );
+    }
+
+    #[test]
+    fn tls_sets_mutual_tls_and_refuses_plain_endpoints() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = |name: &str| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, "pem").unwrap();
+            path.to_string_lossy().into_owned()
+        };
+        let tls = TlsConfig {
+            root_ca: file("ca.pem"),
+            certificate: file("svc.pem"),
+            private_key: file("svc.key"),
+        };
+        let mut c = BusConfig {
+            mode: "client".into(),
+            listen: vec![],
+            connect: vec!["tls/router:7447".into()],
+            tls: Some(tls.clone()),
+            ..Default::default()
+        };
+        let config = c.to_zenoh().unwrap();
+        assert_eq!(
+            config.get_json("transport/link/tls/enable_mtls").unwrap(),
+            "true"
+        );
+        assert!(
+            config
+                .get_json("transport/link/tls/connect_certificate")
+                .unwrap()
+                .contains("svc.pem")
+        );
+        c.connect = vec!["tcp/router:7447".into()];
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("tcp/router:7447"), "{err}");
+        c.connect = vec!["tls/router:7447".into()];
+        c.tls = Some(TlsConfig {
+            private_key: "/nowhere/svc.key".into(),
+            ..tls
+        });
+        let err = c.check_tls_files().unwrap_err().to_string();
+        assert!(
+            err.contains("private_key") && err.contains("/nowhere/svc.key"),
+            "{err}"
         );
     }
 

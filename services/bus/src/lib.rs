@@ -11,7 +11,7 @@ pub mod ready;
 mod session;
 pub mod shutdown;
 
-pub use config::{BusConfig, ConfigError};
+pub use config::{BusConfig, ConfigError, TlsConfig, set_service_name};
 pub use ready::{Endpoints, ReadyError, ReadyFile};
 pub use shutdown::Shutdown;
 /// A subscription that keeps every message, in order.

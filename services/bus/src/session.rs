@@ -84,7 +84,9 @@ impl Bus {
     /// Opens a session for `cell`. Fails with the config field at fault before touching the network.
     pub async fn open(config: &BusConfig, cell: &str) -> Result<Self, BusError> {
         keys::validate_name("cell", cell)?;
-        let session = zenoh::open(config.to_zenoh()?).await.map_err(zerr)?;
+        let zenoh_config = config.to_zenoh()?;
+        config.check_tls_files()?;
+        let session = zenoh::open(zenoh_config).await.map_err(zerr)?;
         Ok(Self {
             session,
             cell: cell.to_string(),
