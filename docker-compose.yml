@@ -1,5 +1,9 @@
 # Three simulated Mover6 cells (the third on a mobile base) and the gateway, all talking
-# through one zenohd router.
+# through one zenohd router over mutual TLS, access-controlled by certificate common name.
+# Once, the certificates (into deploy/config/certs, mounted with the configs):
+#   cargo run --release -- certs --out deploy/config/certs --cells cell-1,cell-2,cell-3 \
+#     --readers viewer --router-config deploy/config/zenohd.json5
+# then:
 #   EDGETRACE_TOKEN=$(openssl rand -hex 24) docker compose up --build
 # The gateway refuses to start without EDGETRACE_TOKEN: mutating API calls need it as a bearer token.
 # See deploy/README.md.
@@ -27,7 +31,8 @@ services:
     volumes:
       - ./deploy/config:/etc/edgetrace:ro
     ports:
-      # Published so that cells outside this stack (real robots) can connect.
+      # Published so that cells outside this stack (real robots) can connect: only with a
+      # certificate of the stack's CA, and only to do what the router's access control allows.
       - "7447:7447"
 
   gateway:

@@ -47,24 +47,7 @@ if ! has_image "$base_tag"; then
   log "$base_tag built in $(( $(date +%s) - start )) s"
 fi
 
-# 2. The router.
-zenohd="$zenohd_root/bin/zenohd"
-if ! "$zenohd" --version 2>/dev/null | grep -q "v$zenohd_version\b\|$zenohd_version"; then
-  log "cargo install zenohd $zenohd_version into $zenohd_root (once; ~6 min on 2 cores)"
-  CARGO_TARGET_DIR="$zenohd_root/target" cargo install zenohd --version "$zenohd_version" \
-    --locked --root "$zenohd_root" >&2
-fi
-if ! has_image "$router_tag"; then
-  ctx=$(mktemp -d)
-  trap 'rm -rf "$ctx"' EXIT
-  cp "$zenohd" "$ctx/zenohd"
-  docker build -q -t "$router_tag" --build-arg BASE="$base_tag" \
-    -f deploy/ci/zenohd.Dockerfile "$ctx" >/dev/null
-  rm -rf "$ctx"; trap - EXIT
-  log "$router_tag built"
-fi
-
-# 3. The runtime: the binary and its ldd closure, glibc excepted (the base has the same one).
+# 2. The runtime: the binary and its ldd closure, glibc excepted (the base has the same one).
 ctx=$(mktemp -d)
 trap 'rm -rf "$ctx"' EXIT
 mkdir -p "$ctx/lib"
@@ -87,6 +70,25 @@ docker run --rm "$runtime_tag" --help >/dev/null || {
   exit 1
 }
 log "$runtime_tag built ($(du -sh "$ctx" | cut -f1) of binary and libraries)"
+rm -rf "$ctx"; trap - EXIT
+
+# 3. The router.
+zenohd="$zenohd_root/bin/zenohd"
+if ! "$zenohd" --version 2>/dev/null | grep -q "v$zenohd_version\b\|$zenohd_version"; then
+  log "cargo install zenohd $zenohd_version into $zenohd_root (once; ~6 min on 2 cores)"
+  CARGO_TARGET_DIR="$zenohd_root/target" cargo install zenohd --version "$zenohd_version" \
+    --locked --root "$zenohd_root" >&2
+fi
+if ! has_image "$router_tag"; then
+  ctx=$(mktemp -d)
+  trap 'rm -rf "$ctx"' EXIT
+  cp "$zenohd" "$ctx/zenohd"
+  docker build -q -t "$router_tag" --build-arg BASE="$base_tag" \
+    -f deploy/ci/zenohd.Dockerfile "$ctx" >/dev/null
+  rm -rf "$ctx"; trap - EXIT
+  log "$router_tag built"
+fi
+
 echo "$base_tag"
 echo "$router_tag"
 echo "$runtime_tag"
