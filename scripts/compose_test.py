@@ -254,6 +254,7 @@ def zenoh_config(router_port, certs, name, timeout_ms=5000):
         tls.update(
             connect_certificate=str(certs / f"{name}.pem"),
             connect_private_key=str(certs / f"{name}.key"),
+            enable_mtls=True,
         )
     config = zenoh.Config()
     config.insert_json5("mode", '"client"')
@@ -449,6 +450,12 @@ def main():
     config = run_dir / "config"
     shutil.copytree(ROOT / "deploy" / "config", config)
     shutil.rmtree(config / "certs", ignore_errors=True)
+    # The one change to the committed cell files: the arm driver's watchdog at 1.5 s instead of
+    # 0.5 s. On the shared 2-core CI host (load average over 15 with the stack up) the
+    # kinematics' keep-alives were seen 0.52 s apart and the 0.5 s watchdog failed the job.
+    for cell in CELLS:
+        with open(config / f"{cell}.toml", "a") as f:
+            f.write("\n[arm]\nwatchdog_s = 1.5\n")
     certs = config / "certs"
     subprocess.run(
         [args.binary, "certs", "--out", str(certs), "--cells", ",".join(CELLS),
