@@ -21,7 +21,7 @@ tools' venv (PyYAML, eclipse-zenoh). Steps, each waiting on a condition with a d
    cannot publish.
 7. The fault table (unless --no-faults): SIGKILL of each of cell-1's services, and SIGTERM
    (`docker stop`) of its kinematics, 10 s into a trace: when the arm is still (from
-   arm/state), when the job ends (30 s at most), its state and reason. Measured, not asserted:
+   arm/state), when the job ends (20 s at most), its state and reason. Measured, not asserted:
    the bars are issue 11 part 3's.
 8. `docker-compose down -v`, also on failure (unless --keep).
 
@@ -562,7 +562,7 @@ def main():
                                         ("camera", "SIGKILL"), ("arm-driver", "SIGKILL"),
                                         ("kinematics", "SIGTERM")]:
                     summary["faults"].append(
-                        fault_row(stack, base, token, watcher, "cell-1", service, signal, 30))
+                        fault_row(stack, base, token, watcher, "cell-1", service, signal, 20))
             finally:
                 watcher.close()
     except Exception as e:
