@@ -518,9 +518,17 @@ def main():
         # A fleet job across cells 1 and 2: their two 600 mm workpieces stand end to end, one
         # 1.2 m edge along world y from 0.9 to -0.3 (deploy/config/cell-2.toml).
         region = {"start": [0.5, 0.9, 0.22], "end": [0.5, -0.3, 0.22]}
-        status, fleet = http("POST", f"{base}/v1/jobs", {"cells": ["cell-1", "cell-2"], "region": region}, token)
-        if status not in (200, 201, 202):
-            raise Failure(f"POST fleet job: {status} {fleet}")
+        # A cell's readiness can lapse for a moment under the host's load (a service's last
+        # message too old); a 409 naming a missing service is retried until the deadline.
+        def post_fleet():
+            status, body = http("POST", f"{base}/v1/jobs", {"cells": ["cell-1", "cell-2"], "region": region}, token)
+            if status in (200, 201, 202):
+                return body
+            if status == 409:
+                raise Failure(f"{status} {body}")
+            raise Failure(f"POST fleet job: {status} {body}")
+
+        fleet = wait_for("the fleet job accepted (cells 1 and 2 ready)", 90, post_fleet, interval_s=1.0)
         t = time.monotonic()
         fdone = wait_job_end(base, fleet["id"], 420)
         faccuracy = (fdone.get("result") or {}).get("accuracy") or {}
