@@ -3,11 +3,13 @@
 //! over HTTP, shows its progress and prints (and draws) the result; and `edgetrace eval`, the
 //! paper's experiments in simulation; and `edgetrace calibrate`, hand-eye calibration of a
 //! running cell's camera over the bus; `edgetrace replay`, a job's recording run through the
-//! detector again; `edgetrace detect`, the detector on a user's own files; and `edgetrace
-//! bench`, performance figures.
+//! detector again; `edgetrace detect`, the detector on a user's own files; `edgetrace
+//! bench`, performance figures; and `edgetrace certs`, the bus's certificates and the router's
+//! access control.
 
 mod bench;
 mod calibrate;
+mod certs;
 mod demo;
 mod detect;
 mod evaluate;
@@ -43,6 +45,8 @@ enum Command {
     /// HTTP gateway: REST jobs, SQLite job store.
     Gateway(ServiceArgs),
     /// Runs a simulated cell and the gateway, traces an edge end to end, prints the result.
+    /// Its bus is plain TCP on 127.0.0.1 (no TLS: nothing is reachable from another host); the
+    /// deployment's is mutual TLS with access control (`edgetrace certs`, deploy/README.md).
     Demo(demo::DemoArgs),
     /// Runs the paper's experiments in simulation and prints paper vs edgetrace, with plots.
     Eval(evaluate::EvalArgs),
@@ -56,6 +60,8 @@ enum Command {
     /// the frame-to-command latency.
     #[command(subcommand)]
     Bench(bench::Bench),
+    /// Makes the bus's CA, a certificate per service and the router's mTLS + access-control config.
+    Certs(certs::CertsArgs),
 }
 
 #[derive(clap::Args)]
@@ -87,6 +93,19 @@ fn init_logging() {
 #[tokio::main]
 async fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    // Names the service for `{service}` in `[bus.tls]` certificate paths.
+    let service_name = match &cli.command {
+        Command::Camera(_) => Some("camera"),
+        Command::Detector(_) => Some("detector"),
+        Command::Kinematics(_) => Some("kinematics"),
+        Command::ArmDriver(_) => Some("arm-driver"),
+        Command::Gateway(_) => Some("gateway"),
+        Command::Calibrate(_) => Some("calibration"),
+        _ => None,
+    };
+    if let Some(name) = service_name {
+        edgetrace_bus::set_service_name(name);
+    }
     let outcome = match cli.command {
         Command::Demo(args) => demo::run(args).await,
         Command::Eval(args) => evaluate::run(args),
@@ -94,6 +113,7 @@ async fn main() -> std::process::ExitCode {
         Command::Replay(args) => replay::run(args),
         Command::Detect(args) => detect::run(args),
         Command::Bench(bench) => bench::run(bench).await,
+        Command::Certs(args) => certs::run(args),
         service => {
             init_logging();
             let ran = match service {
@@ -113,7 +133,8 @@ async fn main() -> std::process::ExitCode {
                 | Command::Calibrate(_)
                 | Command::Replay(_)
                 | Command::Detect(_)
-                | Command::Bench(_) => {
+                | Command::Bench(_)
+                | Command::Certs(_) => {
                     unreachable!("handled above")
                 }
             };
