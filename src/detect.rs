@@ -1,5 +1,5 @@
 //! `edgetrace detect`: the detector on a user's own files, with no cell. Input is a colour PNG
-//! + a 16-bit depth PNG + an `intrinsics.json` (the format of `data/realsense-d435-office`:
+//! with a 16-bit depth PNG and an `intrinsics.json` (the format of `data/realsense-d435-office`:
 //! both streams' intrinsics, depth scale, depth-to-colour extrinsics; depth is aligned to
 //! colour), a folder of `color_NNN.png` / `depth_NNN.png` with its `intrinsics.json`, a
 //! RealSense `.bag`, or an edgetrace recording (`.mcap`). For each frame it writes the colour

@@ -72,8 +72,8 @@ impl FrameMatcher {
         if !self.limit.admit(stamp) {
             return None;
         }
-        let frame = self.recent.drain(..=at).last();
-        frame
+        // The frames before it are older than any observation still to come: drop them too.
+        self.recent.drain(..=at).next_back()
     }
 }
 
