@@ -7,22 +7,32 @@
 FROM rust:1-bookworm AS builder
 RUN apt-get update \
     && apt-get install -y --no-install-recommends \
-        libopencv-dev clang libclang-dev pkg-config protobuf-compiler \
+        libopencv-dev clang libclang-dev pkg-config protobuf-compiler python3-venv libpython3.11 \
+        libusb-1.0-0 libudev1 \
     && rm -rf /var/lib/apt/lists/*
 WORKDIR /build
 COPY . .
+# librealsense2 for the camera's RealSense source (on by default): bookworm has no package, so
+# the shim over the pyrealsense2 wheel, as `make demo` makes it (docs/realsense.md).
+RUN bash scripts/librealsense-shim.sh
 # The cache mounts keep the crate downloads and build artefacts between builds; the binary is
-# copied out of the cached target dir in the same step.
+# copied out of the cached target dir in the same step, with every shared library it loads but
+# glibc's (its ldd closure: OpenCV, libpython and the librealsense shim) into /closure.
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     --mount=type=cache,target=/build/target \
     cargo build --release --locked --bin edgetrace \
-    && cp target/release/edgetrace /usr/local/bin/edgetrace
+    && cp target/release/edgetrace /usr/local/bin/edgetrace \
+    && mkdir -p /closure \
+    && ldd /usr/local/bin/edgetrace | awk '$2 == "=>" && $3 ~ /^\// {print $1, $3}' \
+       | grep -Ev '^(libc|libm|libdl|libpthread|librt|libresolv)\.so|^ld-linux' \
+       | while read -r name path; do cp -L "$path" "/closure/$name"; done
 
 FROM debian:bookworm-slim
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends \
-        libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406 fonts-dejavu-core \
+    && apt-get install -y --no-install-recommends fonts-dejavu-core \
     && rm -rf /var/lib/apt/lists/*
+COPY --from=builder /closure/ /opt/edgetrace/lib/
+ENV LD_LIBRARY_PATH=/opt/edgetrace/lib
 # The gateway's job store; a named volume mounted here starts with this owner.
 RUN useradd --system --home-dir /var/lib/edgetrace --shell /usr/sbin/nologin edgetrace \
     && mkdir -p /var/lib/edgetrace /etc/edgetrace \
