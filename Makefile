@@ -1,6 +1,6 @@
 # The two commands a newcomer needs: `make demo` and `make test`. Both install what they need.
-# One cargo profile (release) serves the demo, the tests and the benchmarks, so nothing is
-# built twice.
+# One cargo profile (release) and one feature set (`--workspace`, as `cargo test --workspace`
+# resolves it) serve the demo, the tests and the benchmarks, so nothing is built twice.
 
 CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
@@ -11,7 +11,7 @@ deps:
 	@bash scripts/install-deps.sh
 
 build: deps
-	$(CARGO) build --release --bin edgetrace
+	$(CARGO) build --release --workspace --bin edgetrace
 
 ## A simulated Mover6 cell traces the 600 mm aerostructure edge end to end; prints the result.
 demo: build
