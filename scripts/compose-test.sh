@@ -2,8 +2,9 @@
 # The compose test (`make test` runs it): builds the offline images (scripts/compose-images.sh:
 # a Debian base, the real zenohd 1.10.2, the edgetrace binary `make test` built), then runs
 # docker-compose.yml for real with deploy/compose.ci.yml's changes (scripts/compose_test.py).
-# The last line printed is the JSON summary; the exit status says whether every bar was met.
-#   bash scripts/compose-test.sh [--keep]
+# The last line printed is the JSON summary; the exit status says whether the stack's jobs,
+# fleet job, restart and security checks passed (with --strict-bars, also every fault bar).
+#   bash scripts/compose-test.sh [--no-faults] [--strict-bars] [--keep]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! docker info >/dev/null 2>&1; then

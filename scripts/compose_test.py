@@ -19,10 +19,14 @@ tools' venv (PyYAML, eclipse-zenoh). Steps, each waiting on a condition with a d
    (measured on cell-1's arm/state: it does not move), while cell-1's own kinematics
    certificate, as a control, does move it; a stolen read-only certificate can subscribe but
    cannot publish.
-7. The fault table (unless --no-faults): SIGKILL of each of cell-1's services, and SIGTERM
-   (`docker stop`) of its kinematics, 10 s into a trace: when the arm is still (from
-   arm/state), when the job ends (20 s at most), its state and reason. Measured, not asserted:
-   the bars are issue 11 part 3's.
+7. The fault table (unless --no-faults), on cell-1, each fault 10 s into a trace: SIGKILL and
+   `docker stop` (SIGTERM) of each of its four services in turn; a cut between the gateway and
+   the router (`docker network disconnect` of the gateway until the cell has published the
+   trace's result, then `docker network connect`); a restart of the router. Each row: when the
+   arm is still (from arm/state), when the job ends, its state and reason; then, once the
+   service is back (compose's restart policy, or `docker start` after a stop), a short job on
+   the cell must succeed. The bars are issue 11 part 3's (see FAULT BARS below): every miss is
+   logged as BAR MISSED, and with --strict-bars a miss fails the test.
 8. `docker-compose down -v`, also on failure (unless --keep).
 
 The last line printed is one JSON object with what was measured.
@@ -45,6 +49,8 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
+# The fleet job's RMS against the workpieces' truth must be millimetre-level.
+FLEET_RMS_MM = 2.0
 CELLS = ["cell-1", "cell-2", "cell-3"]
 READER = "viewer"
 
@@ -382,22 +388,93 @@ def arm_still_after(seen, since, tolerance_rad=1e-5, hold_s=0.2):
     return None
 
 
-def fault_row(stack, base, token, watcher, cell, service, signal, job_deadline_s):
-    """Starts a trace on `cell`, kills (SIGKILL) or stops (SIGTERM) `service` 10 s into it,
-    and measures when the arm is still and when (and how) the job ends."""
+# FAULT BARS (issue 11 part 3): the arm still within 250 ms of a cell service dying, where the
+# arm-driver lives to stop it; the job ended within 2 s, failed, with a reason naming the service
+# (a `docker stop` of the kinematics: "shut down"); after a cut or a router restart, the job ends
+# (a cut: succeeded, with the result the cell kept) and none is left running; the cell's next job
+# succeeds once the service is back.
+ARM_STILL_MS = 250
+JOB_END_S = 2.0
+TERMINAL = ("succeeded", "failed", "cancelled")
+# A short stretch (0.1 m) of cell-1's edge (world y from -0.3 to 0.3 at x 0.5, z 0.22): the job
+# that shows the cell works again after a fault.
+SHORT_REGION = {"start": [0.5, 0.05, 0.22], "end": [0.5, -0.05, 0.22]}
+
+
+def trace_results(session, cell):
+    """Subscribes to a cell's trace/result; returns (list of (t, job id), subscriber)."""
+    seen = []
+
+    def on_sample(sample):
+        try:
+            for number, wire, value in parse_fields(bytes(sample.payload.to_bytes())):
+                if number == 2 and wire == 2:
+                    seen.append((time.monotonic(), value.decode()))
+        except Exception:  # noqa: BLE001 - a bad sample is just not counted
+            pass
+
+    sub = session.declare_subscriber(f"edgetrace/cell/{cell}/trace/result", on_sample)
+    return seen, sub
+
+
+def post_job(base, token, body, what, deadline_s=90):
+    """POSTs a job, retrying while a cell's readiness lapses (409); returns its id."""
+
+    def post():
+        status, job = http("POST", f"{base}/v1/jobs", body, token)
+        if status in (200, 201, 202):
+            return job["id"]
+        raise Failure(f"{what}: POST /v1/jobs {status} {job}")
+
+    return wait_for(f"{what}: job accepted", deadline_s, post, interval_s=1.0)
+
+
+def start_running(base, token, cell, what):
+    """A full trace job on `cell`, once it runs: (job id, when it was first seen running)."""
+    jid = post_job(base, token, {"cell": cell, "mode": "acute"}, what)
+
+    def running():
+        _, j = http("GET", f"{base}/v1/jobs/{jid}")
+        if j["state"] in TERMINAL:
+            raise Failure(f"{what}: job {jid} ended before the fault: {j['state']} {j.get('error')}")
+        return j["state"] == "running"
+
+    wait_for(f"{what}: job running", 120, running, interval_s=0.2)
+    return jid, time.monotonic()
+
+
+def job_end(base_of, jid, since, deadline_s):
+    """Polls job `jid` until it ends: (state, reason, seconds from `since`); ("running", None,
+    None) if it has not ended after deadline_s. `base_of()` gives the gateway's URL (it may move)."""
+    end = since + deadline_s
+    while time.monotonic() < end:
+        try:
+            _, j = http("GET", f"{base_of()}/v1/jobs/{jid}", timeout=3)
+            if j["state"] in TERMINAL:
+                return j["state"], j.get("error"), round(time.monotonic() - since, 2)
+        except Exception:  # noqa: BLE001 - the gateway may be unreachable for a moment
+            pass
+        time.sleep(0.1)
+    return "running", None, None
+
+
+def back_to_service(stack, base_of, token, cell, what):
+    """Waits for the cell to be ready again, then a short job on it must succeed: its state."""
+    wait_for(f"{cell} ready again after {what}", 120, lambda: cells_ready(base_of()))
+    jid = post_job(base_of(), token, {"cells": [cell], "region": SHORT_REGION}, f"after {what}")
+    done = wait_job_end(base_of(), jid, 180)
+    if done["state"] != "succeeded":
+        log(f"after {what}: the next job on {cell} ended {done['state']}: {done.get('error')}")
+    return done["state"]
+
+
+def fault_row(stack, base, token, watcher, cell, service, signal):
+    """Kills (SIGKILL) or stops (SIGTERM) `service` of `cell` 10 s into a trace; measures when
+    the arm is still and when (and how) the job ends, then brings the service back."""
     seen, sub = watch_arm(watcher, cell)
+    what = f"{signal} {cell}-{service}"
     try:
-        status, job = http("POST", f"{base}/v1/jobs", {"cell": cell, "mode": "acute"}, token)
-        if status not in (200, 201, 202):
-            raise Failure(f"fault {service}: POST /v1/jobs {status} {job}")
-        jid = job["id"]
-
-        def running():
-            _, j = http("GET", f"{base}/v1/jobs/{jid}")
-            return j if j["state"] == "running" else None
-
-        wait_for(f"fault {service}: job running", 120, running)
-        t_running = time.monotonic()
+        jid, t_running = start_running(base, token, cell, what)
         wait_for("10 s into the trace", 11, lambda: time.monotonic() - t_running >= 10, interval_s=0.1)
         container = stack.container(f"{cell}-{service}")
         t_fault = time.monotonic()
@@ -405,28 +482,123 @@ def fault_row(stack, base, token, watcher, cell, service, signal, job_deadline_s
             subprocess.run(["docker", "kill", "-s", "KILL", container], check=True, capture_output=True)
         else:
             subprocess.run(["docker", "stop", "-t", "10", container], check=True, capture_output=True)
-        end = t_fault + job_deadline_s
-        state, reason, job_end = "running", None, None
-        while time.monotonic() < end:
-            _, j = http("GET", f"{base}/v1/jobs/{jid}")
-            if j["state"] in ("succeeded", "failed", "cancelled"):
-                state, reason, job_end = j["state"], j.get("error"), round(time.monotonic() - t_fault, 2)
-                break
-            time.sleep(0.2)
+        state, reason, ended = job_end(lambda: base, jid, t_fault, 20)
+        if service != "arm-driver":
+            # The arm may stop only as the job ends: a second of states after that shows it still.
+            t_seen = time.monotonic() + 1.0
+            wait_for("arm states a second after the job's end", 10,
+                     lambda: bool(seen) and seen[-1][0] >= t_seen, interval_s=0.05)
         still = arm_still_after(seen, t_fault) if service != "arm-driver" else None
-        row = {"fault": f"{signal} {cell}-{service}", "arm_still_ms": still, "job_end_s": job_end,
-               "job_state": state, "reason": reason}
+        row = {"fault": what, "arm_still_ms": still, "job_end_s": ended, "job_state": state,
+               "reason": reason}
         if state == "running":
             http("POST", f"{base}/v1/jobs/{jid}/cancel", {}, token)
             wait_job_end(base, jid, 60)
-        # Back to service: `docker stop` leaves it stopped (restart: unless-stopped), a kill
-        # is restarted by the policy; start it either way and wait for the cell to be ready.
+        # Back to service: a kill is restarted by the policy (restart: unless-stopped), a stop
+        # leaves it stopped; `docker start` either way (a no-op on a running container).
         subprocess.run(["docker", "start", container], check=True, capture_output=True)
-        wait_for(f"{cell} ready again after {service}", 120, lambda: cells_ready(base))
+        row["next_job"] = back_to_service(stack, lambda: base, token, cell, what)
         log(f"fault: {row}")
         return row
     finally:
         sub.undeclare()
+
+
+def cut_row(stack, base_of, token, watcher, cell):
+    """Cuts the gateway off the router 10 s into a trace (`docker network disconnect` of the
+    gateway from its network), until the cell has published the trace's result and the
+    gateway's session has surely lapsed (its lease is 10 s), then heals it; measures when and
+    how the job ends after the heal."""
+    results, sub = trace_results(watcher, cell)
+    what = "network cut gateway-router"
+    network = f"{stack.project}_gateway"
+    gateway = stack.container("gateway")
+    try:
+        jid, t_running = start_running(base_of(), token, cell, what)
+        wait_for("10 s into the trace", 11, lambda: time.monotonic() - t_running >= 10, interval_s=0.1)
+        t_cut = time.monotonic()
+        subprocess.run(["docker", "network", "disconnect", network, gateway], check=True, capture_output=True)
+        try:
+            wait_for(f"{what}: the cell's result of job {jid} on the bus", 180,
+                     lambda: any(j == jid for _, j in results), interval_s=0.2)
+            wait_for(f"{what}: the gateway's lease lapsed", 16, lambda: time.monotonic() - t_cut >= 15,
+                     interval_s=0.2)
+        finally:
+            subprocess.run(["docker", "network", "connect", "--alias", "gateway", network, gateway],
+                           check=True, capture_output=True)
+        t_heal = time.monotonic()
+        # The gateway's published port may move when it rejoins its network.
+        base = wait_for("the gateway's port after the heal", 30,
+                        lambda: f"http://127.0.0.1:{stack.port('gateway', 8080)}")
+        base_of = lambda: base  # noqa: E731 - one URL from here on
+        state, reason, ended = job_end(base_of, jid, t_heal, 60)
+        row = {"fault": what, "arm_still_ms": None, "job_end_s": ended, "job_state": state,
+               "reason": reason, "cut_s": round(t_heal - t_cut, 1)}
+        if state == "running":
+            http("POST", f"{base_of()}/v1/jobs/{jid}/cancel", {}, token)
+            wait_job_end(base_of(), jid, 60)
+        row["next_job"] = back_to_service(stack, base_of, token, cell, what)
+        log(f"fault: {row}")
+        return row
+    finally:
+        sub.undeclare()
+
+
+def router_restart_row(stack, base, token, cell):
+    """Restarts the router 10 s into a trace; measures when and how the job ends. The arm is
+    not watched: the watch itself goes through the router."""
+    what = "router restart"
+    jid, t_running = start_running(base, token, cell, what)
+    wait_for("10 s into the trace", 11, lambda: time.monotonic() - t_running >= 10, interval_s=0.1)
+    t_fault = time.monotonic()
+    subprocess.run(["docker", "restart", "-t", "10", stack.container("router")], check=True,
+                   capture_output=True)
+    state, reason, ended = job_end(lambda: base, jid, t_fault, 120)
+    row = {"fault": what, "arm_still_ms": None, "job_end_s": ended, "job_state": state,
+           "reason": reason}
+    if state == "running":
+        http("POST", f"{base}/v1/jobs/{jid}/cancel", {}, token)
+        wait_job_end(base, jid, 60)
+    row["next_job"] = back_to_service(stack, lambda: base, token, cell, what)
+    log(f"fault: {row}")
+    return row
+
+
+def measured(fault, run_row):
+    """One fault row; a row that could not be measured (a step past its deadline) is recorded
+    with its error, so one fault's trouble does not hide the others'."""
+    try:
+        return run_row()
+    except Exception as e:  # noqa: BLE001 - recorded in the row
+        log(f"{fault}: not measured: {e}")
+        return {"fault": fault, "arm_still_ms": None, "job_end_s": None, "job_state": None,
+                "reason": None, "error": f"{type(e).__name__}: {e}"}
+
+
+def fault_misses(row):
+    """The bars a fault row misses, each as a short sentence (none: it met them all)."""
+    fault, misses = row["fault"], []
+    if "error" in row:
+        return [f"not measured: {row['error']}"]
+    if row["job_state"] == "running":
+        misses.append("the job was left running")
+    if row.get("next_job") != "succeeded":
+        misses.append(f"the next job on the cell ended {row.get('next_job')}")
+    if fault.startswith(("SIGKILL", "SIGTERM")):
+        service = fault.split(" ", 1)[1].removeprefix("cell-1-")
+        if service != "arm-driver" and (row["arm_still_ms"] is None or row["arm_still_ms"] > ARM_STILL_MS):
+            misses.append(f"arm still after {row['arm_still_ms']} ms (bar {ARM_STILL_MS})")
+        if row["job_end_s"] is None or row["job_end_s"] > JOB_END_S:
+            misses.append(f"job ended after {row['job_end_s']} s (bar {JOB_END_S})")
+        if row["job_state"] != "failed":
+            misses.append(f"job {row['job_state']}, not failed")
+        reason = row["reason"] or ""
+        wanted = "shut down" if fault == "SIGTERM cell-1-kinematics" else service
+        if wanted not in reason:
+            misses.append(f"the reason does not say {wanted!r}")
+    elif fault.startswith("network cut") and row["job_state"] != "succeeded":
+        misses.append(f"after the cut the job ended {row['job_state']}, not succeeded with the cell's result")
+    return misses
 
 
 # ---------------------------------------------------------------- main
@@ -437,6 +609,8 @@ def main():
     ap.add_argument("--binary", default=str(ROOT / "target/release/edgetrace"))
     ap.add_argument("--keep", action="store_true", help="leave the stack up (no down -v)")
     ap.add_argument("--no-faults", action="store_true", help="skip the fault table")
+    ap.add_argument("--strict-bars", action="store_true",
+                    help="fail when a fault row misses a bar (otherwise the table is measured and printed)")
     args = ap.parse_args()
 
     started = time.monotonic()
@@ -450,12 +624,6 @@ def main():
     config = run_dir / "config"
     shutil.copytree(ROOT / "deploy" / "config", config)
     shutil.rmtree(config / "certs", ignore_errors=True)
-    # The one change to the committed cell files: the arm driver's watchdog at 1.5 s instead of
-    # 0.5 s. On the shared 2-core CI host (load average over 15 with the stack up) the
-    # kinematics' keep-alives were seen 0.52 s apart and the 0.5 s watchdog failed the job.
-    for cell in CELLS:
-        with open(config / f"{cell}.toml", "a") as f:
-            f.write("\n[arm]\nwatchdog_s = 1.5\n")
     certs = config / "certs"
     subprocess.run(
         [args.binary, "certs", "--out", str(certs), "--cells", ",".join(CELLS),
@@ -560,19 +728,26 @@ def main():
         summary["security"] = security_checks(stack.port("router", 7447), certs)
         log(f"security: {summary['security']}")
 
-        # The fault table: each cell service of cell-1 dies 10 s into a trace. The measured
-        # rows are what the services do today (issue 11 part 3 sets the goals).
+        # The fault table: each cell service of cell-1 dies 10 s into a trace (SIGKILL, then
+        # SIGTERM), the gateway is cut off the router, the router restarts.
         if not args.no_faults:
             summary["faults"] = []
-            watcher = __import__("zenoh").open(zenoh_config(stack.port("router", 7447), certs, READER))
+            router_port = stack.port("router", 7447)
+            watcher = __import__("zenoh").open(zenoh_config(router_port, certs, READER))
             try:
-                for service, signal in [("kinematics", "SIGKILL"), ("detector", "SIGKILL"),
-                                        ("camera", "SIGKILL"), ("arm-driver", "SIGKILL"),
-                                        ("kinematics", "SIGTERM")]:
-                    summary["faults"].append(
-                        fault_row(stack, base, token, watcher, "cell-1", service, signal, 20))
+                for signal in ["SIGKILL", "SIGTERM"]:
+                    for service in ["kinematics", "detector", "camera", "arm-driver"]:
+                        summary["faults"].append(measured(
+                            f"{signal} cell-1-{service}",
+                            lambda: fault_row(stack, base, token, watcher, "cell-1", service, signal)))
+                summary["faults"].append(measured(
+                    "network cut gateway-router",
+                    lambda: cut_row(stack, lambda: base, token, watcher, "cell-1")))
             finally:
                 watcher.close()
+            base = f"http://127.0.0.1:{stack.port('gateway', 8080)}"
+            summary["faults"].append(measured(
+                "router restart", lambda: router_restart_row(stack, base, token, "cell-1")))
     except Exception as e:
         summary["error"] = f"{type(e).__name__}: {e}"
         logs = run_dir / "compose.log"
@@ -595,10 +770,18 @@ def main():
         out["error"] = summary["error"]
     print(json.dumps(out), flush=True)
     sec = summary.get("security", {})
+    misses = {row["fault"]: fault_misses(row) for row in out["faults"]}
+    misses = {fault: m for fault, m in misses.items() if m}
+    for fault, m in misses.items():
+        log(f"BAR MISSED: {fault}: {'; '.join(m)}")
+    fleet_rms = out["fleet"].get("rms_mm")
     ok = (
         "error" not in summary
+        and (not misses or not args.strict_bars)
+        and (args.no_faults or len(out["faults"]) == 10)
         and out["restart_kept_jobs"]
         and out["fleet"]["state"] == "succeeded"
+        and fleet_rms is not None and fleet_rms < FLEET_RMS_MM
         and sec.get("no_cert") == "refused"
         and sec.get("wrong_cert_arm_moved_deg", 1) < 0.5
         and sec.get("reader_cert_arm_moved_deg", 1) < 0.5

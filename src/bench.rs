@@ -4,49 +4,43 @@
 //! `bench detector`: edgetrace's acute detector against a straightforward Python + OpenCV
 //! implementation of the paper's method (tools/detect_reference.py) on the same real D435
 //! frame, one after the other in the same run, both on one thread; and the detector alone on
-//! simulated 848x480 and 1280x720 frames. Each frame's time is taken on the wall clock and as
+//! simulated 848x480 and 1280x720 frames, and on the same frames all the detector service does
+//! with a frame once it has arrived (depth unpacked, the edge, its surface normals, base-frame
+//! points), as the loop pays for it. Each frame's time is taken on the wall clock and as
 //! the thread's CPU time, which a host shared with other work disturbs far less; the ratio is
 //! of CPU medians.
 //!
-//! `bench latency`: a simulated UR5e cell (`edgetrace demo --serve`, its services as separate
-//! processes) traces the aerostructure over and over for a while; a recorder on the bus
-//! ([`edgetrace_kinematics::latency`]) takes each frame's capture stamp, the time its edge
-//! observation was published and the time the continuation planned from it arrived, and the
-//! percentiles of each stage are printed.
+//! `bench latency` ([`crate::bench_latency`]): frame-to-command latency per stage of a cell
+//! tracing with its camera replaying recorded frames. `bench shm` ([`crate::bench_shm`]): frames
+//! between processes through Zenoh's shared memory and over the network path. `bench cells`
+//! ([`crate::bench_cells`]): how many cells this host runs with every detector keeping up.
 
 use anyhow::{Context, bail};
 use edgetrace_camera::replay::{Recording, load_color_png, load_depth_png};
+use edgetrace_detector::service::{self, DetectorSection, Method};
 use edgetrace_detector::{DetectorConfig, ImageView, Intrinsics, detect_acute};
+use edgetrace_proto::pose_from_isometry;
+use edgetrace_proto::v1::RgbdFrame;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Instant;
 
 /// The figure to measure.
 #[derive(clap::Subcommand)]
 pub enum Bench {
     /// The acute detector's time per frame on one core against the Python + OpenCV reference.
     Detector(DetectorArgs),
-    /// Frame-to-command latency per stage over a trace of a simulated cell.
-    Latency(LatencyArgs),
-}
-
-#[derive(clap::Args)]
-pub struct LatencyArgs {
-    /// How long to trace (jobs one after the other), seconds.
-    #[arg(long, default_value_t = 60.0)]
-    seconds: f64,
-    /// The tool speed asked for, m/s.
-    #[arg(long, default_value_t = 0.1)]
-    tool_speed: f64,
-    /// Where the demo's configs and logs go.
-    #[arg(long, default_value = "out/bench-latency")]
-    out: PathBuf,
-    /// Print one JSON object instead of the table.
-    #[arg(long)]
-    json: bool,
+    /// Frame-to-command latency per stage of a cell tracing, its camera replaying recorded
+    /// 848x480 frames.
+    Latency(crate::bench_latency::LatencyArgs),
+    /// Frames per second and CPU per frame between two processes, with and without Zenoh's
+    /// shared memory.
+    Shm(crate::bench_shm::ShmArgs),
+    /// The most cells (replaying camera, detector, trace planning) this host runs with every
+    /// detector keeping up.
+    Cells(crate::bench_cells::CellsArgs),
 }
 
 #[derive(clap::Args)]
@@ -72,7 +66,9 @@ pub struct DetectorArgs {
 pub async fn run(bench: Bench) -> anyhow::Result<bool> {
     match bench {
         Bench::Detector(args) => detector(args),
-        Bench::Latency(args) => latency(args).await,
+        Bench::Latency(args) => crate::bench_latency::run(args).await,
+        Bench::Shm(args) => crate::bench_shm::run(args).await,
+        Bench::Cells(args) => crate::bench_cells::run(args).await,
     }
 }
 
@@ -175,17 +171,54 @@ fn time_edgetrace(frame: &Frame, iterations: usize) -> anyhow::Result<Value> {
     let cfg = DetectorConfig::default();
     let view = frame.view();
     let k = &frame.intrinsics;
-    let points = detect_acute(&view, k, &cfg)
-        .with_context(|| format!("{}: the detector finds no edge", frame.name))?
-        .points_camera
-        .len();
+    let detect = || detect_acute(&view, k, &cfg).map(|e| e.points_camera.len());
+    time_rows(frame, "edgetrace acute", iterations, detect)
+}
+
+/// What the detector service does with `frame` once it has arrived
+/// ([`edgetrace_detector::service::observe`]): the depth unpacked, the acute edge found, its
+/// surface normals and the base-frame points: one row of the table.
+fn time_service(frame: &Frame, iterations: usize) -> anyhow::Result<Value> {
+    let wire = RgbdFrame {
+        header: None,
+        width: frame.intrinsics.width,
+        height: frame.intrinsics.height,
+        color_rgb8: frame.color.clone(),
+        depth_u16le: frame.depth.iter().flat_map(|d| d.to_le_bytes()).collect(),
+        depth_scale_m: frame.depth_scale_m,
+        t_base_camera: Some(pose_from_isometry(&Isometry3::identity())),
+    };
+    let config = DetectorSection::default();
+    let observe = || {
+        let observation = service::observe(&wire, &frame.intrinsics, &config, Method::Acute);
+        match observation.error.is_empty() {
+            true => Ok(observation.points_base.len()),
+            false => Err(observation.error),
+        }
+    };
+    time_rows(
+        frame,
+        "edgetrace service (+ normals, base frame)",
+        iterations,
+        observe,
+    )
+}
+
+/// `run` on `frame` timed `iterations` times after a warm-up: one row of the table.
+fn time_rows<E: std::fmt::Display>(
+    frame: &Frame,
+    implementation: &str,
+    iterations: usize,
+    run: impl Fn() -> Result<usize, E>,
+) -> anyhow::Result<Value> {
+    let points = run().map_err(|e| anyhow::anyhow!("{}: {implementation}: {e}", frame.name))?;
     for _ in 0..iterations.div_ceil(10) {
-        std::hint::black_box(detect_acute(&view, k, &cfg).ok());
+        std::hint::black_box(run().ok());
     }
     let (wall, cpu): (Vec<f64>, Vec<f64>) = (0..iterations)
         .map(|_| {
             let (started, cpu) = (Instant::now(), thread_cpu_ms());
-            std::hint::black_box(detect_acute(&view, k, &cfg).ok());
+            std::hint::black_box(run().ok());
             (started.elapsed().as_secs_f64() * 1e3, thread_cpu_ms() - cpu)
         })
         .unzip();
@@ -193,7 +226,7 @@ fn time_edgetrace(frame: &Frame, iterations: usize) -> anyhow::Result<Value> {
     let (cpu_median, cpu_mean) = summary(cpu);
     Ok(json!({
         "frame": frame.name,
-        "implementation": "edgetrace acute",
+        "implementation": implementation,
         "median_ms": median,
         "mean_ms": mean,
         "cpu_median_ms": cpu_median,
@@ -276,7 +309,9 @@ fn detector(args: DetectorArgs) -> anyhow::Result<bool> {
     }
     rows.push(time_edgetrace(&real, args.iterations)?);
     for (w, h) in [(848, 480), (1280, 720)] {
-        rows.push(time_edgetrace(&simulated_frame(w, h)?, args.iterations)?);
+        let frame = simulated_frame(w, h)?;
+        rows.push(time_edgetrace(&frame, args.iterations)?);
+        rows.push(time_service(&frame, args.iterations)?);
     }
     let number = |row: &Value, key: &str| row[key].as_f64().unwrap_or(f64::NAN);
     let ratio = |key: &str| number(&rows[0], key) / number(&rows[1], key);
@@ -294,12 +329,12 @@ fn detector(args: DetectorArgs) -> anyhow::Result<bool> {
         return Ok(true);
     }
     println!(
-        "{:<20} {:<46} {:>11} {:>11} {:>10} {:>7}",
+        "{:<20} {:<48} {:>11} {:>11} {:>10} {:>7}",
         "frame", "implementation", "cpu med ms", "cpu mean ms", "wall med ms", "points"
     );
     for row in &rows {
         println!(
-            "{:<20} {:<46} {:>11.3} {:>11.3} {:>10.3} {:>7}",
+            "{:<20} {:<48} {:>11.3} {:>11.3} {:>10.3} {:>7}",
             row["frame"].as_str().unwrap_or(""),
             row["implementation"].as_str().unwrap_or(""),
             number(row, "cpu_median_ms"),
@@ -317,102 +352,8 @@ fn detector(args: DetectorArgs) -> anyhow::Result<bool> {
     Ok(true)
 }
 
-/// The demo's cell.
-const CELL: &str = "cell-1";
-
-/// `edgetrace demo --serve`, stopped (SIGINT, so it stops its services) on drop.
-struct Served(Child);
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = Command::new("kill")
-            .args(["-INT", &self.0.id().to_string()])
-            .status();
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while Instant::now() < deadline {
-            if matches!(self.0.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Starts the UR5e demo in serve mode; after its first job, its gateway URL and Zenoh endpoint.
-fn serve_demo(args: &LatencyArgs) -> anyhow::Result<(Served, String, String)> {
-    let mut child = Command::new(std::env::current_exe()?)
-        .args(["demo", "--serve", "--robot", "ur5e", "--depth-noise"])
-        .args(["--tool-speed", &args.tool_speed.to_string(), "--out"])
-        .arg(&args.out)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .context("starting edgetrace demo --serve")?;
-    let stderr = child.stderr.take().context("the demo's stderr")?;
-    let served = Served(child);
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let (mut gateway, mut zenoh) = (None, None);
-    let deadline = Instant::now() + Duration::from_secs(240);
-    while gateway.is_none() || zenoh.is_none() {
-        let left = deadline.saturating_duration_since(Instant::now());
-        let line = rx
-            .recv_timeout(left)
-            .context("the demo did not print its endpoints in time")?;
-        let line = line.trim();
-        if let Some(url) = line.strip_prefix("gateway") {
-            gateway = Some(url.trim().to_string());
-        }
-        if let Some(endpoint) = line.strip_prefix("zenoh") {
-            zenoh = Some(endpoint.trim().to_string());
-        }
-    }
-    Ok((served, gateway.expect("set"), zenoh.expect("set")))
-}
-
-/// Submits trace jobs one after the other until `until`; how many succeeded.
-async fn trace_until(base: &str, until: Instant) -> anyhow::Result<usize> {
-    let http = reqwest::Client::builder()
-        .timeout(Duration::from_secs(10))
-        .build()?;
-    let mut succeeded = 0;
-    while Instant::now() < until {
-        let job: Value = http
-            .post(format!("{base}/v1/jobs"))
-            .json(&json!({ "cell": CELL, "mode": "acute" }))
-            .send()
-            .await?
-            .json()
-            .await?;
-        let id = job["id"].as_str().context("job without an id")?.to_string();
-        loop {
-            tokio::time::sleep(Duration::from_millis(200)).await;
-            let job: Value = http
-                .get(format!("{base}/v1/jobs/{id}"))
-                .send()
-                .await?
-                .json()
-                .await?;
-            match job["state"].as_str() {
-                Some("succeeded") => succeeded += 1,
-                Some("failed" | "cancelled") => {}
-                _ => continue,
-            }
-            break;
-        }
-    }
-    Ok(succeeded)
-}
-
 /// The `p`-th percentile (nearest rank) of `values`, NaN when empty.
-fn percentile(values: &[f64], p: f64) -> f64 {
+pub fn percentile(values: &[f64], p: f64) -> f64 {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     if sorted.is_empty() {
@@ -420,63 +361,4 @@ fn percentile(values: &[f64], p: f64) -> f64 {
     }
     let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
     sorted[rank.clamp(1, sorted.len()) - 1]
-}
-
-async fn latency(args: LatencyArgs) -> anyhow::Result<bool> {
-    eprintln!("starting the UR5e demo (its first job runs before the measurement)");
-    let (served, gateway, zenoh) = serve_demo(&args)?;
-    let config = edgetrace_bus::BusConfig {
-        connect: vec![zenoh],
-        ..Default::default()
-    };
-    let bus = edgetrace_bus::Bus::open(&config, CELL).await?;
-    let duration = Duration::from_secs_f64(args.seconds);
-    eprintln!("tracing for {:.0} s", args.seconds);
-    let recorder = edgetrace_kinematics::latency::record(&bus, CELL, duration);
-    let jobs = trace_until(&gateway, Instant::now() + duration);
-    let (recorded, jobs) = tokio::join!(recorder, jobs);
-    let (recorded, jobs) = (recorded?, jobs?);
-    bus.close().await;
-    drop(served);
-    let stages = [
-        ("frame_to_observation", &recorded.frame_to_observation_ms),
-        (
-            "observation_to_command",
-            &recorded.observation_to_command_ms,
-        ),
-        ("frame_to_command", &recorded.frame_to_command_ms),
-    ];
-    let p99_ms = percentile(&recorded.frame_to_command_ms, 99.0);
-    if args.json {
-        let mut out = serde_json::Map::new();
-        for (name, values) in stages {
-            out.insert(
-                name.into(),
-                json!({
-                    "samples": values.len(),
-                    "p50_ms": percentile(values, 50.0),
-                    "p99_ms": percentile(values, 99.0),
-                }),
-            );
-        }
-        out.insert("p99_ms".into(), json!(p99_ms));
-        out.insert("jobs_succeeded".into(), json!(jobs));
-        out.insert("seconds".into(), json!(args.seconds));
-        println!("{}", Value::Object(out));
-        return Ok(true);
-    }
-    println!(
-        "{:<24} {:>8} {:>9} {:>9}",
-        "stage", "samples", "p50 ms", "p99 ms"
-    );
-    for (name, values) in stages {
-        println!(
-            "{name:<24} {:>8} {:>9.2} {:>9.2}",
-            values.len(),
-            percentile(values, 50.0),
-            percentile(values, 99.0)
-        );
-    }
-    println!("{jobs} jobs succeeded in {:.0} s", args.seconds);
-    Ok(true)
 }

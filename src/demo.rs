@@ -4,13 +4,14 @@
 //! the arm-driver drives a stand-in robot process (a CRI robot controller, a ROS 2 arm) that the
 //! demo starts, instead of simulating the arm itself.
 
+use crate::processes::Processes;
 use crate::{plot, summary};
 use anyhow::{Context, bail};
-use edgetrace_bus::Endpoints;
 use serde_json::{Value, json};
+use std::ffi::OsStr;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
@@ -119,84 +120,12 @@ const SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
 const JOB_TIMEOUT: Duration = Duration::from_secs(600);
 
-/// The processes the demo started; all are killed when this is dropped. A stand-in runs until
-/// its stdin closes: the second field keeps those open.
-struct Processes(Vec<(String, Child)>, Vec<ChildStdin>);
-
+/// The demo's own ways of starting processes: a service, a stand-in robot.
 impl Processes {
-    /// Starts `service` with `config`, logging to `{name}.log` in `logs`; `name` also names it
-    /// in errors.
-    fn spawn(
-        &mut self,
-        service: &str,
-        name: &str,
-        config: &Path,
-        logs: &Path,
-    ) -> anyhow::Result<()> {
-        let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
-        let child = Command::new(std::env::current_exe()?)
-            .args([service, "--config"])
-            .arg(config)
-            .stdin(Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("starting {service}"))?;
-        self.0.push((name.to_string(), child));
-        Ok(())
-    }
-
-    /// Starts the gateway with `config`, waits until it serves and returns where it listens.
-    fn spawn_gateway(&mut self, config: &Path, logs: &Path) -> anyhow::Result<Endpoints> {
-        let ready = logs.join("gateway.ready.json");
-        let _ = std::fs::remove_file(&ready);
-        let log = std::fs::File::create(logs.join("gateway.log"))?;
-        let child = Command::new(std::env::current_exe()?)
-            .args(["gateway", "--config"])
-            .arg(config)
-            .arg("--ready-file")
-            .arg(&ready)
-            .stdin(Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log)
-            .spawn()
-            .context("starting the gateway")?;
-        self.0.push(("gateway".to_string(), child));
-        let endpoints = Endpoints::wait_for(&ready, STARTUP_TIMEOUT, || {
-            self.check_alive(logs).map_err(|e| format!("{e:#}"))
-        })?;
-        anyhow::ensure!(
-            endpoints.http.is_some() && endpoints.zenoh_endpoint().is_some(),
-            "the gateway's ready file {} lacks its HTTP address or Zenoh locator",
-            ready.display()
-        );
-        Ok(endpoints)
-    }
-
-    /// Fails naming the first process that has exited.
-    fn check_alive(&mut self, logs: &Path) -> anyhow::Result<()> {
-        for (name, child) in &mut self.0 {
-            if let Some(status) = child.try_wait()? {
-                let log =
-                    std::fs::read_to_string(logs.join(format!("{name}.log"))).unwrap_or_default();
-                let tail: Vec<&str> = log.lines().rev().take(15).collect();
-                let tail: Vec<&str> = tail.into_iter().rev().collect();
-                bail!(
-                    "{name} exited ({status}); the end of its log:\n{}",
-                    tail.join("\n")
-                );
-            }
-        }
-        Ok(())
-    }
-}
-
-impl Drop for Processes {
-    fn drop(&mut self) {
-        for (_, child) in &mut self.0 {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
+    /// Starts `service` with `config`, logging to `{name}.log`; `name` also names it in errors.
+    fn spawn_service(&mut self, service: &str, name: &str, config: &Path) -> anyhow::Result<()> {
+        let config = config.as_os_str();
+        self.spawn(name, &[OsStr::new(service), OsStr::new("--config"), config])
     }
 }
 
@@ -350,7 +279,7 @@ const ROS2_JOINTS: [&str; 6] = [
 const ROS2_CONTROLLER: &str = "joint_trajectory_controller";
 
 impl Processes {
-    /// Starts a stand-in robot, `program` with `args`, logging to `{name}.log` in `logs`, and
+    /// Starts a stand-in robot, `program` with `args`, logging to `{name}.log`, and
     /// returns the first line it prints: where it listens. The rest of its output goes to the
     /// log; its stdin stays open until the demo ends.
     fn spawn_standin(
@@ -358,10 +287,9 @@ impl Processes {
         name: &str,
         program: &Path,
         args: &[String],
-        logs: &Path,
     ) -> anyhow::Result<String> {
         use std::io::BufRead;
-        let mut log = std::fs::File::create(logs.join(format!("{name}.log")))?;
+        let mut log = self.log_for(name)?;
         let mut child = Command::new(program)
             .args(args)
             .stdin(Stdio::piped())
@@ -370,8 +298,7 @@ impl Processes {
             .spawn()
             .with_context(|| format!("starting {name} ({})", program.display()))?;
         let stdout = child.stdout.take().expect("stdout is piped");
-        self.1.push(child.stdin.take().expect("stdin is piped"));
-        self.0.push((name.to_string(), child));
+        self.adopt(name, child);
         let (tx, first) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
             let mut lines = std::io::BufReader::new(stdout).lines();
@@ -387,17 +314,17 @@ impl Processes {
             match first.recv_timeout(Duration::from_millis(100)) {
                 Ok(line) => return Ok(line),
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
-                    self.check_alive(logs)?;
+                    self.check_alive()?;
                     if Instant::now() > deadline {
                         bail!(
                             "{name} did not say where it listens within {} s; see {}",
                             STARTUP_TIMEOUT.as_secs(),
-                            logs.display()
+                            self.logs().display()
                         );
                     }
                 }
                 Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
-                    self.check_alive(logs)?;
+                    self.check_alive()?;
                     bail!("{name} closed its output without saying where it listens");
                 }
             }
@@ -412,7 +339,6 @@ fn start_standin(
     driver: Driver,
     processes: &mut Processes,
     out: &Path,
-    logs: &Path,
 ) -> anyhow::Result<(String, String)> {
     let home = edgetrace_robot::robot::RobotModel::mover6().home();
     let list = |values: Vec<f64>| {
@@ -447,7 +373,7 @@ fn start_standin(
         "--initial".to_string(),
         initial,
     ];
-    let first = processes.spawn_standin(name, &program, &args, logs)?;
+    let first = processes.spawn_standin(name, &program, &args)?;
     if driver == Driver::Cri {
         let port: u16 = first
             .strip_prefix("listening on ")
@@ -538,8 +464,8 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         None => args.camera_rate_hz,
     };
     std::fs::write(&gateway_file, gateway_config(&store))?;
-    let mut processes = Processes(Vec::new(), Vec::new());
-    let gateway = processes.spawn_gateway(&gateway_file, &logs)?;
+    let mut processes = Processes::new(&logs)?;
+    let gateway = processes.spawn_gateway(&gateway_file, STARTUP_TIMEOUT)?;
     let gateway_zenoh = gateway
         .zenoh_endpoint()
         .expect("checked when read")
@@ -549,7 +475,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         let mut err = std::io::stderr();
         let _ = writeln!(err, "{line}");
     };
-    let (arm_section, arm) = start_standin(args.driver, &mut processes, &args.out, &logs)?;
+    let (arm_section, arm) = start_standin(args.driver, &mut processes, &args.out)?;
     if args.driver != Driver::Sim {
         say(format!("started {arm}"));
     }
@@ -582,7 +508,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             } else {
                 service.to_string()
             };
-            processes.spawn(service, &name, cell_file, &logs)?;
+            processes.spawn_service(service, &name, cell_file)?;
         }
     }
     let names: Vec<&str> = cells.iter().map(|(c, _)| c.as_str()).collect();
@@ -598,7 +524,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         .timeout(Duration::from_secs(10))
         .build()?;
     for cell in &names {
-        wait_for_cell(&http, &base, cell, &mut processes, &logs).await?;
+        wait_for_cell(&http, &base, cell, &mut processes).await?;
         say(format!(
             "{cell} is ready ({:.1} s)",
             started.elapsed().as_secs_f64()
@@ -626,7 +552,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     let id = job["id"].as_str().context("job without an id")?.to_string();
     say(format!("job {id} submitted"));
 
-    let job = follow_job(&http, &base, &id, &mut processes, &logs).await?;
+    let job = follow_job(&http, &base, &id, &mut processes).await?;
     let png = args.out.join("trace.png");
     let drawn = plot::draw_trace(&job, &png);
     if let Err(e) = &drawn {
@@ -702,11 +628,10 @@ async fn wait_for_cell(
     base: &str,
     cell: &str,
     processes: &mut Processes,
-    logs: &Path,
 ) -> anyhow::Result<()> {
     let deadline = Instant::now() + STARTUP_TIMEOUT;
     loop {
-        processes.check_alive(logs)?;
+        processes.check_alive()?;
         if let Ok(response) = http.get(format!("{base}/v1/cells")).send().await
             && let Ok(cells) = response.json::<Value>().await
             && cells["cells"]
@@ -719,7 +644,7 @@ async fn wait_for_cell(
             bail!(
                 "{cell} was not ready within {} s; see {}",
                 STARTUP_TIMEOUT.as_secs(),
-                logs.display()
+                processes.logs().display()
             );
         }
         tokio::time::sleep(Duration::from_millis(250)).await;
@@ -731,12 +656,11 @@ async fn follow_job(
     base: &str,
     id: &str,
     processes: &mut Processes,
-    logs: &Path,
 ) -> anyhow::Result<Value> {
     let deadline = Instant::now() + JOB_TIMEOUT;
     let mut last_line = String::new();
     loop {
-        processes.check_alive(logs)?;
+        processes.check_alive()?;
         let job: Value = http
             .get(format!("{base}/v1/jobs/{id}"))
             .send()

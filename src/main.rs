@@ -8,12 +8,17 @@
 //! access control.
 
 mod bench;
+mod bench_cell;
+mod bench_cells;
+mod bench_latency;
+mod bench_shm;
 mod calibrate;
 mod certs;
 mod demo;
 mod detect;
 mod evaluate;
 mod plot;
+mod processes;
 mod replay;
 mod summary;
 mod venv;
@@ -57,7 +62,7 @@ enum Command {
     /// Runs the detector on your own files: colour + depth PNGs, a folder, a .bag or a .mcap.
     Detect(detect::DetectArgs),
     /// Performance figures, each measured in one run: the detector against a Python reference,
-    /// the frame-to-command latency.
+    /// the frame-to-command latency, frames through shared memory, cells per host.
     #[command(subcommand)]
     Bench(bench::Bench),
     /// Makes the bus's CA, a certificate per service and the router's mTLS + access-control config.

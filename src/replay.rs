@@ -44,8 +44,9 @@ pub fn compare(recorded: &EdgeObservation, replayed: &EdgeObservation) -> Compar
     let mut c = Comparison::default();
     if recorded.method != replayed.method {
         c.differences.push(format!(
-            "method: recorded {:?}, replayed {:?}",
-            recorded.method, replayed.method
+            "method: recorded {}, replayed {}",
+            recorded.method().name(),
+            replayed.method().name()
         ));
     }
     if recorded.error != replayed.error {
@@ -140,7 +141,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<bool> {
         else {
             continue;
         };
-        let method = Method::parse(&recorded.method)
+        let method = Method::of_wire(recorded.method)
             .map_err(|e| anyhow::anyhow!("{}: frame {sequence}: {e}", args.file.display()))?;
         let replayed = observe(frame, &intrinsics, &config, method);
         let c = compare(recorded, &replayed);
@@ -149,7 +150,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<bool> {
         all_reproduced &= c.differences.is_empty();
         rows.push(json!({
             "frame_sequence": sequence,
-            "method": recorded.method,
+            "method": recorded.method().name(),
             "recorded_points": recorded.points_camera.len(),
             "replayed_points": replayed.points_camera.len(),
             "max_pixel_offset_px": c.max_pixel_px,
@@ -220,7 +221,7 @@ mod tests {
 
     fn observation(pixels: &[(u32, u32)], z: f64) -> EdgeObservation {
         EdgeObservation {
-            method: "acute".into(),
+            method: edgetrace_proto::v1::TraceMode::Acute as i32,
             pixels: pixels.iter().map(|&(u, v)| Pixel { u, v }).collect(),
             points_camera: pixels
                 .iter()

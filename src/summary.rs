@@ -96,7 +96,7 @@ mod tests {
             "{t}"
         );
         let line = progress_line(
-            &json!({"state": "running", "progress": {"fraction": 0.5, "phase": "moving"}}),
+            &json!({"state": "running", "progress": {"fraction": 0.5, "phase": "tracing"}}),
         );
         assert!(line.contains("##########.........."), "{line}");
         assert!(line.contains(" 50%"), "{line}");

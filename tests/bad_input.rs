@@ -13,22 +13,16 @@ use edgetrace_proto::v1::{
 use prost::Message;
 use std::time::Duration;
 
-fn far_cell_config(zenoh: &str) -> String {
-    format!(
-        r#"cell = "cell-far"
-[bus]
-connect = ["{zenoh}"]
-listen = ["tcp/127.0.0.1:0"]
-[robot]
-t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
-t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
-[camera]
-rate_hz = 5.0
-[trace]
-# 0.9 m in front of the base: the flange would be far beyond the Mover6's 0.54 m reach.
-observation_tool_pose = {{ xyz = [0.9, 0.0, 0.3], rpy = [0.0, 1.5707963267948966, 0.0] }}
-"#
-    )
+/// A cell whose observation pose is 0.9 m in front of the base: the flange would be far
+/// beyond the Mover6's 0.54 m reach.
+fn far_cell(zenoh: &str) -> CellFile {
+    CellFile::sim("cell-far", &[zenoh.to_string()])
+        .set("camera", "rate_hz", 5.0)
+        .set(
+            "trace",
+            "observation_tool_pose",
+            pose([0.9, 0.0, 0.3], [0.0, std::f64::consts::FRAC_PI_2, 0.0]),
+        )
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -76,23 +70,24 @@ async fn bad_input_is_refused_survived_and_reported() {
     // Garbage on every key of the cell, and commands the arm must refuse.
     let session = zenoh_session(&served.zenoh).await;
     let cell = "cell-1";
+    let cell_id: edgetrace_bus::CellId = cell.parse().unwrap();
     let before = latest_arm_state(&session, cell).await;
     let garbage = vec![0xffu8; 64];
     for key in [
-        keys::camera_info(cell),
-        keys::camera_frame(cell),
-        keys::detector_edge(cell),
-        keys::arm_state(cell),
-        keys::arm_command(cell),
-        keys::trace_progress(cell),
-        keys::trace_result(cell),
+        keys::camera_info(&cell_id).to_string(),
+        keys::camera_frame(&cell_id).to_string(),
+        keys::detector_edge(&cell_id).to_string(),
+        keys::arm_state(&cell_id).to_string(),
+        keys::arm_command(&cell_id).to_string(),
+        keys::trace_progress(&cell_id).to_string(),
+        keys::trace_result(&cell_id).to_string(),
     ] {
         session.put(key.clone(), garbage.clone()).await.unwrap();
     }
     for key in [
-        keys::trace_start(cell),
-        keys::trace_cancel(cell),
-        keys::ground_truth(cell),
+        keys::trace_start(&cell_id).to_string(),
+        keys::trace_cancel(&cell_id).to_string(),
+        keys::ground_truth(&cell_id).to_string(),
     ] {
         let replies = session
             .get(key.clone())
@@ -123,7 +118,10 @@ async fn bad_input_is_refused_survived_and_reported() {
             })),
         };
         session
-            .put(keys::arm_command(cell), command.encode_to_vec())
+            .put(
+                keys::arm_command(&cell_id).to_string(),
+                command.encode_to_vec(),
+            )
             .await
             .unwrap();
     }
@@ -148,14 +146,8 @@ async fn bad_input_is_refused_survived_and_reported() {
 
     // A cell whose target is out of reach: the job fails with the reason, the arm never moves.
     let far = tempfile::tempdir().unwrap();
-    let config = path_in(&far, "cell-far.toml");
-    std::fs::write(&config, far_cell_config(&served.zenoh)).unwrap();
-    let _far_cell = Children(
-        ["arm-driver", "camera", "detector", "kinematics"]
-            .iter()
-            .map(|s| start_service(s, &config, &path_in(&far, &format!("{s}.log"))).0)
-            .collect(),
-    );
+    let config = far_cell(&served.zenoh).write_in(far.path());
+    let _far_cell = start_cell(&config, far.path());
     wait_for_cell(&base, "cell-far", Duration::from_secs(60)).await;
     let parked = latest_arm_state(&session, "cell-far").await;
     let (status, job) = post_job(&base, r#"{"cell": "cell-far", "mode": "acute"}"#).await;

@@ -6,8 +6,8 @@ use edgetrace_bus::BusConfig;
 use edgetrace_camera::service::CameraConfig;
 use edgetrace_detector::service::DetectorSection;
 use edgetrace_gateway::config::GatewayConfig;
-use edgetrace_kinematics::mobile::BaseSettings;
-use edgetrace_kinematics::plan::TraceSettings;
+use edgetrace_planning::plan::TraceSettings;
+use edgetrace_robot::base::BaseSettings;
 use std::path::{Path, PathBuf};
 
 /// Where the compose file mounts `deploy/config/`.

@@ -31,13 +31,11 @@ struct Cell {
 }
 
 async fn cell_on(robot: &StandIn, dir: &std::path::Path) -> Cell {
-    let config = dir.join("gateway.toml");
-    std::fs::write(&config, gateway_config(&dir.join("jobs.db"), &[], None)).unwrap();
-    let gateway = start_gateway(&config, &dir.join("gateway.log"), &[]);
+    let gateway = start_local_gateway(dir);
     let cell_file = dir.join(format!("{CELL}.toml"));
     std::fs::write(
         &cell_file,
-        sim_cell_config(CELL, std::slice::from_ref(&gateway.zenoh))
+        CellFile::sim(CELL, std::slice::from_ref(&gateway.zenoh)).to_toml()
             + &cri_arm_section(robot.cri_port()),
     )
     .unwrap();
@@ -58,15 +56,7 @@ async fn cell_on(robot: &StandIn, dir: &std::path::Path) -> Cell {
 
 /// Submits a job and waits until the tool is 20 mm along the edge; its id.
 async fn trace_a_little(base: &str) -> String {
-    let (status, job) = post_job(base, &format!(r#"{{"cell": "{CELL}"}}"#)).await;
-    assert_eq!(status, 201, "{job}");
-    let id = job["id"].as_str().unwrap().to_string();
-    wait_until_tracing(base, &id).await;
-    wait_for_job_state(base, &id, Duration::from_secs(60), |j| {
-        j["progress"]["traced_length_m"].as_f64() > Some(0.02)
-    })
-    .await;
-    id
+    start_tracing(base, CELL, 0.02).await
 }
 
 #[test]
@@ -150,7 +140,7 @@ fn dropped_link_mid_trace_fails_the_job_the_driver_reconnects_and_sigterm_stops_
         // Only the newest state is kept: the last one the driver published.
         let states = cell
             .session
-            .declare_subscriber(edgetrace_bus::keys::arm_state(CELL))
+            .declare_subscriber(arm_state_key(CELL))
             .with(zenoh::handlers::RingChannel::new(1))
             .await
             .unwrap();

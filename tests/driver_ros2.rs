@@ -28,17 +28,11 @@ fn dropped_link_mid_trace_fails_the_job_naming_joint_states_and_sigterm_holds_th
     runtime().block_on(async {
         let dir = tempfile::tempdir().unwrap();
         let mut arm = StandIn::ros2(dir.path());
-        let config = dir.path().join("gateway.toml");
-        std::fs::write(
-            &config,
-            gateway_config(&dir.path().join("jobs.db"), &[], None),
-        )
-        .unwrap();
-        let gateway = start_gateway(&config, &dir.path().join("gateway.log"), &[]);
+        let gateway = start_local_gateway(dir.path());
         let cell_file = dir.path().join(format!("{CELL}.toml"));
         std::fs::write(
             &cell_file,
-            sim_cell_config(CELL, std::slice::from_ref(&gateway.zenoh))
+            CellFile::sim(CELL, std::slice::from_ref(&gateway.zenoh)).to_toml()
                 + &ros2_arm_section(&arm.first),
         )
         .unwrap();
@@ -51,17 +45,7 @@ fn dropped_link_mid_trace_fails_the_job_naming_joint_states_and_sigterm_holds_th
         let base = gateway.base.clone();
         wait_for_cell(&base, CELL, Duration::from_secs(120)).await;
         let session = zenoh_session(&gateway.zenoh).await;
-        let trace_a_little = async || {
-            let (status, job) = post_job(&base, &format!(r#"{{"cell": "{CELL}"}}"#)).await;
-            assert_eq!(status, 201, "{job}");
-            let id = job["id"].as_str().unwrap().to_string();
-            wait_until_tracing(&base, &id).await;
-            wait_for_job_state(&base, &id, Duration::from_secs(60), |j| {
-                j["progress"]["traced_length_m"].as_f64() > Some(0.02)
-            })
-            .await;
-            id
-        };
+        let trace_a_little = async || start_tracing(&base, CELL, 0.02).await;
         let id = trace_a_little().await;
 
         let dropped = Instant::now();
@@ -100,7 +84,7 @@ fn dropped_link_mid_trace_fails_the_job_naming_joint_states_and_sigterm_holds_th
         // SIGTERM to the arm-driver mid-motion: it holds the arm where it was (one point,
         // its trajectory 1 on the controller's topic), leaves the graph, exits 0.
         let states = session
-            .declare_subscriber(edgetrace_bus::keys::arm_state(CELL))
+            .declare_subscriber(arm_state_key(CELL))
             .with(zenoh::handlers::RingChannel::new(1))
             .await
             .unwrap();

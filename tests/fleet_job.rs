@@ -20,39 +20,14 @@ const CELLS: [(&str, f64); 2] = [("cell-a", 0.25), ("cell-b", -0.20)];
 const START: [f64; 3] = [0.5, 0.5, 0.22];
 const END: [f64; 3] = [0.5, -0.5, 0.22];
 
-fn cell_config(cell: &str, base_y: f64, connect: &str) -> String {
-    format!(
-        r#"cell = "{cell}"
-[bus]
-connect = ["{connect}"]
-listen = ["tcp/127.0.0.1:0"]
-[robot]
-model = "mover6"
-t_world_base = {{ xyz = [0.0, {base_y}, 0.0] }}
-t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
-t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
-[camera]
-source = "sim"
-scene = "aerostructure-1000"
-rate_hz = 6.0
-[trace]
-standoff_m = 0.10
-tool_speed_m_s = 0.04
-"#
-    )
-}
-
+/// A simulated cell with its base `base_y` along world y, looking at the 1 m plate.
 fn start_cell(dir: &Path, cell: &str, base_y: f64, gateway: &str) -> Children {
-    let config = dir.join(format!("{cell}.toml"));
-    std::fs::write(&config, cell_config(cell, base_y, gateway)).unwrap();
-    Children(
-        CELL_SERVICES
-            .iter()
-            .map(|service| {
-                start_service(service, &config, &dir.join(format!("{cell}-{service}.log"))).0
-            })
-            .collect(),
-    )
+    let config = CellFile::sim(cell, &[gateway.to_string()])
+        .base_at(0.0, base_y)
+        .set("camera", "scene", "aerostructure-1000")
+        .set("camera", "rate_hz", 6.0)
+        .write_in(dir);
+    common::start_cell(&config, dir)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

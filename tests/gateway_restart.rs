@@ -20,7 +20,7 @@ async fn submit(base: &str) -> String {
 /// Waits until the job is moving along the edge (past its first segment's progress report).
 async fn wait_until_tracing(base: &str, id: &str) {
     wait_for_job_state(base, id, Duration::from_secs(120), |j| {
-        j["state"] == "running" && j["progress"]["phase"] == "moving"
+        j["state"] == "running" && j["progress"]["phase"] == "tracing"
     })
     .await;
 }
@@ -32,7 +32,9 @@ async fn wait_until_gone(endpoint: &str, service: &str) {
         connect: vec![endpoint.to_string()],
         ..Default::default()
     };
-    let bus = edgetrace_bus::Bus::open(&config, "observer").await.unwrap();
+    let bus = edgetrace_bus::Bus::open(&config, &"observer".parse().unwrap())
+        .await
+        .unwrap();
     let deadline = std::time::Instant::now() + Duration::from_secs(10);
     loop {
         let alive = bus

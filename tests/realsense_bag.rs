@@ -11,7 +11,7 @@
 
 mod common;
 
-use common::{BIN, Children, start_service, zenoh_of, zenoh_session};
+use common::{BIN, Children, arm_state_key, start_service, zenoh_of, zenoh_session};
 use edgetrace_bus::{Endpoints, keys};
 use edgetrace_camera::replay::ReplaySource;
 use edgetrace_camera::source::FrameSource;
@@ -106,7 +106,11 @@ async fn the_bag_plays_through_the_camera_service_with_its_intrinsics_and_edge()
     let session = zenoh_session(&zenoh_of(&endpoints)).await;
 
     // camera/info: the recording's colour camera and depth units.
-    let info: CameraInfo = next(&session, keys::camera_info(CELL)).await;
+    let info: CameraInfo = next(
+        &session,
+        keys::camera_info(&CELL.parse::<edgetrace_bus::CellId>().unwrap()).to_string(),
+    )
+    .await;
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(office.join("intrinsics.json")).unwrap())
             .unwrap();
@@ -158,12 +162,16 @@ async fn the_bag_plays_through_the_camera_service_with_its_intrinsics_and_edge()
         let mut tick = tokio::time::interval(Duration::from_millis(50));
         loop {
             tick.tick().await;
-            arm.put(keys::arm_state(CELL), state.encode_to_vec())
+            arm.put(arm_state_key(CELL), state.encode_to_vec())
                 .await
                 .unwrap();
         }
     });
-    let frame: RgbdFrame = next(&session, keys::camera_frame(CELL)).await;
+    let frame: RgbdFrame = next(
+        &session,
+        keys::camera_frame(&CELL.parse::<edgetrace_bus::CellId>().unwrap()).to_string(),
+    )
+    .await;
     stand_in.abort();
     assert_eq!((frame.width, frame.height), (width, height));
     let depth: Vec<u16> = frame

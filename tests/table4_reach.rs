@@ -21,30 +21,17 @@ const OBSERVATION_TOOL_XYZ: [f64; 3] = [0.40, 0.15, 0.22];
 const TOOL_M: f64 = 0.10;
 
 /// A simulated Mover6 cell with its base at `base_xy` (world) looking at the aerostructure
-/// (front face at world x = 0.5 m, y from -0.3 to +0.3 m), D435 depth noise on, and `extra`
-/// sections (a `[base]`, or nothing for a fixed base).
-fn cell_config(cell: &str, zenoh: &str, base_xy: [f64; 2], extra: &str) -> String {
-    let [x, y] = base_xy;
-    format!(
-        r#"cell = "{cell}"
-[bus]
-connect = ["{zenoh}"]
-listen = ["tcp/127.0.0.1:0"]
-[robot]
-model = "mover6"
-t_world_base = {{ xyz = [{x}, {y}, 0.0] }}
-t_flange_tool = {{ xyz = [0.0, 0.0, {TOOL_M}] }}
-t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
-[camera]
-source = "sim"
-scene = "aerostructure-600"
-rate_hz = 10.0
-noise = "d435"
-[trace]
-standoff_m = 0.10
-tool_speed_m_s = 0.04
-{extra}"#
-    )
+/// (front face at world x = 0.5 m, y from -0.3 to +0.3 m), D435 depth noise on, and a `[base]`
+/// with `base` set (or none, for a fixed base).
+fn cell_file(cell: &str, zenoh: &str, base_xy: [f64; 2], base: Option<(&str, f64)>) -> CellFile {
+    let file = CellFile::sim(cell, &[zenoh.to_string()])
+        .base_at(base_xy[0], base_xy[1])
+        .set("robot", "t_flange_tool", pose([0.0, 0.0, TOOL_M], [0.0; 3]))
+        .set("camera", "noise", "d435");
+    match base {
+        Some((key, value)) => file.set("base", key, value),
+        None => file,
+    }
 }
 
 /// Case 1: the base 0.35 m behind the demo cell's place, so the edge is 0.85 m ahead of it and
@@ -52,25 +39,20 @@ tool_speed_m_s = 0.04
 const CASE_1_BASE: [f64; 2] = [-0.35, 0.0];
 /// Case 2: behind and 0.35 m to the side: the edge is ahead and to the right, out of reach.
 const CASE_2_BASE: [f64; 2] = [-0.30, 0.35];
-const MOBILE: &str = "[base]\nmax_speed_m_s = 0.15\n";
+const MOBILE: Option<(&str, f64)> = Some(("max_speed_m_s", 0.15));
 /// A base whose driver accepts moves of 5 cm at most: the move the cell needs is refused.
-const SHORT_MOVES: &str = "[base]\nmax_move_m = 0.05\n";
+const SHORT_MOVES: Option<(&str, f64)> = Some(("max_move_m", 0.05));
 
 struct Cell {
     _services: Children,
     _dir: tempfile::TempDir,
 }
 
-fn start_cell(name: &str, zenoh: &str, base_xy: [f64; 2], extra: &str) -> Cell {
+fn start_cell(name: &str, zenoh: &str, base_xy: [f64; 2], base: Option<(&str, f64)>) -> Cell {
     let dir = tempfile::tempdir().unwrap();
-    let config = path_in(&dir, &format!("{name}.toml"));
-    std::fs::write(&config, cell_config(name, zenoh, base_xy, extra)).unwrap();
-    let services = CELL_SERVICES
-        .iter()
-        .map(|s| start_service(s, &config, &path_in(&dir, &format!("{s}.log"))).0)
-        .collect();
+    let config = cell_file(name, zenoh, base_xy, base).write_in(dir.path());
     Cell {
-        _services: Children(services),
+        _services: common::start_cell(&config, dir.path()),
         _dir: dir,
     }
 }
@@ -134,7 +116,7 @@ async fn edges_out_of_reach_are_refused_before_motion_or_reached_by_moving_the_b
 
     // Case 1 on a fixed base: refused from the observation pose, the arm goes no further.
     {
-        let _cell = start_cell("case1-fixed", &zenoh, CASE_1_BASE, "");
+        let _cell = start_cell("case1-fixed", &zenoh, CASE_1_BASE, None);
         let job = run_job(&base, "case1-fixed").await;
         assert_eq!(job["state"], "failed", "{job}");
         let error = job["error"].as_str().unwrap();

@@ -1,9 +1,14 @@
 //! Shared by the end-to-end tests: runs `edgetrace demo --serve` as a real process tree (gateway
 //! and a simulated cell, Zenoh peers on loopback) and talks to it over HTTP and Zenoh.
 
-#![allow(dead_code)] // each test binary uses part of this
+#![allow(dead_code, unused_imports)] // each test binary uses part of this
 
+mod cell_file;
+mod mid_trace;
+
+pub use cell_file::{CellFile, pose};
 use edgetrace_bus::Endpoints;
+pub use mid_trace::MidTrace;
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -239,35 +244,29 @@ pub fn toml_list(endpoints: &[String]) -> String {
     format!("[{}]", quoted.join(", "))
 }
 
-/// A simulated Mover6 cell tracing the 600 mm aerostructure edge; each service listens on a
-/// port of its own and connects to the `connect` endpoints (Zenoh peers on loopback).
-pub fn sim_cell_config(cell: &str, connect: &[String]) -> String {
-    format!(
-        r#"cell = "{cell}"
-[bus]
-connect = {}
-listen = ["tcp/127.0.0.1:0"]
-[robot]
-model = "mover6"
-t_flange_tool = {{ xyz = [0.0, 0.0, 0.10] }}
-t_flange_camera = {{ xyz = [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }}
-[camera]
-source = "sim"
-scene = "aerostructure-600"
-rate_hz = 10.0
-[trace]
-standoff_m = 0.10
-tool_speed_m_s = 0.04
-"#,
-        toml_list(connect)
+/// Starts the four services of the cell `config` describes, as separate processes, each
+/// logging to `{log_dir}/{cell-file stem}-{service}.log`.
+pub fn start_cell(config: &Path, log_dir: &Path) -> Children {
+    let stem = config.file_stem().unwrap().to_string_lossy().into_owned();
+    Children(
+        CELL_SERVICES
+            .iter()
+            .map(|service| {
+                start_service(
+                    service,
+                    config,
+                    &log_dir.join(format!("{stem}-{service}.log")),
+                )
+                .0
+            })
+            .collect(),
     )
 }
 
-/// Starts a simulated cell's four services as separate processes, each listening on a port of
-/// its own and connecting to `peers`; returns them and the endpoint each listens on.
+/// Starts a simulated cell ([`CellFile::sim`]) whose services connect to `peers`; returns them
+/// and the endpoint each listens on.
 pub fn start_sim_cell(dir: &Path, cell: &str, peers: &[String]) -> (Children, Vec<String>) {
-    let config = dir.join(format!("{cell}.toml"));
-    std::fs::write(&config, sim_cell_config(cell, peers)).unwrap();
+    let config = CellFile::sim(cell, peers).write_in(dir);
     let (children, endpoints) = CELL_SERVICES
         .iter()
         .map(|service| {
@@ -290,6 +289,14 @@ pub fn gateway_config(store: &Path, connect: &[String], token_env: Option<&str>)
         store.display(),
         toml_list(connect)
     )
+}
+
+/// Starts a gateway with its job store in `dir`, no API token and nothing to connect to (the
+/// cells connect to it), logging to `{dir}/gateway.log`.
+pub fn start_local_gateway(dir: &Path) -> Gateway {
+    let config = dir.join("gateway.toml");
+    std::fs::write(&config, gateway_config(&dir.join("jobs.db"), &[], None)).unwrap();
+    start_gateway(&config, &dir.join("gateway.log"), &[])
 }
 
 /// A running gateway: its process, HTTP base URL and Zenoh endpoint.
@@ -342,13 +349,19 @@ pub async fn zenoh_session(endpoint: &str) -> zenoh::Session {
     zenoh::open(config.to_zenoh().unwrap()).await.unwrap()
 }
 
+/// The key of `cell`'s arm states, for a plain Zenoh session.
+pub fn arm_state_key(cell: &str) -> String {
+    let cell: edgetrace_bus::CellId = cell.parse().unwrap();
+    edgetrace_bus::keys::arm_state(&cell).to_string()
+}
+
 /// The next `ArmState` the cell's arm driver publishes (it publishes at 100 Hz).
 pub async fn latest_arm_state(
     session: &zenoh::Session,
     cell: &str,
 ) -> edgetrace_proto::v1::ArmState {
     let subscriber = session
-        .declare_subscriber(edgetrace_bus::keys::arm_state(cell))
+        .declare_subscriber(arm_state_key(cell))
         .await
         .unwrap();
     let sample = tokio::time::timeout(Duration::from_secs(5), subscriber.recv_async())
@@ -366,7 +379,7 @@ pub async fn arm_states(
     n: usize,
 ) -> Vec<edgetrace_proto::v1::ArmState> {
     let subscriber = session
-        .declare_subscriber(edgetrace_bus::keys::arm_state(cell))
+        .declare_subscriber(arm_state_key(cell))
         .await
         .unwrap();
     let mut states = Vec::new();
@@ -433,10 +446,23 @@ pub async fn wait_for_arm_state(
     }
 }
 
+/// Submits a job on `cell` and waits until it has traced `at_least_m` of the edge; its id.
+pub async fn start_tracing(base: &str, cell: &str, at_least_m: f64) -> String {
+    let (status, job) = post_job(base, &format!(r#"{{"cell": "{cell}"}}"#)).await;
+    assert_eq!(status, 201, "{job}");
+    let id = job["id"].as_str().unwrap().to_string();
+    wait_until_tracing(base, &id).await;
+    wait_for_job_state(base, &id, Duration::from_secs(60), |j| {
+        j["progress"]["traced_length_m"].as_f64() > Some(at_least_m)
+    })
+    .await;
+    id
+}
+
 /// Waits until the job is running and moving along the edge.
 pub async fn wait_until_tracing(base: &str, id: &str) {
     wait_for_job_state(base, id, Duration::from_secs(120), |j| {
-        j["state"] == "running" && j["progress"]["phase"] == "moving"
+        j["state"] == "running" && j["progress"]["phase"] == "tracing"
     })
     .await;
 }

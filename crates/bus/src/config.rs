@@ -83,6 +83,11 @@ pub struct BusConfig {
     pub zenoh_config_file: Option<String>,
     /// Mutual TLS (`[bus.tls]`); without it links are plain TCP (the demo's loopback default).
     pub tls: Option<TlsConfig>,
+    /// Zenoh's shared memory for large messages (frames) to peers on this host; on by default:
+    /// `edgetrace bench shm` measured half the CPU per 848x480 frame on both ends, and the
+    /// same frame rates (docs/performance.md). Links to other hosts use the network whatever
+    /// this says.
+    pub shared_memory: bool,
 }
 
 impl Default for BusConfig {
@@ -94,6 +99,7 @@ impl Default for BusConfig {
             multicast_scouting: false,
             zenoh_config_file: None,
             tls: None,
+            shared_memory: true,
         }
     }
 }
@@ -166,6 +172,14 @@ impl BusConfig {
         // Keep retrying a connect endpoint that is not up yet instead of failing the start.
         set(&mut config, "connect/timeout_ms", "-1".into())?;
         set(&mut config, "connect/exit_on_failure", "false".into())?;
+        // A link that goes (the router restarted, the network cut) is retried soon and then
+        // every second, so a client is back within about a second of its router (Zenoh's
+        // default backs off to once every 4 s).
+        set(
+            &mut config,
+            "connect/retry",
+            r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#.into(),
+        )?;
         if let Some(tls) = self.tls.as_ref().map(TlsConfig::resolved) {
             // The same certificate serves both ends of a link: when this service connects
             // (client side) and when a peer connects to one of its listeners (server side).

@@ -15,9 +15,15 @@
 //! edgetrace/cell/{cell}/info               queryable: (any) -> CellInfo
 //! edgetrace/cell/{cell}/trace/progress     TraceProgress
 //! edgetrace/cell/{cell}/trace/result       TraceResult
+//! edgetrace/cell/{cell}/trace/status       queryable: (any) -> TraceStatus
 //! edgetrace/cell/{cell}/alive/{service}    liveliness token per running service
 //! ```
 
+use edgetrace_proto::v1;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::marker::PhantomData;
+use std::str::FromStr;
 use thiserror::Error;
 
 pub const ROOT: &str = "edgetrace";
@@ -46,53 +52,219 @@ pub fn validate_name(what: &'static str, value: &str) -> Result<(), InvalidName>
     }
 }
 
-fn cell_key(cell: &str, suffix: &str) -> String {
-    format!("{ROOT}/cell/{cell}/{suffix}")
+/// A cell's name, checked once where it enters (a cell file, a request, a key) so that every
+/// key built from it is a plain, single-segment key.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct CellId(String);
+
+impl CellId {
+    pub fn new(name: impl Into<String>) -> Result<Self, InvalidName> {
+        let name = name.into();
+        validate_name("cell", &name)?;
+        Ok(Self(name))
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
 }
 
-pub fn camera_info(cell: &str) -> String {
-    cell_key(cell, "camera/info")
+impl FromStr for CellId {
+    type Err = InvalidName;
+    fn from_str(name: &str) -> Result<Self, Self::Err> {
+        Self::new(name)
+    }
 }
-pub fn camera_frame(cell: &str) -> String {
-    cell_key(cell, "camera/frame")
+
+impl TryFrom<String> for CellId {
+    type Error = InvalidName;
+    fn try_from(name: String) -> Result<Self, Self::Error> {
+        Self::new(name)
+    }
 }
-pub fn ground_truth(cell: &str) -> String {
-    cell_key(cell, "camera/ground_truth")
+
+impl From<CellId> for String {
+    fn from(cell: CellId) -> Self {
+        cell.0
+    }
 }
-pub fn detector_edge(cell: &str) -> String {
-    cell_key(cell, "detector/edge")
+
+/// A cell id reads as the plain name it is.
+impl std::ops::Deref for CellId {
+    type Target = str;
+    fn deref(&self) -> &str {
+        &self.0
+    }
 }
-pub fn detector_method(cell: &str) -> String {
-    cell_key(cell, "detector/method")
+
+impl fmt::Display for CellId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
 }
-pub fn arm_state(cell: &str) -> String {
-    cell_key(cell, "arm/state")
+
+impl PartialEq<str> for CellId {
+    fn eq(&self, other: &str) -> bool {
+        self.0 == other
+    }
 }
-pub fn arm_command(cell: &str) -> String {
-    cell_key(cell, "arm/command")
+
+impl PartialEq<CellId> for String {
+    fn eq(&self, other: &CellId) -> bool {
+        *self == other.0
+    }
 }
-pub fn base_state(cell: &str) -> String {
-    cell_key(cell, "base/state")
+
+impl PartialEq<CellId> for str {
+    fn eq(&self, other: &CellId) -> bool {
+        *self == other.0
+    }
 }
-pub fn base_command(cell: &str) -> String {
-    cell_key(cell, "base/command")
+
+impl PartialEq<&str> for CellId {
+    fn eq(&self, other: &&str) -> bool {
+        self.0 == *other
+    }
 }
-pub fn trace_start(cell: &str) -> String {
-    cell_key(cell, "trace/start")
+
+/// Which cells a key names: one [`CellId`], or [`AnyCell`] for a subscriber that listens to
+/// every cell (the gateway's fleet view).
+pub trait Cells {
+    fn segment(&self) -> &str;
 }
-pub fn trace_cancel(cell: &str) -> String {
-    cell_key(cell, "trace/cancel")
+
+impl Cells for CellId {
+    fn segment(&self) -> &str {
+        &self.0
+    }
 }
-pub fn trace_progress(cell: &str) -> String {
-    cell_key(cell, "trace/progress")
+
+/// Every cell: the `*` segment of a subscriber's key.
+pub struct AnyCell;
+
+impl Cells for AnyCell {
+    fn segment(&self) -> &str {
+        "*"
+    }
 }
-pub fn trace_result(cell: &str) -> String {
-    cell_key(cell, "trace/result")
+
+/// A published key whose every message is an `M`.
+pub struct Topic<M> {
+    key: String,
+    _message: PhantomData<fn() -> M>,
 }
-pub fn cell_info(cell: &str) -> String {
-    cell_key(cell, "info")
+
+/// A queryable key: requests are `Q`, replies `R`.
+pub struct Service<Q, R> {
+    key: String,
+    _messages: PhantomData<fn(Q) -> R>,
 }
-pub fn alive(cell: &str, service: &str) -> String {
+
+impl<M> Topic<M> {
+    fn new(key: String) -> Self {
+        Self {
+            key,
+            _message: PhantomData,
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.key
+    }
+}
+
+impl<Q, R> Service<Q, R> {
+    fn new(key: String) -> Self {
+        Self {
+            key,
+            _messages: PhantomData,
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.key
+    }
+}
+
+impl<M> Clone for Topic<M> {
+    fn clone(&self) -> Self {
+        Self::new(self.key.clone())
+    }
+}
+
+impl<Q, R> Clone for Service<Q, R> {
+    fn clone(&self) -> Self {
+        Self::new(self.key.clone())
+    }
+}
+
+impl<M> fmt::Display for Topic<M> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.key)
+    }
+}
+
+impl<Q, R> fmt::Display for Service<Q, R> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.key)
+    }
+}
+
+fn cell_key(cell: &impl Cells, suffix: &str) -> String {
+    format!("{ROOT}/cell/{}/{suffix}", cell.segment())
+}
+
+pub fn camera_info(cell: &impl Cells) -> Topic<v1::CameraInfo> {
+    Topic::new(cell_key(cell, "camera/info"))
+}
+pub fn camera_frame(cell: &impl Cells) -> Topic<v1::RgbdFrame> {
+    Topic::new(cell_key(cell, "camera/frame"))
+}
+/// Simulated scenes only: the workpiece's true edge.
+pub fn ground_truth(cell: &impl Cells) -> Service<v1::Header, v1::GroundTruth> {
+    Service::new(cell_key(cell, "camera/ground_truth"))
+}
+pub fn detector_edge(cell: &impl Cells) -> Topic<v1::EdgeObservation> {
+    Topic::new(cell_key(cell, "detector/edge"))
+}
+pub fn detector_method(cell: &impl Cells) -> Service<v1::DetectorMethod, v1::Ack> {
+    Service::new(cell_key(cell, "detector/method"))
+}
+pub fn arm_state(cell: &impl Cells) -> Topic<v1::ArmState> {
+    Topic::new(cell_key(cell, "arm/state"))
+}
+/// A trajectory, a stop or a keep-alive.
+pub fn arm_command(cell: &impl Cells) -> Topic<v1::ArmCommand> {
+    Topic::new(cell_key(cell, "arm/command"))
+}
+pub fn base_state(cell: &impl Cells) -> Topic<v1::BaseState> {
+    Topic::new(cell_key(cell, "base/state"))
+}
+pub fn base_command(cell: &impl Cells) -> Topic<v1::BaseCommand> {
+    Topic::new(cell_key(cell, "base/command"))
+}
+pub fn trace_start(cell: &impl Cells) -> Service<v1::TraceStart, v1::Ack> {
+    Service::new(cell_key(cell, "trace/start"))
+}
+pub fn trace_cancel(cell: &impl Cells) -> Service<v1::TraceCancel, v1::Ack> {
+    Service::new(cell_key(cell, "trace/cancel"))
+}
+pub fn trace_progress(cell: &impl Cells) -> Topic<v1::TraceProgress> {
+    Topic::new(cell_key(cell, "trace/progress"))
+}
+pub fn trace_result(cell: &impl Cells) -> Topic<v1::TraceResult> {
+    Topic::new(cell_key(cell, "trace/result"))
+}
+/// The running job, its latest progress and the cell's last results.
+pub fn trace_status(cell: &impl Cells) -> Service<v1::Header, v1::TraceStatus> {
+    Service::new(cell_key(cell, "trace/status"))
+}
+pub fn cell_info(cell: &impl Cells) -> Service<v1::Header, v1::CellInfo> {
+    Service::new(cell_key(cell, "info"))
+}
+/// A liveliness token's key (liveliness, not a topic: it carries no messages).
+pub fn alive(cell: &CellId, service: &str) -> String {
     cell_key(cell, &format!("alive/{service}"))
 }
 /// Matches every liveliness token of every cell.
@@ -122,7 +294,7 @@ mod tests {
 
     #[test]
     fn alive_keys_round_trip() {
-        let key = alive("cell-1", "camera");
+        let key = alive(&CellId::new("cell-1").unwrap(), "camera");
         assert_eq!(key, "edgetrace/cell/cell-1/alive/camera");
         assert_eq!(parse_alive(&key), Some(("cell-1", "camera")));
         assert_eq!(parse_alive("edgetrace/cell/c/arm/state"), None);
@@ -134,6 +306,32 @@ mod tests {
         assert!(validate_name("cell", "cell-1").is_ok());
         for bad in ["", "a/b", "*", "a b", "cell$", &"x".repeat(65)] {
             assert!(validate_name("cell", bad).is_err(), "{bad:?} accepted");
+            assert!(bad.parse::<CellId>().is_err(), "{bad:?} accepted as a cell");
         }
+    }
+
+    #[test]
+    fn a_cell_id_is_checked_when_deserialized() {
+        let ok: CellId = serde_json::from_str("\"cell-2\"").unwrap();
+        assert_eq!(ok.as_str(), "cell-2");
+        let err = serde_json::from_str::<CellId>("\"cell/2\"").unwrap_err();
+        assert!(err.to_string().contains("invalid cell"), "{err}");
+    }
+
+    #[test]
+    fn keys_name_one_cell_or_every_cell() {
+        let cell: CellId = "cell-1".parse().unwrap();
+        assert_eq!(
+            arm_command(&cell).as_str(),
+            "edgetrace/cell/cell-1/arm/command"
+        );
+        assert_eq!(
+            trace_progress(&AnyCell).as_str(),
+            "edgetrace/cell/*/trace/progress"
+        );
+        assert_eq!(
+            trace_start(&cell).to_string(),
+            "edgetrace/cell/cell-1/trace/start"
+        );
     }
 }

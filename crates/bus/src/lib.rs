@@ -1,5 +1,6 @@
 //! The bus every edgetrace service talks on: the Zenoh key space, the session configuration
-//! they share, and typed protobuf publish/subscribe/query on top of Zenoh.
+//! they share, typed protobuf publish/subscribe/query on top of Zenoh, and who is on the bus
+//! as it changes ([`liveliness`]).
 //!
 //! A payload that fails to decode is counted (see [`Bus::decode_errors`]) and logged, never a
 //! crash: subscribers skip it and wait for the next message.
@@ -7,11 +8,14 @@
 pub mod clock;
 pub mod config;
 pub mod keys;
+pub mod liveliness;
 pub mod ready;
 mod session;
 pub mod shutdown;
 
 pub use config::{BusConfig, ConfigError, TlsConfig, set_service_name};
+pub use keys::{AnyCell, CellId};
+pub use liveliness::{AliveChange, AliveWatch};
 pub use ready::{Endpoints, ReadyError, ReadyFile};
 pub use shutdown::Shutdown;
 /// A subscription that keeps every message, in order.

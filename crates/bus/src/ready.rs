@@ -151,7 +151,9 @@ mod tests {
             listen: vec!["tcp/127.0.0.1:0".into()],
             ..Default::default()
         };
-        let bus = Bus::open(&config, "cell-1").await.unwrap();
+        let bus = Bus::open(&config, &"cell-1".parse().unwrap())
+            .await
+            .unwrap();
         let zenoh = bus.listening().await;
         assert_eq!(zenoh.len(), 1, "{zenoh:?}");
         let port: u16 = zenoh[0].rsplit(':').next().unwrap().parse().unwrap();
@@ -161,7 +163,7 @@ mod tests {
             connect: vec![zenoh[0].clone()],
             ..Default::default()
         };
-        let peer = Bus::open(&other, "cell-1").await.unwrap();
+        let peer = Bus::open(&other, &"cell-1".parse().unwrap()).await.unwrap();
         peer.close().await;
         bus.close().await;
     }

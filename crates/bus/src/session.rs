@@ -1,6 +1,14 @@
 //! A service's Zenoh session with typed protobuf publishers, subscribers and queries.
+//!
+//! Large messages (camera frames) go through Zenoh's shared memory between processes on one
+//! host: a publisher encodes such a message straight into a buffer of the session's SHM
+//! provider, and a subscriber on the same host reads it where it lies (the payload is one
+//! contiguous SHM slice, decoded in place). A peer on another host, or one with shared memory
+//! off (`[bus] shared_memory = false`), gets the same message over the network: Zenoh falls
+//! back by itself when its SHM probe of the link fails.
 
-use crate::{clock, config::BusConfig, keys};
+use crate::keys::{self, CellId, Service, Topic};
+use crate::{clock, config::BusConfig};
 use edgetrace_proto::v1;
 use prost::Message;
 use std::marker::PhantomData;
@@ -8,9 +16,17 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use thiserror::Error;
+use zenoh::Wait;
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
+use zenoh::shm::{GarbageCollect, ZShmMut};
+
+/// Messages at least this large are encoded into shared memory when the session has it.
+const SHM_MIN_BYTES: usize = 64 * 1024;
+/// Each session's SHM pool, bytes: room for a dozen 848x480 RGB-D frames (2.0 MB each) held by
+/// slow readers at once. Zenoh maps it when the session first puts a large message.
+const SHM_POOL_BYTES: usize = 32 << 20;
 
 #[derive(Debug, Error)]
 pub enum BusError {
@@ -71,8 +87,9 @@ impl Header {
 #[derive(Clone)]
 pub struct Bus {
     session: zenoh::Session,
-    cell: String,
+    cell: CellId,
     decode_errors: Arc<AtomicU64>,
+    shm_received: Arc<AtomicU64>,
 }
 
 /// Keeps a service visible in the fleet registry while it lives.
@@ -82,20 +99,26 @@ pub struct LiveToken {
 
 impl Bus {
     /// Opens a session for `cell`. Fails with the config field at fault before touching the network.
-    pub async fn open(config: &BusConfig, cell: &str) -> Result<Self, BusError> {
-        keys::validate_name("cell", cell)?;
-        let zenoh_config = config.to_zenoh()?;
+    pub async fn open(config: &BusConfig, cell: &CellId) -> Result<Self, BusError> {
+        let mut zenoh_config = config.to_zenoh()?;
+        shared_memory(&mut zenoh_config, config.shared_memory)?;
         config.check_tls_files()?;
         let session = zenoh::open(zenoh_config).await.map_err(zerr)?;
         Ok(Self {
             session,
-            cell: cell.to_string(),
+            cell: cell.clone(),
             decode_errors: Arc::new(AtomicU64::new(0)),
+            shm_received: Arc::new(AtomicU64::new(0)),
         })
     }
 
-    pub fn cell(&self) -> &str {
+    pub fn cell(&self) -> &CellId {
         &self.cell
+    }
+
+    /// The Zenoh session, for the bus's own modules ([`crate::liveliness`]).
+    pub(crate) fn zenoh_session(&self) -> &zenoh::Session {
+        &self.session
     }
 
     /// The locators this session listens on, with the ports it actually got (a listener on
@@ -152,34 +175,73 @@ impl Bus {
         self.decode_errors.load(Ordering::Relaxed)
     }
 
-    /// Every message delivered (commands, progress, results): when the link's queue is full the
-    /// put waits for room rather than dropping the message, as Zenoh's default would after 1 ms.
-    pub async fn publisher<M: Message>(&self, key: String) -> Result<Publisher<M>, BusError> {
-        self.declare_publisher(key, CongestionControl::Block).await
+    /// Messages this session's subscribers received in shared memory, since it opened.
+    pub fn shm_received(&self) -> u64 {
+        self.shm_received.load(Ordering::Relaxed)
     }
 
-    /// Only the newest message matters (frames, state at a fixed rate): under congestion a
-    /// message is dropped rather than holding up the next one.
+    /// Every message delivered (a job's result): when a link's queue is full the put waits for
+    /// room rather than dropping the message, as Zenoh's default would after 1 ms. The router
+    /// forwards it the same way, so a reader whose link has stalled (a gateway cut off the
+    /// network) holds up everything else this session sends through the router until Zenoh
+    /// gives up on that reader (`wait_before_close`, 5 s): only for rare messages that must
+    /// arrive, never for a stream that something is waiting on.
+    pub async fn publisher<M: Message>(&self, topic: Topic<M>) -> Result<Publisher<M>, BusError> {
+        self.declare_publisher(topic, CongestionControl::Block, Priority::Data, false)
+            .await
+    }
+
+    /// Only the newest message matters (states at a fixed rate, edges, progress): under
+    /// congestion a message is dropped rather than holding up the next one.
     pub async fn publisher_latest<M: Message>(
         &self,
-        key: String,
+        topic: Topic<M>,
     ) -> Result<Publisher<M>, BusError> {
-        self.declare_publisher(key, CongestionControl::Drop).await
+        self.declare_publisher(topic, CongestionControl::Drop, Priority::Data, false)
+            .await
+    }
+
+    /// Camera frames: latest-only like [`Self::publisher_latest`], and in a lower-priority queue,
+    /// so that on a link they share (the router to a recording gateway) megabytes of frames
+    /// wait behind the small messages instead of ahead of them.
+    pub async fn publisher_frames<M: Message>(
+        &self,
+        topic: Topic<M>,
+    ) -> Result<Publisher<M>, BusError> {
+        self.declare_publisher(topic, CongestionControl::Drop, Priority::DataLow, false)
+            .await
+    }
+
+    /// Commands to a device (arm trajectories, keep-alives, stops, base moves): the highest
+    /// priority, sent at once without batching, and dropped rather than waited for where a
+    /// queue is full, so that a stalled reader elsewhere (a recorder) never delays the device.
+    /// A lost command is what the driver's watchdog and the sender's deadlines already handle.
+    pub async fn publisher_commands<M: Message>(
+        &self,
+        topic: Topic<M>,
+    ) -> Result<Publisher<M>, BusError> {
+        self.declare_publisher(topic, CongestionControl::Drop, Priority::RealTime, true)
+            .await
     }
 
     async fn declare_publisher<M: Message>(
         &self,
-        key: String,
+        topic: Topic<M>,
         congestion_control: CongestionControl,
+        priority: Priority,
+        express: bool,
     ) -> Result<Publisher<M>, BusError> {
         let publisher = self
             .session
-            .declare_publisher(key)
+            .declare_publisher(topic.as_str().to_string())
             .congestion_control(congestion_control)
+            .priority(priority)
+            .express(express)
             .await
             .map_err(zerr)?;
         Ok(Publisher {
             publisher,
+            session: self.session.clone(),
             _message: PhantomData,
         })
     }
@@ -187,37 +249,47 @@ impl Bus {
     /// Every message, in order (for commands and events).
     pub async fn subscribe<M: Message + Default>(
         &self,
-        key: String,
+        topic: Topic<M>,
     ) -> Result<Subscriber<M, FifoChannelHandler<Sample>>, BusError> {
+        let key = topic.as_str().to_string();
         let subscriber = self
             .session
             .declare_subscriber(key.clone())
             .await
             .map_err(zerr)?;
-        Ok(Subscriber::new(subscriber, key, self.decode_errors.clone()))
+        Ok(Subscriber::new(subscriber, key, self.counters()))
     }
 
     /// Only the newest message (for frames and state, where a stale one is worthless).
     pub async fn subscribe_latest<M: Message + Default>(
         &self,
-        key: String,
+        topic: Topic<M>,
     ) -> Result<Subscriber<M, RingChannelHandler<Sample>>, BusError> {
+        let key = topic.as_str().to_string();
         let subscriber = self
             .session
             .declare_subscriber(key.clone())
             .with(RingChannel::new(1))
             .await
             .map_err(zerr)?;
-        Ok(Subscriber::new(subscriber, key, self.decode_errors.clone()))
+        Ok(Subscriber::new(subscriber, key, self.counters()))
     }
 
-    /// Sends `request` as a query on `key` and decodes the first reply.
+    fn counters(&self) -> Counters {
+        Counters {
+            decode_errors: self.decode_errors.clone(),
+            shm_received: self.shm_received.clone(),
+        }
+    }
+
+    /// Sends `request` as a query on `service` and decodes the first reply.
     pub async fn query<Q: Message, R: Message + Default>(
         &self,
-        key: String,
+        service: &Service<Q, R>,
         request: &Q,
         timeout: Duration,
     ) -> Result<R, BusError> {
+        let key = service.as_str().to_string();
         let replies = self
             .session
             .get(key.clone())
@@ -242,8 +314,12 @@ impl Bus {
         }
     }
 
-    /// Serves queries on `key`.
-    pub async fn queryable(&self, key: String) -> Result<Queryable, BusError> {
+    /// Serves queries on `service`.
+    pub async fn queryable<Q, R>(
+        &self,
+        service: Service<Q, R>,
+    ) -> Result<Queryable<Q, R>, BusError> {
+        let key = service.as_str().to_string();
         let queryable = self
             .session
             .declare_queryable(key.clone())
@@ -253,6 +329,7 @@ impl Bus {
             queryable,
             key,
             decode_errors: self.decode_errors.clone(),
+            _messages: PhantomData,
         })
     }
 
@@ -263,18 +340,65 @@ impl Bus {
     }
 }
 
+/// Turns Zenoh's shared memory on or off for the session (on: Zenoh's default, with a pool
+/// sized for frames). Links to peers on other hosts fall back to the network either way.
+fn shared_memory(config: &mut zenoh::Config, enabled: bool) -> Result<(), BusError> {
+    let mut set = |key: &str, value: String| {
+        config
+            .insert_json5(key, &value)
+            .map_err(|e| BusError::Zenoh(format!("{key}: {e}")))
+    };
+    set("transport/shared_memory/enabled", enabled.to_string())?;
+    if enabled {
+        set(
+            "transport/shared_memory/transport_optimization/pool_size",
+            SHM_POOL_BYTES.to_string(),
+        )?;
+    }
+    Ok(())
+}
+
 pub struct Publisher<M> {
     publisher: zenoh::pubsub::Publisher<'static>,
+    session: zenoh::Session,
     _message: PhantomData<fn(M)>,
 }
 
 impl<M: Message> Publisher<M> {
+    /// Publishes `message`: a large one encoded straight into shared memory when the session's
+    /// SHM provider is up and has room, anything else (or then) encoded into a vector.
     pub async fn put(&self, message: &M) -> Result<(), BusError> {
+        let len = message.encoded_len();
+        if len >= SHM_MIN_BYTES
+            && let Some(mut buffer) = self.shm_buffer(len)
+        {
+            let mut into: &mut [u8] = &mut buffer;
+            message.encode(&mut into).map_err(zerr)?;
+            return self.publisher.put(buffer).await.map_err(zerr);
+        }
         self.publisher
             .put(message.encode_to_vec())
             .await
             .map_err(zerr)
     }
+
+    /// A buffer of `len` bytes from the session's SHM provider; none while the provider starts,
+    /// when shared memory is off, or when the pool is full (readers still hold its buffers).
+    fn shm_buffer(&self, len: usize) -> Option<ZShmMut> {
+        let provider = self.session.get_shm_provider().into_option()?;
+        provider
+            .alloc(len)
+            .with_policy::<GarbageCollect>()
+            .wait()
+            .ok()
+    }
+}
+
+/// What a session's subscribers count.
+#[derive(Clone)]
+struct Counters {
+    decode_errors: Arc<AtomicU64>,
+    shm_received: Arc<AtomicU64>,
 }
 
 /// Receiving end of a subscription; the handler decides whether every message or only the
@@ -282,34 +406,49 @@ impl<M: Message> Publisher<M> {
 pub struct Subscriber<M, H> {
     subscriber: zenoh::pubsub::Subscriber<H>,
     key: String,
-    decode_errors: Arc<AtomicU64>,
+    counters: Counters,
     _message: PhantomData<fn() -> M>,
 }
 
 impl<M: Message + Default, H> Subscriber<M, H> {
-    fn new(
-        subscriber: zenoh::pubsub::Subscriber<H>,
-        key: String,
-        decode_errors: Arc<AtomicU64>,
-    ) -> Self {
+    fn new(subscriber: zenoh::pubsub::Subscriber<H>, key: String, counters: Counters) -> Self {
         Self {
             subscriber,
             key,
-            decode_errors,
+            counters,
             _message: PhantomData,
         }
     }
 
     /// Decodes one sample, counting and logging (not returning) a payload that is not an `M`.
+    /// A payload in shared memory is one slice, read in place.
     fn decode(&self, sample: &Sample) -> Option<M> {
-        match M::decode(&*sample.payload().to_bytes()) {
+        let payload = sample.payload();
+        if payload.as_shm().is_some() {
+            self.counters.shm_received.fetch_add(1, Ordering::Relaxed);
+        }
+        match M::decode(&*payload.to_bytes()) {
             Ok(message) => Some(message),
             Err(e) => {
-                let n = self.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
+                let n = self.counters.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
                 tracing::warn!(key = %sample.key_expr(), "dropped an undecodable payload ({e}); {n} so far");
                 None
             }
         }
+    }
+}
+
+impl<M: Message + Default> Subscriber<M, RingChannelHandler<Sample>> {
+    /// The newest message of a latest-only subscription if one has come since the last taken,
+    /// without waiting: a reader that wants only some of a stream (a recorder keeping one
+    /// frame a second) decodes only those it takes.
+    pub fn take_newest(&self) -> Result<Option<M>, BusError> {
+        let sample = self
+            .subscriber
+            .handler()
+            .try_recv()
+            .map_err(|_| BusError::Closed(self.key.clone()))?;
+        Ok(sample.and_then(|sample| self.decode(&sample)))
     }
 }
 
@@ -348,21 +487,23 @@ impl<M: Message + Default, H: SampleChannel> Subscriber<M, H> {
     }
 }
 
-/// Serves queries with typed requests and replies.
-pub struct Queryable {
+/// Serves queries with typed requests (`Q`) and replies (`R`).
+pub struct Queryable<Q, R> {
     queryable: zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
     key: String,
     decode_errors: Arc<AtomicU64>,
+    _messages: PhantomData<fn(Q) -> R>,
 }
 
-/// One received query, decoded.
-pub struct Query<Q> {
+/// One received query, decoded, to be answered with an `R`.
+pub struct Query<Q, R> {
     pub request: Q,
     query: zenoh::query::Query,
+    _reply: PhantomData<fn() -> R>,
 }
 
-impl<Q> Query<Q> {
-    pub async fn reply<R: Message>(&self, reply: &R) -> Result<(), BusError> {
+impl<Q, R: Message> Query<Q, R> {
+    pub async fn reply(&self, reply: &R) -> Result<(), BusError> {
         self.query
             .reply(self.query.key_expr().clone(), reply.encode_to_vec())
             .await
@@ -370,10 +511,10 @@ impl<Q> Query<Q> {
     }
 }
 
-impl Queryable {
+impl<Q: Message + Default, R> Queryable<Q, R> {
     /// The next query whose payload decodes as `Q`; one that does not is answered with an
     /// error reply, counted and logged.
-    pub async fn recv<Q: Message + Default>(&self) -> Result<Query<Q>, BusError> {
+    pub async fn recv(&self) -> Result<Query<Q, R>, BusError> {
         loop {
             let query = self
                 .queryable
@@ -385,7 +526,13 @@ impl Queryable {
                 .map(|p| p.to_bytes().into_owned())
                 .unwrap_or_default();
             match Q::decode(&*bytes) {
-                Ok(request) => return Ok(Query { request, query }),
+                Ok(request) => {
+                    return Ok(Query {
+                        request,
+                        query,
+                        _reply: PhantomData,
+                    });
+                }
                 Err(e) => {
                     let n = self.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
                     tracing::warn!(key = %self.key, "answered an undecodable query ({e}); {n} so far");
@@ -396,5 +543,83 @@ impl Queryable {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame of `width` x `height` with a pattern in both images.
+    fn frame(width: u32, height: u32) -> v1::RgbdFrame {
+        let pixels = (width * height) as usize;
+        v1::RgbdFrame {
+            header: Some(Header::new("test").now()),
+            width,
+            height,
+            color_rgb8: (0..pixels * 3).map(|i| (i * 7 % 251) as u8).collect(),
+            depth_u16le: (0..pixels * 2).map(|i| (i * 13 % 253) as u8).collect(),
+            depth_scale_m: 0.001,
+            t_base_camera: None,
+        }
+    }
+
+    /// Sends `sent` from one session to another on loopback (both with `shared_memory`) until ten
+    /// copies arrived; the last and how many the receiver got in shared memory.
+    async fn deliver(sent: &v1::RgbdFrame, shared_memory: bool) -> (v1::RgbdFrame, u64) {
+        let config = |connect: Vec<String>| BusConfig {
+            connect,
+            shared_memory,
+            ..Default::default()
+        };
+        let cell: CellId = "test".parse().unwrap();
+        let publisher_bus = Bus::open(&config(vec![]), &cell).await.unwrap();
+        let endpoint = publisher_bus.listening().await[0].clone();
+        let subscriber_bus = Bus::open(&config(vec![endpoint]), &cell).await.unwrap();
+        let frames = subscriber_bus
+            .subscribe_latest(keys::camera_frame(&cell))
+            .await
+            .unwrap();
+        let publisher = publisher_bus
+            .publisher_frames(keys::camera_frame(&cell))
+            .await
+            .unwrap();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+        // Put until the subscription is matched and ten frames are through (the first may go
+        // before the publisher's SHM provider is up).
+        let mut received = Vec::new();
+        while received.len() < 10 {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "{} frames arrived within 20 s",
+                received.len()
+            );
+            publisher.put(sent).await.unwrap();
+            if let Ok(frame) = tokio::time::timeout(Duration::from_millis(300), frames.recv()).await
+            {
+                received.push(frame.unwrap());
+            }
+        }
+        let received = received.pop().expect("ten frames");
+        let in_shm = subscriber_bus.shm_received();
+        subscriber_bus.close().await;
+        publisher_bus.close().await;
+        (received, in_shm)
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn frames_between_local_sessions_go_through_shared_memory_only_when_it_is_on() {
+        let sent = frame(848, 480);
+        let (received, in_shm) = deliver(&sent, true).await;
+        assert_eq!(received, sent);
+        assert!(in_shm >= 1, "no frame arrived in shared memory");
+        let (received, in_shm) = deliver(&sent, false).await;
+        assert_eq!(received, sent);
+        assert_eq!(in_shm, 0, "shared memory off, yet a frame arrived in it");
+        // A message too small for shared memory goes as it always did.
+        let small = frame(4, 3);
+        let (received, in_shm) = deliver(&small, true).await;
+        assert_eq!(received, small);
+        assert_eq!(in_shm, 0, "a small message arrived in shared memory");
     }
 }

@@ -13,15 +13,13 @@ use crate::handeye::{self, HandEye, View};
 use crate::poses::{self, Target};
 use crate::settings::CalibrationConfig;
 use anyhow::Context;
-use edgetrace_bus::{Bus, Header, Latest, Publisher, clock, keys};
-use edgetrace_kinematics::trajectory;
+use edgetrace_arm_client::{ArmClient, ArmError};
+use edgetrace_bus::{Bus, CellId, Latest, clock, keys};
 use edgetrace_optics::Intrinsics;
 use edgetrace_proto::isometry_from_pose;
-use edgetrace_proto::v1::{
-    ArmCommand, ArmState, ArmStatus, CameraInfo, JointTrajectory, KeepAlive, RgbdFrame, Stop,
-    arm_command::Command,
-};
+use edgetrace_proto::v1::{ArmState, ArmStatus, CameraInfo, RgbdFrame};
 use edgetrace_robot::robot::RobotModel;
+use edgetrace_robot::trajectory;
 use nalgebra::Isometry3;
 use std::future::Future;
 use std::path::Path;
@@ -29,8 +27,6 @@ use std::time::{Duration, Instant};
 
 /// Views planned by default.
 pub const DEFAULT_VIEWS: usize = 15;
-/// Keep-alives sent to the arm-driver while a move runs (its watchdog is 0.5 s by default).
-const KEEP_ALIVE_PERIOD: Duration = Duration::from_millis(100);
 /// A move the driver's watchdog stopped (keep-alives late, e.g. on a loaded machine) is sent
 /// again from where the arm stopped, this many times.
 const WATCHDOG_RETRIES: usize = 2;
@@ -91,12 +87,10 @@ pub struct Report {
 /// The cell's services as the routine talks to them.
 struct Cell {
     bus: Bus,
-    name: String,
+    name: CellId,
     robot: RobotModel,
     believed: Isometry3<f64>,
-    states: Latest<ArmState>,
-    commands: Publisher<ArmCommand>,
-    header: Header,
+    arm: ArmClient,
     settings: CalibrationConfig,
 }
 
@@ -121,9 +115,7 @@ pub async fn calibrate(
         .subscribe_latest::<CameraInfo>(keys::camera_info(&name))
         .await?;
     let cell = Cell {
-        states: bus.subscribe_latest(keys::arm_state(&name)).await?,
-        commands: bus.publisher(keys::arm_command(&name)).await?,
-        header: Header::new(&name),
+        arm: ArmClient::on_bus(&bus).await?,
         robot,
         believed: common.robot.t_flange_camera.isometry(),
         settings,
@@ -142,7 +134,7 @@ pub async fn calibrate(
     let info = within(
         timeout,
         infos.recv(),
-        &keys::camera_info(&cell.name),
+        keys::camera_info(&cell.name).as_str(),
         "camera",
         &cell.name,
     )
@@ -274,24 +266,16 @@ async fn within<M>(
 impl Cell {
     /// The next arm state.
     async fn state(&self) -> anyhow::Result<ArmState> {
-        within(
-            self.settings.timeout(),
-            self.states.recv(),
-            &keys::arm_state(&self.name),
-            "arm-driver",
-            &self.name,
-        )
-        .await
-    }
-
-    async fn send(&self, command: Command) -> anyhow::Result<()> {
-        self.commands
-            .put(&ArmCommand {
-                header: Some(self.header.now()),
-                command: Some(command),
-            })
-            .await?;
-        Ok(())
+        let timeout = self.settings.timeout();
+        match self.arm.next_state(timeout).await {
+            Err(ArmError::NoState(_)) => anyhow::bail!(
+                "nothing on {} within {:.0} s: is the arm-driver of cell {:?} running?",
+                keys::arm_state(&self.name),
+                timeout.as_secs_f64(),
+                self.name
+            ),
+            state => Ok(state?),
+        }
     }
 
     /// Moves to `q` (`goal` names it in errors and progress), sending the move again when the
@@ -324,52 +308,26 @@ impl Cell {
         let points =
             trajectory::joint_move(&self.robot, &start, q, self.settings.joint_speed_fraction);
         let duration = points.last().map_or(0.0, |p| p.0);
-        // Unique across runs of the routine, and never 0 (which the driver refuses).
-        let id = clock::now_ns() / 1000;
-        self.send(Command::Trajectory(JointTrajectory {
-            trajectory_id: id,
-            points: edgetrace_proto::trajectory_points(&points),
-            continues_trajectory_id: 0,
-            splice_at_s: 0.0,
-        }))
-        .await?;
-        let deadline = Instant::now() + Duration::from_secs_f64(duration) + self.settings.timeout();
-        let mut keep_alive = tokio::time::interval(KEEP_ALIVE_PERIOD);
-        let key = keys::arm_state(&self.name);
-        loop {
-            tokio::select! {
-                state = self.states.recv() => {
-                    let state = state?;
-                    if state.trajectory_id != id {
-                        continue;
-                    }
-                    match ArmStatus::try_from(state.status).unwrap_or(ArmStatus::Unspecified) {
-                        ArmStatus::Idle => return Ok(Moved::Reached),
-                        ArmStatus::Watchdog => return Ok(Moved::Watchdog(state.message)),
-                        ArmStatus::Fault => anyhow::bail!(
-                            "the arm-driver refused the move to {goal}: {}",
-                            state.message
-                        ),
-                        ArmStatus::Stopped => anyhow::bail!(
-                            "the arm stopped on the way to {goal}: {}",
-                            state.message
-                        ),
-                        _ => {}
-                    }
-                }
-                _ = keep_alive.tick() => {
-                    self.send(Command::KeepAlive(KeepAlive { trajectory_id: id })).await?;
-                }
-                _ = tokio::time::sleep_until(deadline.into()) => {
-                    self.send(Command::Stop(Stop { reason: "calibration move overran".into() }))
-                        .await?;
-                    anyhow::bail!(
-                        "the arm did not report reaching {goal} on {key} within {:.0} s \
-                         of the move's {duration:.1} s",
-                        self.settings.timeout_s
-                    );
-                }
+        match self.arm.run(&points, self.settings.timeout()).await {
+            Ok(_) => Ok(Moved::Reached),
+            Err(ArmError::Halted {
+                status: ArmStatus::Watchdog,
+                message,
+            }) => Ok(Moved::Watchdog(message)),
+            Err(ArmError::Halted {
+                status: ArmStatus::Fault,
+                message,
+            }) => anyhow::bail!("the arm-driver refused the move to {goal}: {message}"),
+            Err(ArmError::Halted { message, .. }) => {
+                anyhow::bail!("the arm stopped on the way to {goal}: {message}")
             }
+            Err(ArmError::Overran(_)) => anyhow::bail!(
+                "the arm did not report reaching {goal} on {} within {:.0} s of the move's \
+                 {duration:.1} s",
+                keys::arm_state(&self.name),
+                self.settings.timeout_s
+            ),
+            Err(e) => Err(e.into()),
         }
     }
 
@@ -416,7 +374,7 @@ impl Cell {
         let frames: Latest<RgbdFrame> = self.bus.subscribe_latest(key.clone()).await?;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let frame = within(left, frames.recv(), &key, "camera", &self.name)
+            let frame = within(left, frames.recv(), key.as_str(), "camera", &self.name)
                 .await
                 .with_context(|| format!("view {view}: no frame after the arm settled"))?;
             let stamp = frame.header.as_ref().map_or(0, |h| h.stamp_ns);

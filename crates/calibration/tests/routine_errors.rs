@@ -5,9 +5,7 @@
 
 use edgetrace_bus::{Bus, BusConfig, Header, keys};
 use edgetrace_calibration::routine;
-use edgetrace_proto::v1::{
-    ArmCommand, ArmState, ArmStatus, CameraInfo, DistortionModel, arm_command::Command,
-};
+use edgetrace_proto::v1::{ArmState, ArmStatus, CameraInfo, DistortionModel, arm_command::Command};
 use edgetrace_robot::robot::RobotModel;
 use std::net::TcpListener;
 use std::path::Path;
@@ -63,17 +61,12 @@ async fn scripted_cell(cell: &str, port: u16, driver: Driver, camera: bool) -> B
         listen: vec![format!("tcp/127.0.0.1:{port}")],
         ..BusConfig::default()
     };
-    let bus = Bus::open(&config, cell).await.unwrap();
-    let states = bus
-        .publisher_latest::<ArmState>(keys::arm_state(cell))
-        .await
-        .unwrap();
-    let commands = bus
-        .subscribe::<ArmCommand>(keys::arm_command(cell))
-        .await
-        .unwrap();
+    let cell: edgetrace_bus::CellId = cell.parse().unwrap();
+    let bus = Bus::open(&config, &cell).await.unwrap();
+    let states = bus.publisher_latest(keys::arm_state(&cell)).await.unwrap();
+    let commands = bus.subscribe(keys::arm_command(&cell)).await.unwrap();
     let infos = bus
-        .publisher_latest::<CameraInfo>(keys::camera_info(cell))
+        .publisher_latest(keys::camera_info(&cell))
         .await
         .unwrap();
     // The last trajectory and how many there were.
@@ -88,7 +81,7 @@ async fn scripted_cell(cell: &str, port: u16, driver: Driver, camera: bool) -> B
             }
         }
     });
-    let header = Header::new(cell);
+    let header = Header::new(&cell);
     tokio::spawn(async move {
         let home = RobotModel::mover6().home();
         let mut tick = tokio::time::interval(Duration::from_millis(20));

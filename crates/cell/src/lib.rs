@@ -106,8 +106,8 @@ impl RobotPlacement {
 /// What every service of the cell shares.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellCommon {
-    /// The cell id, used in every key.
-    pub cell: String,
+    /// The cell id, used in every key; checked as the file is read.
+    pub cell: edgetrace_bus::CellId,
     #[serde(default)]
     pub bus: BusConfig,
     pub robot: RobotPlacement,
@@ -158,8 +158,6 @@ pub fn load_common(path: &Path) -> Result<CellCommon, CellConfigError> {
         section: section.to_string(),
         message,
     };
-    edgetrace_bus::keys::validate_name("cell", &common.cell)
-        .map_err(|e| section_error("cell", e.to_string()))?;
     common
         .bus
         .validate()

@@ -73,7 +73,7 @@ pub fn measure(scene: &Scene, mean: f64, variance: f64, seed: u64) -> anyhow::Re
     let accuracy = match detect_acute(&view, &intrinsics, &config) {
         Ok(edge) => {
             let world: Vec<Point3<f64>> = edge.points_camera.iter().map(|p| pose * p).collect();
-            let smoothed = edgetrace_kinematics::path::smooth(&world, 4);
+            let smoothed = edgetrace_planning::path::smooth(&world, 4);
             Some(edgetrace_accuracy::accuracy(&smoothed, truth, 0.005)?)
         }
         Err(_) => None,

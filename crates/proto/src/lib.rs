@@ -14,6 +14,8 @@ pub const FILE_DESCRIPTOR_SET: &[u8] =
 
 mod geometry;
 mod trajectory;
+mod vocab;
 
 pub use geometry::{isometry_from_pose, point_from_vec3, pose_from_isometry, vec3_from_point};
 pub use trajectory::{timed_points, trajectory_points};
+pub use vocab::UnknownName;

@@ -21,12 +21,17 @@ impl RateLimit {
         }
     }
 
-    /// True if a message stamped `stamp_ns` is to be kept (and then counts as the last kept).
-    pub fn admit(&mut self, stamp_ns: u64) -> bool {
-        let keep = match self.last {
+    /// True if a message stamped `stamp_ns` would be kept now; nothing changes.
+    pub fn would_admit(&self, stamp_ns: u64) -> bool {
+        match self.last {
             None => true,
             Some(last) => stamp_ns < last || stamp_ns - last >= self.interval_ns,
-        };
+        }
+    }
+
+    /// True if a message stamped `stamp_ns` is to be kept (and then counts as the last kept).
+    pub fn admit(&mut self, stamp_ns: u64) -> bool {
+        let keep = self.would_admit(stamp_ns);
         if keep {
             self.last = Some(stamp_ns);
         }
@@ -35,7 +40,9 @@ impl RateLimit {
 }
 
 /// Keeps the last few frames and hands out the one an observation was found in, at most one
-/// per interval of capture time.
+/// per interval of capture time. A recorder on a latest-only frame subscription asks
+/// [`FrameMatcher::wants_frame`] before taking (and decoding) the newest frame, so it decodes
+/// about one frame per interval instead of every frame.
 #[derive(Debug)]
 pub struct FrameMatcher {
     recent: VecDeque<RgbdFrame>,
@@ -58,6 +65,15 @@ impl FrameMatcher {
             self.recent.pop_front();
         }
         self.recent.push_back(frame);
+    }
+
+    /// True if a frame for `observation` would be kept: the interval since the last frame
+    /// handed out has passed at its stamp (an observation carries its frame's header).
+    pub fn wants_frame(&self, observation: &EdgeObservation) -> bool {
+        observation
+            .header
+            .as_ref()
+            .is_some_and(|h| self.limit.would_admit(h.stamp_ns))
     }
 
     /// The frame `observation` was found in, if it is still remembered and the interval since
@@ -120,6 +136,31 @@ mod tests {
             m.observation(&seen_in(5)).unwrap().header.unwrap().sequence,
             5
         );
+    }
+
+    #[test]
+    fn a_frame_is_wanted_once_the_interval_since_the_last_kept_has_passed() {
+        let mut m = FrameMatcher::new(4, 1_000);
+        let at = |sequence, stamp_ns| EdgeObservation {
+            header: Some(Header {
+                sequence,
+                stamp_ns,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        assert!(m.wants_frame(&at(1, 0)), "the first is always wanted");
+        assert!(
+            !m.wants_frame(&EdgeObservation::default()),
+            "no header, no frame"
+        );
+        m.frame(frame(1, 0));
+        assert!(m.observation(&at(1, 0)).is_some());
+        assert!(!m.wants_frame(&at(2, 999)));
+        assert!(m.wants_frame(&at(3, 1_000)));
+        // Asking changes nothing: the frame is still handed out.
+        m.frame(frame(3, 1_000));
+        assert!(m.observation(&at(3, 1_000)).is_some());
     }
 
     #[test]

@@ -167,7 +167,7 @@ pub fn edge_scene(observation: &EdgeObservation) -> SceneUpdate {
                 a: 1.0,
             },
             vec![
-                pair("method", &observation.method),
+                pair("method", observation.method().name()),
                 pair("frame_sequence", header.map_or(0, |h| h.sequence)),
                 pair("points", observation.points_base.len()),
                 pair("error", &observation.error),

@@ -270,7 +270,7 @@ mod tests {
             "edgetrace/cell/cell-1/detector/edge",
             &EdgeObservation {
                 header: Some(header),
-                method: "acute".into(),
+                method: edgetrace_proto::v1::TraceMode::Acute as i32,
                 pixels: vec![Pixel { u: 1, v: 0 }],
                 points_camera: vec![Vec3 {
                     x: 0.0,

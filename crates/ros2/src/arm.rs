@@ -150,7 +150,8 @@ fn zerr(e: impl std::fmt::Display) -> ArmError {
 /// A Zenoh config for a session that reaches a ROS 2 graph through `connect` (the arm's
 /// `rmw_zenohd` router, `tcp/<host>:7447` by default, or one of its peers): peer mode with
 /// gossip scouting as rmw_zenoh's own peers have it, no multicast, no listener of its own, and
-/// the connection retried until the router is up rather than failing the open.
+/// the connection retried until the router is up rather than failing the open. Zenoh's shared
+/// memory stays off: joint states are small, and the workspace builds zenoh with it.
 pub fn peer_config(connect: &[String]) -> Result<zenoh::Config, ArmError> {
     let mut config = zenoh::Config::default();
     let endpoints = connect
@@ -166,6 +167,7 @@ pub fn peer_config(connect: &[String]) -> Result<zenoh::Config, ArmError> {
         ("scouting/gossip/enabled", "true".to_string()),
         ("connect/timeout_ms", "-1".to_string()),
         ("connect/exit_on_failure", "false".to_string()),
+        ("transport/shared_memory/enabled", "false".to_string()),
     ] {
         config
             .insert_json5(key, &value)

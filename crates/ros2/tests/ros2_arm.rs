@@ -123,6 +123,7 @@ async fn session(connect: Option<&str>) -> zenoh::Session {
     set("listen/endpoints", "[\"tcp/127.0.0.1:0\"]".into());
     set("scouting/multicast/enabled", "false".into());
     set("scouting/gossip/enabled", "true".into());
+    set("transport/shared_memory/enabled", "false".into());
     if let Some(endpoint) = connect {
         set("connect/endpoints", format!("[\"{endpoint}\"]"));
     }

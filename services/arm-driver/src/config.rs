@@ -19,6 +19,9 @@ pub enum Driver {
     Ros2,
 }
 
+/// The watchdog's default, seconds.
+pub const DEFAULT_WATCHDOG_S: f64 = 0.2;
+
 /// The `[arm]` section of the cell file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -27,7 +30,9 @@ pub struct ArmConfig {
     pub driver: Driver,
     /// How often the state is published (and the simulated arm stepped), Hz (50..1000).
     pub rate_hz: f64,
-    /// A motion stops when no command for it arrives for this long, seconds.
+    /// A motion stops when no command for it (a trajectory or a keep-alive) arrives for this
+    /// long, seconds: 0.2 by default, so the arm is still within 250 ms of its commander dying
+    /// (MoveIt Servo's command timeout is 0.1 s). The kinematics sends keep-alives at 20 Hz.
     pub watchdog_s: f64,
     /// Where the simulated arm starts, degrees; the robot's home if absent. A real arm starts
     /// where it is.
@@ -43,7 +48,7 @@ impl Default for ArmConfig {
         Self {
             driver: Driver::Sim,
             rate_hz: 100.0,
-            watchdog_s: 0.5,
+            watchdog_s: DEFAULT_WATCHDOG_S,
             initial_joints_deg: None,
             cri: None,
             ros2: None,

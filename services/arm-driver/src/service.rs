@@ -11,11 +11,11 @@ use crate::supervisor::{Motion, Supervisor};
 use crate::{cri_plant, ros2_plant};
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Shutdown, keys};
-use edgetrace_kinematics::mobile::{BaseSettings, Pose2};
 use edgetrace_proto::pose_from_isometry;
 use edgetrace_proto::v1::{
     ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, arm_command::Command,
 };
+use edgetrace_robot::base::{BaseSettings, Pose2};
 use edgetrace_robot::robot::RobotModel;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -23,18 +23,56 @@ use std::time::{Duration, Instant};
 /// The `[arm]` section, where tests/deploy_configs.rs looks for it.
 pub use crate::config::ArmConfig;
 
+/// What the arm-driver runs with, read from the cell file.
+pub struct ArmDriver {
+    pub robot: RobotModel,
+    pub arm: ArmConfig,
+    /// A simulated mobile base, for a cell with a `[base]` section.
+    pub base: Option<BaseSettings>,
+    pub t_world_base: nalgebra::Isometry3<f64>,
+}
+
+impl ArmDriver {
+    pub fn load(config_path: &Path, common: &edgetrace_cell::CellCommon) -> anyhow::Result<Self> {
+        let arm: ArmConfig = edgetrace_cell::section(config_path, "arm")?;
+        let base: Option<BaseSettings> = edgetrace_cell::section(config_path, "base")?;
+        if let Some(s) = &base {
+            s.validate().map_err(anyhow::Error::msg)?;
+        }
+        Ok(Self {
+            robot: RobotModel::load(common.robot.source())?,
+            arm,
+            base,
+            t_world_base: common.robot.t_world_base.isometry(),
+        })
+    }
+}
+
 /// Runs the service until SIGTERM or Ctrl-C; once it is up, `ready` learns where it listens.
 pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let shutdown = Shutdown::on_signals().context("listening for SIGTERM and SIGINT")?;
     let common = edgetrace_cell::load_common(config_path)?;
-    let config: ArmConfig = edgetrace_cell::section(config_path, "arm")?;
-    let robot = RobotModel::load(common.robot.source())?;
+    let driver = ArmDriver::load(config_path, &common)?;
+    let bus = Bus::open(&common.bus, &common.cell).await?;
+    serve(bus, driver, shutdown, ready).await
+}
+
+/// Drives the cell's arm (and simulated base) from `bus` until `shutdown` fires; then stops
+/// the arm, publishes a last state and closes the session. `ready` learns where the session
+/// listens once the plant has reported the arm's joints.
+pub async fn serve(
+    bus: Bus,
+    driver: ArmDriver,
+    shutdown: Shutdown,
+    ready: &edgetrace_bus::ReadyFile,
+) -> anyhow::Result<()> {
+    let ArmDriver {
+        robot,
+        arm: config,
+        base: base_settings,
+        t_world_base,
+    } = driver;
     let backend = config.backend(&robot).map_err(anyhow::Error::msg)?;
-    let base_settings: Option<BaseSettings> = edgetrace_cell::section(config_path, "base")?;
-    if let Some(s) = &base_settings {
-        s.validate().map_err(anyhow::Error::msg)?;
-    }
-    let t_world_base = common.robot.t_world_base.isometry();
     let base_height = t_world_base.translation.z;
     let mut base = base_settings.map(|s| SimBase::new(s, Pose2::from_isometry(&t_world_base)));
 
@@ -64,7 +102,6 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
             )
         }
     };
-    let bus = Bus::open(&common.bus, &common.cell).await?;
     // Up only once it knows where the arm is.
     tracing::info!("waiting for the first joint positions from the {driver}");
     tokio::select! {
@@ -92,22 +129,15 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
 
     let alive = bus.announce("arm-driver").await?;
     ready.report(&bus, None).await?;
-    let commands = bus
-        .subscribe::<ArmCommand>(keys::arm_command(&common.cell))
-        .await?;
-    let state_out = bus
-        .publisher_latest::<ArmState>(keys::arm_state(&common.cell))
-        .await?;
-    let base_commands = bus
-        .subscribe::<BaseCommand>(keys::base_command(&common.cell))
-        .await?;
-    let base_out = bus
-        .publisher_latest::<BaseState>(keys::base_state(&common.cell))
-        .await?;
-    let header = Header::new(&common.cell);
-    let base_header = Header::new(&common.cell);
+    let cell = bus.cell().clone();
+    let commands = bus.subscribe(keys::arm_command(&cell)).await?;
+    let state_out = bus.publisher_latest(keys::arm_state(&cell)).await?;
+    let base_commands = bus.subscribe(keys::base_command(&cell)).await?;
+    let base_out = bus.publisher_latest(keys::base_state(&cell)).await?;
+    let header = Header::new(&cell);
+    let base_header = Header::new(&cell);
     tracing::info!(
-        cell = %common.cell,
+        %cell,
         mobile_base = base.is_some(),
         "arm driver ({driver}, {}) running",
         arm.robot().name
@@ -143,10 +173,14 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
                             base.move_id()
                         );
                     }
-                    base_out.put(&base_message(base, &base_header)).await?;
+                    if let Err(e) = base_out.put(&base_message(base, &base_header)).await {
+                        tracing::warn!("publishing the base state: {e}");
+                    }
                 }
                 let truth = base.as_ref().map(|b| b.truth().isometry(base_height));
-                state_out.put(&state_message(&arm, &plant, truth, now, &header)?).await?;
+                if let Err(e) = state_out.put(&state_message(&arm, &plant, truth, now, &header)?).await {
+                    tracing::warn!("publishing the arm state: {e}");
+                }
             }
         }
     }

@@ -4,8 +4,8 @@
 //! motion distorted by random scale, sideways and heading errors drawn per move, so odometry
 //! drifts from the truth as a wheeled base's does. Time is passed in (seconds), as for the arm.
 
-use edgetrace_kinematics::mobile::{BaseSettings, Pose2};
-use edgetrace_kinematics::trajectory::Trapezoid;
+use edgetrace_robot::base::{BaseSettings, Pose2};
+use edgetrace_robot::trajectory::Trapezoid;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use thiserror::Error;
 

@@ -7,8 +7,8 @@
 //! ends when the plant has settled at the plan's end, or when the plant faults.
 //! Time is passed in (seconds on a monotonic clock), so the logic is testable without waiting.
 
-use edgetrace_kinematics::trajectory::{self, LimitError, StartState};
 use edgetrace_robot::robot::RobotModel;
+use edgetrace_robot::trajectory::{self, LimitError, StartState};
 use std::sync::Arc;
 use thiserror::Error;
 

@@ -27,6 +27,14 @@ pub struct Extrinsics {
     pub translation: [f32; 3],
 }
 
+impl Extrinsics {
+    /// The two streams are one camera.
+    pub const IDENTITY: Self = Self {
+        rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        translation: [0.0; 3],
+    };
+}
+
 /// librealsense's `rs2_fov`, as pixels per degree across and down.
 fn pixels_per_degree(k: &Intrinsics) -> (f32, f32) {
     let (w, h) = (k.width as f32, k.height as f32);

@@ -27,8 +27,11 @@ use std::io::Read;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// Longest wait for a frameset holding both depth and colour.
+/// Longest wait for a frameset holding both depth and colour from a live camera.
 const FRAME_TIMEOUT: Duration = Duration::from_millis(1000);
+/// The same from a recording: its reader thread reads and decompresses the file first, and on a
+/// loaded host (two cores, a build beside it) a first frameset took over a second.
+const PLAYBACK_FRAME_TIMEOUT: Duration = Duration::from_secs(5);
 /// Longest wait for the align block's output once a frameset is queued.
 const ALIGN_TIMEOUT: Duration = Duration::from_millis(500);
 /// The first line of a ROS bag 2.0, the format librealsense records to.
@@ -65,6 +68,7 @@ pub struct RealSenseSource {
     pipeline: Pipeline,
     recording: Recording,
     describe: String,
+    frame_timeout: Duration,
 }
 
 /// Maps the SDK's distortion model; one the optics crate does not know is accepted only with
@@ -351,9 +355,12 @@ impl RealSenseSource {
             },
         };
         let serial = info(device, Rs2CameraInfo::SerialNumber);
-        let describe = match input {
-            Input::Live { .. } => format!("realsense:{serial}"),
-            Input::Bag(path) => format!("realsense-bag:{} ({serial})", path.display()),
+        let (describe, frame_timeout) = match input {
+            Input::Live { .. } => (format!("realsense:{serial}"), FRAME_TIMEOUT),
+            Input::Bag(path) => (
+                format!("realsense-bag:{} ({serial})", path.display()),
+                PLAYBACK_FRAME_TIMEOUT,
+            ),
         };
         tracing::info!(
             source = %describe,
@@ -369,6 +376,7 @@ impl RealSenseSource {
             pipeline,
             recording,
             describe,
+            frame_timeout,
         })
     }
 
@@ -395,14 +403,15 @@ impl FrameSource for RealSenseSource {
     fn capture(&mut self, _t_world_camera: &Isometry3<f64>) -> anyhow::Result<Capture> {
         // A frameset may hold one stream alone (the streams run at different rates, or the
         // syncer let a frame go unmatched): wait for one with both.
-        let deadline = Instant::now() + FRAME_TIMEOUT;
+        let deadline = Instant::now() + self.frame_timeout;
         let frames = loop {
             let left = deadline.saturating_duration_since(Instant::now());
             match self.pipeline.wait(left)? {
                 Some(frames) if has_depth_and_color(&frames) => break frames,
                 _ if Instant::now() >= deadline => bail!(
-                    "no frameset with depth and colour from {} within {FRAME_TIMEOUT:?}",
-                    self.describe
+                    "no frameset with depth and colour from {} within {:?}",
+                    self.describe,
+                    self.frame_timeout
                 ),
                 _ => {}
             }
@@ -437,6 +446,42 @@ impl FrameSource for RealSenseSource {
             .collect();
         Ok(Capture { color_rgb, depth })
     }
+}
+
+/// Runs `body`, the test `name` of `module` (`module_path!()`), alone in a process of its own,
+/// one such process at a time: this re-runs the test binary for just that test. librealsense
+/// keeps process-wide threads (its device watcher, a recording's reader) that outlive what a
+/// test drops, and with other tests beside them in one process the camera's unit tests failed
+/// 17 runs in 150 (SIGSEGV, `malloc_consolidate(): invalid chunk size`, frames lost), still 1
+/// in 150 with the SDK's tests taking turns. A service is one process with one source; so is
+/// each test of the SDK.
+#[cfg(test)]
+pub(crate) fn in_own_process(module: &str, name: &str, body: impl FnOnce()) {
+    const ALONE: &str = "EDGETRACE_CAMERA_TEST_ALONE";
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // The harness names tests without the crate.
+    let module = module.split_once("::").map_or(module, |(_, path)| path);
+    let test = format!("{module}::{name}");
+    if std::env::var(ALONE).as_deref() == Ok(test.as_str()) {
+        body();
+        return;
+    }
+    let _turn = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let run = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([test.as_str(), "--exact", "--nocapture", "--test-threads=1"])
+        .env(ALONE, &test)
+        .output()
+        .unwrap();
+    print!("{}", String::from_utf8_lossy(&run.stdout));
+    eprint!("{}", String::from_utf8_lossy(&run.stderr));
+    let ran = String::from_utf8_lossy(&run.stdout).contains("1 passed");
+    assert!(
+        run.status.success() && ran,
+        "{test}, run alone in its own process: {}",
+        run.status
+    );
 }
 
 #[cfg(test)]
@@ -525,131 +570,162 @@ mod tests {
     /// Talks to librealsense2: without a camera attached, opening says so.
     #[test]
     fn opening_a_live_device_without_one_says_so() {
-        let live = |serial| Input::Live {
-            serial,
-            width: 848,
-            height: 480,
-            fps: 30,
-            color_fps: 30,
-        };
-        let devices = Context::new().unwrap().devices().unwrap();
-        if !devices.is_empty() {
-            println!("a RealSense is connected: the no-device cases do not apply");
-            return;
-        }
-        assert_eq!(open_err(live(None)), "no RealSense device connected");
-        assert_eq!(
-            open_err(live(Some("000000000000"))),
-            "no RealSense device with serial \"000000000000\": none is connected"
+        in_own_process(
+            module_path!(),
+            "opening_a_live_device_without_one_says_so",
+            || {
+                let live = |serial| Input::Live {
+                    serial,
+                    width: 848,
+                    height: 480,
+                    fps: 30,
+                    color_fps: 30,
+                };
+                let devices = Context::new().unwrap().devices().unwrap();
+                if !devices.is_empty() {
+                    println!("a RealSense is connected: the no-device cases do not apply");
+                    return;
+                }
+                assert_eq!(open_err(live(None)), "no RealSense device connected");
+                assert_eq!(
+                    open_err(live(Some("000000000000"))),
+                    "no RealSense device with serial \"000000000000\": none is connected"
+                );
+            },
         );
     }
 
     #[test]
     fn the_office_bag_plays_with_the_recorded_camera_model() {
-        let mut source =
-            RealSenseSource::open(Input::Bag(&office().join("single_depth_color_640x480.bag")))
+        in_own_process(
+            module_path!(),
+            "the_office_bag_plays_with_the_recorded_camera_model",
+            || {
+                let mut source = RealSenseSource::open(Input::Bag(
+                    &office().join("single_depth_color_640x480.bag"),
+                ))
                 .unwrap();
-        assert_eq!(
-            source.describe(),
-            format!(
-                "realsense-bag:{} (728612070259)",
-                office().join("single_depth_color_640x480.bag").display()
-            )
+                assert_eq!(
+                    source.describe(),
+                    format!(
+                        "realsense-bag:{} (728612070259)",
+                        office().join("single_depth_color_640x480.bag").display()
+                    )
+                );
+                // intrinsics.json was read from the same recording with pyrealsense2. The SDK's values
+                // are f32: equal as f32 (serde_json's parse may be an ulp off in f64).
+                let expected = Recording::load(&office()).unwrap();
+                let got = source.recording().clone();
+                let as_f32 = |k: &Intrinsics| {
+                    let c = k.coeffs.map(|c| c as f32);
+                    let f = [k.fx, k.fy, k.ppx, k.ppy].map(|v| v as f32);
+                    (k.width, k.height, k.model, f, c)
+                };
+                assert_eq!(as_f32(&got.color), as_f32(&expected.color));
+                assert_eq!(as_f32(&got.depth), as_f32(&expected.depth));
+                assert_eq!(got.depth_scale_m as f32, expected.depth_scale_m as f32);
+                assert_eq!(got.depth_to_color, expected.depth_to_color);
+                // Non-real-time, looping playback: frames come as fast as they are asked for.
+                let started = Instant::now();
+                let pose = Isometry3::identity();
+                let frames: Vec<Capture> = (0..5).map(|_| source.capture(&pose).unwrap()).collect();
+                println!("5 frames in {:?}", started.elapsed());
+                for f in &frames {
+                    assert_eq!(f.color_rgb.len(), 640 * 480 * 3);
+                    assert_eq!(f.depth.len(), 640 * 480);
+                }
+                // The recording holds two depth frames to its one colour frame; librealsense's
+                // syncer pairs the colour frame with either as the loop comes round.
+                let depths: BTreeSet<&Vec<u16>> = frames.iter().map(|f| &f.depth).collect();
+                assert!(depths.len() <= 2, "{} different depth images", depths.len());
+                // The colour frame is the recording's one colour frame, as the replay folder has it.
+                let replay = ReplaySource::open(&office()).unwrap();
+                let png = crate::replay::load_color_png(
+                    &office().join("color_000.png"),
+                    &replay.recording().color,
+                )
+                .unwrap();
+                assert_eq!(frames[0].color_rgb, png);
+            },
         );
-        // intrinsics.json was read from the same recording with pyrealsense2. The SDK's values
-        // are f32: equal as f32 (serde_json's parse may be an ulp off in f64).
-        let expected = Recording::load(&office()).unwrap();
-        let got = source.recording().clone();
-        let as_f32 = |k: &Intrinsics| {
-            let c = k.coeffs.map(|c| c as f32);
-            let f = [k.fx, k.fy, k.ppx, k.ppy].map(|v| v as f32);
-            (k.width, k.height, k.model, f, c)
-        };
-        assert_eq!(as_f32(&got.color), as_f32(&expected.color));
-        assert_eq!(as_f32(&got.depth), as_f32(&expected.depth));
-        assert_eq!(got.depth_scale_m as f32, expected.depth_scale_m as f32);
-        assert_eq!(got.depth_to_color, expected.depth_to_color);
-        // Non-real-time, looping playback: frames come as fast as they are asked for.
-        let started = Instant::now();
-        let pose = Isometry3::identity();
-        let frames: Vec<Capture> = (0..5).map(|_| source.capture(&pose).unwrap()).collect();
-        println!("5 frames in {:?}", started.elapsed());
-        for f in &frames {
-            assert_eq!(f.color_rgb.len(), 640 * 480 * 3);
-            assert_eq!(f.depth.len(), 640 * 480);
-            assert_eq!(f.depth, frames[0].depth);
-        }
-        // The colour frame is the recording's one colour frame, as the replay folder has it.
-        let replay = ReplaySource::open(&office()).unwrap();
-        let png = crate::replay::load_color_png(
-            &office().join("color_000.png"),
-            &replay.recording().color,
-        )
-        .unwrap();
-        assert_eq!(frames[0].color_rgb, png);
     }
 
     /// The replay source's own alignment of the PNGs of the frames the bag delivers (its one
     /// colour frame and its second depth frame) against librealsense's align block.
     #[test]
     fn the_replay_aligns_depth_as_librealsense_does() {
-        let mut bag =
-            RealSenseSource::open(Input::Bag(&office().join("single_depth_color_640x480.bag")))
+        in_own_process(
+            module_path!(),
+            "the_replay_aligns_depth_as_librealsense_does",
+            || {
+                let mut bag = RealSenseSource::open(Input::Bag(
+                    &office().join("single_depth_color_640x480.bag"),
+                ))
                 .unwrap();
-        let pose = Isometry3::identity();
-        let by_librealsense = bag.capture(&pose).unwrap().depth;
-        let folder = tempfile::tempdir().unwrap();
-        for file in ["intrinsics.json", "color_000.png", "depth_001.png"] {
-            std::fs::copy(office().join(file), folder.path().join(file)).unwrap();
-        }
-        let by_replay = ReplaySource::open(folder.path())
-            .unwrap()
-            .capture(&pose)
-            .unwrap()
-            .depth;
-        let differing: Vec<(usize, u16, u16)> = by_librealsense
-            .iter()
-            .zip(&by_replay)
-            .enumerate()
-            .filter(|(_, (a, b))| a != b)
-            .map(|(i, (a, b))| (i, *a, *b))
-            .collect();
-        let covered = by_librealsense.iter().filter(|&&d| d != 0).count();
-        println!(
-            "librealsense's aligned depth covers {covered} of {} colour pixels; the replay's \
-             differs on {}: {:?}",
-            640 * 480,
-            differing.len(),
-            &differing[..differing.len().min(20)]
+                let pose = Isometry3::identity();
+                let by_librealsense = bag.capture(&pose).unwrap().depth;
+                let folder = tempfile::tempdir().unwrap();
+                for file in ["intrinsics.json", "color_000.png", "depth_001.png"] {
+                    std::fs::copy(office().join(file), folder.path().join(file)).unwrap();
+                }
+                let by_replay = ReplaySource::open(folder.path())
+                    .unwrap()
+                    .capture(&pose)
+                    .unwrap()
+                    .depth;
+                let differing: Vec<(usize, u16, u16)> = by_librealsense
+                    .iter()
+                    .zip(&by_replay)
+                    .enumerate()
+                    .filter(|(_, (a, b))| a != b)
+                    .map(|(i, (a, b))| (i, *a, *b))
+                    .collect();
+                let covered = by_librealsense.iter().filter(|&&d| d != 0).count();
+                println!(
+                    "librealsense's aligned depth covers {covered} of {} colour pixels; the replay's \
+                 differs on {}: {:?}",
+                    640 * 480,
+                    differing.len(),
+                    &differing[..differing.len().min(20)]
+                );
+                assert!(
+                    covered > 640 * 480 * 8 / 10,
+                    "aligned depth covers {covered}"
+                );
+                // The same arithmetic in the same order: the same image, to the bit.
+                assert!(differing.is_empty(), "{} pixels differ", differing.len());
+            },
         );
-        assert!(
-            covered > 640 * 480 * 8 / 10,
-            "aligned depth covers {covered}"
-        );
-        // The same arithmetic in the same order: the same image, to the bit.
-        assert!(differing.is_empty(), "{} pixels differ", differing.len());
     }
 
     #[test]
     fn files_that_are_not_recordings_are_refused() {
-        let e = open_err(Input::Bag(&office().join("intrinsics.json")));
-        assert!(
-            e.contains("intrinsics.json is not a RealSense recording")
-                && e.contains("\"#ROSBAG V2.0\"")
-                && e.contains("\"{\\n  \\\"source\\\""),
-            "{e}"
+        in_own_process(
+            module_path!(),
+            "files_that_are_not_recordings_are_refused",
+            || {
+                let e = open_err(Input::Bag(&office().join("intrinsics.json")));
+                assert!(
+                    e.contains("intrinsics.json is not a RealSense recording")
+                        && e.contains("\"#ROSBAG V2.0\"")
+                        && e.contains("\"{\\n  \\\"source\\\""),
+                    "{e}"
+                );
+                let e = open_err(Input::Bag(Path::new("/nonexistent/office.bag")));
+                assert!(e.contains("/nonexistent/office.bag: cannot open"), "{e}");
+                // A bag header with nothing after it: librealsense's reason is kept.
+                let dir = tempfile::tempdir().unwrap();
+                let truncated = dir.path().join("truncated.bag");
+                std::fs::write(&truncated, BAG_MAGIC).unwrap();
+                let e = open_err(Input::Bag(&truncated));
+                assert!(
+                    e.contains(
+                        "truncated.bag: librealsense cannot play depth Z16 with colour RGB8"
+                    ),
+                    "{e}"
+                );
+                println!("{e}");
+            },
         );
-        let e = open_err(Input::Bag(Path::new("/nonexistent/office.bag")));
-        assert!(e.contains("/nonexistent/office.bag: cannot open"), "{e}");
-        // A bag header with nothing after it: librealsense's reason is kept.
-        let dir = tempfile::tempdir().unwrap();
-        let truncated = dir.path().join("truncated.bag");
-        std::fs::write(&truncated, BAG_MAGIC).unwrap();
-        let e = open_err(Input::Bag(&truncated));
-        assert!(
-            e.contains("truncated.bag: librealsense cannot play depth Z16 with colour RGB8"),
-            "{e}"
-        );
-        println!("{e}");
     }
 }

@@ -7,35 +7,44 @@
 //! Frames follow the depth files in index order; each takes the colour image with the same
 //! index, or the latest earlier one when the colour stream has fewer frames (as in a recording
 //! whose colour ran slower than its depth).
+//!
+//! A folder may also say where the camera was at each frame (`poses.json`, T_base_camera per
+//! depth frame, as [`write_folder`] writes it from frames a cell published). Such a replay
+//! follows the arm: each capture is the recorded frame taken nearest to where the camera is now,
+//! stamped with the pose it was taken from, so a cell traces a recorded scene as it traced the
+//! live one, with no rendering. A folder whose depth is already aligned (the same intrinsics for
+//! both streams, identity extrinsics) is played as stored.
 
 use crate::align::{Extrinsics, align_depth_to_color};
 use crate::source::{Capture, FrameSource};
 use anyhow::{Context, bail, ensure};
 use edgetrace_optics::{DistortionModel, Intrinsics};
-use nalgebra::{Isometry3, Point3};
-use opencv::core::{CV_8U, CV_16U, Mat};
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
+use opencv::core::{CV_8U, CV_16U, Mat, ToInputArray, Vec3b, Vector};
 use opencv::imgcodecs;
 use opencv::prelude::*;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The recording's camera model file inside the folder.
 pub const INTRINSICS_FILE: &str = "intrinsics.json";
+/// Where the camera was at each frame, when the folder knows it.
+pub const POSES_FILE: &str = "poses.json";
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 struct RecordingFile {
     streams: Streams,
     depth_scale_m_per_unit: f64,
     extrinsics_depth_to_color: ExtrinsicsFile,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 struct Streams {
     depth: StreamFile,
     color: StreamFile,
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 struct StreamFile {
     format: String,
     width: u32,
@@ -48,10 +57,58 @@ struct StreamFile {
     coeffs: [f64; 5],
 }
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 struct ExtrinsicsFile {
     rotation_col_major: [f64; 9],
     translation_m: [f64; 3],
+}
+
+/// `poses.json`: T_base_camera of each depth frame, in index order.
+#[derive(Debug, Serialize, Deserialize)]
+struct PosesFile {
+    t_base_camera: Vec<PoseEntry>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct PoseEntry {
+    /// Metres.
+    xyz: [f64; 3],
+    /// The rotation as a unit quaternion (x, y, z, w).
+    quaternion_xyzw: [f64; 4],
+}
+
+impl PoseEntry {
+    fn of(pose: &Isometry3<f64>) -> Self {
+        let t = pose.translation.vector;
+        let q = pose.rotation.coords;
+        Self {
+            xyz: [t.x, t.y, t.z],
+            quaternion_xyzw: [q.x, q.y, q.z, q.w],
+        }
+    }
+
+    fn isometry(&self) -> anyhow::Result<Isometry3<f64>> {
+        let [x, y, z, w] = self.quaternion_xyzw;
+        let norm = (x * x + y * y + z * z + w * w).sqrt();
+        ensure!(
+            self.xyz.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-3,
+            "a pose is not finite or its quaternion is not of unit length ({norm})"
+        );
+        let [px, py, pz] = self.xyz;
+        Ok(Isometry3::from_parts(
+            Translation3::new(px, py, pz),
+            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+        ))
+    }
+}
+
+/// `distortion.<name>`, as [`parse_model`] reads it.
+fn model_name(model: DistortionModel) -> &'static str {
+    match model {
+        DistortionModel::None => "distortion.none",
+        DistortionModel::BrownConrady => "distortion.brown_conrady",
+        DistortionModel::InverseBrownConrady => "distortion.inverse_brown_conrady",
+    }
 }
 
 /// What `intrinsics.json` says about the recording.
@@ -228,11 +285,132 @@ fn frame_path(dir: &Path, prefix: &str, index: u32) -> PathBuf {
     dir.join(format!("{prefix}{index:03}.png"))
 }
 
-/// A recorded folder played in a loop; see the module documentation.
+/// Reads `<dir>/poses.json` if there is one: a pose for each of the `frames` depth frames.
+fn load_poses(dir: &Path, frames: usize) -> anyhow::Result<Option<Vec<Isometry3<f64>>>> {
+    let path = dir.join(POSES_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let parse = || -> anyhow::Result<Vec<Isometry3<f64>>> {
+        let text = std::fs::read_to_string(&path)?;
+        let file: PosesFile = serde_json::from_str(&text)?;
+        ensure!(
+            file.t_base_camera.len() == frames,
+            "has {} poses for {frames} depth frames",
+            file.t_base_camera.len()
+        );
+        file.t_base_camera
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p.isometry().with_context(|| format!("t_base_camera[{i}]")))
+            .collect()
+    };
+    parse()
+        .with_context(|| format!("{}", path.display()))
+        .map(Some)
+}
+
+/// How many metres of camera travel one radian of camera turn counts as, when finding the
+/// recorded frame nearest to a pose: a 10 mm step weighs as a 5.7° turn.
+const METRES_PER_RADIAN: f64 = 0.1;
+
+/// The index of the pose in `poses` nearest to `at` (translation plus weighted rotation angle).
+pub fn nearest_pose(poses: &[Isometry3<f64>], at: &Isometry3<f64>) -> Option<usize> {
+    let distance = |p: &Isometry3<f64>| {
+        (p.translation.vector - at.translation.vector).norm()
+            + METRES_PER_RADIAN * p.rotation.angle_to(&at.rotation)
+    };
+    (0..poses.len()).min_by(|&a, &b| distance(&poses[a]).total_cmp(&distance(&poses[b])))
+}
+
+fn write_png(path: &Path, image: &impl ToInputArray, params: &Vector<i32>) -> anyhow::Result<()> {
+    let name = path.to_str().context("path is not UTF-8")?;
+    ensure!(
+        imgcodecs::imwrite(name, image, params)?,
+        "{}: OpenCV could not write it",
+        path.display()
+    );
+    Ok(())
+}
+
+/// One frame for [`write_folder`]: RGB8 and depth aligned to it, row-major, and where the camera
+/// was.
+pub struct RecordedFrame {
+    pub color_rgb: Vec<u8>,
+    pub depth: Vec<u16>,
+    pub t_base_camera: Option<Isometry3<f64>>,
+}
+
+/// Writes `frames` (all of intrinsics `k`, depth in `depth_scale_m` units) as a folder
+/// [`ReplaySource`] plays: `color_NNN.png`, `depth_NNN.png`, `intrinsics.json` (the depth is
+/// already aligned: one camera model for both streams, identity extrinsics) and, when every
+/// frame has a pose, `poses.json`.
+pub fn write_folder(
+    dir: &Path,
+    k: &Intrinsics,
+    depth_scale_m: f64,
+    frames: &[RecordedFrame],
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let stream = |format: &str| StreamFile {
+        format: format.into(),
+        width: k.width,
+        height: k.height,
+        fx: k.fx,
+        fy: k.fy,
+        ppx: k.ppx,
+        ppy: k.ppy,
+        model: model_name(k.model).into(),
+        coeffs: k.coeffs,
+    };
+    let file = RecordingFile {
+        streams: Streams {
+            depth: stream("format.z16"),
+            color: stream("format.rgb8"),
+        },
+        depth_scale_m_per_unit: depth_scale_m,
+        extrinsics_depth_to_color: ExtrinsicsFile {
+            rotation_col_major: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            translation_m: [0.0; 3],
+        },
+    };
+    let json = dir.join(INTRINSICS_FILE);
+    std::fs::write(&json, serde_json::to_string_pretty(&file)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    let (rows, cols) = (k.height as i32, k.width as i32);
+    // Fast PNG compression: the folder is read back once, at start-up.
+    let params = Vector::from_slice(&[imgcodecs::IMWRITE_PNG_COMPRESSION, 1]);
+    for (i, frame) in frames.iter().enumerate() {
+        let index = i as u32;
+        let bgr: Vec<u8> = frame
+            .color_rgb
+            .chunks_exact(3)
+            .flat_map(|p| [p[2], p[1], p[0]])
+            .collect();
+        let color = Mat::new_rows_cols_with_bytes::<Vec3b>(rows, cols, &bgr)?;
+        write_png(&frame_path(dir, "color_", index), &color, &params)?;
+        let depth = Mat::new_rows_cols_with_data(rows, cols, &frame.depth)?;
+        write_png(&frame_path(dir, "depth_", index), &depth, &params)?;
+    }
+    let poses: Option<Vec<PoseEntry>> = frames
+        .iter()
+        .map(|f| f.t_base_camera.as_ref().map(PoseEntry::of))
+        .collect();
+    if let Some(t_base_camera) = poses {
+        let path = dir.join(POSES_FILE);
+        std::fs::write(&path, serde_json::to_string(&PosesFile { t_base_camera })?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// A recorded folder played in a loop, or following the camera's pose when the folder has
+/// poses; see the module documentation.
 pub struct ReplaySource {
     dir: PathBuf,
     recording: Recording,
     frames: Vec<Capture>,
+    poses: Option<Vec<Isometry3<f64>>>,
     next: usize,
 }
 
@@ -247,6 +425,9 @@ impl ReplaySource {
             "{}: no depth_NNN.png frames",
             dir.display()
         );
+        // Depth recorded aligned already: one camera model, no offset between the streams.
+        let aligned =
+            recording.depth == recording.color && recording.depth_to_color == Extrinsics::IDENTITY;
         let mut frames = Vec::with_capacity(depth_indices.len());
         for &index in &depth_indices {
             let color_index = color_indices
@@ -259,19 +440,25 @@ impl ReplaySource {
             let color_rgb =
                 load_color_png(&frame_path(dir, "color_", color_index), &recording.color)?;
             let raw = load_depth_png(&frame_path(dir, "depth_", index), &recording.depth)?;
-            let depth = align_depth_to_color(
-                &raw,
-                &recording.depth,
-                &recording.color,
-                &recording.depth_to_color,
-                recording.depth_scale_m,
-            );
+            let depth = if aligned {
+                raw
+            } else {
+                align_depth_to_color(
+                    &raw,
+                    &recording.depth,
+                    &recording.color,
+                    &recording.depth_to_color,
+                    recording.depth_scale_m,
+                )
+            };
             frames.push(Capture { color_rgb, depth });
         }
+        let poses = load_poses(dir, frames.len())?;
         Ok(Self {
             dir: dir.to_path_buf(),
             recording,
             frames,
+            poses,
             next: 0,
         })
     }
@@ -284,6 +471,11 @@ impl ReplaySource {
     /// How many frames one loop plays.
     pub fn frame_count(&self) -> usize {
         self.frames.len()
+    }
+
+    /// Whether the folder says where each frame was taken (then captures follow the camera).
+    pub fn has_poses(&self) -> bool {
+        self.poses.is_some()
     }
 }
 
@@ -304,6 +496,17 @@ impl FrameSource for ReplaySource {
         let frame = self.frames[self.next].clone();
         self.next = (self.next + 1) % self.frames.len();
         Ok(frame)
+    }
+    fn capture_at(
+        &mut self,
+        t_world_camera: &Isometry3<f64>,
+        t_base_camera: &Isometry3<f64>,
+    ) -> anyhow::Result<(Capture, Option<Isometry3<f64>>)> {
+        let Some(poses) = &self.poses else {
+            return Ok((self.capture(t_world_camera)?, None));
+        };
+        let nearest = nearest_pose(poses, t_base_camera).expect("a replay has frames");
+        Ok((self.frames[nearest].clone(), Some(poses[nearest])))
     }
 }
 
@@ -440,6 +643,80 @@ mod tests {
         assert!(
             close as f64 >= 0.95 * checked as f64,
             "{close} of {checked} within 10 mm nearer"
+        );
+    }
+
+    fn pose(x: f64, yaw: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, 0.2, 0.3),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        )
+    }
+
+    #[test]
+    fn the_nearest_pose_weighs_turns_against_steps() {
+        let poses = [pose(0.0, 0.0), pose(0.02, 0.0), pose(0.01, 0.5)];
+        assert_eq!(nearest_pose(&poses, &pose(0.004, 0.0)), Some(0));
+        assert_eq!(nearest_pose(&poses, &pose(0.016, 0.0)), Some(1));
+        // 10 mm from the first two, but turned as the third is.
+        assert_eq!(nearest_pose(&poses, &pose(0.01, 0.45)), Some(2));
+        assert_eq!(nearest_pose(&[], &pose(0.0, 0.0)), None);
+    }
+
+    #[test]
+    fn a_written_folder_with_poses_plays_the_frame_taken_nearest_with_its_pose() {
+        let k = Intrinsics::d435_at(64, 48);
+        let frames: Vec<RecordedFrame> = (0..3u16)
+            .map(|i| RecordedFrame {
+                color_rgb: (0..64 * 48 * 3)
+                    .map(|p| (p as u16 * (i + 1)) as u8)
+                    .collect(),
+                depth: (0..64 * 48)
+                    .map(|p| 300 + i * 100 + (p % 7) as u16)
+                    .collect(),
+                t_base_camera: Some(pose(0.05 * f64::from(i), 0.0)),
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        write_folder(dir.path(), &k, 0.001, &frames).unwrap();
+        let mut source = ReplaySource::open(dir.path()).unwrap();
+        assert!(source.has_poses());
+        assert_eq!(source.intrinsics(), &k);
+        // Played as stored: already aligned, colour back in RGB order.
+        let (capture, taken) = source
+            .capture_at(&Isometry3::identity(), &pose(0.09, 0.1))
+            .unwrap();
+        assert_eq!(capture.depth, frames[2].depth);
+        assert_eq!(capture.color_rgb, frames[2].color_rgb);
+        let taken = taken.expect("the recorded pose");
+        assert!((taken.translation.vector - pose(0.1, 0.0).translation.vector).norm() < 1e-12);
+        let (capture, _) = source
+            .capture_at(&Isometry3::identity(), &pose(0.0, 0.0))
+            .unwrap();
+        assert_eq!(capture.depth, frames[0].depth);
+
+        // A pose file that does not match the frames is an error naming it.
+        std::fs::write(
+            dir.path().join(POSES_FILE),
+            r#"{"t_base_camera": [{"xyz": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1]}]}"#,
+        )
+        .unwrap();
+        let e = open_err(dir.path());
+        assert!(
+            e.contains("poses.json") && e.contains("1 poses for 3 depth frames"),
+            "{e}"
+        );
+        std::fs::write(
+            dir.path().join(POSES_FILE),
+            r#"{"t_base_camera": [{"xyz": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 2]},
+                {"xyz": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1]},
+                {"xyz": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1]}]}"#,
+        )
+        .unwrap();
+        let e = open_err(dir.path());
+        assert!(
+            e.contains("t_base_camera[0]") && e.contains("unit length"),
+            "{e}"
         );
     }
 

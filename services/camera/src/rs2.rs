@@ -117,6 +117,8 @@ pub enum DeviceRequest<'a> {
 pub struct Pipeline {
     pipeline: NonNull<sys::rs2_pipeline>,
     config: NonNull<sys::rs2_config>,
+    /// A recording's playback device, paused before the pipeline stops (see the drop).
+    playback: Option<NonNull<sys::rs2_device>>,
     _context: Context,
 }
 
@@ -163,6 +165,7 @@ impl Pipeline {
         let mut this = Self {
             pipeline,
             config,
+            playback: None,
             _context: context,
         };
         let profile = this.configure_and_start(device, streams)?;
@@ -222,17 +225,14 @@ impl Pipeline {
             let set = (|| {
                 let device = rs2!(rs2_pipeline_profile_get_device(profile.as_ptr()))?;
                 let device = NonNull::new(device).context("the profile has no device")?;
-                let set = rs2!(rs2_is_device_extendable_to(
+                // From here on the pipeline's drop deletes the handle.
+                self.playback = Some(device);
+                let playback = rs2!(rs2_is_device_extendable_to(
                     device.as_ptr(),
                     sys::rs2_extension_RS2_EXTENSION_PLAYBACK
-                ))
-                .and_then(|playback| {
-                    anyhow::ensure!(playback != 0, "the recording opened as no playback device");
-                    rs2!(rs2_playback_device_set_real_time(device.as_ptr(), 0))
-                });
-                // SAFETY: this handle came from rs2_pipeline_profile_get_device; deleted once.
-                unsafe { sys::rs2_delete_device(device.as_ptr()) };
-                set
+                ))?;
+                anyhow::ensure!(playback != 0, "the recording opened as no playback device");
+                rs2!(rs2_playback_device_set_real_time(device.as_ptr(), 0))
             })();
             if let Err(e) = set {
                 // SAFETY: the profile came from the start above and is not used again.
@@ -260,9 +260,42 @@ impl Pipeline {
     }
 }
 
+impl Pipeline {
+    /// Brings a non-real-time playback to rest before its pipeline stops. Its reader thread
+    /// waits inside the pipeline's frame callback while the pipeline's queue is full, and
+    /// stopping or deleting the pipeline under it frees what the callback then touches
+    /// (valgrind of the camera's tests: an invalid read in `frame_callback::on_frame` of a
+    /// block `rs2_delete_pipeline` freed; 4 runs in 60 crashed). The pause is handed to that
+    /// reader thread, which takes it only once its callback has delivered: so one thread asks
+    /// for the pause while this one drains the queue, until the pause has been taken.
+    fn quiesce_playback(&mut self, device: NonNull<sys::rs2_device>) {
+        struct Playback(NonNull<sys::rs2_device>);
+        // SAFETY: librealsense's devices are synchronised inside the library; the handle
+        // outlives the thread (joined below, before the drop deletes it).
+        unsafe impl Send for Playback {}
+        let playback = Playback(device);
+        let pausing = std::thread::spawn(move || {
+            let playback = playback;
+            rs2!(rs2_playback_device_pause(playback.0.as_ptr()))
+        });
+        while !pausing.is_finished() {
+            if let Err(e) = self.wait(Duration::from_millis(5)) {
+                tracing::warn!("draining the RealSense playback before it stops: {e:#}");
+                break;
+            }
+        }
+        if let Ok(Err(e)) = pausing.join() {
+            tracing::warn!("pausing the RealSense playback before it stops: {e:#}");
+        }
+    }
+}
+
 impl Drop for Pipeline {
     fn drop(&mut self) {
-        // SAFETY: both came from their constructors and are deleted once. Stopping a pipeline
+        if let Some(device) = self.playback {
+            self.quiesce_playback(device);
+        }
+        // SAFETY: all came from their constructors and are deleted once. Stopping a pipeline
         // that never started reports an error, which is of no interest here.
         unsafe {
             let mut err = null_mut::<sys::rs2_error>();
@@ -272,6 +305,9 @@ impl Drop for Pipeline {
             }
             sys::rs2_delete_pipeline(self.pipeline.as_ptr());
             sys::rs2_delete_config(self.config.as_ptr());
+            if let Some(device) = self.playback {
+                sys::rs2_delete_device(device.as_ptr());
+            }
         }
     }
 }

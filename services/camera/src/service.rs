@@ -6,9 +6,9 @@
 use crate::replay::ReplaySource;
 use crate::source::{FrameSource, SimSource};
 use anyhow::Context;
-use edgetrace_bus::{Bus, Header, keys};
+use edgetrace_bus::{Bus, Header, Shutdown, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
-use edgetrace_proto::v1::{self, ArmState, CameraInfo, GroundTruth, RgbdFrame};
+use edgetrace_proto::v1::{self, CameraInfo, GroundTruth, RgbdFrame};
 use edgetrace_proto::{isometry_from_pose, pose_from_isometry, vec3_from_point};
 use edgetrace_sim::{Checkerboard, ColorNoise, NoiseModel};
 use nalgebra::Isometry3;
@@ -251,43 +251,73 @@ fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<d
     }
 }
 
-/// Runs the service until the process is stopped; once it is up, `ready` learns where it listens.
+/// What the camera service runs with: its frame source, its rate and where the camera sits.
+pub struct Camera {
+    pub source: Box<dyn FrameSource>,
+    pub rate_hz: f64,
+    /// Where the cell believes its base is (a simulated mobile base's arm state moves it).
+    pub t_world_base: Isometry3<f64>,
+    /// Where the cell believes the camera is on the flange: frames are stamped with it.
+    pub t_flange_camera: Isometry3<f64>,
+    /// Where a simulated camera really is on the flange: frames are rendered from it.
+    pub t_flange_camera_rendered: Isometry3<f64>,
+}
+
+impl Camera {
+    /// The camera a cell file describes, its source opened.
+    pub fn load(config_path: &Path, common: &edgetrace_cell::CellCommon) -> anyhow::Result<Self> {
+        let config: CameraConfig = edgetrace_cell::section(config_path, "camera")?;
+        let config_dir = config_path.parent().unwrap_or(Path::new("."));
+        Ok(Self {
+            source: open_source(&config, config_dir)?,
+            rate_hz: config.rate_hz,
+            t_world_base: common.robot.t_world_base.isometry(),
+            t_flange_camera: common.robot.t_flange_camera.isometry(),
+            t_flange_camera_rendered: config
+                .rendered_t_flange_camera(&common.robot.t_flange_camera)?,
+        })
+    }
+}
+
+/// Runs the service until SIGTERM or Ctrl-C; once it is up, `ready` learns where it listens.
 pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
-    let config: CameraConfig = edgetrace_cell::section(config_path, "camera")?;
-    let config_dir = config_path.parent().unwrap_or(Path::new("."));
-    let source = open_source(&config, config_dir)?;
-    // A simulated mobile base reports its true pose in each arm state; the renderer follows it.
-    let mut t_world_base = common.robot.t_world_base.isometry();
-    let t_flange_camera = common.robot.t_flange_camera.isometry();
-    let t_flange_camera_rendered =
-        config.rendered_t_flange_camera(&common.robot.t_flange_camera)?;
-
+    let camera = Camera::load(config_path, &common)?;
+    let shutdown = Shutdown::on_signals()?;
     let bus = Bus::open(&common.bus, &common.cell).await?;
-    let _alive = bus.announce("camera").await?;
     ready.report(&bus, None).await?;
-    let arm_state = bus
-        .subscribe_latest::<ArmState>(keys::arm_state(&common.cell))
-        .await?;
-    let frames = bus
-        .publisher_latest::<RgbdFrame>(keys::camera_frame(&common.cell))
-        .await?;
-    let info = bus
-        .publisher_latest::<CameraInfo>(keys::camera_info(&common.cell))
-        .await?;
-    let frame_header = Header::new(&common.cell);
-    let info_header = Header::new(&common.cell);
+    serve(bus, camera, shutdown).await
+}
+
+/// Publishes the cell's frames and camera info on `bus` until `shutdown` fires, then closes the
+/// session.
+pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Result<()> {
+    let Camera {
+        source,
+        rate_hz,
+        mut t_world_base,
+        t_flange_camera,
+        t_flange_camera_rendered,
+    } = camera;
+    let alive = bus.announce("camera").await?;
+    let cell = bus.cell().clone();
+    let arm_state = bus.subscribe_latest(keys::arm_state(&cell)).await?;
+    let frames = bus.publisher_latest(keys::camera_frame(&cell)).await?;
+    let info = bus.publisher_latest(keys::camera_info(&cell)).await?;
+    let frame_header = Header::new(&cell);
+    let info_header = Header::new(&cell);
     let source = Arc::new(Mutex::new(source));
 
     serve_ground_truth(&bus, source.clone(), t_world_base).await?;
-    tracing::info!(cell = %common.cell, source = %source.lock().unwrap().describe(), "camera running");
+    tracing::info!(%cell, source = %source.lock().unwrap().describe(), "camera running");
 
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz));
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut info_tick = tokio::time::interval(Duration::from_secs(1));
     let mut flange: Option<Isometry3<f64>> = None;
     loop {
         tokio::select! {
+            _ = shutdown.requested() => break,
             state = arm_state.recv() => {
                 let state = state.context("arm state subscription")?;
                 if let Some(pose) = state.sim_t_world_base.as_ref().and_then(isometry_from_pose) {
@@ -300,7 +330,9 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
             }
             _ = info_tick.tick() => {
                 let message = camera_info(source.lock().unwrap().as_ref(), &info_header);
-                info.put(&message).await?;
+                if let Err(e) = info.put(&message).await {
+                    tracing::warn!("publishing the camera info: {e}");
+                }
             }
             _ = tick.tick() => {
                 // No frame until the arm says where the camera is: a frame with a wrong pose
@@ -314,12 +346,13 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
                 let source = source.clone();
                 let capture = tokio::task::spawn_blocking(move || {
                     let mut source = source.lock().unwrap();
-                    let capture = source.capture(&t_world_camera_rendered);
+                    let capture = source.capture_at(&t_world_camera_rendered, &t_base_camera);
                     let k = source.intrinsics();
                     capture.map(|c| (c, k.width, k.height, source.depth_scale_m()))
                 })
                 .await?;
-                let (capture, width, height, depth_scale_m) = match capture {
+                // A recording with poses says where its frame was really taken.
+                let ((capture, taken_at), width, height, depth_scale_m) = match capture {
                     Ok(capture) => capture,
                     Err(e) => {
                         tracing::warn!("no frame: {e:#}");
@@ -333,12 +366,17 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
                     color_rgb8: capture.color_rgb,
                     depth_u16le: capture.depth.iter().flat_map(|d| d.to_le_bytes()).collect(),
                     depth_scale_m,
-                    t_base_camera: Some(pose_from_isometry(&t_base_camera)),
+                    t_base_camera: Some(pose_from_isometry(&taken_at.unwrap_or(t_base_camera))),
                 };
-                frames.put(&frame).await?;
+                if let Err(e) = frames.put(&frame).await {
+                    tracing::warn!("publishing a frame: {e}");
+                }
             }
         }
     }
+    drop(alive);
+    bus.close().await;
+    Ok(())
 }
 
 /// Answers ground-truth queries (simulated sources only).
@@ -362,7 +400,7 @@ async fn serve_ground_truth(
     let queryable = bus.queryable(keys::ground_truth(bus.cell())).await?;
     tokio::spawn(async move {
         loop {
-            match queryable.recv::<v1::Header>().await {
+            match queryable.recv().await {
                 Ok(query) => {
                     if let Err(e) = query.reply(&reply).await {
                         tracing::warn!("ground truth reply: {e}");
@@ -412,20 +450,28 @@ mod tests {
     #[cfg(feature = "realsense")]
     #[test]
     fn a_bag_is_taken_from_the_config_folder_and_excludes_a_serial() {
-        let config = CameraConfig {
-            bag: "../../../shared/data/realsense-d435-office/single_depth_color_640x480.bag".into(),
-            ..config("realsense")
-        };
-        let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
-        assert!(source.describe().starts_with("realsense-bag:"));
-        let info = camera_info(source.as_ref(), &Header::new("test"));
-        assert_eq!((info.width, info.height), (640, 480));
-        let both = CameraConfig {
-            serial: "728612070259".into(),
-            ..config
-        };
-        let e = open_err(&both);
-        assert!(e.contains("bag and serial exclude each other"), "{e}");
+        crate::realsense::in_own_process(
+            module_path!(),
+            "a_bag_is_taken_from_the_config_folder_and_excludes_a_serial",
+            || {
+                let config = CameraConfig {
+                    bag:
+                        "../../../shared/data/realsense-d435-office/single_depth_color_640x480.bag"
+                            .into(),
+                    ..config("realsense")
+                };
+                let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
+                assert!(source.describe().starts_with("realsense-bag:"));
+                let info = camera_info(source.as_ref(), &Header::new("test"));
+                assert_eq!((info.width, info.height), (640, 480));
+                let both = CameraConfig {
+                    serial: "728612070259".into(),
+                    ..config
+                };
+                let e = open_err(&both);
+                assert!(e.contains("bag and serial exclude each other"), "{e}");
+            },
+        );
     }
 
     #[test]

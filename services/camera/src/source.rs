@@ -26,6 +26,17 @@ pub trait FrameSource: Send {
     /// Captures a frame; `t_world_camera` is where the camera is (used by simulated sources).
     /// Fails when a device delivers no usable frame.
     fn capture(&mut self, t_world_camera: &Isometry3<f64>) -> anyhow::Result<Capture>;
+    /// [`Self::capture`] for a camera the cell believes at `t_base_camera`; with the pose the
+    /// frame was really taken from when the source knows it better (a recording with poses
+    /// plays the frame taken nearest and says where that was). By default: `capture`, and the
+    /// cell's belief stands.
+    fn capture_at(
+        &mut self,
+        t_world_camera: &Isometry3<f64>,
+        _t_base_camera: &Isometry3<f64>,
+    ) -> anyhow::Result<(Capture, Option<Isometry3<f64>>)> {
+        Ok((self.capture(t_world_camera)?, None))
+    }
 }
 
 /// A simulated D435 looking at a scene with known ground truth, placed in the world at

@@ -1,14 +1,18 @@
 //! Per-frame cost of `detect_acute` and `detect_obtuse` on one core: simulated
 //! aerostructure-600 frames at 640x480, 848x480 and 1280x720, and the real D435 office frame
-//! (640x480) when its data directory is present.
+//! (640x480) when its data directory is present. And the detector's auto-Canny (grey, blur,
+//! median, Canny) against the same steps in OpenCV, which it replaced.
 
 use std::path::PathBuf;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use edgetrace_detector::{DetectorConfig, ImageView, ObtuseConfig, detect_acute, detect_obtuse};
+use edgetrace_detector::{
+    AutoCanny, DetectorConfig, ImageView, ObtuseConfig, auto_canny_thresholds, detect_acute,
+    detect_obtuse,
+};
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
-use opencv::core::Mat;
+use opencv::core::{self, Mat, Size, Vec3b};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc};
 
@@ -98,6 +102,41 @@ fn real() -> Option<Owned> {
     })
 }
 
+/// OpenCV's grey, 3x3 Gaussian blur, median (from a histogram) and Canny: what the detector
+/// ran before its own auto-Canny.
+fn opencv_auto_canny(frame: &Owned, grey: &mut Mat, blurred: &mut Mat, edges: &mut Mat) {
+    let (w, h) = (
+        frame.intrinsics.width as i32,
+        frame.intrinsics.height as i32,
+    );
+    let color = Mat::new_rows_cols_with_bytes::<Vec3b>(h, w, &frame.color).expect("frame");
+    imgproc::cvt_color(&color, grey, imgproc::COLOR_RGB2GRAY, 0).expect("grey");
+    imgproc::gaussian_blur(
+        grey,
+        blurred,
+        Size::new(3, 3),
+        0.0,
+        0.0,
+        core::BORDER_DEFAULT,
+    )
+    .expect("blur");
+    let mut hist = [0usize; 256];
+    for &v in blurred.data_bytes().expect("bytes") {
+        hist[v as usize] += 1;
+    }
+    let half = (w * h) as usize / 2;
+    let median = hist
+        .iter()
+        .scan(0, |seen, &n| {
+            *seen += n;
+            Some(*seen)
+        })
+        .position(|seen| seen > half)
+        .unwrap_or(255);
+    let (lo, hi) = auto_canny_thresholds(median as f64, 0.33);
+    imgproc::canny(blurred, edges, lo, hi, 3, false).expect("canny");
+}
+
 fn bench(c: &mut Criterion) {
     // One core: the figure of merit is per-frame throughput on a single core.
     opencv::core::set_num_threads(1).expect("OpenCV threads");
@@ -145,6 +184,20 @@ fn bench(c: &mut Criterion) {
         });
         group.bench_function(format!("obtuse/{}", frame.name), |b| {
             b.iter(|| detect_obtuse(&view, k, &obtuse))
+        });
+    }
+    group.finish();
+    let mut group = c.benchmark_group("auto-canny");
+    group.throughput(Throughput::Elements(1));
+    let mut ours = AutoCanny::default();
+    let (mut grey, mut blurred, mut edges) = (Mat::default(), Mat::default(), Mat::default());
+    for frame in &frames {
+        let view = frame.view();
+        group.bench_function(format!("edgetrace/{}", frame.name), |b| {
+            b.iter(|| ours.detect(&view, &acute).map(|e| e.thresholds))
+        });
+        group.bench_function(format!("opencv/{}", frame.name), |b| {
+            b.iter(|| opencv_auto_canny(frame, &mut grey, &mut blurred, &mut edges))
         });
     }
     group.finish();

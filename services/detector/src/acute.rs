@@ -1,12 +1,13 @@
 //! Acute-edge detection on one RGB-D frame: auto-Canny, edge following, deprojection.
 
-use std::cell::Cell;
+use std::cell::RefCell;
 
 use edgetrace_optics::Intrinsics;
 use nalgebra::Point3;
 
-use crate::canny::with_edge_map;
-use crate::depth::{DepthMap, NearEdges, UNDECIDED, add_occluding_boundaries, deproject_polyline};
+use crate::canny::{AutoCanny, CannyEdges};
+use crate::depth::{DepthMap, NearEdges, add_occluding_boundaries, deproject_polyline};
+use crate::marks::Marks;
 use crate::trace::{EdgeMap, trace_acute};
 use crate::{DetectError, DetectorConfig, ImageView};
 
@@ -28,54 +29,99 @@ pub struct AcuteEdge {
     pub canny_thresholds: (f64, f64),
 }
 
-/// Finds the acute edge in `image`: the edge starting at the left-most Canny edge pixel
-/// within `cfg.max_depth_m` (and, with `cfg.silhouette_only`, near an occluding depth
-/// boundary, so that a crease between two visible faces is not taken for the outline),
-/// followed to a sharp corner or its end, each pixel deprojected with the nearest-to-camera
-/// valid depth within `cfg.hole_window`.
-///
-/// Errors: [`DetectError::BadFrame`] / [`DetectError::BadConfig`] for unusable input,
-/// [`DetectError::NoEdge`] when no traced edge has `cfg.min_edge_pixels` pixels or none of its
-/// pixels has depth.
+/// Finds the acute edge in `image` with this thread's [`AcuteDetector`] (see
+/// [`AcuteDetector::detect`]).
 pub fn detect_acute(
     image: &ImageView,
     intrinsics: &Intrinsics,
     cfg: &DetectorConfig,
 ) -> Result<AcuteEdge, DetectError> {
-    cfg.validate()?;
-    image.validate_with(intrinsics)?;
-    let (width, height) = (image.width as usize, image.height as usize);
-    let depth = DepthMap {
-        width,
-        height,
-        data: image.depth,
-    };
-    let max_depth = (cfg.max_depth_m / image.depth_scale_m).min(u16::MAX as f64) as u16;
-    with_edge_map(image, cfg, |edges, canny_thresholds| {
+    thread_local! {
+        static DETECTOR: RefCell<AcuteDetector> = RefCell::new(AcuteDetector::default());
+    }
+    DETECTOR.with(|detector| detector.borrow_mut().detect(image, intrinsics, cfg))
+}
+
+/// The acute-edge detector with its buffers, reused from frame to frame: a steady stream of
+/// same-sized frames allocates no image memory after the first and clears none of it.
+#[derive(Default)]
+pub struct AcuteDetector {
+    canny: AutoCanny,
+    /// Edge following's visited pixels.
+    visited: Marks,
+    /// The depth filter's decisions.
+    decided: Marks,
+    /// Canny's edges and the occluding boundaries (with `silhouette_only`).
+    with_boundaries: Vec<u8>,
+}
+
+impl AcuteDetector {
+    /// Finds the acute edge in `image`: the edge starting at the left-most Canny edge pixel
+    /// within `cfg.max_depth_m` (and, with `cfg.silhouette_only`, near an occluding depth
+    /// boundary, so that a crease between two visible faces is not taken for the outline),
+    /// followed to a sharp corner or its end, each pixel deprojected with the
+    /// nearest-to-camera valid depth within `cfg.hole_window`.
+    ///
+    /// Errors: [`DetectError::BadFrame`] / [`DetectError::BadConfig`] for unusable input,
+    /// [`DetectError::NoEdge`] when no traced edge has `cfg.min_edge_pixels` pixels or none of
+    /// its pixels has depth.
+    pub fn detect(
+        &mut self,
+        image: &ImageView,
+        intrinsics: &Intrinsics,
+        cfg: &DetectorConfig,
+    ) -> Result<AcuteEdge, DetectError> {
+        cfg.validate()?;
+        image.validate_with(intrinsics)?;
+        let (width, height) = (image.width as usize, image.height as usize);
+        let depth = DepthMap {
+            width,
+            height,
+            data: image.depth,
+        };
+        let max_depth = (cfg.max_depth_m / image.depth_scale_m).min(u16::MAX as f64) as u16;
+        let CannyEdges {
+            edges,
+            thresholds: canny_thresholds,
+        } = self.canny.detect(image, cfg)?;
         let silhouette = cfg.silhouette_only.then_some(cfg.silhouette_jump_frac);
-        let mut decided = vec![UNDECIDED; width * height];
-        let decided = Cell::from_mut(&mut decided[..]).as_slice_of_cells();
+        self.decided.clear(width * height);
         // With silhouettes, the occluding boundaries are edges too (on a copy of Canny's map).
-        let with_boundaries = silhouette.map(|frac| {
-            let mut all = edges.to_vec();
-            add_occluding_boundaries(&mut all, decided, &depth, frac, max_depth);
-            all
-        });
+        let data = match silhouette {
+            Some(frac) => {
+                self.with_boundaries.clear();
+                self.with_boundaries.extend_from_slice(edges);
+                add_occluding_boundaries(
+                    &mut self.with_boundaries,
+                    &self.decided,
+                    &depth,
+                    frac,
+                    max_depth,
+                );
+                &self.with_boundaries[..]
+            }
+            None => edges,
+        };
         let near = NearEdges {
             depth: &depth,
             radius: cfg.hole_window as usize,
             max_depth,
             silhouette_jump: silhouette,
-            decided,
+            decided: &self.decided,
         };
         let map = EdgeMap {
             width,
             height,
-            data: with_boundaries.as_deref().unwrap_or(edges),
+            data,
             keep: &|i| near.keeps(i),
         };
-        let traced = trace_acute(&map, cfg.corner_angle_deg, cfg.min_edge_pixels)
-            .ok_or(DetectError::NoEdge)?;
+        let traced = trace_acute(
+            &map,
+            &mut self.visited,
+            cfg.corner_angle_deg,
+            cfg.min_edge_pixels,
+        )
+        .ok_or(DetectError::NoEdge)?;
         let at_border = |p: &[u32; 2]| {
             let m = cfg.border_margin_px as u64;
             let (u, v) = (p[0] as u64, p[1] as u64);
@@ -101,5 +147,5 @@ pub fn detect_acute(
             ends_at_border,
             canny_thresholds,
         })
-    })?
+    }
 }

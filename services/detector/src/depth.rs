@@ -6,7 +6,7 @@
 //! noise is biased towards the camera (the low tail of many samples), but the median of the
 //! values within [`FOREGROUND_BAND`] of the nearest.
 
-use std::cell::Cell;
+use crate::marks::Marks;
 
 use nalgebra::Point3;
 
@@ -73,8 +73,7 @@ fn window_range(depth: &DepthMap, u: usize, v: usize, radius: usize) -> (Option<
     ((hi > 0).then_some((lo, hi)), holes)
 }
 
-/// What [`NearEdges`] has decided about a pixel.
-pub(crate) const UNDECIDED: u8 = 0;
+/// What [`NearEdges`] has decided about a pixel (0, no mark: undecided).
 const KEPT: u8 = 1;
 const DROPPED: u8 = 2;
 
@@ -93,20 +92,20 @@ pub(crate) struct NearEdges<'a> {
     pub radius: usize,
     pub max_depth: u16,
     pub silhouette_jump: Option<f64>,
-    /// Per pixel: [`UNDECIDED`], [`KEPT`] or [`DROPPED`]; `width * height` long, all undecided
-    /// to begin with.
-    pub decided: &'a [Cell<u8>],
+    /// Per pixel: unmarked (undecided), [`KEPT`] or [`DROPPED`]; for `width * height` pixels,
+    /// cleared to begin with.
+    pub decided: &'a Marks,
 }
 
 impl NearEdges<'_> {
     /// Whether the edge pixel at index `i` (row-major) is kept.
     pub fn keeps(&self, i: usize) -> bool {
-        match self.decided[i].get() {
+        match self.decided.get(i) {
             KEPT => true,
             DROPPED => false,
             _ => {
                 let kept = self.decide(i);
-                self.decided[i].set(if kept { KEPT } else { DROPPED });
+                self.decided.set(i, if kept { KEPT } else { DROPPED });
                 kept
             }
         }
@@ -130,7 +129,7 @@ impl NearEdges<'_> {
 /// to kept for them.
 pub(crate) fn add_occluding_boundaries(
     edges: &mut [u8],
-    decided: &[Cell<u8>],
+    decided: &Marks,
     depth: &DepthMap,
     frac: f64,
     max_depth: u16,
@@ -141,7 +140,7 @@ pub(crate) fn add_occluding_boundaries(
     };
     let mut mark = |i: usize| {
         edges[i] = 255;
-        decided[i].set(KEPT);
+        decided.set(i, KEPT);
     };
     for v in 0..h {
         let row = &depth.data[v * w..(v + 1) * w];
@@ -230,7 +229,8 @@ mod tests {
         max_depth: u16,
         silhouette_jump: Option<f64>,
     ) -> Vec<u8> {
-        let decided = vec![Cell::new(UNDECIDED); edges.len()];
+        let mut decided = Marks::default();
+        decided.clear(edges.len());
         let near = NearEdges {
             depth,
             radius,
@@ -398,7 +398,8 @@ mod tests {
             data: &data,
         };
         let mut edges = vec![0u8; w * h];
-        let decided = vec![Cell::new(UNDECIDED); w * h];
+        let mut decided = Marks::default();
+        decided.clear(w * h);
         add_occluding_boundaries(&mut edges, &decided, &depth, 0.1, 1000);
         let marked: Vec<usize> = (0..w * h).filter(|&i| edges[i] != 0).collect();
         assert_eq!(
@@ -406,7 +407,7 @@ mod tests {
             vec![2, w + 2],
             "only the near pixel next to the jump"
         );
-        let kept: Vec<usize> = (0..w * h).filter(|&i| decided[i].get() == KEPT).collect();
+        let kept: Vec<usize> = (0..w * h).filter(|&i| decided.get(i) == KEPT).collect();
         assert_eq!(kept, marked, "and they are kept whatever their window");
         // Beyond max_depth nothing counts as a workpiece boundary.
         let mut edges = vec![0u8; w * h];

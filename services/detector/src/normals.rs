@@ -51,15 +51,14 @@ pub(crate) fn surface_normals(
     if sampled.is_empty() || 2 * found < sampled.len() {
         return None;
     }
+    // `sampled` is in edge order: the samples within the window are one range of it.
+    let first_at = |j: usize| sampled.partition_point(|(k, _)| *k < j);
     Some(
         (0..pixels.len())
             .map(|i| {
-                let lo = i.saturating_sub(SMOOTH_HALF_WIDTH);
-                let sum: Vector3<f64> = sampled
-                    .iter()
-                    .filter(|(j, _)| *j >= lo && *j <= i + SMOOTH_HALF_WIDTH)
-                    .filter_map(|(_, n)| *n)
-                    .sum();
+                let lo = first_at(i.saturating_sub(SMOOTH_HALF_WIDTH));
+                let hi = first_at(i + SMOOTH_HALF_WIDTH + 1);
+                let sum: Vector3<f64> = sampled[lo..hi].iter().filter_map(|(_, n)| *n).sum();
                 // Every edge pixel has a sample within SAMPLE_STRIDE, but it may have failed:
                 // then the nearest successful one stands in.
                 let sum = if sum.norm() > 0.0 {

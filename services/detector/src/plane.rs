@@ -99,6 +99,32 @@ pub(crate) fn fit_least_squares<'a>(
     Some(Plane::oriented(normal, normal.dot(&centroid)))
 }
 
+/// Points counted between checks of whether a candidate can still win.
+const COUNT_BLOCK: usize = 32;
+
+/// How many of `points` lie within `inlier_m` of `plane`, if at least `needed`; `None` as soon
+/// as the points left cannot bring the count there (a candidate that cannot beat the best
+/// plane is not counted to the end).
+fn inliers_reaching(
+    points: &[Point3<f64>],
+    plane: &Plane,
+    inlier_m: f64,
+    needed: usize,
+) -> Option<usize> {
+    let mut count = 0;
+    for (i, block) in points.chunks(COUNT_BLOCK).enumerate() {
+        let left = points.len() - i * COUNT_BLOCK;
+        if count + left < needed {
+            return None;
+        }
+        count += block
+            .iter()
+            .filter(|p| plane.residual(p).abs() < inlier_m)
+            .count();
+    }
+    (count >= needed).then_some(count)
+}
+
 /// RANSAC: `iterations` planes through three points drawn from `seeds` (indices into
 /// `points`), each scored by its inliers (within `inlier_m`) among all `points`; the best is
 /// refitted twice by least squares on its inliers.
@@ -112,12 +138,6 @@ pub(crate) fn ransac(
     if seeds.len() < 3 {
         return None;
     }
-    let inliers = |plane: &Plane| {
-        points
-            .iter()
-            .filter(|p| plane.residual(p).abs() < inlier_m)
-            .count()
-    };
     let mut best: Option<(usize, Plane)> = None;
     for _ in 0..iterations {
         let pick = |rng: &mut SplitMix64| &points[seeds[rng.below(seeds.len())]];
@@ -125,8 +145,8 @@ pub(crate) fn ransac(
         let Some(plane) = plane_through(a, b, c) else {
             continue;
         };
-        let count = inliers(&plane);
-        if best.is_none_or(|(n, _)| count > n) {
+        let beat = best.map(|(n, _)| n + 1).unwrap_or(0);
+        if let Some(count) = inliers_reaching(points, &plane, inlier_m, beat) {
             best = Some((count, plane));
         }
     }
@@ -168,6 +188,18 @@ mod tests {
         assert!((plane.normal - expected).norm() < 1e-9, "{plane:?}");
         assert!((plane.offset - expected.z).abs() < 1e-9, "{plane:?}");
         assert!(plane.residual(&Point3::origin()) < 0.0);
+    }
+
+    #[test]
+    fn a_count_stops_once_it_cannot_reach_what_is_needed() {
+        let points: Vec<Point3<f64>> = (0..100)
+            .map(|i| Point3::new(i as f64, 0.0, if i < 40 { 1.0 } else { 3.0 }))
+            .collect();
+        let plane = Plane::oriented(Vector3::z(), 1.0);
+        assert_eq!(inliers_reaching(&points, &plane, 0.01, 0), Some(40));
+        assert_eq!(inliers_reaching(&points, &plane, 0.01, 40), Some(40));
+        assert_eq!(inliers_reaching(&points, &plane, 0.01, 41), None);
+        assert_eq!(inliers_reaching(&points[..10], &plane, 0.01, 11), None);
     }
 
     #[test]

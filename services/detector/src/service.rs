@@ -8,11 +8,9 @@ use crate::depth::DepthMap;
 use crate::normals::surface_normals;
 use crate::{DetectorConfig, ImageView, ObtuseConfig, detect_acute, detect_obtuse};
 use anyhow::Context;
-use edgetrace_bus::{Bus, clock, keys};
+use edgetrace_bus::{Bus, Shutdown, clock, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
-use edgetrace_proto::v1::{
-    self, Ack, CameraInfo, DetectorMethod, EdgeObservation, Pixel, RgbdFrame,
-};
+use edgetrace_proto::v1::{self, Ack, CameraInfo, EdgeObservation, Pixel, RgbdFrame};
 use edgetrace_proto::{isometry_from_pose, vec3_from_point};
 use nalgebra::Point3;
 use serde::Deserialize;
@@ -29,33 +27,8 @@ pub struct DetectorSection {
     pub obtuse: ObtuseConfig,
 }
 
-/// Which edge the detector looks for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Method {
-    /// Sharp edges: colour edges (Canny) with depth.
-    Acute,
-    /// Rounded edges: where a flat face starts to curve, from depth.
-    Obtuse,
-}
-
-impl Method {
-    pub fn parse(name: &str) -> Result<Self, String> {
-        match name {
-            "acute" => Ok(Self::Acute),
-            "obtuse" => Ok(Self::Obtuse),
-            other => Err(format!(
-                "method {other:?} is not known; valid: \"acute\", \"obtuse\""
-            )),
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Acute => "acute",
-            Self::Obtuse => "obtuse",
-        }
-    }
-}
+/// Which edge the detector looks for: the trace mode of the wire.
+pub use edgetrace_proto::v1::TraceMode as Method;
 
 /// Intrinsics from the wire, checked.
 pub fn intrinsics_from_info(info: &CameraInfo) -> Result<Intrinsics, String> {
@@ -102,7 +75,7 @@ pub fn observe(
     let started = Instant::now();
     let mut observation = EdgeObservation {
         header: frame.header.clone(),
-        method: method.name().into(),
+        method: method as i32,
         t_base_camera: frame.t_base_camera,
         ..Default::default()
     };
@@ -163,6 +136,7 @@ pub fn observe(
                         0,
                     )
                 }
+                Method::Unspecified => return Err("no trace mode given".into()),
             };
         let edge_pixels: Vec<[u32; 2]> = pixels.iter().map(|p| [p.u, p.v]).collect();
         let depth_map = DepthMap {
@@ -200,42 +174,42 @@ pub fn observe(
     observation
 }
 
-/// Runs the service until the process is stopped; once it is up, `ready` learns where it listens.
+/// Runs the service until SIGTERM or Ctrl-C; once it is up, `ready` learns where it listens.
 pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let common = edgetrace_cell::load_common(config_path)?;
     let config: DetectorSection = edgetrace_cell::section(config_path, "detector")?;
     config.acute.validate()?;
     config.obtuse.validate()?;
-    let shutdown = edgetrace_bus::Shutdown::on_signals()?;
+    let shutdown = Shutdown::on_signals()?;
     let bus = Bus::open(&common.bus, &common.cell).await?;
-    let _alive = bus.announce("detector").await?;
     ready.report(&bus, None).await?;
-    let info = bus
-        .subscribe_latest::<CameraInfo>(keys::camera_info(&common.cell))
-        .await?;
-    let frames = bus
-        .subscribe_latest::<RgbdFrame>(keys::camera_frame(&common.cell))
-        .await?;
-    let edges = bus
-        .publisher_latest::<EdgeObservation>(keys::detector_edge(&common.cell))
-        .await?;
-    let method_queries = bus.queryable(keys::detector_method(&common.cell)).await?;
+    serve(bus, config, shutdown).await
+}
+
+/// Detects edges in the cell's frames on `bus` until `shutdown` fires, then closes the session.
+pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> anyhow::Result<()> {
+    let _alive = bus.announce("detector").await?;
+    let cell = bus.cell().clone();
+    let info = bus.subscribe_latest(keys::camera_info(&cell)).await?;
+    let frames = bus.subscribe_latest(keys::camera_frame(&cell)).await?;
+    let edges = bus.publisher_latest(keys::detector_edge(&cell)).await?;
+    let method_queries = bus.queryable(keys::detector_method(&cell)).await?;
     let mut method = Method::Acute;
-    tracing::info!(cell = %common.cell, "detector running");
+    tracing::info!(%cell, "detector running");
 
     let mut intrinsics: Option<Intrinsics> = None;
     loop {
         tokio::select! {
             _ = shutdown.requested() => break,
-            query = method_queries.recv::<DetectorMethod>() => {
+            query = method_queries.recv() => {
                 let query = query.context("detector/method queryable")?;
-                let reply = match Method::parse(&query.request.method) {
+                let reply = match Method::of_wire(query.request.method) {
                     Ok(m) => {
                         method = m;
                         tracing::info!("detecting {} edges", m.name());
                         Ack { accepted: true, reason: String::new() }
                     }
-                    Err(reason) => Ack { accepted: false, reason },
+                    Err(e) => Ack { accepted: false, reason: e.to_string() },
                 };
                 if let Err(e) = query.reply(&reply).await {
                     tracing::warn!("answering detector/method: {e}");

@@ -6,6 +6,8 @@
 //! short, mostly vertical first stretch that ends at a corner is a workpiece's side seen before
 //! its top edge: tracing restarts at that corner.
 
+use crate::marks::Marks;
+
 /// Pixels used to estimate the current direction.
 const DIR_WINDOW: usize = 5;
 /// Length of each of the two windows whose directions are compared for corners.
@@ -41,9 +43,9 @@ impl EdgeMap<'_> {
         inside.then(|| p[1] as usize * self.width + p[0] as usize)
     }
 
-    fn is_free_edge(&self, visited: &[bool], p: Px) -> bool {
+    fn is_free_edge(&self, visited: &Marks, p: Px) -> bool {
         self.index(p)
-            .is_some_and(|i| self.data[i] != 0 && !visited[i] && (self.keep)(i))
+            .is_some_and(|i| self.data[i] != 0 && visited.get(i) == 0 && (self.keep)(i))
     }
 }
 
@@ -52,26 +54,29 @@ struct Segment {
 }
 
 /// Traces the acute edge: returns the ordered polyline (u, v) or `None` when no traced edge
-/// reaches `min_len` pixels within a few start attempts.
+/// reaches `min_len` pixels within a few start attempts. `visited` is scratch space, cleared
+/// here.
 pub(crate) fn trace_acute(
     map: &EdgeMap,
+    visited: &mut Marks,
     corner_angle_deg: f64,
     min_len: usize,
 ) -> Option<Vec<[u32; 2]>> {
     let corner_cos = corner_angle_deg.to_radians().cos();
-    let mut visited = vec![false; map.width * map.height];
+    visited.clear(map.width * map.height);
+    let visited = &*visited;
     for _ in 0..MAX_START_ATTEMPTS {
-        let start = leftmost_free(map, &visited)?;
-        let mut seg = follow(map, &mut visited, start, corner_cos);
+        let start = leftmost_free(map, visited)?;
+        let mut seg = follow(map, visited, start, corner_cos);
         if is_side(&seg.pixels) {
             // A workpiece's side seen before its top edge: the edge we trace runs on from its
             // top end (whether a corner was detected there or the side just stops). If nothing
             // runs on, the vertical edge is all there is, and it is the edge.
             let side = std::mem::take(&mut seg.pixels);
             let end = *side.last().expect("a segment holds its start");
-            seg = follow(map, &mut visited, end, corner_cos);
+            seg = follow(map, visited, end, corner_cos);
             if seg.pixels.len() < min_len {
-                reject(map, &mut visited, &seg.pixels);
+                reject(map, visited, &seg.pixels);
                 seg.pixels = side;
             }
         }
@@ -83,28 +88,47 @@ pub(crate) fn trace_acute(
                     .collect(),
             );
         }
-        reject(map, &mut visited, &seg.pixels);
+        reject(map, visited, &seg.pixels);
     }
     None
 }
 
 /// The left-most free edge pixel; ties go to the top-most.
-fn leftmost_free(map: &EdgeMap, visited: &[bool]) -> Option<Px> {
+fn leftmost_free(map: &EdgeMap, visited: &Marks) -> Option<Px> {
     let mut best: Option<Px> = None;
     for v in 0..map.height {
         let limit = best.map_or(map.width, |b| b[0] as usize);
         let row = v * map.width;
-        let found = map.data[row..row + limit]
-            .iter()
-            .enumerate()
-            .filter(|&(_, &e)| e != 0)
-            .map(|(u, _)| u)
-            .find(|&u| !visited[row + u] && (map.keep)(row + u));
+        let found = edge_pixels(&map.data[row..row + limit])
+            .find(|&u| visited.get(row + u) == 0 && (map.keep)(row + u));
         if let Some(u) = found {
             best = Some([u as i64, v as i64]);
         }
     }
     best
+}
+
+/// The positions of the non-zero bytes of `row`, in order, skipping eight zero bytes at a
+/// time (most of an edge map is empty).
+fn edge_pixels(row: &[u8]) -> impl Iterator<Item = usize> + '_ {
+    let words = row.chunks_exact(8);
+    let tail = words.remainder();
+    let tail_start = row.len() - tail.len();
+    words
+        .enumerate()
+        .filter(|(_, w)| u64::from_ne_bytes((*w).try_into().expect("8 bytes")) != 0)
+        .flat_map(|(k, w)| {
+            w.iter()
+                .enumerate()
+                .filter(|&(_, &e)| e != 0)
+                .map(move |(i, _)| 8 * k + i)
+        })
+        .chain(
+            tail.iter()
+                .enumerate()
+                .filter(|&(_, &e)| e != 0)
+                .map(move |(i, _)| tail_start + i),
+        )
 }
 
 /// A mostly vertical stretch: a workpiece's side, never the edge traced (which runs left to
@@ -120,22 +144,22 @@ fn is_side(pixels: &[Px]) -> bool {
 }
 
 /// Marks a rejected stretch and its neighbours so later starts skip it.
-fn reject(map: &EdgeMap, visited: &mut [bool], pixels: &[Px]) {
+fn reject(map: &EdgeMap, visited: &Marks, pixels: &[Px]) {
     for p in pixels {
         for dv in -1..=1 {
             for du in -1..=1 {
                 if let Some(i) = map.index([p[0] + du, p[1] + dv]) {
-                    visited[i] = true;
+                    visited.set(i, 1);
                 }
             }
         }
     }
 }
 
-fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Segment {
+fn follow(map: &EdgeMap, visited: &Marks, start: Px, corner_cos: f64) -> Segment {
     let mut pixels = vec![start];
     if let Some(i) = map.index(start) {
-        visited[i] = true;
+        visited.set(i, 1);
     }
     loop {
         let last = *pixels.last().expect("non-empty");
@@ -155,13 +179,13 @@ fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Se
             },
         };
         if let Some(i) = map.index(next) {
-            visited[i] = true;
+            visited.set(i, 1);
         }
         pixels.push(next);
         if let Some(k) = corner_index(&pixels, corner_cos) {
             for p in pixels.drain(k + 1..) {
                 if let Some(i) = map.index(p) {
-                    visited[i] = false;
+                    visited.set(i, 0);
                 }
             }
             return Segment { pixels };
@@ -173,7 +197,7 @@ fn follow(map: &EdgeMap, visited: &mut [bool], start: Px, corner_cos: f64) -> Se
 /// edges meet): dropping up to [`MAX_SPUR`] last pixels, does the edge continue from an
 /// earlier pixel in that pixel's direction, across a gap of up to 2 px, to beyond where the
 /// dead end got? Returns how many pixels to keep and the pixel that continues the edge.
-fn past_spur(map: &EdgeMap, visited: &[bool], pixels: &[Px]) -> Option<(usize, Px)> {
+fn past_spur(map: &EdgeMap, visited: &Marks, pixels: &[Px]) -> Option<(usize, Px)> {
     (1..=MAX_SPUR).find_map(|dropped| {
         let keep = pixels.len().checked_sub(dropped)?;
         if keep < 2 {
@@ -203,7 +227,7 @@ fn unit(d: [f64; 2]) -> [f64; 2] {
     if n > 0.0 { [d[0] / n, d[1] / n] } else { d }
 }
 
-fn next_pixel(map: &EdgeMap, visited: &[bool], at: Px, dir: [f64; 2], min_cos: f64) -> Option<Px> {
+fn next_pixel(map: &EdgeMap, visited: &Marks, at: Px, dir: [f64; 2], min_cos: f64) -> Option<Px> {
     for ring in 1..=MAX_GAP_RING {
         let min_cos = if ring == 1 { min_cos } else { GAP_MIN_COS };
         // (cos, squared distance, pixel)
@@ -313,7 +337,7 @@ mod tests {
                 data: &self.data,
                 keep: &|_| true,
             };
-            trace_acute(&map, 55.0, 30)
+            trace_acute(&map, &mut Marks::default(), 55.0, 30)
         }
     }
 
@@ -321,6 +345,20 @@ mod tests {
         for w in poly.windows(2) {
             assert!(w[1][0] >= w[0][0], "not left to right at {:?}", w);
         }
+    }
+
+    #[test]
+    fn edge_pixels_are_found_past_empty_words_and_in_the_tail() {
+        let mut row = vec![0u8; 37];
+        for u in [0, 7, 8, 30, 32, 36] {
+            row[u] = 255;
+        }
+        assert_eq!(
+            edge_pixels(&row).collect::<Vec<_>>(),
+            vec![0, 7, 8, 30, 32, 36]
+        );
+        assert_eq!(edge_pixels(&row[9..30]).count(), 0);
+        assert_eq!(edge_pixels(&row[..3]).collect::<Vec<_>>(), vec![0]);
     }
 
     #[test]

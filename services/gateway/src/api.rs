@@ -285,11 +285,14 @@ pub fn path_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiE
 }
 
 /// A cell's name in a path, or a 400 naming `id` when it is not a valid cell name.
-pub fn cell_path_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiError> {
-    let cell = path_id(path)?;
-    edgetrace_bus::keys::validate_name("cell", &cell)
-        .map_err(|e| ApiError::field(StatusCode::BAD_REQUEST, "id", e.to_string()))?;
-    Ok(cell)
+pub fn cell_path_id(
+    path: Result<Path<String>, PathRejection>,
+) -> Result<edgetrace_bus::CellId, ApiError> {
+    path_id(path)?
+        .parse()
+        .map_err(|e: edgetrace_bus::keys::InvalidName| {
+            ApiError::field(StatusCode::BAD_REQUEST, "id", e.to_string())
+        })
 }
 
 /// The stored job, or a 404 naming the id.

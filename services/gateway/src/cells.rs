@@ -198,7 +198,7 @@ pub async fn estop_cell(
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Json<EstopReport>, ApiError> {
     let cell = cell_path_id(path)?;
-    let cells = vec![cell.clone()];
+    let cells = vec![cell.to_string()];
     let (failed, cancelled) = state
         .runner
         .estop(&cells, &format!("e-stop of cell {cell}"))

@@ -73,7 +73,7 @@ pub async fn cell_snapshot(
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Response, ApiError> {
     let cell = cell_path_id(path)?;
-    if !state.fleet.cells().contains(&cell) {
+    if !state.fleet.cells().contains(&cell.to_string()) {
         return Err(ApiError::field(
             StatusCode::NOT_FOUND,
             "id",
@@ -105,7 +105,7 @@ pub async fn cell_snapshot(
 /// newest frame alone when the detector does not report on any of them in time.
 async fn frame_and_edge(
     state: &AppState,
-    cell: &str,
+    cell: &edgetrace_bus::CellId,
 ) -> Result<(RgbdFrame, Option<EdgeObservation>), ApiError> {
     let bus = state.runner.bus();
     let unavailable =

@@ -4,14 +4,11 @@
 //! the detection metrics too.
 
 use crate::metrics::Metrics;
-use edgetrace_bus::{Bus, keys};
+use edgetrace_bus::{AnyCell, Bus, keys};
 use edgetrace_proto::v1::{ArmState, CameraInfo, EdgeObservation, TraceProgress, TraceResult};
 use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-/// In place of a cell name in a key: every cell.
-const ANY_CELL: &str = "*";
 
 /// The frame rate is measured over this much recent time.
 pub const RATE_WINDOW: Duration = Duration::from_secs(5);
@@ -101,7 +98,7 @@ impl Fleet {
                 });
             }};
         }
-        let any = ANY_CELL;
+        let any = &AnyCell;
         heard_from!(
             bus.subscribe_latest::<CameraInfo>(keys::camera_info(any))
                 .await?,

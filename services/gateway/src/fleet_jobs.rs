@@ -2,8 +2,10 @@
 //! dispatches (a busy cell queues its part); this module decides what the fleet job shows from
 //! what its parts show: running once a part runs, progress summed over the parts, and when every
 //! part has ended, one result: the parts' world-frame edges stitched into one ordered polyline
-//! ([`crate::stitch`]), the gaps, accuracy overall against the scene's ground truth and per cell
-//! against the stretch of it the cell was given. A part cancelled (by a cancel or an e-stop)
+//! ([`crate::stitch`]), the gaps, accuracy overall against the region's ground truth and per cell
+//! against the stretch of its own cell's truth it was given. Cells may share one workpiece or
+//! each have their own (end to end, as in the compose stack): the region's truth is the parts'
+//! distinct truths joined in order along the region. A part cancelled (by a cancel or an e-stop)
 //! cancels the rest. Everything is read from the store each time, so after a gateway restart a
 //! fleet job simply carries on.
 
@@ -85,7 +87,7 @@ pub fn progress(parts: &[Job]) -> Value {
         .filter(|p| p.state == JobState::Running)
         .count();
     json!({
-        "phase": if running > 0 { "moving" } else { "queued" },
+        "phase": if running > 0 { "tracing" } else { "queued" },
         "fraction": parts.iter().map(fraction).sum::<f64>() / parts.len().max(1) as f64,
         "traced_length_m": traced,
         "message": format!("{running} of {} parts running", parts.len()),
@@ -117,6 +119,33 @@ fn truth_between(
         .collect()
 }
 
+/// The true edge of the region from start to end: the parts' distinct truths (an empty one is
+/// none), each ordered from start to end, joined in the order they begin along the region.
+/// Parts of one workpiece all send the same truth, which counts once.
+fn region_truth(
+    start: &Point3<f64>,
+    end: &Point3<f64>,
+    truths: &[Vec<Point3<f64>>],
+) -> Option<Vec<Point3<f64>>> {
+    let u = (end - start).normalize();
+    let along = |p: &Point3<f64>| (p - start).dot(&u);
+    let mut distinct: Vec<Vec<Point3<f64>>> = Vec::new();
+    for truth in truths {
+        let (Some(first), Some(last)) = (truth.first(), truth.last()) else {
+            continue;
+        };
+        let mut truth = truth.clone();
+        if along(first) > along(last) {
+            truth.reverse();
+        }
+        if !distinct.contains(&truth) {
+            distinct.push(truth);
+        }
+    }
+    distinct.sort_by(|a, b| along(&a[0]).total_cmp(&along(&b[0])));
+    (!distinct.is_empty()).then(|| distinct.concat())
+}
+
 /// The fleet job's result once every part has ended: the stitched edge, its gaps, accuracy
 /// overall and per cell, and the parts' figures summed (or the longest time).
 pub fn result(plan: &Value, parts: &[Job]) -> Value {
@@ -130,11 +159,11 @@ pub fn result(plan: &Value, parts: &[Job]) -> Value {
         .map(|r| r.map_or_else(Vec::new, |r| points_of(&r["traced_points_world"])))
         .collect();
     let stitched = stitch::stitch(&start, &end, &traces, GAP_TOLERANCE_M);
-    let truth: Option<Vec<Point3<f64>>> = results
+    let truths: Vec<Vec<Point3<f64>>> = results
         .iter()
-        .flatten()
-        .map(|r| points_of(&r["ground_truth_world"]))
-        .find(|t| !t.is_empty());
+        .map(|r| r.map_or_else(Vec::new, |r| points_of(&r["ground_truth_world"])))
+        .collect();
+    let truth = region_truth(&start, &end, &truths);
     let score = |traced: &[Point3<f64>], truth: &[Point3<f64>]| -> Value {
         let truth = edgetrace_proto::v1::GroundTruth {
             edge_world: truth.iter().map(edgetrace_proto::vec3_from_point).collect(),
@@ -172,11 +201,18 @@ pub fn result(plan: &Value, parts: &[Job]) -> Value {
     let cells: Vec<Value> = parts
         .iter()
         .zip(&traces)
-        .map(|(part, traced)| {
+        .zip(&truths)
+        .map(|((part, traced), own_truth)| {
             let stretch = planned.iter().find(|p| p["job"] == part.id.as_str());
             let from_m = stretch.and_then(|p| p["from_m"].as_f64());
             let to_m = stretch.and_then(|p| p["to_m"].as_f64());
-            let accuracy = match (&truth, from_m, to_m) {
+            // The part's own cell's truth; the region's when its cell sent none.
+            let cell_truth = if own_truth.is_empty() {
+                truth.as_deref()
+            } else {
+                Some(own_truth.as_slice())
+            };
+            let accuracy = match (cell_truth, from_m, to_m) {
                 (Some(truth), Some(from), Some(to)) => {
                     score(traced, &truth_between(truth, &start, &end, from, to))
                 }
@@ -309,6 +345,35 @@ mod tests {
         let b = &r["cells"][1]["accuracy"];
         assert!((b["rms_mm"].as_f64().unwrap() - 3.0).abs() < 1e-6);
         assert_eq!(r["observations"], 6);
+    }
+
+    #[test]
+    fn cells_with_a_workpiece_each_are_scored_against_their_own_truths_joined() {
+        // Two workpieces end to end along x, each cell's camera sending only its own truth (the
+        // second's running backwards): each cell traces its own workpiece 1 mm high.
+        let first = line(0.0, 1.0, 0.0);
+        let mut second = line(1.0, 2.0, 0.0);
+        second.reverse();
+        let parts = [
+            part("a", JobState::Succeeded, &line(0.0, 1.0, 0.001), &first),
+            part("b", JobState::Succeeded, &line(1.0, 2.0, 0.001), &second),
+        ];
+        let r = result(&plan(), &parts);
+        let rms = r["accuracy"]["rms_mm"].as_f64().unwrap();
+        assert!((rms - 1.0).abs() < 1e-6, "overall RMS {rms} mm");
+        assert!(r["accuracy"]["coverage"].as_f64().unwrap() > 0.99);
+        for cell in 0..2 {
+            let a = &r["cells"][cell]["accuracy"];
+            assert!(
+                (a["rms_mm"].as_f64().unwrap() - 1.0).abs() < 1e-6,
+                "cell {cell}: {a}"
+            );
+            assert!(a["coverage"].as_f64().unwrap() > 0.99, "cell {cell}: {a}");
+        }
+        assert_eq!(
+            r["ground_truth_world"].as_array().unwrap().len(),
+            first.len() + second.len()
+        );
     }
 
     #[test]

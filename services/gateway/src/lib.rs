@@ -6,10 +6,13 @@
 //! ([`cells`], [`fleet`]) and metrics ([`metrics`]), and guards mutating requests with a bearer
 //! token ([`auth`]). A fleet job splits a region of the workpiece among cells by reach
 //! ([`fleet_plan`], [`split`]), runs the parts at once and stitches their edges into one
-//! ([`fleet_jobs`], [`stitch`]). A dashboard page for people is at `/` ([`dashboard`]).
+//! ([`fleet_jobs`], [`stitch`]). A dashboard page for people is at `/` ([`dashboard`]). The
+//! runner watches the cells' liveliness ([`cell_watch`]) to end a job whose cell service went
+//! away, and resyncs running jobs with their cells after a lost link ([`resync`]).
 
 pub mod api;
 pub mod auth;
+pub mod cell_watch;
 pub mod cells;
 pub mod config;
 pub mod dashboard;
@@ -23,6 +26,7 @@ pub mod fleet_plan;
 pub mod metrics;
 pub mod recorder;
 pub mod report;
+pub mod resync;
 pub mod runner;
 pub mod snapshot;
 pub mod split;
@@ -36,9 +40,19 @@ use std::time::Duration;
 
 /// After a shutdown request, how long requests in flight may take to finish.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+/// What the gateway's session stamps in the headers it sends where a cell's would be.
+pub const GATEWAY: &str = "gateway";
 
-/// Runs the gateway until the process is stopped; once it serves, `ready` learns where it
-/// listens (HTTP and Zenoh).
+/// What the gateway serves with, besides its bus: its config, the API's token check and the
+/// HTTP listener, already bound.
+pub struct Setup {
+    pub config: config::GatewayConfig,
+    pub auth: auth::Auth,
+    pub listener: tokio::net::TcpListener,
+}
+
+/// Runs the gateway until the process is stopped (SIGTERM or Ctrl-C); once it serves, `ready`
+/// learns where it listens (HTTP and Zenoh).
 pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow::Result<()> {
     let config = config::GatewayConfig::load(config_path)?;
     let auth = auth::Auth::from_config(
@@ -54,18 +68,48 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
         );
     }
     let shutdown = edgetrace_bus::Shutdown::on_signals()?;
-    let store = Arc::new(store::JobStore::open(Path::new(&config.store.path))?);
-    let bus = edgetrace_bus::Bus::open(&config.bus, "gateway").await?;
-    let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
-    fleet.watch(&bus).await?;
+    let bus = edgetrace_bus::Bus::open(&config.bus, &GATEWAY.parse()?).await?;
     let listener = tokio::net::TcpListener::bind(&config.http.listen)
         .await
         .map_err(|e| anyhow::anyhow!("[http] listen {}: {e}", config.http.listen))?;
+    let served = serve(
+        bus.clone(),
+        Setup {
+            config,
+            auth,
+            listener,
+        },
+        shutdown,
+        ready,
+    )
+    .await;
+    bus.close().await;
+    served
+}
+
+/// Serves the API on `setup`'s listener and runs jobs over `bus` until `shutdown` fires; then
+/// stops taking requests, lets those in flight finish (for [`SHUTDOWN_GRACE`] at most) and
+/// returns, leaving the session to the caller. Once it serves, `ready` learns where.
+pub async fn serve(
+    bus: edgetrace_bus::Bus,
+    setup: Setup,
+    shutdown: edgetrace_bus::Shutdown,
+    ready: &edgetrace_bus::ReadyFile,
+) -> anyhow::Result<()> {
+    let Setup {
+        config,
+        auth,
+        listener,
+    } = setup;
+    let store = Arc::new(store::JobStore::open(Path::new(&config.store.path))?);
+    let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
+    fleet.watch(&bus).await?;
     tracing::info!("gateway listening on http://{}", listener.local_addr()?);
-    ready.report(&bus, Some(listener.local_addr()?)).await?;
     let runner =
         runner::Runner::new(bus.clone(), store.clone()).with_recording(config.recording_settings());
+    tokio::spawn(runner.clone().watch_cells());
     tokio::spawn(runner.clone().dispatch_forever());
+    ready.report(&bus, Some(listener.local_addr()?)).await?;
     let app = api::router(
         api::AppState {
             store,
@@ -75,8 +119,8 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
         auth,
     );
     // On SIGTERM or Ctrl-C: stop taking requests, give those in flight a moment to finish (an
-    // event stream would last as long as its job, so it is cut after the grace), close the
-    // session. Jobs are in the store: a restarted gateway carries on with them.
+    // event stream would last as long as its job, so it is cut after the grace). Jobs are in
+    // the store: a restarted gateway carries on with them.
     let stopping = shutdown.clone();
     let serve = axum::serve(listener, app)
         .with_graceful_shutdown(async move { stopping.requested().await })
@@ -89,6 +133,5 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
         } => tracing::warn!("requests still open {SHUTDOWN_GRACE:?} after the shutdown: cut"),
     }
     tracing::info!("gateway stopped");
-    bus.close().await;
     Ok(())
 }

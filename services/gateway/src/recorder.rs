@@ -8,9 +8,11 @@
 //! compression stay off the runtime). The thread keeps every progress report, command and
 //! result, the arm state at [`ARM_STATE_HZ`], each frame the detector found an edge in at most
 //! once per `frame_interval_s` (with its observation), and the other observations at
-//! [`OBSERVATION_HZ`].
+//! [`OBSERVATION_HZ`]. Frames come latest-only and the task takes (and decodes) the newest only
+//! when an observation arrives and a frame is due, about one a second instead of thirty: the
+//! frame an observation was found in is nearly always the newest when it arrives.
 
-use edgetrace_bus::{Bus, keys};
+use edgetrace_bus::{Bus, CellId, keys};
 use edgetrace_proto::v1::{
     ArmCommand, ArmState, BaseState, CameraInfo, EdgeObservation, Pose, RgbdFrame, TraceProgress,
     TraceResult,
@@ -27,8 +29,8 @@ use tokio::sync::oneshot;
 pub const ARM_STATE_HZ: f64 = 10.0;
 /// How often an observation whose frame is not kept is kept.
 pub const OBSERVATION_HZ: f64 = 2.0;
-/// Frames remembered while the detector works on one.
-const FRAMES_REMEMBERED: usize = 8;
+/// Frames taken and not yet matched to an observation, remembered.
+const FRAMES_REMEMBERED: usize = 2;
 
 /// Where recordings go and how densely frames are kept.
 #[derive(Debug, Clone)]
@@ -48,8 +50,8 @@ impl RecordingSettings {
 /// One message from the cell, with when it arrived.
 enum Entry {
     Info(CameraInfo),
-    Frame(RgbdFrame),
-    Edge(EdgeObservation),
+    /// An observation, with the frame it was found in when that frame is to be kept.
+    Edge(EdgeObservation, Option<RgbdFrame>),
     Arm(ArmState),
     Command(ArmCommand),
     Base(BaseState),
@@ -79,7 +81,7 @@ impl Recorder {
     /// written as the world → base transform at the start.
     pub async fn start(
         bus: &Bus,
-        cell: &str,
+        cell: &CellId,
         job_id: &str,
         path: PathBuf,
         frame_interval_s: f64,
@@ -104,8 +106,8 @@ impl Recorder {
             .subscribe::<CameraInfo>(keys::camera_info(cell))
             .await
             .map_err(e)?;
-        let frame = bus
-            .subscribe::<RgbdFrame>(keys::camera_frame(cell))
+        let frames = bus
+            .subscribe_latest::<RgbdFrame>(keys::camera_frame(cell))
             .await
             .map_err(e)?;
         let edge = bus
@@ -134,19 +136,27 @@ impl Recorder {
             .map_err(e)?;
         let (send, receive) = mpsc::channel::<(u64, Entry)>();
         let interval_ns = (frame_interval_s.max(0.0) * 1e9) as u64;
-        let cell_name = cell.to_string();
+        let cell = cell.clone();
         let thread = std::thread::Builder::new()
             .name("recorder".into())
-            .spawn(move || write_all(writer, &cell_name, receive, interval_ns))
+            .spawn(move || write_all(writer, &cell, receive))
             .map_err(|e| e.to_string())?;
         let (stop, mut stopped) = oneshot::channel();
         let task = tokio::spawn(async move {
+            let mut matcher = FrameMatcher::new(FRAMES_REMEMBERED, interval_ns);
             loop {
                 let entry = tokio::select! {
                     _ = &mut stopped => break,
                     m = info.recv() => m.map(Entry::Info),
-                    m = frame.recv() => m.map(Entry::Frame),
-                    m = edge.recv() => m.map(Entry::Edge),
+                    m = edge.recv() => m.and_then(|observation| {
+                        if matcher.wants_frame(&observation)
+                            && let Some(frame) = frames.take_newest()?
+                        {
+                            matcher.frame(frame);
+                        }
+                        let frame = matcher.observation(&observation);
+                        Ok(Entry::Edge(observation, frame))
+                    }),
                     m = arm.recv() => m.map(Entry::Arm),
                     m = command.recv() => m.map(Entry::Command),
                     m = base.recv() => m.map(Entry::Base),
@@ -198,11 +208,9 @@ impl Recorder {
 /// The writer thread: decides what is kept (see the module documentation) and writes it.
 fn write_all(
     mut w: RecordingWriter,
-    cell: &str,
+    cell: &CellId,
     entries: mpsc::Receiver<(u64, Entry)>,
-    frame_interval_ns: u64,
 ) -> Result<u64, String> {
-    let mut matcher = FrameMatcher::new(FRAMES_REMEMBERED, frame_interval_ns);
     let mut arm_rate = RateLimit::new((1e9 / ARM_STATE_HZ) as u64);
     let mut observation_rate = RateLimit::new((1e9 / OBSERVATION_HZ) as u64);
     let mut base_rate = RateLimit::new((1e9 / ARM_STATE_HZ) as u64);
@@ -210,24 +218,20 @@ fn write_all(
     let mut world_base_sent = false;
     for (log, entry) in entries {
         let written = match entry {
-            Entry::Info(info) => w.camera_info(&keys::camera_info(cell), &info, log),
-            Entry::Frame(frame) => {
-                matcher.frame(frame);
-                Ok(())
-            }
-            Entry::Edge(observation) => (|| {
+            Entry::Info(info) => w.camera_info(keys::camera_info(cell).as_str(), &info, log),
+            Entry::Edge(observation, frame) => (|| {
                 let key = keys::detector_edge(cell);
                 let t = stamp(observation.header.as_ref(), log);
-                if let Some(frame) = matcher.observation(&observation) {
-                    w.frame(&keys::camera_frame(cell), &frame, log)?;
+                if let Some(frame) = frame {
+                    w.frame(keys::camera_frame(cell).as_str(), &frame, log)?;
                     if let Some(pose) =
                         flange_camera(t_base_flange.as_ref(), frame.t_base_camera.as_ref())
                     {
                         w.transform(frames::FLANGE, frames::CAMERA, &pose, log, t)?;
                     }
-                    w.edge(&key, &observation, log)
+                    w.edge(key.as_str(), &observation, log)
                 } else if observation_rate.admit(t) {
-                    w.edge(&key, &observation, log)
+                    w.edge(key.as_str(), &observation, log)
                 } else {
                     Ok(())
                 }
@@ -238,7 +242,7 @@ fn write_all(
                     return Ok(());
                 }
                 w.project(
-                    &keys::arm_state(cell),
+                    keys::arm_state(cell).as_str(),
                     "edgetrace.v1.ArmState",
                     &state,
                     log,
@@ -257,7 +261,7 @@ fn write_all(
             Entry::Command(command) => {
                 let t = stamp(command.header.as_ref(), log);
                 w.project(
-                    &keys::arm_command(cell),
+                    keys::arm_command(cell).as_str(),
                     "edgetrace.v1.ArmCommand",
                     &command,
                     log,
@@ -268,7 +272,7 @@ fn write_all(
                 let t = stamp(state.header.as_ref(), log);
                 if base_rate.admit(t) {
                     w.project(
-                        &keys::base_state(cell),
+                        keys::base_state(cell).as_str(),
                         "edgetrace.v1.BaseState",
                         &state,
                         log,
@@ -281,7 +285,7 @@ fn write_all(
             Entry::Progress(progress) => {
                 let t = stamp(progress.header.as_ref(), log);
                 w.project(
-                    &keys::trace_progress(cell),
+                    keys::trace_progress(cell).as_str(),
                     "edgetrace.v1.TraceProgress",
                     &progress,
                     log,
@@ -299,7 +303,7 @@ fn write_all(
                 } else {
                     result
                 };
-                w.result(&keys::trace_result(cell), &result, log)
+                w.result(keys::trace_result(cell).as_str(), &result, log)
             }
         };
         written.map_err(|e| e.to_string())?;

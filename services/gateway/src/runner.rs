@@ -4,28 +4,41 @@
 //! stores it. A job may be cancelled (through the cell's trace/cancel key) and a cell's arm, or
 //! every arm, stopped at once (e-stop).
 //!
-//! After a gateway restart, jobs the store still has running are re-attached: the runner listens
-//! to the cell again, and a job it hears progress or the result of carries on. One whose cell is
-//! gone, or says nothing of it within [`REATTACH_WINDOW`], fails with that reason.
+//! The runner watches liveliness ([`Runner::watch_cells`], judged by [`crate::cell_watch`]): when
+//! a running job's kinematics goes away while the gateway still reaches the bus, the job fails
+//! at once naming it and the cell's arm gets a Stop; when another of the cell's services goes
+//! (the camera, detector or arm-driver), the cell has [`CELL_GRACE`] to end the job itself, then
+//! the gateway fails it naming that service, cancels the trace and stops the arm. When the
+//! gateway's own link is lost, jobs run on; once it is back, each running job's cell is asked
+//! for its `trace/status` ([`crate::resync`]): a result the gateway missed is applied as if it
+//! had arrived, a job still traced carries on, and one the cell no longer knows fails with that
+//! reason.
+//!
+//! After a gateway restart, jobs the store still has running are re-attached the same way: the
+//! runner listens to the cell again and asks its status; a job it hears progress or the result
+//! of carries on. One whose cell is gone, or says nothing of it within [`REATTACH_WINDOW`], fails
+//! with that reason.
 //!
 //! The parts of a fleet job are cell jobs like any other, started with the stretch of the edge
 //! their cell is to trace; each dispatcher round also brings every fleet job up to date with its
 //! parts ([`crate::fleet_jobs`]).
 
+use crate::cell_watch::{self, CellEvent, CellWatch, KINEMATICS, Lookup};
 use crate::fleet_jobs::{self, point_of};
 use crate::recorder::{Recorder, RecordingSettings};
 use crate::report;
+use crate::resync::{self, Reconciled};
 use crate::store::{Job, JobState, JobStore};
-use edgetrace_bus::{Bus, keys};
+use edgetrace_bus::{Bus, CellId, keys};
 use edgetrace_proto::v1::{
-    Ack, ArmCommand, CellInfo, GroundTruth, Header, Stop, TraceCancel, TraceProgress, TraceResult,
-    TraceStart, arm_command::Command,
+    ArmCommand, CellInfo, Header, Stop, TraceCancel, TraceProgress, TraceResult, TraceStart,
+    TraceStatus, arm_command::Command,
 };
 use serde_json::{Value, json};
 use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio::sync::{Notify, watch};
+use tokio::sync::{Notify, broadcast, mpsc, watch};
 use tokio::time::Instant;
 
 /// How long a cell may take to answer a start or cancel request.
@@ -42,6 +55,20 @@ const LIVELINESS_TIMEOUT: Duration = Duration::from_millis(500);
 pub const REATTACH_WINDOW: Duration = Duration::from_secs(15);
 /// After a cancel, how long the cell has to send the (partial) result.
 const CANCEL_GRACE: Duration = Duration::from_secs(10);
+/// After a cell's camera, detector or arm-driver went away mid-job, how long the cell (its
+/// kinematics) has to end the job itself before the gateway does.
+pub const CELL_GRACE: Duration = Duration::from_secs(1);
+/// How many times a liveliness look-up nothing answered is asked again, and how soon.
+const LOOKUP_TRIES: u32 = 5;
+const LOOKUP_RETRY: Duration = Duration::from_millis(100);
+/// How often the runner checks that its session still reaches the bus.
+const LINK_POLL: Duration = Duration::from_millis(100);
+/// How long one `trace/status` query waits, and for how long a resync keeps asking (the cell's
+/// kinematics may still be reconnecting after a router restart).
+const STATUS_TIMEOUT: Duration = Duration::from_secs(2);
+const RESYNC_WINDOW: Duration = Duration::from_secs(15);
+/// The cell services whose going away ends a job (the gateway's and a calibration's do not).
+const JOB_SERVICES: &[&str] = &["arm-driver", "camera", "detector", KINEMATICS];
 
 /// What went wrong between the gateway and a cell.
 #[derive(Debug, thiserror::Error)]
@@ -50,6 +77,8 @@ pub enum RunnerError {
     Bus(#[from] edgetrace_bus::BusError),
     #[error(transparent)]
     Name(#[from] keys::InvalidName),
+    #[error(transparent)]
+    Mode(#[from] edgetrace_proto::UnknownName),
     #[error("cell {cell} did not say where it stands: {source}")]
     NoInfo {
         cell: String,
@@ -113,6 +142,8 @@ pub struct Runner {
     active: Arc<Mutex<HashMap<String, Active>>>,
     wake: Arc<Notify>,
     recording: Option<RecordingSettings>,
+    /// What [`Runner::watch_cells`] makes of liveliness, for every job being driven.
+    events: broadcast::Sender<CellEvent>,
 }
 
 /// Waits until `deadline`, or forever without one.
@@ -132,6 +163,68 @@ impl Runner {
             active: Arc::new(Mutex::new(HashMap::new())),
             wake: Arc::new(Notify::new()),
             recording: None,
+            events: broadcast::channel(256).0,
+        }
+    }
+
+    /// Watches every cell's liveliness and the session's link, forever, telling the jobs being
+    /// driven what it makes of them ([`crate::cell_watch`]).
+    pub async fn watch_cells(self) {
+        let alive = match self.bus.watch_alive().await {
+            Ok(alive) => alive,
+            Err(e) => {
+                tracing::error!("not watching the cells' liveliness: {e}");
+                return;
+            }
+        };
+        let mut watch = CellWatch::new();
+        let mut poll = tokio::time::interval(LINK_POLL);
+        poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            let events = tokio::select! {
+                change = alive.recv() => match change {
+                    Ok(c) => watch.token(&c.cell, &c.service, c.alive, std::time::Instant::now()),
+                    Err(e) => {
+                        tracing::error!("the liveliness watch ended: {e}");
+                        return;
+                    }
+                },
+                _ = poll.tick() => {
+                    let linked = self.bus.linked().await;
+                    watch.tick(linked, std::time::Instant::now())
+                }
+            };
+            for event in events {
+                match &event {
+                    CellEvent::Gone { cell, service } => {
+                        // Confirmed with the router before it is told: a token's delete has been
+                        // seen while the router still had it.
+                        let (runner, event) = (self.clone(), event.clone());
+                        let (cell, service) = (cell.clone(), service.clone());
+                        tokio::spawn(async move {
+                            if runner.service_alive(&cell, &service).await {
+                                tracing::warn!(%cell, %service, "the service's token went and is there again: not gone");
+                            } else {
+                                tracing::warn!(%cell, %service, "service went away");
+                                let _ = runner.events.send(event);
+                            }
+                        });
+                        continue;
+                    }
+                    CellEvent::LinkLost { why } => tracing::warn!(
+                        "the gateway's link to the bus is lost ({why}): running jobs carry on, resynced when it is back"
+                    ),
+                    CellEvent::LinkBack => {
+                        tracing::info!("the gateway's link to the bus is back: resyncing")
+                    }
+                    CellEvent::Back { cell, service } => {
+                        tracing::info!(%cell, %service, "the service is back")
+                    }
+                    CellEvent::Resync { .. } => {}
+                }
+                // No receiver: no job is being driven.
+                let _ = self.events.send(event);
+            }
         }
     }
 
@@ -150,6 +243,7 @@ impl Runner {
     /// logged and the job runs without one.
     async fn start_recording(&self, job: &Job) -> Option<Recorder> {
         let settings = self.recording.as_ref()?;
+        let cell: CellId = job.cell.parse().ok()?;
         let t_world_base = self
             .cell_info(&job.cell)
             .await
@@ -157,7 +251,7 @@ impl Runner {
             .and_then(|i| i.t_world_base);
         match Recorder::start(
             &self.bus,
-            &job.cell,
+            &cell,
             &job.id,
             settings.path_of(&job.id),
             settings.frame_interval_s,
@@ -242,9 +336,9 @@ impl Runner {
 
     /// What `cell` says it is and where it stands.
     pub async fn cell_info(&self, cell: &str) -> Result<CellInfo, RunnerError> {
-        keys::validate_name("cell", cell)?;
+        let id: CellId = cell.parse()?;
         self.bus
-            .query(keys::cell_info(cell), &Header::default(), INFO_TIMEOUT)
+            .query(&keys::cell_info(&id), &Header::default(), INFO_TIMEOUT)
             .await
             .map_err(|source| RunnerError::NoInfo {
                 cell: cell.to_string(),
@@ -330,10 +424,10 @@ impl Runner {
 
     /// Publishes an arm Stop on `cell`'s arm command key.
     pub async fn stop_arm(&self, cell: &str, reason: &str) -> Result<(), RunnerError> {
-        keys::validate_name("cell", cell)?;
+        let cell: CellId = cell.parse()?;
         let publisher = self
             .bus
-            .publisher::<ArmCommand>(keys::arm_command(cell))
+            .publisher_commands(keys::arm_command(&cell))
             .await?;
         let command = ArmCommand {
             header: Some(edgetrace_bus::Header::new(self.bus.cell()).now()),
@@ -435,24 +529,23 @@ impl Runner {
             }
         }
         let bus_error = |e: edgetrace_bus::BusError| Ended::failed(e.to_string());
-        // Subscribe before starting, so no report is missed.
-        let progress = match self
-            .bus
-            .subscribe::<TraceProgress>(keys::trace_progress(&job.cell))
-            .await
-        {
+        let cell: CellId = match job.cell.parse() {
+            Ok(cell) => cell,
+            Err(e) => return Some(Ended::failed(format!("{e}"))),
+        };
+        // Subscribe before starting, so no report (and no liveliness verdict) is missed.
+        let mut events = self.events.subscribe();
+        let progress = match self.bus.subscribe(keys::trace_progress(&cell)).await {
             Ok(s) => s,
             Err(e) => return Some(bus_error(e)),
         };
-        let results = match self
-            .bus
-            .subscribe::<TraceResult>(keys::trace_result(&job.cell))
-            .await
-        {
+        let results = match self.bus.subscribe(keys::trace_result(&cell)).await {
             Ok(s) => s,
             Err(e) => return Some(bus_error(e)),
         };
-        let mut evidence_deadline = None;
+        // Answers to `trace/status` queries, asked after a restart or a lost link.
+        let (status_sender, mut statuses) = mpsc::channel(4);
+        let mut evidence: Option<(Instant, &str)> = None;
         match start {
             Start::Fresh => {
                 if let Err(e) = self.start_trace(job).await {
@@ -465,34 +558,94 @@ impl Runner {
                         "the gateway restarted while this job was running and could not re-attach: {reason}"
                     )));
                 }
-                evidence_deadline = Some(Instant::now() + REATTACH_WINDOW);
+                self.ask_status(&cell, status_sender.clone());
+                evidence = Some((
+                    Instant::now() + REATTACH_WINDOW,
+                    "the gateway restarted while this job was running",
+                ));
             }
         }
         let trace_deadline = Instant::now() + TRACE_TIMEOUT;
         let mut cancel_deadline = None;
         let mut cancel_reason: Option<String> = None;
+        // A cell service other than the kinematics that went away, and until when the cell
+        // has to end the job itself.
+        let mut service_gone: Option<(String, Instant)> = None;
         let result = loop {
             tokio::select! {
                 report = progress.recv() => {
                     let report = match report { Ok(r) => r, Err(e) => return Some(bus_error(e)) };
                     if report.job_id == job.id {
-                        evidence_deadline = None;
-                        let value = json!({
-                            "phase": report.phase,
-                            "fraction": report.fraction,
-                            "traced_length_m": report.traced_length_m,
-                            "observations": report.observations,
-                            "message": report.message,
-                        });
-                        if let Err(e) = self.store.set_progress(&job.id, &value) {
-                            tracing::error!(job = %job.id, "storing progress: {e}");
-                        }
+                        evidence = None;
+                        self.store_progress(job, &report);
                     }
                 }
                 result = results.recv() => {
                     let result = match result { Ok(r) => r, Err(e) => return Some(bus_error(e)) };
                     if result.job_id == job.id {
                         break result;
+                    }
+                }
+                event = events.recv() => match event {
+                    Ok(CellEvent::Gone { cell, service }) if cell == job.cell && service == KINEMATICS => {
+                        return Some(self.service_went_away(job, &service).await);
+                    }
+                    Ok(CellEvent::Gone { cell, service }) if cell == job.cell && JOB_SERVICES.contains(&service.as_str()) => {
+                        if service_gone.is_none() {
+                            service_gone = Some((service, Instant::now() + CELL_GRACE));
+                        }
+                    }
+                    // Back before the grace ran out: a link that blinks (the TLS drops in
+                    // docs/deployment.md) is not a loss, and a later loss gets a grace of its own.
+                    Ok(CellEvent::Back { cell, service }) if cell == job.cell
+                        && service_gone.as_ref().is_some_and(|(gone, _)| *gone == service) => {
+                        tracing::warn!(job = %job.id, "cell {}'s {service} is back: the job carries on", job.cell);
+                        service_gone = None;
+                    }
+                    Ok(CellEvent::Resync { cell: resynced }) if resynced == job.cell => {
+                        tracing::info!(job = %job.id, %cell, "asking the cell how the job stands");
+                        self.ask_status(&cell, status_sender.clone());
+                        evidence = Some((
+                            Instant::now() + REATTACH_WINDOW,
+                            "the gateway lost the bus while this job was running",
+                        ));
+                    }
+                    // The link, not the service: what went with it is not judged.
+                    Ok(CellEvent::LinkLost { .. }) => service_gone = None,
+                    Ok(_) => {}
+                    Err(broadcast::error::RecvError::Lagged(n)) => {
+                        tracing::warn!(job = %job.id, "missed {n} liveliness events: asking the cell how the job stands");
+                        self.ask_status(&cell, status_sender.clone());
+                    }
+                    // The runner holds the sender: it does not close while a job is driven.
+                    Err(broadcast::error::RecvError::Closed) => {}
+                },
+                status = statuses.recv() => {
+                    // The runner holds a sender too: `None` cannot come.
+                    let Some(status) = status else { continue };
+                    match status {
+                        Ok(status) => match resync::reconcile(&job.id, &status) {
+                            Reconciled::Ended(result) => {
+                                tracing::info!(job = %job.id, "the cell had ended the job: applying its result");
+                                break result;
+                            }
+                            Reconciled::Running(report) => {
+                                evidence = None;
+                                if let Some(report) = report {
+                                    self.store_progress(job, &report);
+                                }
+                            }
+                            Reconciled::Unknown { running, recent } => {
+                                return Some(Ended::failed(resync::unknown_reason(
+                                    &job.cell,
+                                    &job.id,
+                                    running.as_deref(),
+                                    recent,
+                                )));
+                            }
+                        },
+                        // No answer: the evidence window decides.
+                        Err(e) => tracing::warn!(job = %job.id, "no trace status from cell {}: {e}", job.cell),
                     }
                 }
                 changed = cancelled.changed(), if cancel_reason.is_none() => {
@@ -515,9 +668,18 @@ impl Runner {
                     cancel_reason = Some(reason);
                     cancel_deadline = Some(Instant::now() + CANCEL_GRACE);
                 }
-                _ = until(evidence_deadline) => {
+                _ = until(service_gone.as_ref().map(|(_, at)| *at)) => {
+                    let service = service_gone.take().map(|(s, _)| s).unwrap_or_default();
+                    if self.service_alive(&job.cell, &service).await {
+                        tracing::warn!(job = %job.id, "cell {}'s {service} is back within {CELL_GRACE:?}: the job carries on", job.cell);
+                        continue;
+                    }
+                    return Some(self.service_went_away(job, &service).await);
+                }
+                _ = until(evidence.map(|(at, _)| at)) => {
+                    let what = evidence.map(|(_, what)| what).unwrap_or_default();
                     return Some(Ended::failed(format!(
-                        "the gateway restarted while this job was running, and cell {} reported nothing of it within {} s: it may have finished or stopped unobserved",
+                        "{what}, and cell {} reported nothing of it within {} s (no trace status, no progress): it may have finished or stopped unobserved",
                         job.cell,
                         REATTACH_WINDOW.as_secs()
                     )));
@@ -537,6 +699,75 @@ impl Runner {
         Some(self.conclude(job, result, cancel_reason).await)
     }
 
+    /// Stores a progress report of `job`.
+    fn store_progress(&self, job: &Job, report: &TraceProgress) {
+        let value = json!({
+            "phase": report.phase().name(),
+            "fraction": report.fraction,
+            "traced_length_m": report.traced_length_m,
+            "observations": report.observations,
+            "message": report.message,
+        });
+        if let Err(e) = self.store.set_progress(&job.id, &value) {
+            tracing::error!(job = %job.id, "storing progress: {e}");
+        }
+    }
+
+    /// Asks `cell` for its `trace/status` in the background, again and again for
+    /// [`RESYNC_WINDOW`] until it answers; the answer (or the last error) goes to `answer`.
+    fn ask_status(&self, cell: &CellId, answer: mpsc::Sender<Result<TraceStatus, RunnerError>>) {
+        let (bus, cell) = (self.bus.clone(), cell.clone());
+        tokio::spawn(async move {
+            let deadline = Instant::now() + RESYNC_WINDOW;
+            let asked = loop {
+                let asked: Result<TraceStatus, _> = bus
+                    .query(
+                        &keys::trace_status(&cell),
+                        &Header::default(),
+                        STATUS_TIMEOUT,
+                    )
+                    .await;
+                match asked {
+                    Ok(status) => break Ok(status),
+                    Err(e) if Instant::now() >= deadline => break Err(RunnerError::Bus(e)),
+                    // Not (yet) answered: the cell may still be reconnecting.
+                    Err(_) => tokio::time::sleep(Duration::from_millis(500)).await,
+                }
+            };
+            let _ = answer.send(asked).await;
+        });
+    }
+
+    /// Ends `job` because its cell's `service` went away while the gateway reached the bus: the
+    /// arm is stopped (and, if the kinematics is still there, the trace cancelled) without
+    /// waiting for either.
+    async fn service_went_away(&self, job: &Job, service: &str) -> Ended {
+        let cell = job.cell.clone();
+        let reason = if service == KINEMATICS {
+            format!(
+                "cell {cell}'s kinematics service went away mid-job (its liveliness token vanished while the gateway still reached the bus); arm stop sent"
+            )
+        } else {
+            format!(
+                "cell {cell}'s {service} service went away mid-job (its liveliness token vanished while the gateway still reached the bus) and the cell did not end the job within {} s; trace cancelled, arm stop sent",
+                CELL_GRACE.as_secs_f64()
+            )
+        };
+        tracing::warn!(job = %job.id, "{reason}");
+        let runner = self.clone();
+        let stop_reason = format!("{service} of cell {cell} went away");
+        let (job, cancel) = (job.clone(), service != KINEMATICS);
+        tokio::spawn(async move {
+            if let Err(e) = runner.stop_arm(&job.cell, &stop_reason).await {
+                tracing::error!(job = %job.id, "stopping the arm of cell {}: {e}", job.cell);
+            }
+            if cancel && let Err(e) = runner.cancel_trace(&job).await {
+                tracing::warn!(job = %job.id, "cancelling the trace: {e}");
+            }
+        });
+        Ended::failed(reason)
+    }
+
     async fn start_trace(&self, job: &Job) -> Result<(), RunnerError> {
         let region = |end: &str| {
             job.plan
@@ -547,13 +778,17 @@ impl Runner {
         let request = TraceStart {
             header: None,
             job_id: job.id.clone(),
-            mode: job.mode.clone(),
+            mode: edgetrace_proto::v1::TraceMode::parse(&job.mode)? as i32,
             region_start_world: region("start"),
             region_end_world: region("end"),
         };
-        let reply: Ack = self
+        let reply = self
             .bus
-            .query(keys::trace_start(&job.cell), &request, REQUEST_TIMEOUT)
+            .query(
+                &keys::trace_start(&job.cell.parse::<CellId>()?),
+                &request,
+                REQUEST_TIMEOUT,
+            )
             .await
             .map_err(|source| RunnerError::NotTaken {
                 cell: job.cell.clone(),
@@ -575,9 +810,13 @@ impl Runner {
         let request = TraceCancel {
             job_id: job.id.clone(),
         };
-        let reply: Result<Ack, _> = self
+        let reply = self
             .bus
-            .query(keys::trace_cancel(&job.cell), &request, REQUEST_TIMEOUT)
+            .query(
+                &keys::trace_cancel(&job.cell.parse::<CellId>()?),
+                &request,
+                REQUEST_TIMEOUT,
+            )
             .await;
         match reply {
             Ok(ack) if ack.accepted => Ok(()),
@@ -597,6 +836,23 @@ impl Runner {
                 })
             }
         }
+    }
+
+    /// Whether `service`'s token on `cell` is on the bus now, as the router answers a
+    /// liveliness query ([`cell_watch::look_up`]); a look-up nothing answers is asked again, up
+    /// to [`LOOKUP_TRIES`] times, and then counts as the token being there (the gateway's own
+    /// link is in doubt, not the service).
+    async fn service_alive(&self, cell: &str, service: &str) -> bool {
+        for _ in 0..LOOKUP_TRIES {
+            let answer = self.cells().await.unwrap_or_default();
+            match cell_watch::look_up(cell, service, &answer) {
+                Lookup::Alive => return true,
+                Lookup::Gone => return false,
+                Lookup::NoAnswer => tokio::time::sleep(LOOKUP_RETRY).await,
+            }
+        }
+        tracing::warn!(%cell, %service, "no liveliness answer from the router: the service is not judged gone");
+        true
     }
 
     async fn kinematics_alive(&self, cell: &str) -> Result<(), RunnerError> {
@@ -642,15 +898,18 @@ impl Runner {
         if let Err(e) = self.store.set_progress(&job.id, &done) {
             tracing::error!(job = %job.id, "storing progress: {e}");
         }
-        let truth: Option<GroundTruth> = self
-            .bus
-            .query(
-                keys::ground_truth(&job.cell),
-                &Header::default(),
-                Duration::from_secs(2),
-            )
-            .await
-            .ok();
+        let truth = match job.cell.parse::<CellId>() {
+            Ok(cell) => self
+                .bus
+                .query(
+                    &keys::ground_truth(&cell),
+                    &Header::default(),
+                    Duration::from_secs(2),
+                )
+                .await
+                .ok(),
+            Err(_) => None,
+        };
         let value = report::result_json(&result, truth.as_ref());
         let (state, error) = end_state(cancel_reason, result.success, result.reason);
         Ended {

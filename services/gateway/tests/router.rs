@@ -17,9 +17,12 @@ const JSON: Option<&str> = Some("application/json");
 /// The gateway's router over a fresh store and a session alone on loopback.
 async fn app(dir: &tempfile::TempDir) -> axum::Router {
     let store = Arc::new(store::JobStore::open(&dir.path().join("jobs.db")).unwrap());
-    let bus = edgetrace_bus::Bus::open(&Default::default(), "gateway")
-        .await
-        .unwrap();
+    let bus = edgetrace_bus::Bus::open(
+        &Default::default(),
+        &edgetrace_gateway::GATEWAY.parse().unwrap(),
+    )
+    .await
+    .unwrap();
     let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
     let runner = runner::Runner::new(bus, store.clone());
     api::router(
@@ -165,9 +168,12 @@ async fn reads_are_open_and_documented() {
 async fn a_jobs_recording_downloads_once_the_job_has_ended() {
     let dir = tempfile::tempdir().unwrap();
     let store = Arc::new(store::JobStore::open(&dir.path().join("jobs.db")).unwrap());
-    let bus = edgetrace_bus::Bus::open(&Default::default(), "gateway")
-        .await
-        .unwrap();
+    let bus = edgetrace_bus::Bus::open(
+        &Default::default(),
+        &edgetrace_gateway::GATEWAY.parse().unwrap(),
+    )
+    .await
+    .unwrap();
     let settings = edgetrace_gateway::recorder::RecordingSettings {
         dir: dir.path().join("recordings"),
         frame_interval_s: 1.0,

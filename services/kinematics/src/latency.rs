@@ -1,14 +1,14 @@
 //! Frame-to-command latency of a running cell, recorded from another process on the bus: every
 //! `EdgeObservation` (its frame's capture stamp in the header, and `published_ns`) and every
 //! `arm/command` trajectory planned from one (a continuation spliced while the tool moves: its
-//! header carries that frame's capture stamp, see [`crate::service`]). All stamps are on the
+//! header carries that frame's capture stamp, see [`crate::splice`]). All stamps are on the
 //! host's one clock; a command's is the time it reached the recorder.
 
 use std::collections::HashMap;
 use std::time::Duration;
 
-use edgetrace_bus::{Bus, BusError, clock, keys};
-use edgetrace_proto::v1::{ArmCommand, EdgeObservation, arm_command::Command};
+use edgetrace_bus::{Bus, BusError, CellId, clock, keys};
+use edgetrace_proto::v1::arm_command::Command;
 
 /// Per-stage latencies, milliseconds.
 #[derive(Debug, Default, Clone)]
@@ -22,11 +22,9 @@ pub struct Latencies {
 }
 
 /// Records the cell `cell`'s observations and the commands planned from them for `duration`.
-pub async fn record(bus: &Bus, cell: &str, duration: Duration) -> Result<Latencies, BusError> {
-    let edges = bus
-        .subscribe::<EdgeObservation>(keys::detector_edge(cell))
-        .await?;
-    let commands = bus.subscribe::<ArmCommand>(keys::arm_command(cell)).await?;
+pub async fn record(bus: &Bus, cell: &CellId, duration: Duration) -> Result<Latencies, BusError> {
+    let edges = bus.subscribe(keys::detector_edge(cell)).await?;
+    let commands = bus.subscribe(keys::arm_command(cell)).await?;
     let mut published: HashMap<u64, u64> = HashMap::new();
     let mut out = Latencies::default();
     let ms = |from: u64, to: u64| clock::seconds_between(from, to) * 1e3;

@@ -1,20 +1,30 @@
-//! The kinematics service of a cell, on the robot models of `edgetrace-robot`: edge-path
-//! geometry ([`path`]), the edge seen so far, fused across observations
-//! ([`edge_map`]), motion planning along an edge ([`plan`]),
-//! a smooth, rate-limited tool axis along it ([`tool_axis`]),
-//! time-parameterised trajectories within velocity and acceleration limits ([`trajectory`]),
-//! a mobile base's moves and the re-acquisition of the edge after one ([`mobile`]), a trace
-//! limited to a region of the edge ([`region`]) — all pure logic — and the cell's trace loop on the bus ([`service`]),
-//! whose frame-to-command latency [`latency`] records from outside.
+//! The kinematics service: the cell's tracer. A job's trace, start to end, is [`tracer`]; it
+//! plans with `edgetrace-planning` (pure logic) and talks to the cell through one seam,
+//! [`link::CellLink`], so its loop is unit-tested against a scripted in-process cell.
+//!
+//! - [`service`]: the wiring: the cell file read once, the link on the bus, the queryables,
+//!   shutdown; [`job`]: accepting, supervising, cancelling and ending jobs; [`status`]: what
+//!   `trace/status` answers; [`liveness`]: the cell's services watched while a job runs.
+//! - [`tracer`]: the trace loop; [`motion`]: the arm link (a trajectory followed to its end);
+//!   [`splice`]: continuations spliced on while the tool moves; [`base_moves`]: a mobile base's
+//!   moves and re-acquiring the edge; [`observe`]: waiting for the detector's edge;
+//!   [`progress`]: what a trace accumulates and reports; [`error`]: why a trace fails.
+//! - [`latency`]: the frame-to-command latency, recorded from outside.
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
-pub mod edge_map;
+pub mod base_moves;
+pub mod error;
+pub mod job;
 pub mod latency;
-pub mod mobile;
-pub mod path;
-pub mod plan;
-pub mod region;
+pub mod link;
+pub mod liveness;
+pub mod motion;
+pub mod observe;
+pub mod progress;
+#[cfg(test)]
+mod scripted;
 pub mod service;
-pub mod tool_axis;
-pub mod trajectory;
+pub mod splice;
+pub mod status;
+pub mod tracer;

@@ -1,7 +1,7 @@
 //! Planning the tool's motion along an edge: a tool pose for each edge point (at the stand-off,
 //! the tool axis along the surface normal where one is known, else keeping the tool orientation
 //! of the observation pose), the paper's eq. 1 reach check and
-//! inverse kinematics for each (the timing is [`crate::trajectory`]'s). Pure logic: no bus, no
+//! inverse kinematics for each (the timing is [`crate::edge_trajectory`]'s). Pure logic: no bus, no
 //! clock.
 
 use crate::tool_axis::Turning;
@@ -45,6 +45,10 @@ pub struct TraceSettings {
     pub normal_window_m: f64,
     /// The tool axis turns at most this far per metre of path, degrees per metre, > 0.
     pub max_turn_deg_per_m: f64,
+    /// A watched service of the cell (camera, detector, arm-driver) whose liveliness token has
+    /// been gone this long, the bus confirming it, ends the job with the arm stopped; a link
+    /// that drops and comes back sooner is no loss. Seconds, >= 0.
+    pub service_lost_after_s: f64,
 }
 
 /// What the tool axis follows while tracing (`[trace] tool_axis`).
@@ -76,6 +80,7 @@ impl Default for TraceSettings {
             max_tilt_deg: 10.0,
             normal_window_m: 0.05,
             max_turn_deg_per_m: 30.0,
+            service_lost_after_s: 0.1,
         }
     }
 }
@@ -128,17 +133,15 @@ impl TraceSettings {
                 return Err(format!("[trace] {name} must be > 0, got {value}"));
             }
         }
-        if !(self.view_margin_m.is_finite() && self.view_margin_m >= 0.0) {
-            return Err(format!(
-                "[trace] view_margin_m must be >= 0, got {}",
-                self.view_margin_m
-            ));
-        }
-        if !(self.normal_window_m.is_finite() && self.normal_window_m >= 0.0) {
-            return Err(format!(
-                "[trace] normal_window_m must be >= 0, got {}",
-                self.normal_window_m
-            ));
+        let non_negative = [
+            ("view_margin_m", self.view_margin_m),
+            ("normal_window_m", self.normal_window_m),
+            ("service_lost_after_s", self.service_lost_after_s),
+        ];
+        for (name, value) in non_negative {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(format!("[trace] {name} must be >= 0, got {value}"));
+            }
         }
         if !(self.max_tilt_deg >= 0.0 && self.max_tilt_deg < 90.0) {
             return Err(format!(

@@ -8,7 +8,7 @@
 //! spliced onto a running motion. The windowed mean of axes inside the tilt cap stays inside it
 //! (the cap is a convex cone). Cones the axis must be kept within at places along the path
 //! (where the planner found the normal-following axis too near a joint limit, see
-//! `crate::trajectory`) are met by turning into them early enough, within the rate. Also: the
+//! `crate::edge_trajectory`) are met by turning into them early enough, within the rate. Also: the
 //! angles a traced tool axis makes, for the result. Pure geometry.
 
 use nalgebra::{Point3, Unit, UnitQuaternion, Vector3};

@@ -1,0 +1,225 @@
+//! Base moves of a mobile cell: where the base stands (odometry with the corrections so far),
+//! driving it so the edge point the trace left off lands where the arm has most of its reach
+//! ahead, and re-acquiring the edge after a move by registering the fresh observation to the
+//! traced end, which corrects the odometry.
+
+use crate::error::TraceError;
+use crate::motion;
+use crate::observe::HaltSwitch;
+use crate::progress::{self, Progress};
+use crate::tracer::Tracer;
+use edgetrace_planning::mobile::{self, Correction};
+use edgetrace_planning::path;
+use edgetrace_planning::plan::PlanError;
+use edgetrace_proto::v1::{BaseCommand, BaseState, BaseStatus, PlanarPose, TracePhase};
+use edgetrace_robot::base::{BaseSettings, Pose2};
+use edgetrace_robot::trajectory;
+use nalgebra::{Isometry3, Point3};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+use tokio::sync::watch;
+
+/// Length of the traced end a re-acquired edge is registered to, metres.
+const REGISTRATION_TAIL_M: f64 = 0.2;
+/// After a base move the tool points this far back along the traced edge from where it left off,
+/// metres, so the camera sees the traced end near the middle of its view.
+const REACQUIRE_BEHIND_M: f64 = 0.08;
+/// How long to wait for the base's first state.
+const BASE_STATE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The cell's base: its settings and its state feed.
+fn base(
+    tracer: &Tracer,
+) -> Result<(&BaseSettings, &watch::Receiver<Option<BaseState>>), TraceError> {
+    match (&tracer.base, &tracer.link.base_state) {
+        (Some(settings), Some(state)) => Ok((settings, state)),
+        _ => Err(TraceError::Base("this cell has no mobile base".into())),
+    }
+}
+
+/// The odometry of a base state.
+fn odometry(state: &BaseState) -> Result<Pose2, TraceError> {
+    let o = state
+        .odometry
+        .as_ref()
+        .ok_or_else(|| TraceError::Base("base state without odometry".into()))?;
+    Ok(Pose2 {
+        x: o.x,
+        y: o.y,
+        theta: o.theta,
+    })
+}
+
+/// T_world_base from the base's odometry and the corrections so far.
+pub async fn estimate(
+    tracer: &Tracer,
+    correction: &Correction,
+) -> Result<Isometry3<f64>, TraceError> {
+    let (_, state) = base(tracer)?;
+    let mut state = state.clone();
+    let found = tokio::time::timeout(BASE_STATE_TIMEOUT, state.wait_for(|s| s.is_some()))
+        .await
+        .map_err(|_| TraceError::Base("no base state from the base driver within 5 s".into()))?
+        .map_err(|_| TraceError::Base("base state channel closed".into()))?;
+    let pose = match found.as_ref() {
+        Some(s) => odometry(s)?,
+        None => return Err(TraceError::Base("no base state".into())),
+    };
+    Ok(correction * pose.isometry(tracer.t_world_base.translation.z))
+}
+
+/// Drives the base so that `left_off` (base frame) lands where the arm has most of its reach
+/// ahead, with the tool pointing at where it will be, and waits for the base to arrive.
+pub async fn move_base(
+    tracer: &Tracer,
+    q: &[f64],
+    q_look: &[f64],
+    left_off: &Point3<f64>,
+    why: &PlanError,
+    halt: &HaltSwitch,
+    progress: &mut Progress,
+) -> Result<Vec<f64>, TraceError> {
+    let (settings, states) = base(tracer)?;
+    if progress.base_moves >= settings.max_moves {
+        return Err(TraceError::Stuck(format!(
+            "the edge is still out of reach after {} base moves: {why}",
+            progress.base_moves
+        )));
+    }
+    progress.last_edge_end = None;
+    let traced = progress.traced_m();
+    tracing::info!(%why, "moving the base along the workpiece");
+    let known = traced + tracer.settings.segment_length_m;
+    progress::publish(
+        tracer,
+        TracePhase::MovingBase,
+        progress,
+        known,
+        "moving the base",
+    )
+    .await;
+    let geometry = tracer.geometry();
+    // Point the tool at where the traced edge a little before the left-off point will be after
+    // the move: the camera then sees the traced end near the middle of its view, as it saw the
+    // edge just ahead of the tool while tracing it (the detector's depth bias varies across the
+    // image, and the match should not pick that up as odometry error).
+    let [x, y] = settings.reacquire_at_xy;
+    let behind = progress
+        .traced_world
+        .iter()
+        .rev()
+        .find(|p| {
+            (*p - progress.traced_world[progress.traced_world.len() - 1]).norm()
+                >= REACQUIRE_BEHIND_M
+        })
+        .map_or(*left_off, |p| progress.t_world_base.inverse() * p);
+    let aim = Point3::new(x, y, left_off.z) + (behind - left_off);
+    let target = geometry.solve(&aim, q).unwrap_or_else(|_| q_look.to_vec());
+    let to_target = trajectory::joint_move(
+        &tracer.robot,
+        q,
+        &target,
+        tracer.settings.joint_speed_fraction,
+    );
+    let q = motion::execute(tracer, &to_target, halt, progress, &geometry).await?;
+    let state = states
+        .borrow()
+        .clone()
+        .ok_or_else(|| TraceError::Base("no base state".into()))?;
+    let from = odometry(&state)?;
+    let goal = mobile::base_goal(&from, left_off, settings.reacquire_at_xy);
+    let id = tracer.next_base_move.fetch_add(1, Ordering::Relaxed);
+    let distance = (goal.x - from.x).hypot(goal.y - from.y);
+    tracer
+        .link
+        .outputs
+        .base_command(BaseCommand {
+            header: Some(tracer.header.now()),
+            move_id: id,
+            goal: Some(PlanarPose {
+                x: goal.x,
+                y: goal.y,
+                theta: goal.theta,
+            }),
+        })
+        .await
+        .map_err(TraceError::Base)?;
+    let limit = Duration::from_secs_f64(
+        10.0 + 2.0 * distance / settings.max_speed_m_s
+            + 2.0 * settings.max_speed_m_s / settings.max_acceleration_m_s2,
+    );
+    let mut states = states.clone();
+    let arrived = tokio::time::timeout(
+        limit,
+        states.wait_for(|s| {
+            s.as_ref().is_some_and(|s| {
+                s.rejected_move_id == id
+                    || (s.move_id == id && BaseStatus::try_from(s.status) == Ok(BaseStatus::Idle))
+            })
+        }),
+    )
+    .await
+    .map_err(|_| {
+        TraceError::Base(format!(
+            "move {id} did not finish within {:.0} s",
+            limit.as_secs_f64()
+        ))
+    })?
+    .map_err(|_| TraceError::Base("base state channel closed".into()))?
+    .clone()
+    .ok_or_else(|| TraceError::Base("no base state".into()))?;
+    if arrived.rejected_move_id == id {
+        return Err(TraceError::Base(arrived.message));
+    }
+    if let Some(h) = halt.borrow().clone() {
+        return Err(h.error());
+    }
+    progress.base_moves += 1;
+    tracing::info!(
+        id,
+        distance_m = distance,
+        traced_mm = traced * 1e3,
+        "base moved; re-acquiring the edge"
+    );
+    Ok(q)
+}
+
+/// After a base move: registers the edge seen now (base frame) to the traced end, corrects the
+/// base pose estimate with the match, and returns where the trace left off in the new base frame
+/// (None when nothing was traced before the move).
+pub async fn reacquire_edge(
+    tracer: &Tracer,
+    seen: &[Point3<f64>],
+    correction: &mut Correction,
+    progress: &mut Progress,
+) -> Result<Option<Point3<f64>>, TraceError> {
+    let estimate = estimate(tracer, correction).await?;
+    progress.t_world_base = estimate;
+    let traced = &progress.traced_world;
+    let Some(end) = traced.last() else {
+        return Ok(None);
+    };
+    let seen_world: Vec<Point3<f64>> = seen.iter().map(|p| estimate * p).collect();
+    let tail_from = traced
+        .iter()
+        .rposition(|p| (p - end).norm() > REGISTRATION_TAIL_M)
+        .unwrap_or(0);
+    let tail = path::resample(&traced[tail_from..], 0.002);
+    match mobile::register(&seen_world, &tail) {
+        Some(fix) => {
+            let shift = fix.translation.vector * 1e3;
+            tracing::info!(
+                x_mm = shift.x,
+                y_mm = shift.y,
+                "odometry corrected from the re-acquired edge"
+            );
+            *correction = fix * *correction;
+        }
+        None => {
+            tracing::warn!("the re-acquired edge does not overlap the traced end; odometry kept")
+        }
+    }
+    let end = *end;
+    progress.t_world_base = self::estimate(tracer, correction).await?;
+    Ok(Some(progress.t_world_base.inverse() * end))
+}

@@ -1,0 +1,35 @@
+//! The tracer's I/O, behind one seam: everything a trace reads from and sends to the rest of the
+//! cell. The service wires it to the bus ([`crate::service`]); the loop's unit tests wire it to
+//! a scripted in-process cell. Inputs are `watch` channels holding the latest message; outputs
+//! go through [`Outputs`].
+
+use edgetrace_arm_client::ArmClient;
+use edgetrace_proto::v1::{Ack, BaseCommand, BaseState, EdgeObservation, TraceMode, TraceProgress};
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use tokio::sync::watch;
+
+/// A future an [`Outputs`] method returns.
+pub type OutputFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, String>> + Send + 'a>>;
+
+/// What a trace sends besides arm commands.
+pub trait Outputs: Send + Sync + 'static {
+    /// Publishes the job's progress (a failure is logged by the implementation, never fatal).
+    fn progress(&self, progress: TraceProgress) -> OutputFuture<'_, ()>;
+    /// Tells the detector which method the job needs; its answer.
+    fn detector_method(&self, mode: TraceMode) -> OutputFuture<'_, Ack>;
+    /// Sends a move to the mobile base.
+    fn base_command(&self, command: BaseCommand) -> OutputFuture<'_, ()>;
+}
+
+/// The cell as the tracer reaches it.
+#[derive(Clone)]
+pub struct CellLink {
+    pub arm: ArmClient,
+    /// The detector's latest edge observation.
+    pub edges: watch::Receiver<Option<EdgeObservation>>,
+    /// The mobile base's latest state, on a cell with one.
+    pub base_state: Option<watch::Receiver<Option<BaseState>>>,
+    pub outputs: Arc<dyn Outputs>,
+}

@@ -1,0 +1,91 @@
+//! Observation: waiting for the detector's edge in a frame captured after a given moment, by the
+//! job's method, tolerating a few "no edge" reports; and reading its surface normals.
+
+use crate::error::{Halt, TraceError};
+use crate::tracer::Tracer;
+use edgetrace_planning::edge_map::SurfaceNormals;
+use edgetrace_proto::point_from_vec3;
+use edgetrace_proto::v1::{EdgeObservation, TraceMode};
+use nalgebra::{Point3, Vector3};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+
+/// How long to wait for the detector to report on a fresh frame.
+pub const OBSERVATION_TIMEOUT: Duration = Duration::from_secs(5);
+/// Observations with an error tolerated in a row before the trace gives up.
+const OBSERVATION_RETRIES: usize = 5;
+
+/// Ends a running trace from outside; `None` while it may run on.
+pub type HaltSwitch = watch::Receiver<Option<Halt>>;
+
+/// The first edge observation by `method` of a frame captured after `after_ns`.
+pub async fn observe(
+    tracer: &Tracer,
+    method: TraceMode,
+    after_ns: u64,
+    halt: &HaltSwitch,
+) -> Result<EdgeObservation, TraceError> {
+    let deadline = Instant::now() + OBSERVATION_TIMEOUT;
+    let mut errors: Vec<String> = Vec::new();
+    let mut edges = tracer.link.edges.clone();
+    let mut halt = halt.clone();
+    loop {
+        if let Some(h) = halt.borrow_and_update().clone() {
+            return Err(h.error());
+        }
+        let timed_out = || TraceError::NoObservation {
+            timeout_s: OBSERVATION_TIMEOUT.as_secs(),
+            last: errors
+                .last()
+                .map(|e| format!(" (last: {e})"))
+                .unwrap_or_default(),
+        };
+        tokio::select! {
+            changed = tokio::time::timeout_at(deadline.into(), edges.changed()) => {
+                changed.map_err(|_| timed_out())?.map_err(|_| {
+                    TraceError::Stuck("the detector's observations stopped coming".into())
+                })?;
+            }
+            // Checked again at the top of the loop.
+            Ok(()) = halt.changed() => continue,
+        }
+        let Some(observation) = edges.borrow_and_update().clone() else {
+            continue;
+        };
+        let stamp = captured_ns(&observation);
+        if stamp <= after_ns || observation.method != method as i32 {
+            continue;
+        }
+        if observation.error.is_empty() && observation.points_base.len() >= 2 {
+            return Ok(observation);
+        }
+        errors.push(observation.error.clone());
+        if errors.len() >= OBSERVATION_RETRIES {
+            return Err(TraceError::NoEdgeInView(observation.error));
+        }
+    }
+}
+
+/// The capture stamp of the frame an observation was made from.
+pub fn captured_ns(observation: &EdgeObservation) -> u64 {
+    observation.header.as_ref().map_or(0, |h| h.stamp_ns)
+}
+
+/// The observed edge points, base frame.
+pub fn points(observation: &EdgeObservation) -> Vec<Point3<f64>> {
+    observation
+        .points_base
+        .iter()
+        .map(point_from_vec3)
+        .collect()
+}
+
+/// The detector's surface normals at the observed edge points `seen` (none if it sent none).
+pub fn normals(observation: &EdgeObservation, seen: &[Point3<f64>]) -> SurfaceNormals {
+    let normals: Vec<Vector3<f64>> = observation
+        .normals_base
+        .iter()
+        .map(|n| point_from_vec3(n).coords)
+        .collect();
+    SurfaceNormals::new(seen, &normals)
+}

@@ -1,0 +1,165 @@
+//! What a running trace accumulates ([`Progress`]: the traced edge, timings, counts) and how it
+//! is reported: `trace/progress` at least every [`PROGRESS_PERIOD`] while the tool moves along
+//! the edge, and the job's [`TraceResult`] at its end.
+
+use crate::error::TraceError;
+use crate::tracer::Tracer;
+use edgetrace_planning::path;
+use edgetrace_planning::tool_axis::AxisAngles;
+use edgetrace_proto::v1::{ArmState, TracePhase, TraceProgress, TraceResult};
+use edgetrace_proto::{pose_from_isometry, vec3_from_point};
+use nalgebra::{Isometry3, Point3};
+use std::time::{Duration, Instant};
+
+/// While the tool moves along the edge, progress is published at least this often.
+pub const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
+/// Traced points closer than this to the previous one are not recorded, metres.
+const MIN_RECORD_SPACING_M: f64 = 0.0005;
+
+/// Everything a running trace accumulates.
+pub struct Progress {
+    pub job: String,
+    pub started: Instant,
+    /// When progress was last published.
+    pub last_report: Instant,
+    /// The edge's length as far as it is known: traced so far and seen ahead, metres.
+    pub known_length_m: f64,
+    pub first_motion: Option<Instant>,
+    /// When the tool first moved along the edge: detection and planning are done by then.
+    pub edge_motion: Option<Instant>,
+    /// The traced edge, world frame (through the base pose estimated when each was recorded).
+    pub traced_world: Vec<Point3<f64>>,
+    pub observations: u32,
+    /// The best estimate of T_world_base: the fixed placement, or odometry with the corrections
+    /// from re-acquiring the edge after each base move.
+    pub t_world_base: Isometry3<f64>,
+    /// Time the tool spent moving along the edge, and when it last stopped doing so (None after
+    /// a base move, whose time does not count).
+    pub edge_time: Duration,
+    pub last_edge_end: Option<Instant>,
+    /// Arm refusals for a limit when the trace started.
+    pub violations_before: u64,
+    pub base_moves: u32,
+    /// The tool axis's angles at the arm states seen while moving along the edge.
+    pub tool_axis: AxisAngles,
+}
+
+impl Progress {
+    /// A trace of `job` starting now, with the arm as it is (`arm`) and the base at `t_world_base`.
+    pub fn start(job: &str, arm: Option<&ArmState>, t_world_base: Isometry3<f64>) -> Self {
+        Self {
+            job: job.to_string(),
+            started: Instant::now(),
+            last_report: Instant::now(),
+            known_length_m: 0.0,
+            first_motion: None,
+            edge_motion: None,
+            traced_world: Vec::new(),
+            observations: 0,
+            t_world_base,
+            edge_time: Duration::ZERO,
+            last_edge_end: None,
+            violations_before: arm.map_or(0, limit_refusals),
+            base_moves: 0,
+            tool_axis: AxisAngles::default(),
+        }
+    }
+
+    /// Length traced so far, metres.
+    pub fn traced_m(&self) -> f64 {
+        path::length(&self.traced_world)
+    }
+
+    /// Records the edge point `p` (world frame) the tool points at, unless it is too near the
+    /// last one recorded.
+    pub fn record(&mut self, p: Point3<f64>) {
+        let far_enough = self
+            .traced_world
+            .last()
+            .is_none_or(|last| (p - last).norm() >= MIN_RECORD_SPACING_M);
+        if far_enough {
+            self.traced_world.push(p);
+        }
+    }
+
+    /// Whether progress is due again.
+    pub fn report_due(&self) -> bool {
+        self.last_report.elapsed() >= PROGRESS_PERIOD
+    }
+
+    /// The job's result: `outcome` with what was traced, its timing, and the refusals the arm
+    /// counted during it (`arm`: its state at the end).
+    pub fn result(
+        &self,
+        tracer: &Tracer,
+        outcome: Result<(), TraceError>,
+        arm: Option<&ArmState>,
+    ) -> TraceResult {
+        let rejected = arm.map_or(0, |s| s.rejected_commands);
+        let violations = arm.map_or(0, |s| {
+            limit_refusals(s).saturating_sub(self.violations_before)
+        });
+        let edge_time = self.edge_time.as_secs_f64();
+        let since_start = |t: Option<Instant>| t.map_or(0.0, |t| (t - self.started).as_secs_f64());
+        TraceResult {
+            header: Some(tracer.header.now()),
+            job_id: self.job.clone(),
+            success: outcome.is_ok(),
+            reason: outcome.err().map(|e| e.to_string()).unwrap_or_default(),
+            traced_world: self.traced_world.iter().map(vec3_from_point).collect(),
+            t_world_base: Some(pose_from_isometry(&self.t_world_base)),
+            time_to_first_motion_s: since_start(self.first_motion),
+            time_to_edge_motion_s: since_start(self.edge_motion),
+            total_time_s: self.started.elapsed().as_secs_f64(),
+            observations: self.observations,
+            rejected_commands: rejected,
+            limit_violations: violations,
+            tool_speed_m_s: if edge_time > 0.0 {
+                self.traced_m() / edge_time
+            } else {
+                0.0
+            },
+            base_moves: self.base_moves,
+            max_tool_tilt_deg: self.tool_axis.largest_turn_deg(),
+            mean_tool_axis_off_normal_deg: self.tool_axis.mean_off_normal_deg(),
+        }
+    }
+}
+
+/// Commands the arm driver refused for a position, velocity or acceleration limit.
+fn limit_refusals(state: &ArmState) -> u64 {
+    state.rejected_position + state.rejected_velocity + state.rejected_acceleration
+}
+
+/// Publishes the trace's progress: what is traced of the `known_length` (metres) so far.
+pub async fn publish(
+    tracer: &Tracer,
+    phase: TracePhase,
+    progress: &mut Progress,
+    known_length: f64,
+    message: &str,
+) {
+    let traced = progress.traced_m();
+    let fraction = if known_length > 0.0 {
+        (traced / known_length).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let report = TraceProgress {
+        header: Some(tracer.header.now()),
+        job_id: progress.job.clone(),
+        phase: phase as i32,
+        traced_length_m: traced,
+        fraction: if phase == TracePhase::Finishing {
+            1.0
+        } else {
+            fraction
+        },
+        observations: progress.observations,
+        message: message.to_string(),
+    };
+    progress.last_report = Instant::now();
+    if let Err(e) = tracer.link.outputs.progress(report).await {
+        tracing::warn!("publishing progress: {e}");
+    }
+}

@@ -1,0 +1,194 @@
+//! Splicing: while the tool moves along the edge, a fresh observation is fused into the edge
+//! map and the next stretch is planned from where the tool will be a moment later and sent as a
+//! continuation of the running trajectory (`continues_trajectory_id`, `splice_at_s`), so the
+//! tool does not stop between stretches.
+
+use crate::error::TraceError;
+use crate::motion::{Along, InMotion};
+use crate::observe::{self, HaltSwitch};
+use crate::tracer::Tracer;
+use edgetrace_bus::clock;
+use edgetrace_planning::plan::ToolGeometry;
+use edgetrace_planning::{edge_trajectory, path};
+use edgetrace_proto::v1::JointTrajectory;
+use edgetrace_robot::trajectory::{self, StartState, Timed};
+use nalgebra::{Point3, Vector3};
+use std::time::Instant;
+
+/// A motion along the edge is extended when less than this is left of it, seconds.
+pub const EXTEND_BEFORE_END_S: f64 = 2.5;
+/// How far ahead of the arm's clock a continuation is spliced, seconds: time for the
+/// observation, the plan and the command to arrive ([`lead_s`]): at most this...
+const MAX_SPLICE_LEAD_S: f64 = 0.5;
+/// ...but no more than the time the tool takes for this distance, metres: what the camera sees
+/// ahead of the tool (about 0.1 m) must hold the lead, the running trajectory's stop ramp and
+/// [`SPLICE_MARGIN_S`] at the tool's speed (at 0.1 m/s, 0.5 s of lead left no room)...
+const SPLICE_LEAD_M: f64 = 0.03;
+/// ...and never less than this, seconds (a loaded host takes about this long to plan).
+const MIN_SPLICE_LEAD_S: f64 = 0.3;
+/// A splice must come this long before the running trajectory's stop ramp begins, seconds.
+const SPLICE_MARGIN_S: f64 = 0.1;
+/// A continuation shorter than this is not worth splicing, metres.
+const MIN_CONTINUATION_M: f64 = 0.03;
+/// Over this length the continuation's path moves from the tool onto the newly seen edge, metres.
+const JOIN_BLEND_M: f64 = 0.03;
+/// Smoothing of the pixel staircase: neighbours averaged each side.
+pub const SMOOTHING_HALF_WINDOW: usize = 4;
+
+/// A continuation spliced onto the running trajectory.
+pub struct Extension {
+    pub running: InMotion,
+    pub along: Along,
+    /// The edge seen ahead of the splice point, metres.
+    pub seen_ahead_m: f64,
+}
+
+/// How far ahead of the arm's clock a continuation at `speed` (m/s) is spliced, seconds.
+pub fn lead_s(speed: f64) -> f64 {
+    (SPLICE_LEAD_M / speed).clamp(MIN_SPLICE_LEAD_S, MAX_SPLICE_LEAD_S)
+}
+
+/// Observes ahead while the tool moves and splices the next stretch onto `running`
+/// [`lead_s`] ahead of the arm; `None` when there is nothing to continue with (the edge ends,
+/// the view is lost, the continuation would break a limit), so the running stretch ends.
+pub async fn extend(
+    tracer: &Tracer,
+    geometry: &ToolGeometry<'_>,
+    running: InMotion,
+    along: Along,
+    halt: HaltSwitch,
+) -> Result<Option<Extension>, TraceError> {
+    let settings = &tracer.settings;
+    let started = Instant::now();
+    let observation = observe::observe(tracer, along.mode, clock::now_ns(), &halt).await?;
+    let seen = observe::points(&observation);
+    let normals = observe::normals(&observation, &seen);
+    let mut map = along.map.clone();
+    map.fuse(&path::smooth(&seen, SMOOTHING_HALF_WINDOW), &normals);
+    let (seen, ends_here) = match &along.region {
+        Some(r) => {
+            let clipped = r.clip(map.points(), false);
+            (clipped.points, clipped.ends_here)
+        }
+        None => (map.points().to_vec(), false),
+    };
+    let ends_at_border = observation.ends_at_border && !ends_here;
+    let t_now = tracer
+        .link
+        .arm
+        .latest()
+        .filter(|s| s.trajectory_id == running.id)
+        .map(|s| s.trajectory_time_s);
+    let (Some(t_now), true) = (t_now, seen.len() >= 2) else {
+        return Ok(None);
+    };
+    let at = t_now + lead_s(along.cruise_m_s);
+    let stop_ramp_s = along.cruise_m_s / edge_trajectory::tool_acceleration(along.cruise_m_s);
+    let Some((end_s, end_q)) = running.points.last() else {
+        return Ok(None);
+    };
+    if at > end_s - stop_ramp_s - SPLICE_MARGIN_S {
+        return Ok(None);
+    }
+    let (q_at, v_at, interval_s) = trajectory::state_at(&running.start, &running.points, at);
+    let here = geometry
+        .edge_point_at(&q_at)
+        .ok_or_else(|| TraceError::Stuck("no forward kinematics at the splice".into()))?;
+    let Some((ahead, off)) = path::ahead_of(&seen, &here) else {
+        return Ok(None);
+    };
+    if off > settings.max_relocation_m {
+        tracing::warn!(
+            off_mm = off * 1e3,
+            "the edge seen ahead is far from the tool"
+        );
+        return Ok(None);
+    }
+    let ahead = edge_trajectory::join_path(&ahead, &here, JOIN_BLEND_M);
+    let remaining = path::length(&ahead);
+    let usable = if ends_at_border {
+        remaining - settings.view_margin_m
+    } else {
+        remaining
+    };
+    // Nothing worth splicing unless the edge seen now goes on beyond where the running motion
+    // stops (a stretch planned to where the edge seemed to end in view continues when depth
+    // noise had cut the detected edge short).
+    let beyond = geometry
+        .edge_point_at(end_q)
+        .and_then(|end| path::ahead_of(&ahead, &end))
+        .map_or(remaining, |(rest, _)| path::length(&rest));
+    if usable < MIN_CONTINUATION_M || usable - (remaining - beyond) < MIN_CONTINUATION_M {
+        return Ok(None);
+    }
+    let stretch = path::resample(
+        &path::truncate(&ahead, usable.min(settings.segment_length_m)),
+        settings.waypoint_spacing_m,
+    );
+    let start = StartState {
+        positions: &q_at,
+        velocities: &v_at,
+        interval_s,
+    };
+    let fixed_axis = geometry.tool_rotation * Vector3::z();
+    let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
+    // Planning is CPU-bound for a while: the worker hands its other tasks (the keep-alives, the
+    // arm state) to another thread meanwhile.
+    let planned = tokio::task::block_in_place(|| {
+        edge_trajectory::continue_along_edge_or_fixed(
+            geometry,
+            start,
+            &stretch,
+            &normal_at,
+            &settings.turning(),
+            along.cruise_m_s,
+        )
+    });
+    let plan = match planned {
+        Ok(plan) => plan,
+        Err(e) => {
+            tracing::info!("the stretch ends without a continuation: {e}");
+            return Ok(None);
+        }
+    };
+    let arm = &tracer.link.arm;
+    let id = arm.next_id();
+    arm.send_trajectory(
+        JointTrajectory {
+            trajectory_id: id,
+            points: edgetrace_proto::trajectory_points(&plan.points),
+            continues_trajectory_id: running.id,
+            splice_at_s: at,
+        },
+        observe::captured_ns(&observation),
+    )
+    .await?;
+    let mut points: Timed = running
+        .points
+        .iter()
+        .filter(|p| p.0 < at)
+        .cloned()
+        .collect();
+    points.push((at, q_at));
+    points.extend(plan.points.iter().map(|(t, q)| (at + t, q.clone())));
+    tracing::debug!(
+        id,
+        at,
+        length_m = plan.length_m,
+        took_ms = started.elapsed().as_secs_f64() * 1e3,
+        "continuation spliced"
+    );
+    Ok(Some(Extension {
+        running: InMotion {
+            id,
+            start: running.start,
+            points,
+        },
+        along: Along {
+            cut_short: plan.cut_short,
+            map,
+            ..along
+        },
+        seen_ahead_m: remaining,
+    }))
+}

@@ -1,0 +1,199 @@
+//! `edgetrace bench cells`: how many cells this host runs with every detector keeping up.
+//!
+//! N copies of the UR5e cell (see [`crate::bench_cell`]), each its camera replaying recorded
+//! frames at 848x480 and 30 fps with no rendering, its detector, kinematics and arm-driver, all
+//! separate processes, trace one job after another on one gateway, for N = 1, 2, ... until a
+//! cell's detector falls behind. A detector keeps up when no frame it observed was older than
+//! `--max-age-ms` when its observation was published and it skipped none: with latest-only
+//! delivery a frame is passed over only when the next arrives while the detector is still busy,
+//! so any gap in the observed frame sequence is the detector falling behind. `cells` is the
+//! largest N at which every cell kept up.
+
+use crate::bench::percentile;
+use crate::bench_cell::{self, CellSettings, Cells};
+use edgetrace_bus::{Bus, BusConfig};
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// The replaying cameras' rate, Hz.
+const CAMERA_RATE_HZ: f64 = 30.0;
+/// The goal: cells on this host.
+const GOAL_CELLS: usize = 8;
+
+#[derive(clap::Args)]
+pub struct CellsArgs {
+    /// The most cells to try.
+    #[arg(long, default_value_t = GOAL_CELLS)]
+    max: usize,
+    /// The fewest cells to try (start the search there).
+    #[arg(long, default_value_t = 1)]
+    min: usize,
+    /// How long each number of cells traces, seconds.
+    #[arg(long, default_value_t = 30.0)]
+    seconds: f64,
+    /// A frame older than this when its observation is published means the detector is behind.
+    #[arg(long, default_value_t = 100.0)]
+    max_age_ms: f64,
+    /// The tool speed asked for, m/s.
+    #[arg(long, default_value_t = 0.1)]
+    tool_speed: f64,
+    /// Where the configs, the recorded frames and the logs go.
+    #[arg(long, default_value = "out/bench-cells")]
+    out: PathBuf,
+    /// Frames over the network path instead of Zenoh's shared memory.
+    #[arg(long)]
+    no_shared_memory: bool,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// How one cell's detector did.
+struct CellRun {
+    cell: String,
+    observed: usize,
+    skipped: u64,
+    p99_age_ms: f64,
+    max_age_ms: f64,
+    jobs: usize,
+    jobs_succeeded: usize,
+}
+
+impl CellRun {
+    fn keeps_up(&self, max_age_ms: f64) -> bool {
+        self.observed > 0 && self.skipped == 0 && self.max_age_ms <= max_age_ms
+    }
+
+    fn json(&self, max_age_ms: f64) -> Value {
+        json!({
+            "cell": self.cell,
+            "observed": self.observed,
+            "skipped": self.skipped,
+            "p99_age_ms": self.p99_age_ms,
+            "max_age_ms": self.max_age_ms,
+            "jobs": self.jobs,
+            "jobs_succeeded": self.jobs_succeeded,
+            "keeps_up": self.keeps_up(max_age_ms),
+        })
+    }
+}
+
+/// Runs `n` cells for `seconds`; how each cell's detector did.
+async fn try_cells(
+    args: &CellsArgs,
+    recorded: &bench_cell::Recorded,
+    n: usize,
+) -> anyhow::Result<Vec<CellRun>> {
+    let settings = CellSettings {
+        cells: n,
+        camera_rate_hz: CAMERA_RATE_HZ,
+        shared_memory: !args.no_shared_memory,
+    };
+    eprintln!("starting {n} cells");
+    let mut cells = Cells::start(recorded, &args.out.join(format!("{n}-cells")), settings).await?;
+    let config = BusConfig {
+        connect: vec![cells.zenoh.clone()],
+        ..Default::default()
+    };
+    let bus = Bus::open(&config, &bench_cell::CELL.parse()?).await?;
+    let duration = Duration::from_secs_f64(args.seconds);
+    let until = Instant::now() + duration;
+    let mut running = Vec::new();
+    for name in &cells.names {
+        let (bus, cell, http) = (
+            bus.clone(),
+            name.parse::<edgetrace_bus::CellId>()?,
+            cells.http.clone(),
+        );
+        let watch =
+            tokio::spawn(
+                async move { bench_cell::watch_observations(&bus, &cell, duration).await },
+            );
+        let cell = name.clone();
+        let jobs = tokio::spawn(async move { bench_cell::trace_until(&http, &cell, until).await });
+        running.push((name.clone(), watch, jobs));
+    }
+    let mut runs = Vec::new();
+    for (cell, watch, jobs) in running {
+        let seen = watch.await??;
+        let (jobs_succeeded, jobs) = jobs.await??;
+        let ages: Vec<f64> = seen.iter().map(bench_cell::Seen::age_ms).collect();
+        runs.push(CellRun {
+            cell,
+            observed: seen.len(),
+            skipped: bench_cell::skipped_frames(&seen),
+            p99_age_ms: percentile(&ages, 99.0),
+            max_age_ms: ages.iter().copied().fold(f64::NAN, f64::max),
+            jobs,
+            jobs_succeeded,
+        });
+    }
+    cells.processes.check_alive()?;
+    bus.close().await;
+    drop(cells);
+    Ok(runs)
+}
+
+pub async fn run(args: CellsArgs) -> anyhow::Result<bool> {
+    anyhow::ensure!(
+        args.min >= 1 && args.min <= args.max,
+        "--min must be at least 1 and at most --max"
+    );
+    let recorded = bench_cell::record(&args.out, args.tool_speed).await?;
+    let mut best = 0;
+    let mut tried = Vec::new();
+    for n in args.min..=args.max {
+        let runs = try_cells(&args, &recorded, n).await?;
+        let all = runs.iter().all(|r| r.keeps_up(args.max_age_ms));
+        if !args.json {
+            for r in &runs {
+                println!(
+                    "{n} cells  {:<8} observed {:>5}  skipped {:>4}  age p99 {:>7.1} ms  max {:>7.1} ms  jobs {}/{}  {}",
+                    r.cell,
+                    r.observed,
+                    r.skipped,
+                    r.p99_age_ms,
+                    r.max_age_ms,
+                    r.jobs_succeeded,
+                    r.jobs,
+                    if r.keeps_up(args.max_age_ms) {
+                        "keeps up"
+                    } else {
+                        "behind"
+                    }
+                );
+            }
+        }
+        tried.push(json!({
+            "cells": n,
+            "all_keep_up": all,
+            "per_cell": runs.iter().map(|r| r.json(args.max_age_ms)).collect::<Vec<_>>(),
+        }));
+        if !all {
+            break;
+        }
+        best = n;
+    }
+    if args.json {
+        println!(
+            "{}",
+            json!({
+                "cells": best,
+                "goal": GOAL_CELLS,
+                "bar_met": best >= GOAL_CELLS,
+                "camera_rate_hz": CAMERA_RATE_HZ,
+                "max_age_ms": args.max_age_ms,
+                "seconds_per_try": args.seconds,
+                "shared_memory": !args.no_shared_memory,
+                "tried": tried,
+            })
+        );
+        return Ok(true);
+    }
+    println!(
+        "{best} cells keep up on this host (goal {GOAL_CELLS}: {})",
+        if best >= GOAL_CELLS { "met" } else { "not met" }
+    );
+    Ok(true)
+}
