@@ -33,7 +33,9 @@ services:
     ports:
       # Published so that cells outside this stack (real robots) can connect: only with a
       # certificate of the stack's CA, and only to do what the router's access control allows.
-      - "7447:7447"
+      # TCP for TLS links, UDP for QUIC ones (the cameras' frames).
+      - "7447:7447/tcp"
+      - "7447:7447/udp"
 
   gateway:
     <<: *edgetrace

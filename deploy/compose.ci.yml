@@ -27,7 +27,7 @@ x-cell-3: &cell-3
 services:
   router:
     image: edgetrace-zenohd:1.10.2
-    ports: ["7447"]
+    ports: ["7447", "7447/udp"]
     networks: [gateway, cell-1, cell-2, cell-3]
   gateway:
     image: edgetrace:ci

@@ -115,8 +115,8 @@ class Stack:
             raise Failure(f"{' '.join(cmd)} failed ({run.returncode}): {run.stderr.strip()[-2000:]}")
         return run.stdout if capture else ""
 
-    def port(self, service, port):
-        out = self.compose("port", service, str(port)).strip()
+    def port(self, service, port, protocol="tcp"):
+        out = self.compose("port", f"--protocol={protocol}", service, str(port)).strip()
         if not out:
             raise Failure(f"{service}:{port} is not published")
         return int(out.rsplit(":", 1)[1])
@@ -237,22 +237,26 @@ def parse_fields(buf):
 
 
 def arm_state(buf):
-    """(positions in rad, trajectory_id) of an ArmState."""
-    positions, trajectory = [], 0
+    """(positions in rad, trajectory_id, the header's stamp in s since the epoch or None) of an
+    ArmState."""
+    positions, trajectory, stamp = [], 0, None
     for number, wire, value in parse_fields(buf):
-        if number == 2 and wire == 2:
+        if number == 1 and wire == 2:
+            stamp = next((v / 1e9 for n, w, v in parse_fields(value) if n == 3 and w == 0), None)
+        elif number == 2 and wire == 2:
             positions = list(struct.unpack(f"<{len(value) // 8}d", value))
         elif number == 2 and wire == 1:
             positions.append(struct.unpack("<d", value)[0])
         elif number == 6:
             trajectory = value
-    return positions, trajectory
+    return positions, trajectory, stamp
 
 
 # ---------------------------------------------------------------- security
 
 
-def zenoh_config(router_port, certs, name, timeout_ms=5000):
+def zenoh_config(router, certs, name, timeout_ms=5000):
+    """A client config for the router at `router` (an endpoint, tls/... or quic/...)."""
     import zenoh
 
     tls = {"root_ca_certificate": str(certs / "ca.pem")}
@@ -264,7 +268,7 @@ def zenoh_config(router_port, certs, name, timeout_ms=5000):
         )
     config = zenoh.Config()
     config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([f"tls/localhost:{router_port}"]))
+    config.insert_json5("connect/endpoints", json.dumps([router]))
     config.insert_json5("connect/timeout_ms", str(timeout_ms))
     config.insert_json5("connect/exit_on_failure", "true")
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -273,13 +277,19 @@ def zenoh_config(router_port, certs, name, timeout_ms=5000):
 
 
 def watch_arm(session, cell):
-    """Subscribes to a cell's arm/state; returns (list of (t, positions, trajectory), subscriber)."""
+    """Subscribes to a cell's arm/state; returns (list of (t, positions, trajectory), subscriber).
+    `t` is when the driver measured the state (its header's stamp: the containers share this
+    host's clock) on this process's monotonic clock, so a fault's "arm still after" is the
+    arm's, not how late its state reached this reader; the time it arrived where it has no
+    stamp."""
     seen = []
 
     def on_sample(sample):
         try:
-            positions, trajectory = arm_state(bytes(sample.payload.to_bytes()))
-            seen.append((time.monotonic(), positions, trajectory))
+            positions, trajectory, stamp = arm_state(bytes(sample.payload.to_bytes()))
+            now = time.monotonic()
+            t = now if stamp is None else min(now, stamp - (time.time() - now))
+            seen.append((t, positions, trajectory))
         except Exception:  # noqa: BLE001 - a bad sample is just not counted
             pass
 
@@ -298,7 +308,7 @@ def moved_deg(seen, since):
     )
 
 
-def try_to_move(router_port, certs, name, cell, watch_session, trajectory_id, observe_s=3.5):
+def try_to_move(router, certs, name, cell, watch_session, trajectory_id, observe_s=3.5):
     """Sends cell's arm a 10-degree joint-1 move holding `name`'s certificate; the degrees it moved."""
     import zenoh
 
@@ -308,7 +318,7 @@ def try_to_move(router_port, certs, name, cell, watch_session, trajectory_id, ob
         start = list(seen[-1][1])
         target = list(start)
         target[0] += 0.1745  # 10 degrees on joint 1
-        session = zenoh.open(zenoh_config(router_port, certs, name))
+        session = zenoh.open(zenoh_config(router, certs, name))
         try:
             pub = session.declare_publisher(f"edgetrace/cell/{cell}/arm/command")
             sent_at = time.monotonic()
@@ -335,34 +345,40 @@ def try_to_move(router_port, certs, name, cell, watch_session, trajectory_id, ob
         sub.undeclare()
 
 
-def security_checks(router_port, certs):
+def security_checks(tls_router, quic_router, certs):
+    """The security rows: `tls_router` and `quic_router` are the router's two endpoints."""
     import zenoh
 
     result = {}
-    # 1. No certificate: the TLS handshake fails (mTLS), so the session never opens.
-    try:
-        s = zenoh.open(zenoh_config(router_port, certs, None, timeout_ms=3000))
-        s.close()
-        result["no_cert"] = "accepted"
-    except Exception as e:  # noqa: BLE001 - the refusal is the expected outcome
-        log(f"no certificate: refused ({e})")
-        result["no_cert"] = "refused"
+    # 1. No certificate: the TLS handshake fails (mTLS), so the session never opens; on the
+    # router's QUIC endpoint (the cameras' frames) as on its TLS one.
+    for field, router in (("no_cert", tls_router), ("no_cert_quic", quic_router)):
+        try:
+            s = zenoh.open(zenoh_config(router, certs, None, timeout_ms=3000))
+            s.close()
+            result[field] = "accepted"
+        except Exception as e:  # noqa: BLE001 - the refusal is the expected outcome
+            log(f"no certificate on {router}: refused ({e})")
+            result[field] = "refused"
 
     # A reader (read-only certificate) watches cell-1's arm throughout.
-    watcher = zenoh.open(zenoh_config(router_port, certs, READER))
+    watcher = zenoh.open(zenoh_config(tls_router, certs, READER))
     try:
         # 2. cell-2's kinematics certificate against cell-1's arm.
-        moved, took = try_to_move(router_port, certs, "cell-2-kinematics", "cell-1", watcher, 900001)
+        moved, took = try_to_move(tls_router, certs, "cell-2-kinematics", "cell-1", watcher, 900001)
         result["wrong_cert_arm_moved_deg"] = round(moved, 3)
         result["wrong_cert_trajectory_taken"] = took
+        # The same over QUIC: the access control knows a certificate's common name on either.
+        moved, took = try_to_move(quic_router, certs, "cell-2-kinematics", "cell-1", watcher, 900004)
+        result["wrong_cert_quic_arm_moved_deg"] = round(moved, 3)
         # 3. A stolen reader certificate: it can read (the watch above), not publish.
-        moved, took = try_to_move(router_port, certs, READER, "cell-1", watcher, 900002)
+        moved, took = try_to_move(tls_router, certs, READER, "cell-1", watcher, 900002)
         result["reader_cert_arm_moved_deg"] = round(moved, 3)
         result["reader_cert_trajectory_taken"] = took
         result["reader_can_subscribe"] = True
         # Control: the same command with cell-1's own kinematics certificate does move it, so
         # the zeros above are the access control's doing, not a blind measurement.
-        moved, took = try_to_move(router_port, certs, "cell-1-kinematics", "cell-1", watcher, 900003)
+        moved, took = try_to_move(tls_router, certs, "cell-1-kinematics", "cell-1", watcher, 900003)
         result["control_right_cert_arm_moved_deg"] = round(moved, 3)
         result["control_trajectory_taken"] = took
     finally:
@@ -725,15 +741,19 @@ def main():
 
         # The bus's security, from outside the stack.
         wait_for("all three cells ready again", 240, lambda: cells_ready(base))
-        summary["security"] = security_checks(stack.port("router", 7447), certs)
+        summary["security"] = security_checks(
+            f"tls/localhost:{stack.port('router', 7447)}",
+            f"quic/localhost:{stack.port('router', 7447, 'udp')}",
+            certs,
+        )
         log(f"security: {summary['security']}")
 
         # The fault table: each cell service of cell-1 dies 10 s into a trace (SIGKILL, then
         # SIGTERM), the gateway is cut off the router, the router restarts.
         if not args.no_faults:
             summary["faults"] = []
-            router_port = stack.port("router", 7447)
-            watcher = __import__("zenoh").open(zenoh_config(router_port, certs, READER))
+            router = f"tls/localhost:{stack.port('router', 7447)}"
+            watcher = __import__("zenoh").open(zenoh_config(router, certs, READER))
             try:
                 for signal in ["SIGKILL", "SIGTERM"]:
                     for service in ["kinematics", "detector", "camera", "arm-driver"]:
@@ -783,7 +803,9 @@ def main():
         and out["fleet"]["state"] == "succeeded"
         and fleet_rms is not None and fleet_rms < FLEET_RMS_MM
         and sec.get("no_cert") == "refused"
+        and sec.get("no_cert_quic") == "refused"
         and sec.get("wrong_cert_arm_moved_deg", 1) < 0.5
+        and sec.get("wrong_cert_quic_arm_moved_deg", 1) < 0.5
         and sec.get("reader_cert_arm_moved_deg", 1) < 0.5
         and sec.get("control_right_cert_arm_moved_deg", 0) > 5
     )

@@ -217,8 +217,9 @@ fn rule(id: &str, flow: &str, messages: &[&str], keys: &[String], permission: &s
     json!({"id": id, "flows": [flow], "messages": messages, "key_exprs": keys, "permission": permission})
 }
 
-/// The router's zenohd config: mutual TLS on `tls/[::]:7447` with the certificates under
-/// `mount`, and access control by common name, default deny (see the module doc).
+/// The router's zenohd config: mutual TLS on `tls/[::]:7447` (TCP, the services' liveliness) and
+/// `quic/[::]:7447` (UDP, their data) with the certificates under `mount`, and access
+/// control by common name, default deny (see the module doc).
 pub fn router_config(cells: &[String], readers: &[String], mount: &str) -> Value {
     let all = vec!["edgetrace/**".to_string()];
     let mut rules = vec![
@@ -350,7 +351,7 @@ pub fn router_config(cells: &[String], readers: &[String], mount: &str) -> Value
     }
     json!({
         "mode": "router",
-        "listen": {"endpoints": ["tls/[::]:7447"]},
+        "listen": {"endpoints": ["tls/[::]:7447", "quic/[::]:7447"]},
         "scouting": {"multicast": {"enabled": false}},
         "transport": {"link": {"tls": {
             "root_ca_certificate": format!("{mount}/ca.pem"),

@@ -1,6 +1,7 @@
 //! The Zenoh session configuration every service shares: peer mode, explicit endpoints,
 //! multicast scouting off unless asked for, mutual TLS when `[bus.tls]` names a certificate,
-//! and a `ZENOH_CONFIG` file override.
+//! a second session that holds the liveliness token alone when `presence_connect` names its
+//! endpoints, and a `ZENOH_CONFIG` file override.
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -14,7 +15,7 @@ pub enum ConfigError {
     #[error("zenoh configuration: {0}")]
     Zenoh(String),
     #[error(
-        "bus.tls is set, so every endpoint must be tls/...: {0:?} would be an unauthenticated link"
+        "bus.tls is set, so every endpoint must be tls/... or quic/...: {0:?} would be an unauthenticated link"
     )]
     PlainEndpoint(String),
     #[error("bus.tls.{field}: cannot read {path:?}: {reason}")]
@@ -76,6 +77,13 @@ pub struct BusConfig {
     pub listen: Vec<String>,
     /// Endpoints to connect to.
     pub connect: Vec<String>,
+    /// Endpoints of a second session that holds this service's liveliness token and nothing
+    /// else (e.g. `tls/router:7447`); empty (the default): the token is on the one session.
+    /// The compose stack's data goes over QUIC (`connect = ["quic/router:7447"]`), since
+    /// zenoh-link-tls 1.10.2 drops busy TLS links (docs/deployment.md), and its tokens over TLS
+    /// on TCP, whose link closes the moment its process dies: over UDP that death would show
+    /// only when the session's lease ran out (10 s).
+    pub presence_connect: Vec<String>,
     /// UDP multicast scouting: off by default (it fails in containers and CI).
     pub multicast_scouting: bool,
     /// A Zenoh JSON5 config file used instead of the fields above. The `ZENOH_CONFIG`
@@ -96,6 +104,7 @@ impl Default for BusConfig {
             mode: "peer".into(),
             listen: vec!["tcp/127.0.0.1:0".into()],
             connect: vec![],
+            presence_connect: vec![],
             multicast_scouting: false,
             zenoh_config_file: None,
             tls: None,
@@ -110,16 +119,36 @@ impl BusConfig {
         if self.mode != "peer" && self.mode != "client" {
             return Err(ConfigError::Mode(self.mode.clone()));
         }
-        for endpoint in self.listen.iter().chain(&self.connect) {
+        for endpoint in self
+            .listen
+            .iter()
+            .chain(&self.connect)
+            .chain(&self.presence_connect)
+        {
             match endpoint.split_once('/') {
                 Some((proto, addr)) if !proto.is_empty() && !addr.is_empty() => {}
                 _ => return Err(ConfigError::Endpoint(endpoint.clone())),
             }
-            if self.tls.is_some() && !endpoint.starts_with("tls/") {
+            let authenticated = endpoint.starts_with("tls/") || endpoint.starts_with("quic/");
+            if self.tls.is_some() && !authenticated {
                 return Err(ConfigError::PlainEndpoint(endpoint.clone()));
             }
         }
         Ok(())
+    }
+
+    /// The config of the presence session (`presence_connect`): this one, connecting only
+    /// there and listening nowhere. `None` when the token shares the one session.
+    pub fn presence_session(&self) -> Option<BusConfig> {
+        if self.presence_connect.is_empty() {
+            return None;
+        }
+        Some(BusConfig {
+            listen: vec![],
+            connect: self.presence_connect.clone(),
+            presence_connect: vec![],
+            ..self.clone()
+        })
     }
 
     /// Checks that the `[bus.tls]` files can be read, so a missing certificate fails with the
@@ -277,7 +306,16 @@ mod tests {
         c.connect = vec!["tcp/router:7447".into()];
         let err = c.validate().unwrap_err().to_string();
         assert!(err.contains("tcp/router:7447"), "{err}");
-        c.connect = vec!["tls/router:7447".into()];
+        c.connect = vec!["quic/router:7447".into()];
+        c.presence_connect = vec!["udp/router:7447".into()];
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("udp/router:7447"), "{err}");
+        c.presence_connect = vec!["tls/router:7447".into()];
+        c.validate().unwrap();
+        let presence = c.presence_session().unwrap();
+        assert_eq!(presence.connect, ["tls/router:7447"]);
+        assert!(presence.listen.is_empty() && presence.presence_session().is_none());
+        assert_eq!(presence.tls, c.tls);
         c.tls = Some(TlsConfig {
             private_key: "/nowhere/svc.key".into(),
             ..tls

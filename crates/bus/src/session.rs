@@ -19,6 +19,7 @@ use thiserror::Error;
 use zenoh::Wait;
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::ConsolidationMode;
 use zenoh::sample::Sample;
 use zenoh::shm::{GarbageCollect, ZShmMut};
 
@@ -87,6 +88,9 @@ impl Header {
 #[derive(Clone)]
 pub struct Bus {
     session: zenoh::Session,
+    /// The session that holds this service's liveliness token, when `[bus] presence_connect`
+    /// opened one; else the token is on `session`.
+    presence: Option<zenoh::Session>,
     cell: CellId,
     decode_errors: Arc<AtomicU64>,
     shm_received: Arc<AtomicU64>,
@@ -103,9 +107,22 @@ impl Bus {
         let mut zenoh_config = config.to_zenoh()?;
         shared_memory(&mut zenoh_config, config.shared_memory)?;
         config.check_tls_files()?;
+        let presence_config = match config.presence_session() {
+            Some(presence) => {
+                let mut zenoh_config = presence.to_zenoh()?;
+                shared_memory(&mut zenoh_config, false)?;
+                Some(zenoh_config)
+            }
+            None => None,
+        };
         let session = zenoh::open(zenoh_config).await.map_err(zerr)?;
+        let presence = match presence_config {
+            Some(config) => Some(zenoh::open(config).await.map_err(zerr)?),
+            None => None,
+        };
         Ok(Self {
             session,
+            presence,
             cell: cell.clone(),
             decode_errors: Arc::new(AtomicU64::new(0)),
             shm_received: Arc::new(AtomicU64::new(0)),
@@ -137,7 +154,9 @@ impl Bus {
     pub async fn announce(&self, service: &str) -> Result<LiveToken, BusError> {
         keys::validate_name("service", service)?;
         let token = self
-            .session
+            .presence
+            .as_ref()
+            .unwrap_or(&self.session)
             .liveliness()
             .declare_token(keys::alive(&self.cell, service))
             .await
@@ -282,7 +301,11 @@ impl Bus {
         }
     }
 
-    /// Sends `request` as a query on `service` and decodes the first reply.
+    /// Sends `request` as a query on `service` and decodes the first reply, as soon as it comes:
+    /// no consolidation, which would hold every reply back until all the queryables had
+    /// answered, so a queryable of a process that died and whose session the router has not
+    /// dropped yet (over UDP, until its lease runs out) would delay the live one's answer to
+    /// the timeout.
     pub async fn query<Q: Message, R: Message + Default>(
         &self,
         service: &Service<Q, R>,
@@ -293,6 +316,7 @@ impl Bus {
         let replies = self
             .session
             .get(key.clone())
+            .consolidation(ConsolidationMode::None)
             .payload(request.encode_to_vec())
             .timeout(timeout)
             .await
@@ -333,7 +357,14 @@ impl Bus {
         })
     }
 
+    /// Closes the session, the presence session (and with it the service's token) first, so
+    /// that the others learn at once that this service is going.
     pub async fn close(self) {
+        if let Some(presence) = self.presence
+            && let Err(e) = presence.close().await
+        {
+            tracing::warn!("closing the presence zenoh session: {e}");
+        }
         if let Err(e) = self.session.close().await {
             tracing::warn!("closing the zenoh session: {e}");
         }

@@ -302,7 +302,7 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
     let alive = bus.announce("camera").await?;
     let cell = bus.cell().clone();
     let arm_state = bus.subscribe_latest(keys::arm_state(&cell)).await?;
-    let frames = bus.publisher_latest(keys::camera_frame(&cell)).await?;
+    let frames = bus.publisher_frames(keys::camera_frame(&cell)).await?;
     let info = bus.publisher_latest(keys::camera_info(&cell)).await?;
     let frame_header = Header::new(&cell);
     let info_header = Header::new(&cell);
@@ -344,13 +344,18 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                     t_world_base * t_base_flange * t_flange_camera_rendered;
                 let stamp = edgetrace_bus::clock::now_ns();
                 let source = source.clone();
-                let capture = tokio::task::spawn_blocking(move || {
+                let rendering = tokio::task::spawn_blocking(move || {
                     let mut source = source.lock().unwrap();
                     let capture = source.capture_at(&t_world_camera_rendered, &t_base_camera);
                     let k = source.intrinsics();
                     capture.map(|c| (c, k.width, k.height, source.depth_scale_m()))
-                })
-                .await?;
+                });
+                // A frame takes a while to render or arrive; a shutdown meanwhile drops the
+                // token at once, rather than a frame later, so the cell stops its arm sooner.
+                let capture = tokio::select! {
+                    _ = shutdown.requested() => break,
+                    capture = rendering => capture?,
+                };
                 // A recording with poses says where its frame was really taken.
                 let ((capture, taken_at), width, height, depth_scale_m) = match capture {
                     Ok(capture) => capture,

@@ -290,6 +290,18 @@ impl Runner {
         Ok(cells)
     }
 
+    /// Whether `cell`'s camera, which serves the ground truth, holds its token: a job that
+    /// failed because the camera went away is not scored, rather than ended only once a query
+    /// to a camera that cannot answer has timed out.
+    async fn camera_alive(&self, cell: &CellId) -> bool {
+        let alive = self.bus.alive_services(LIVELINESS_TIMEOUT).await;
+        alive.is_ok_and(|alive| {
+            alive
+                .iter()
+                .any(|(c, service)| c == cell.as_str() && service == "camera")
+        })
+    }
+
     /// The job currently driven on each cell.
     pub fn current_jobs(&self) -> HashMap<String, String> {
         self.active
@@ -899,7 +911,7 @@ impl Runner {
             tracing::error!(job = %job.id, "storing progress: {e}");
         }
         let truth = match job.cell.parse::<CellId>() {
-            Ok(cell) => self
+            Ok(cell) if self.camera_alive(&cell).await => self
                 .bus
                 .query(
                     &keys::ground_truth(&cell),
@@ -908,7 +920,7 @@ impl Runner {
                 )
                 .await
                 .ok(),
-            Err(_) => None,
+            _ => None,
         };
         let value = report::result_json(&result, truth.as_ref());
         let (state, error) = end_state(cancel_reason, result.success, result.reason);
