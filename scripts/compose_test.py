@@ -33,9 +33,11 @@ The last line printed is one JSON object with what was measured.
 """
 
 import argparse
+import datetime
 import json
 import math
 import os
+import re
 import secrets
 import shutil
 import struct
@@ -484,6 +486,20 @@ def back_to_service(stack, base_of, token, cell, what):
     return done["state"]
 
 
+def died_at(container):
+    """When `container`'s process last exited (Docker's State.FinishedAt), on this process's
+    monotonic clock; None if Docker cannot tell."""
+    out = subprocess.run(["docker", "inspect", "-f", "{{.State.FinishedAt}}", container],
+                         capture_output=True, text=True)
+    stamp = out.stdout.strip()
+    match = re.fullmatch(r"(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d)(?:\.(\d+))?Z", stamp)
+    if out.returncode != 0 or not match or stamp.startswith("0001-"):
+        return None
+    whole = datetime.datetime.strptime(match[1], "%Y-%m-%dT%H:%M:%S").replace(tzinfo=datetime.timezone.utc)
+    epoch = whole.timestamp() + float(f"0.{match[2] or 0}")
+    return epoch - (time.time() - time.monotonic())
+
+
 def fault_row(stack, base, token, watcher, cell, service, signal):
     """Kills (SIGKILL) or stops (SIGTERM) `service` of `cell` 10 s into a trace; measures when
     the arm is still and when (and how) the job ends, then brings the service back."""
@@ -494,8 +510,17 @@ def fault_row(stack, base, token, watcher, cell, service, signal):
         wait_for("10 s into the trace", 11, lambda: time.monotonic() - t_running >= 10, interval_s=0.1)
         container = stack.container(f"{cell}-{service}")
         t_fault = time.monotonic()
+        kill_call_ms = None
         if signal == "SIGKILL":
             subprocess.run(["docker", "kill", "-s", "KILL", container], check=True, capture_output=True)
+            # `docker kill` takes from 0.4 s to 1.7 s to return on the loaded 2-core host, and
+            # the signal lands somewhere in between: the fault's moment is when the container's
+            # process died, as Docker recorded it (the restart policy leaves it until the next exit).
+            t_returned = time.monotonic()
+            kill_call_ms = round((t_returned - t_fault) * 1000)
+            died = died_at(container)
+            if died is not None and t_fault <= died <= t_returned + 0.5:
+                t_fault = died
         else:
             subprocess.run(["docker", "stop", "-t", "10", container], check=True, capture_output=True)
         state, reason, ended = job_end(lambda: base, jid, t_fault, 20)
@@ -507,6 +532,8 @@ def fault_row(stack, base, token, watcher, cell, service, signal):
         still = arm_still_after(seen, t_fault) if service != "arm-driver" else None
         row = {"fault": what, "arm_still_ms": still, "job_end_s": ended, "job_state": state,
                "reason": reason}
+        if kill_call_ms is not None:
+            row["kill_call_ms"] = kill_call_ms
         if state == "running":
             http("POST", f"{base}/v1/jobs/{jid}/cancel", {}, token)
             wait_job_end(base, jid, 60)

@@ -357,16 +357,17 @@ impl Bus {
         })
     }
 
-    /// Closes the session, the presence session (and with it the service's token) first, so
-    /// that the others learn at once that this service is going.
+    /// Closes the session, then the presence session and with it the service's token: what the
+    /// service sent last (a kinematics' "shut down" result) goes out before the others learn
+    /// that it has gone, and so is not taken for a crash.
     pub async fn close(self) {
+        if let Err(e) = self.session.close().await {
+            tracing::warn!("closing the zenoh session: {e}");
+        }
         if let Some(presence) = self.presence
             && let Err(e) = presence.close().await
         {
             tracing::warn!("closing the presence zenoh session: {e}");
-        }
-        if let Err(e) = self.session.close().await {
-            tracing::warn!("closing the zenoh session: {e}");
         }
     }
 }
