@@ -842,9 +842,8 @@ mod tests {
         let at_square = |p: &Point3<f64>| settings.tool_normal(square.normal_at(p), &fixed_axis);
         assert!(continue_along_edge(&g, start, &ahead, &at_square, &EXACT, 0.02).is_err());
         let next = continue_along_edge(&g, start, &ahead, &at_square, &turning, 0.02).unwrap();
-        let mut joined: Timed = first.points.iter().filter(|p| p.0 < at).cloned().collect();
-        joined.push((at, q_at.clone()));
-        joined.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
+        let joined =
+            edgetrace_robot::trajectory::spliced(&first.points, at, q_at.clone(), &next.points);
         let (v, a) =
             edgetrace_robot::trajectory::sampled_limit_ratios(&robot, &first.start, &joined);
         assert!(v <= 1.0 && a <= 1.0, "velocity {v:.3}, acceleration {a:.3}");
@@ -879,9 +878,8 @@ mod tests {
             interval_s,
         };
         let next = continue_along_edge(&g, start, &ahead, &|_| None, &EXACT, speed).unwrap();
-        let mut joined: Timed = first.points.iter().filter(|p| p.0 < at).cloned().collect();
-        joined.push((at, q_at.clone()));
-        joined.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
+        let joined =
+            edgetrace_robot::trajectory::spliced(&first.points, at, q_at.clone(), &next.points);
         let (v, a) =
             edgetrace_robot::trajectory::sampled_limit_ratios(&robot, &first.start, &joined);
         assert!(
@@ -1014,14 +1012,12 @@ mod tests {
                 else {
                     break;
                 };
-                let mut points: Timed = running
-                    .points
-                    .iter()
-                    .filter(|p| p.0 < at)
-                    .cloned()
-                    .collect();
-                points.push((at, q_at.clone()));
-                points.extend(next.points.iter().map(|(t, q)| (at + t, q.clone())));
+                let points = edgetrace_robot::trajectory::spliced(
+                    &running.points,
+                    at,
+                    q_at.clone(),
+                    &next.points,
+                );
                 running = EdgeTrajectory {
                     points,
                     start: running.start.clone(),

@@ -289,6 +289,20 @@ pub fn joint_move(robot: &RobotModel, from: &[f64], to: &[f64], fraction: f64) -
         .collect()
 }
 
+/// `points` up to time `at`, then `q_at` at `at`, then `next` (timed from `at`): a trajectory
+/// spliced at `at` into the one that continues it.
+pub fn spliced(
+    points: &[(f64, Vec<f64>)],
+    at: f64,
+    q_at: Vec<f64>,
+    next: &[(f64, Vec<f64>)],
+) -> Timed {
+    let mut joined: Timed = points.iter().filter(|p| p.0 < at).cloned().collect();
+    joined.push((at, q_at));
+    joined.extend(next.iter().map(|(t, q)| (at + t, q.clone())));
+    joined
+}
+
 /// Joints at time `t` of a trajectory starting at `start` (linear interpolation, as the driver
 /// executes it), with the velocity of the interval `t` falls in and that interval's duration.
 pub fn state_at(start: &[f64], points: &[(f64, Vec<f64>)], t: f64) -> (Vec<f64>, Vec<f64>, f64) {

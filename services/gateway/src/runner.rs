@@ -294,11 +294,8 @@ impl Runner {
     /// failed because the camera went away is not scored, rather than ended only once a query
     /// to a camera that cannot answer has timed out.
     async fn camera_alive(&self, cell: &CellId) -> bool {
-        let alive = self.bus.alive_services(LIVELINESS_TIMEOUT).await;
-        alive.is_ok_and(|alive| {
-            alive
-                .iter()
-                .any(|(c, service)| c == cell.as_str() && service == "camera")
+        self.cells().await.is_ok_and(|answer| {
+            cell_watch::look_up(cell.as_str(), "camera", &answer) == Lookup::Alive
         })
     }
 

@@ -11,7 +11,7 @@ use edgetrace_bus::clock;
 use edgetrace_planning::plan::ToolGeometry;
 use edgetrace_planning::{edge_trajectory, path};
 use edgetrace_proto::v1::JointTrajectory;
-use edgetrace_robot::trajectory::{self, StartState, Timed};
+use edgetrace_robot::trajectory::{self, StartState};
 use nalgebra::{Point3, Vector3};
 use std::time::Instant;
 
@@ -163,14 +163,7 @@ pub async fn extend(
         observe::captured_ns(&observation),
     )
     .await?;
-    let mut points: Timed = running
-        .points
-        .iter()
-        .filter(|p| p.0 < at)
-        .cloned()
-        .collect();
-    points.push((at, q_at));
-    points.extend(plan.points.iter().map(|(t, q)| (at + t, q.clone())));
+    let points = trajectory::spliced(&running.points, at, q_at, &plan.points);
     tracing::debug!(
         id,
         at,
