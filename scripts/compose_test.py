@@ -607,6 +607,18 @@ def router_restart_row(stack, base, token, cell):
     return row
 
 
+def command_gaps(stack, run_dir):
+    """The arm-drivers' and kinematics' own account of every silence between arm commands
+    (a long gap and where it came from, a keep-alive sent late, a watchdog that fired): the
+    lines, also written to run_dir/command_gaps.log."""
+    services = [f"cell-{i}-{s}" for i in (1, 2, 3) for s in ("arm-driver", "kinematics")]
+    out = stack.compose("logs", "--no-color", *services, check=False)
+    pattern = re.compile(r"without a command|keep-alive \d+ ms late|watchdog")
+    lines = [line.strip() for line in out.splitlines() if pattern.search(line)]
+    (run_dir / "command_gaps.log").write_text("\n".join(lines) + "\n")
+    return lines
+
+
 def measured(fault, run_row):
     """One fault row; a row that could not be measured (a step past its deadline) is recorded
     with its error, so one fault's trouble does not hide the others'."""
@@ -801,6 +813,10 @@ def main():
         logs.write_text(stack.compose("logs", "--no-color", "--tail", "200", check=False))
         log(f"FAILED: {e}; the stack's logs: {logs}")
     finally:
+        gaps = command_gaps(stack, run_dir)
+        summary["command_gaps"] = len(gaps)
+        for line in gaps[:20]:
+            log(f"command gap: {line}")
         if not args.keep:
             stack.compose("down", "-v", "--remove-orphans", check=False)
         summary["took_s"] = round(time.monotonic() - started, 1)
@@ -811,6 +827,7 @@ def main():
         "faults": summary.get("faults", []),
         "security": summary.get("security", {}),
         "networks": summary.get("networks"),
+        "command_gaps": summary.get("command_gaps"),
         "took_s": summary["took_s"],
     }
     if "error" in summary:

@@ -18,11 +18,12 @@
 use anyhow::{Context, bail};
 use edgetrace_camera::replay::{Recording, load_color_png, load_depth_png};
 use edgetrace_detector::service::{self, DetectorSection, Method};
-use edgetrace_detector::{DetectorConfig, ImageView, Intrinsics, detect_acute};
+use edgetrace_detector::{DetectorConfig, ImageView, Intrinsics, NormalCache, detect_acute};
 use edgetrace_proto::pose_from_isometry;
 use edgetrace_proto::v1::RgbdFrame;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
+use std::cell::{Cell, RefCell};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -175,33 +176,68 @@ fn time_edgetrace(frame: &Frame, iterations: usize) -> anyhow::Result<Value> {
     time_rows(frame, "edgetrace acute", iterations, detect)
 }
 
+/// How the service rows' frames meet the detector's cache of surface planes.
+#[derive(Clone, Copy)]
+enum Planes {
+    /// Every frame a first one: no plane to reuse (the cost of a new view).
+    Cold,
+    /// The camera moving along at 20 mm/s, 30 fps: each frame's pose 0.7 mm on from the last.
+    /// With the image unchanged the edge moves in the base frame instead of staying put, so
+    /// fewer planes are reused than on a real trace.
+    Moving,
+}
+
+/// Camera travel per frame in [`Planes::Moving`], metres.
+const MOVING_STEP_M: f64 = 0.02 / 30.0;
+
 /// What the detector service does with `frame` once it has arrived
 /// ([`edgetrace_detector::service::observe`]): the depth unpacked, the acute edge found, its
 /// surface normals and the base-frame points: one row of the table.
-fn time_service(frame: &Frame, iterations: usize) -> anyhow::Result<Value> {
-    let wire = RgbdFrame {
+fn time_service(frame: &Frame, iterations: usize, planes: Planes) -> anyhow::Result<Value> {
+    let wire = RefCell::new(RgbdFrame {
         header: None,
         width: frame.intrinsics.width,
         height: frame.intrinsics.height,
         color_rgb8: frame.color.clone(),
         depth_u16le: frame.depth.iter().flat_map(|d| d.to_le_bytes()).collect(),
         depth_scale_m: frame.depth_scale_m,
-        t_base_camera: Some(pose_from_isometry(&Isometry3::identity())),
-    };
+        t_base_camera: None,
+    });
     let config = DetectorSection::default();
+    let cache = RefCell::new(NormalCache::default());
+    let frames = Cell::new(0u32);
     let observe = || {
-        let observation = service::observe(&wire, &frame.intrinsics, &config, Method::Acute);
+        let at = match planes {
+            Planes::Cold => {
+                *cache.borrow_mut() = NormalCache::default();
+                Isometry3::identity()
+            }
+            Planes::Moving => {
+                frames.set(frames.get() + 1);
+                Isometry3::translation(f64::from(frames.get()) * MOVING_STEP_M, 0.0, 0.0)
+            }
+        };
+        wire.borrow_mut().t_base_camera = Some(pose_from_isometry(&at));
+        let observation = service::observe(
+            &wire.borrow(),
+            &frame.intrinsics,
+            &config,
+            Method::Acute,
+            &mut cache.borrow_mut(),
+        );
         match observation.error.is_empty() {
             true => Ok(observation.points_base.len()),
             false => Err(observation.error),
         }
     };
-    time_rows(
-        frame,
-        "edgetrace service (+ normals, base frame)",
-        iterations,
-        observe,
-    )
+    let implementation = match planes {
+        Planes::Cold => "edgetrace service (+ normals, no plane to reuse)",
+        Planes::Moving => "edgetrace service (+ normals, camera moving)",
+    };
+    let mut row = time_rows(frame, implementation, iterations, observe)?;
+    let cache = cache.borrow();
+    row["planes_reused"] = json!(cache.reused as f64 / cache.sampled.max(1) as f64);
+    Ok(row)
 }
 
 /// `run` on `frame` timed `iterations` times after a warm-up: one row of the table.
@@ -311,7 +347,8 @@ fn detector(args: DetectorArgs) -> anyhow::Result<bool> {
     for (w, h) in [(848, 480), (1280, 720)] {
         let frame = simulated_frame(w, h)?;
         rows.push(time_edgetrace(&frame, args.iterations)?);
-        rows.push(time_service(&frame, args.iterations)?);
+        rows.push(time_service(&frame, args.iterations, Planes::Cold)?);
+        rows.push(time_service(&frame, args.iterations, Planes::Moving)?);
     }
     let number = |row: &Value, key: &str| row[key].as_f64().unwrap_or(f64::NAN);
     let ratio = |key: &str| number(&rows[0], key) / number(&rows[1], key);

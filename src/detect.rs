@@ -12,6 +12,7 @@ use edgetrace_camera::replay::{
     INTRINSICS_FILE, Recording, ReplaySource, load_color_png, load_depth_png,
 };
 use edgetrace_camera::source::FrameSource;
+use edgetrace_detector::NormalCache;
 use edgetrace_detector::service::{DetectorSection, Method, intrinsics_from_info, observe};
 use edgetrace_optics::Intrinsics;
 use edgetrace_proto::v1::{EdgeObservation, Pose, RgbdFrame, Vec3};
@@ -283,7 +284,15 @@ pub fn run(args: DetectArgs) -> anyhow::Result<bool> {
     let mut frames = Vec::new();
     let mut total = 0;
     for input in &inputs {
-        let o = observe(&input.frame, &input.intrinsics, &config, method);
+        // Each input on its own: they need not be frames of one camera in order.
+        let mut normals = NormalCache::default();
+        let o = observe(
+            &input.frame,
+            &input.intrinsics,
+            &config,
+            method,
+            &mut normals,
+        );
         let image = args.out.join(format!("{}_edge.png", input.name));
         let drawn = draw_edge(&input.frame, &o)?;
         let image_path = image.to_str().context("output path is not UTF-8")?;

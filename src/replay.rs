@@ -4,6 +4,7 @@
 //! differ. A field recording so becomes a regression test of the detector.
 
 use anyhow::{Context, bail};
+use edgetrace_detector::NormalCache;
 use edgetrace_detector::service::{DetectorSection, Method, intrinsics_from_info, observe};
 use edgetrace_proto::v1::EdgeObservation;
 use edgetrace_recording::Recording;
@@ -132,6 +133,9 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<bool> {
     let mut rows = Vec::new();
     let mut all_reproduced = true;
     let (mut worst_px, mut worst_m) = (0.0f64, 0.0f64);
+    // The frames in order through one cache, as the detector took them (the normals are not
+    // compared: the recording holds only some of the frames the detector's cache saw).
+    let mut normals = NormalCache::default();
     for frame in &recording.frames {
         let sequence = frame.header.as_ref().map_or(0, |h| h.sequence);
         let Some(recorded) = recording
@@ -143,7 +147,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<bool> {
         };
         let method = Method::of_wire(recorded.method)
             .map_err(|e| anyhow::anyhow!("{}: frame {sequence}: {e}", args.file.display()))?;
-        let replayed = observe(frame, &intrinsics, &config, method);
+        let replayed = observe(frame, &intrinsics, &config, method, &mut normals);
         let c = compare(recorded, &replayed);
         worst_px = worst_px.max(c.max_pixel_px);
         worst_m = worst_m.max(c.max_point_m);

@@ -2,9 +2,10 @@
 //! calibration routine: send a joint trajectory on `arm/command`, keep it alive while it runs,
 //! follow `arm/state` until it ends, stop the arm.
 //!
-//! Keep-alives go out from a task of their own every [`KEEP_ALIVE_PERIOD`] (20 Hz), whatever
-//! the commander is busy with: the driver's watchdog stops a motion whose commander goes quiet
-//! for its `watchdog_s` (0.2 s), and a planner working on the next stretch must not starve it.
+//! Keep-alives go out every [`KEEP_ALIVE_PERIOD`] (20 Hz) from a runtime thread of their own,
+//! whatever the commander is busy with: the driver's watchdog stops a motion whose commander
+//! goes quiet for its `watchdog_s` (0.2 s), and a planner working on the next stretch must not
+//! starve it.
 //!
 //! Commands go to a [`CommandSink`]: the bus (`Publisher<ArmCommand>`) in a service, a channel
 //! in a test that scripts the arm.
@@ -16,8 +17,8 @@ use edgetrace_proto::v1::{
 use edgetrace_robot::trajectory::Timed;
 use std::future::Future;
 use std::pin::Pin;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
 
@@ -183,16 +184,24 @@ impl ArmClient {
         .await
     }
 
-    /// Starts keeping the trajectories `ids` alive, on a task of its own, until the returned
-    /// handle is dropped (or told other ids).
+    /// Starts keeping the trajectories `ids` alive until the returned handle is dropped (or
+    /// told other ids). The keep-alives go out from the process's keep-alive runtime (one
+    /// thread of its own), so a commander's runtime busy planning cannot hold them up.
     pub fn keep_alive(&self, ids: &[u64]) -> KeepingAlive {
         let (ids, mut wanted) = watch::channel(ids.to_vec());
         let client = self.clone();
-        let task = tokio::spawn(async move {
+        let task = keep_alive_runtime().spawn(async move {
             let mut tick = tokio::time::interval(KEEP_ALIVE_PERIOD);
             tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             loop {
-                tick.tick().await;
+                let scheduled = tick.tick().await;
+                let late = scheduled.elapsed();
+                if late >= KEEP_ALIVE_PERIOD {
+                    tracing::warn!(
+                        "keep-alive {:.0} ms late: this process got no core in time",
+                        late.as_secs_f64() * 1e3
+                    );
+                }
                 let now: Vec<u64> = wanted.borrow_and_update().clone();
                 for id in now {
                     let alive = Command::KeepAlive(KeepAlive { trajectory_id: id });
@@ -260,6 +269,22 @@ pub fn ended(state: &ArmState) -> Option<Result<(), ArmError>> {
         }
         _ => None,
     }
+}
+
+/// The runtime every keep-alive of this process runs on: one worker thread that does nothing
+/// else, made on first use and kept for the life of the process.
+fn keep_alive_runtime() -> &'static tokio::runtime::Handle {
+    static RUNTIME: OnceLock<tokio::runtime::Runtime> = OnceLock::new();
+    RUNTIME
+        .get_or_init(|| {
+            tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .thread_name("keep-alive")
+                .enable_time()
+                .build()
+                .expect("starting the keep-alive runtime")
+        })
+        .handle()
 }
 
 /// Keeps trajectories alive while it lives (see [`ArmClient::keep_alive`]).

@@ -4,8 +4,10 @@
 //! runs in front of whichever [`plant`] moves the joints: the simulated arm, a CRI robot
 //! controller ([`cri_plant`]) or a ROS 2 arm ([`ros2_plant`]), chosen by the cell file's
 //! [`config`]. [`sim_base`] is a simulated mobile base under the arm, with odometry drift (pure
-//! logic); [`service`] is the bus loop.
+//! logic); [`service`] is the bus loop, and [`command_gaps`] tells it where a silence between
+//! commands came from.
 
+pub mod command_gaps;
 pub mod config;
 pub mod cri_plant;
 pub mod plant;

@@ -4,13 +4,14 @@
 //! section, also the simulated mobile base: `base/command` in, `base/state` out. On SIGTERM or
 //! Ctrl-C it stops the arm, publishes a last state, closes the session and returns.
 
+use crate::command_gaps::CommandGaps;
 use crate::config::Backend;
 use crate::plant::{Plant, SimPlant};
 use crate::sim_base::SimBase;
 use crate::supervisor::{Motion, Supervisor};
 use crate::{cri_plant, ros2_plant};
 use anyhow::Context;
-use edgetrace_bus::{Bus, Header, Shutdown, keys};
+use edgetrace_bus::{Bus, Header, Shutdown, clock, keys};
 use edgetrace_proto::pose_from_isometry;
 use edgetrace_proto::v1::{
     ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, arm_command::Command,
@@ -145,20 +146,36 @@ pub async fn serve(
 
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut gaps = CommandGaps::default();
     loop {
+        // Biased, commands before the tick: after a stall of this process (a loaded host) the
+        // keep-alives that arrived meanwhile count before the watchdog judges the silence.
         tokio::select! {
+            biased;
             _ = shutdown.requested() => break,
             command = commands.recv() => {
                 let command = command.context("arm command subscription")?;
+                let moving = arm.status().0 == Motion::Moving;
+                note_arrival(&mut gaps, &command, moving);
                 apply(&mut arm, &mut plant, command, clock.elapsed().as_secs_f64());
             }
             command = base_commands.recv() => {
                 let command = command.context("base command subscription")?;
                 apply_base(base.as_mut(), command, clock.elapsed().as_secs_f64());
             }
-            _ = tick.tick() => {
+            scheduled = tick.tick() => {
                 let now = clock.elapsed().as_secs_f64();
-                step(&mut arm, &mut plant, now);
+                if step(&mut arm, &mut plant, now) {
+                    let last = gaps.since_last(clock::now_ns()).map_or_else(
+                        || "no command had arrived".to_string(),
+                        |(ms, sequence)| format!("the last command (number {sequence}) arrived {ms:.0} ms ago"),
+                    );
+                    tracing::warn!(
+                        "{}: {last}; this tick ran {:.0} ms after its time",
+                        arm.status().1,
+                        scheduled.elapsed().as_secs_f64() * 1e3
+                    );
+                }
                 if let Some(base) = base.as_mut() {
                     let was_moving = base.is_moving();
                     base.step(now);
@@ -202,14 +219,35 @@ pub async fn serve(
     Ok(())
 }
 
-/// One tick: the watchdog, the plant's motion and its report.
-fn step(arm: &mut Supervisor, plant: &mut Plant, now: f64) {
-    if arm.tick(now) {
+/// One tick: the watchdog, the plant's motion and its report. True when the watchdog fired.
+fn step(arm: &mut Supervisor, plant: &mut Plant, now: f64) -> bool {
+    let watchdog = arm.tick(now);
+    if watchdog {
         plant.hold();
     }
     plant.step(now);
     if arm.observe(plant.feedback()) {
         plant.hold();
+    }
+    watchdog
+}
+
+/// Notes a command of the arm's commander; logs the long silence it ends during a motion (the
+/// silence before a new motion is no one's fault), saying where it came from.
+fn note_arrival(gaps: &mut CommandGaps, command: &ArmCommand, moving: bool) {
+    let stamped_when_sent = match command.command {
+        Some(Command::KeepAlive(_)) => true,
+        Some(Command::Trajectory(_)) => false,
+        // The gateway's stops are numbered by the gateway, apart from the commander's.
+        Some(Command::Stop(_)) | None => return,
+    };
+    let Some(header) = &command.header else {
+        return;
+    };
+    if let Some(gap) = gaps.arrived(header, clock::now_ns(), stamped_when_sent)
+        && moving
+    {
+        tracing::warn!("{gap}");
     }
 }
 

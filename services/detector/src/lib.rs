@@ -39,4 +39,5 @@ pub use config::DetectorConfig;
 pub use edgetrace_optics::Intrinsics;
 pub use error::DetectError;
 pub use frame::ImageView;
+pub use normals::NormalCache;
 pub use obtuse::{ObtuseConfig, ObtuseEdge, detect_obtuse};

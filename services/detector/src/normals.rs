@@ -2,8 +2,15 @@
 //! foreground points of a small window are deprojected and the dominant plane among them is
 //! found by RANSAC (a box's edge has two faces beside it; the larger one in the window wins),
 //! then the normals are averaged along the edge. The robot's tool axis follows them.
+//!
+//! Most of a frame's edge was in the frame before (the camera moves a millimetre or so a
+//! frame), and a surface's normal does not depend on where it is seen from: a [`NormalCache`]
+//! keeps the planes found in the last [`REUSE_FRAMES`] frames by where they lie in the arm's
+//! base frame, one per [`CACHE_CELL_M`] cube, and a sample that falls in a cube with a plane
+//! takes it instead of fitting its own. That is also one plane per cube within a frame.
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
+use std::collections::HashMap;
 
 use crate::depth::{DepthMap, FOREGROUND_BAND};
 use crate::plane::{SplitMix64, ransac};
@@ -23,6 +30,37 @@ const RANSAC_ITERATIONS: u32 = 24;
 /// Normals within this many edge pixels either side are averaged.
 const SMOOTH_HALF_WIDTH: usize = 20;
 
+/// The side of the cubes of the base frame a [`NormalCache`] keeps one plane for (m).
+pub const CACHE_CELL_M: f64 = 0.004;
+/// For how many frames a plane found in one is reused (half a second at 30 fps). The cache
+/// goes by the arm's base frame: a mobile base that moves the arm past the workpiece makes its
+/// planes wrong until they age out, while the tracer waits for the move to end anyway.
+pub const REUSE_FRAMES: u64 = 15;
+
+/// The planes of the last [`REUSE_FRAMES`] frames, by the base-frame cube they lie in.
+#[derive(Debug, Default)]
+pub struct NormalCache {
+    /// Per cube: the base-frame normal and the frame it was found in.
+    planes: HashMap<[i64; 3], (Vector3<f64>, u64)>,
+    frame: u64,
+    /// Samples that reused a plane, and samples in all, since the cache was made.
+    pub reused: u64,
+    pub sampled: u64,
+}
+
+impl NormalCache {
+    /// Starts the next frame: planes older than [`REUSE_FRAMES`] are dropped.
+    fn next_frame(&mut self) {
+        self.frame += 1;
+        let oldest = self.frame.saturating_sub(REUSE_FRAMES);
+        self.planes.retain(|_, (_, found)| *found > oldest);
+    }
+
+    fn cube(p: &Point3<f64>) -> [i64; 3] {
+        [p.x, p.y, p.z].map(|c| (c / CACHE_CELL_M).floor() as i64)
+    }
+}
+
 /// RANSAC inlier distance at depth `z` (m): a millimetre floor plus the stereo noise, which
 /// grows with z² (about 2.7 mm RMS at 1 m for a D435).
 fn inlier_m(z: f64) -> f64 {
@@ -31,19 +69,33 @@ fn inlier_m(z: f64) -> f64 {
 
 /// One unit normal per edge point, in the camera frame, pointing out of the material (towards
 /// the camera); `None` when fewer than half of the sampled edge pixels had a plane beside them.
-/// `pixels` and `points` are the deprojected edge, same length.
+/// `pixels` and `points` are the deprojected edge, same length; `t_base_camera` places them in
+/// the base frame, where `cache` keeps and gives the planes.
 pub(crate) fn surface_normals(
     pixels: &[[u32; 2]],
     points: &[Point3<f64>],
     depth: &DepthMap,
     scale: f64,
     deproject: impl Fn([f64; 2], f64) -> Point3<f64>,
+    t_base_camera: &Isometry3<f64>,
+    cache: &mut NormalCache,
 ) -> Option<Vec<Vector3<f64>>> {
     let mut rng = SplitMix64::new(0x006e_6f72_6d61_6c73);
+    cache.next_frame();
+    let rotation = t_base_camera.rotation;
     let sampled: Vec<(usize, Option<Vector3<f64>>)> = (0..pixels.len())
         .step_by(SAMPLE_STRIDE)
         .map(|i| {
+            cache.sampled += 1;
+            let cube = NormalCache::cube(&(t_base_camera * points[i]));
+            if let Some((normal_base, _)) = cache.planes.get(&cube) {
+                cache.reused += 1;
+                return (i, Some(rotation.inverse_transform_vector(normal_base)));
+            }
             let normal = normal_at(pixels[i], &points[i], depth, scale, &deproject, &mut rng);
+            if let Some(n) = normal {
+                cache.planes.insert(cube, (rotation * n, cache.frame));
+            }
             (i, normal)
         })
         .collect();
@@ -168,7 +220,12 @@ mod tests {
                 pinhole([f64::from(p[0]), f64::from(p[1])], z)
             })
             .collect();
-        let normals = surface_normals(&pixels, &points, &depth, 0.001, pinhole).unwrap();
+        let mut cache = NormalCache::default();
+        let identity = Isometry3::identity();
+        let normals = surface_normals(
+            &pixels, &points, &depth, 0.001, pinhole, &identity, &mut cache,
+        )
+        .unwrap();
         assert_eq!(normals.len(), pixels.len());
         let truth = Vector3::new(0.0, -tilt.sin(), -tilt.cos());
         for n in &normals {
@@ -176,6 +233,52 @@ mod tests {
             let angle = n.dot(&truth).clamp(-1.0, 1.0).acos().to_degrees();
             assert!(angle < 2.0, "normal {n:?} is {angle:.2}° off");
         }
+    }
+
+    #[test]
+    fn planes_are_reused_across_frames_in_the_base_frame_until_they_age_out() {
+        let tilt = 25f64.to_radians();
+        let data = tilted_face(0.6, tilt, 50);
+        let depth = DepthMap {
+            width: W,
+            height: H,
+            data: &data,
+        };
+        let pixels: Vec<[u32; 2]> = (20..100).map(|u| [u, 50]).collect();
+        let points: Vec<Point3<f64>> = pixels
+            .iter()
+            .map(|p| {
+                let z = f64::from(data[p[1] as usize * W + p[0] as usize]) / 1000.0;
+                pinhole([f64::from(p[0]), f64::from(p[1])], z)
+            })
+            .collect();
+        // A camera turned about the base's z axis: reused planes come back in its frame.
+        let pose = Isometry3::new(Vector3::new(0.3, -0.1, 0.5), Vector3::z() * 0.7);
+        let truth = Vector3::new(0.0, -tilt.sin(), -tilt.cos());
+        let mut cache = NormalCache::default();
+        let normals = |cache: &mut NormalCache| {
+            surface_normals(&pixels, &points, &depth, 0.001, pinhole, &pose, cache).unwrap()
+        };
+        let first = normals(&mut cache);
+        let fitted = cache.sampled - cache.reused;
+        assert!(fitted > 0);
+        let second = normals(&mut cache);
+        assert_eq!(
+            cache.sampled - cache.reused,
+            fitted,
+            "the second frame fits nothing"
+        );
+        for (a, b) in first.iter().zip(&second) {
+            assert!((a - b).norm() < 1e-9);
+            let angle = b.dot(&truth).clamp(-1.0, 1.0).acos().to_degrees();
+            assert!(angle < 2.0, "reused normal {b:?} is {angle:.2}° off");
+        }
+        // Frames without this edge age its planes out.
+        for _ in 0..REUSE_FRAMES {
+            surface_normals(&[], &[], &depth, 0.001, pinhole, &pose, &mut cache);
+        }
+        normals(&mut cache);
+        assert_eq!(cache.sampled - cache.reused, 2 * fitted, "fitted afresh");
     }
 
     #[test]
@@ -188,6 +291,13 @@ mod tests {
         };
         let pixels: Vec<[u32; 2]> = (20..100).map(|u| [u, 50]).collect();
         let points: Vec<Point3<f64>> = pixels.iter().map(|_| Point3::new(0.0, 0.0, 0.6)).collect();
-        assert!(surface_normals(&pixels, &points, &depth, 0.001, pinhole).is_none());
+        let mut cache = NormalCache::default();
+        let identity = Isometry3::identity();
+        assert!(
+            surface_normals(
+                &pixels, &points, &depth, 0.001, pinhole, &identity, &mut cache
+            )
+            .is_none()
+        );
     }
 }

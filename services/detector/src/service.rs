@@ -5,7 +5,7 @@
 //! so the cell's trace loop learns why nothing was seen.
 
 use crate::depth::DepthMap;
-use crate::normals::surface_normals;
+use crate::normals::{NormalCache, surface_normals};
 use crate::{DetectorConfig, ImageView, ObtuseConfig, detect_acute, detect_obtuse};
 use anyhow::Context;
 use edgetrace_bus::{Bus, Shutdown, clock, keys};
@@ -65,12 +65,14 @@ pub fn intrinsics_from_info(info: &CameraInfo) -> Result<Intrinsics, String> {
     Ok(intrinsics)
 }
 
-/// Runs the detector's `method` on one frame and maps the edge into the base frame.
+/// Runs the detector's `method` on one frame and maps the edge into the base frame; `normals`
+/// keeps the surface planes of the frames before (one cache for one camera's frames in order).
 pub fn observe(
     frame: &RgbdFrame,
     intrinsics: &Intrinsics,
     config: &DetectorSection,
     method: Method,
+    normals: &mut NormalCache,
 ) -> EdgeObservation {
     let started = Instant::now();
     let mut observation = EdgeObservation {
@@ -150,6 +152,8 @@ pub fn observe(
             &depth_map,
             image.depth_scale_m,
             |pixel, depth_m| intrinsics.deproject(pixel, depth_m),
+            &t_base_camera,
+            normals,
         );
         observation.normals_base = normals
             .unwrap_or_default()
@@ -198,6 +202,7 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
     tracing::info!(%cell, "detector running");
 
     let mut intrinsics: Option<Intrinsics> = None;
+    let mut normals = NormalCache::default();
     loop {
         tokio::select! {
             _ = shutdown.requested() => break,
@@ -229,8 +234,13 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
                     continue;
                 };
                 let config = config.clone();
-                let mut observation =
-                    tokio::task::spawn_blocking(move || observe(&frame, &k, &config, method)).await?;
+                let mut cache = std::mem::take(&mut normals);
+                let (mut observation, cache) = tokio::task::spawn_blocking(move || {
+                    let observation = observe(&frame, &k, &config, method, &mut cache);
+                    (observation, cache)
+                })
+                .await?;
+                normals = cache;
                 observation.published_ns = clock::now_ns();
                 if !observation.error.is_empty() {
                     tracing::debug!("no edge: {}", observation.error);

@@ -1,7 +1,9 @@
 //! Surface normals in the detector's observation, on a simulated box seen from in front with
 //! D435 depth noise: beside the front top edge the dominant face is the front face, whose
-//! outward normal is world -x.
+//! outward normal is world -x. So it stays for the frames after, whose planes the detector's
+//! cache mostly reuses.
 
+use edgetrace_detector::NormalCache;
 use edgetrace_detector::service::{DetectorSection, Method, observe};
 use edgetrace_optics::Intrinsics;
 use edgetrace_proto::v1::{Header, RgbdFrame};
@@ -21,12 +23,12 @@ fn camera_looking_along_x(x: f64, y: f64, z: f64) -> Isometry3<f64> {
     )
 }
 
-#[test]
-fn normals_beside_the_front_top_edge_are_the_front_face_normal() {
+/// The detector's observation of the box from `pose`, through `cache`; the angles between its
+/// normals and the front face's outward normal, degrees.
+fn normal_errors_deg(pose: &Isometry3<f64>, seed: u64, cache: &mut NormalCache) -> Vec<f64> {
     let scene = scene_by_name("box-1000x500x300").unwrap();
     let k = Intrinsics::d435_848x480();
-    let pose = camera_looking_along_x(0.0, 0.1, 0.35);
-    let rendered = render_noisy(&scene, &k, &pose, &NoiseModel::d435(), 7);
+    let rendered = render_noisy(&scene, &k, pose, &NoiseModel::d435(), seed);
     let frame = RgbdFrame {
         header: Some(Header::default()),
         width: rendered.width,
@@ -38,16 +40,22 @@ fn normals_beside_the_front_top_edge_are_the_front_face_normal() {
             .flat_map(|d| d.to_le_bytes())
             .collect(),
         depth_scale_m: 0.001,
-        t_base_camera: Some(pose_from_isometry(&pose)),
+        t_base_camera: Some(pose_from_isometry(pose)),
     };
-    let observation = observe(&frame, &k, &DetectorSection::default(), Method::Acute);
+    let observation = observe(
+        &frame,
+        &k,
+        &DetectorSection::default(),
+        Method::Acute,
+        cache,
+    );
     assert!(observation.error.is_empty(), "{}", observation.error);
     assert_eq!(
         observation.normals_base.len(),
         observation.points_base.len()
     );
     let outward = -Vector3::x();
-    let angles: Vec<f64> = observation
+    observation
         .normals_base
         .iter()
         .map(|n| {
@@ -55,9 +63,25 @@ fn normals_beside_the_front_top_edge_are_the_front_face_normal() {
             assert!((n.norm() - 1.0).abs() < 1e-9);
             n.dot(&outward).clamp(-1.0, 1.0).acos().to_degrees()
         })
-        .collect();
-    let mean = angles.iter().sum::<f64>() / angles.len() as f64;
-    let worst = angles.iter().copied().fold(0.0, f64::max);
-    assert!(mean < 2.0, "mean {mean:.2}°");
-    assert!(worst < 5.0, "worst {worst:.2}°");
+        .collect()
+}
+
+#[test]
+fn normals_beside_the_front_top_edge_are_the_front_face_normal() {
+    let mut cache = NormalCache::default();
+    // The camera sliding along the edge by 1 mm a frame (30 mm/s at 30 fps).
+    for frame in 0..10u32 {
+        let pose = camera_looking_along_x(0.0, 0.1 + f64::from(frame) * 0.001, 0.35);
+        let angles = normal_errors_deg(&pose, 7 + u64::from(frame), &mut cache);
+        let mean = angles.iter().sum::<f64>() / angles.len() as f64;
+        let worst = angles.iter().copied().fold(0.0, f64::max);
+        assert!(mean < 2.0, "frame {frame}: mean {mean:.2}°");
+        assert!(worst < 5.0, "frame {frame}: worst {worst:.2}°");
+    }
+    let reused = cache.reused as f64 / cache.sampled as f64;
+    assert!(
+        reused > 0.5,
+        "{:.0}% of the samples reused a plane",
+        reused * 100.0
+    );
 }

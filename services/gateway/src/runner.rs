@@ -67,6 +67,10 @@ const LINK_POLL: Duration = Duration::from_millis(100);
 /// kinematics may still be reconnecting after a router restart).
 const STATUS_TIMEOUT: Duration = Duration::from_secs(2);
 const RESYNC_WINDOW: Duration = Duration::from_secs(15);
+/// A running job's cell that has sent nothing for this long is asked how the job stands: a
+/// result lost on the way (published while the router restarted, before the gateway's
+/// subscription was back) would otherwise leave the job `running` until [`TRACE_TIMEOUT`].
+const QUIET_AFTER: Duration = Duration::from_secs(5);
 /// The cell services whose going away ends a job (the gateway's and a calibration's do not).
 const JOB_SERVICES: &[&str] = &["arm-driver", "camera", "detector", KINEMATICS];
 
@@ -575,6 +579,7 @@ impl Runner {
             }
         }
         let trace_deadline = Instant::now() + TRACE_TIMEOUT;
+        let mut quiet_deadline = Instant::now() + QUIET_AFTER;
         let mut cancel_deadline = None;
         let mut cancel_reason: Option<String> = None;
         // A cell service other than the kinematics that went away, and until when the cell
@@ -586,6 +591,7 @@ impl Runner {
                     let report = match report { Ok(r) => r, Err(e) => return Some(bus_error(e)) };
                     if report.job_id == job.id {
                         evidence = None;
+                        quiet_deadline = Instant::now() + QUIET_AFTER;
                         self.store_progress(job, &report);
                     }
                 }
@@ -640,6 +646,7 @@ impl Runner {
                             }
                             Reconciled::Running(report) => {
                                 evidence = None;
+                                quiet_deadline = Instant::now() + QUIET_AFTER;
                                 if let Some(report) = report {
                                     self.store_progress(job, &report);
                                 }
@@ -699,6 +706,17 @@ impl Runner {
                         result: None,
                         error: Some(format!("{} (the cell sent no result within {} s)", cancel_reason.clone().unwrap_or_default(), CANCEL_GRACE.as_secs())),
                     });
+                }
+                _ = tokio::time::sleep_until(quiet_deadline) => {
+                    quiet_deadline = Instant::now() + QUIET_AFTER;
+                    if evidence.is_none() {
+                        tracing::info!(job = %job.id, "cell {} sent nothing for {} s: asking how the job stands", job.cell, QUIET_AFTER.as_secs());
+                        self.ask_status(&cell, status_sender.clone());
+                        evidence = Some((
+                            Instant::now() + REATTACH_WINDOW,
+                            "the cell went quiet while this job was running",
+                        ));
+                    }
                 }
                 _ = tokio::time::sleep_until(trace_deadline) => {
                     return Some(Ended::failed(format!("no result from cell {} within {} s", job.cell, TRACE_TIMEOUT.as_secs())));

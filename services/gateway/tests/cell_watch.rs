@@ -3,7 +3,8 @@
 //! a `trace/start` that accepts, a `trace/status` and a ground truth as the cell would serve
 //! them). A cell service that goes away fails its job naming it, with the arm stopped; a lost
 //! link leaves the job running, and once it is back the cell's status decides: a result the
-//! gateway missed is applied (and scored), a job the cell no longer knows fails.
+//! gateway missed is applied (and scored), a job the cell no longer knows fails; a cell that
+//! goes quiet mid-job is asked how the job stands, and a result lost on the way is applied.
 
 use edgetrace_bus::{Bus, BusConfig, LiveToken, keys};
 use edgetrace_gateway::runner::Runner;
@@ -12,7 +13,8 @@ use edgetrace_proto::v1::{
     Ack, ArmCommand, GroundTruth, TracePhase, TraceProgress, TraceResult, TraceStart, TraceStatus,
     Vec3, arm_command::Command,
 };
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const CELL: &str = "cell-1";
@@ -41,6 +43,13 @@ async fn gateway(dir: &tempfile::TempDir) -> (Runner, Arc<JobStore>, String, Bus
     (runner, store, endpoint, bus)
 }
 
+/// How often the stand-in reports a started job's progress.
+#[derive(Clone, Copy, PartialEq)]
+enum Reports {
+    Forever,
+    Once,
+}
+
 /// A stand-in for a cell: its session, connected to the gateway's, and its services' tokens.
 struct StandIn {
     bus: Bus,
@@ -62,8 +71,8 @@ impl StandIn {
     }
 
     /// Accepts every trace/start and, as a cell does, reports the job's progress from then on
-    /// (every 100 ms, until the session closes).
-    async fn accept_starts(&self) {
+    /// (every 100 ms, until the session closes; or once, with [`Reports::Once`]).
+    async fn accept_starts(&self, reports: Reports) {
         let starts = self
             .bus
             .queryable(keys::trace_start(&cell_id()))
@@ -92,7 +101,7 @@ impl StandIn {
                     let mut every = tokio::time::interval(Duration::from_millis(100));
                     loop {
                         every.tick().await;
-                        if progress.put(&report).await.is_err() {
+                        if progress.put(&report).await.is_err() || reports == Reports::Once {
                             break;
                         }
                     }
@@ -101,16 +110,25 @@ impl StandIn {
         });
     }
 
-    /// Answers trace/status with `status` and the ground truth with `truth`.
-    async fn serve_status(&self, status: TraceStatus, truth: GroundTruth) {
+    /// Answers trace/status with what `status` holds when asked, and the ground truth with
+    /// `truth`; counts the status queries answered.
+    async fn serve_status(
+        &self,
+        status: Arc<Mutex<TraceStatus>>,
+        truth: GroundTruth,
+    ) -> Arc<AtomicUsize> {
         let statuses = self
             .bus
             .queryable(keys::trace_status(&cell_id()))
             .await
             .unwrap();
+        let asked = Arc::new(AtomicUsize::new(0));
+        let answered = asked.clone();
         tokio::spawn(async move {
             while let Ok(query) = statuses.recv().await {
-                query.reply(&status).await.unwrap();
+                let now = status.lock().unwrap().clone();
+                query.reply(&now).await.unwrap();
+                answered.fetch_add(1, Ordering::SeqCst);
             }
         });
         let truths = self
@@ -123,6 +141,7 @@ impl StandIn {
                 query.reply(&truth).await.unwrap();
             }
         });
+        asked
     }
 
     /// Counts the arm Stops and trace cancels the cell receives.
@@ -194,8 +213,14 @@ fn job_in(store: &JobStore, id: &str, states: &[JobState]) -> Option<Job> {
 const ENDED: [JobState; 3] = [JobState::Succeeded, JobState::Failed, JobState::Cancelled];
 
 /// A job submitted on the stand-in's cell, once it runs there.
-async fn running_job(runner: &Runner, store: &JobStore, cell: &StandIn, gateway: &Bus) -> Job {
-    cell.accept_starts().await;
+async fn running_job(
+    runner: &Runner,
+    store: &JobStore,
+    cell: &StandIn,
+    gateway: &Bus,
+    reports: Reports,
+) -> Job {
+    cell.accept_starts(reports).await;
     // The gateway's session knows the cell's trace/start queryable (a query before its
     // declaration arrives gets no reply at once).
     let probe = TraceStart {
@@ -241,18 +266,18 @@ async fn a_vanished_kinematics_fails_the_job_and_stops_the_arm() {
     let (runner, store, endpoint, gateway_bus) = gateway(&dir).await;
     let mut cell = StandIn::connect(&endpoint).await;
     let (stops, cancels) = cell.watch_stops().await;
-    let job = running_job(&runner, &store, &cell, &gateway_bus).await;
+    let job = running_job(&runner, &store, &cell, &gateway_bus, Reports::Forever).await;
     cell.kill("kinematics");
     let ended = wait_for("the job ends", DEADLINE, || job_in(&store, &job.id, &ENDED)).await;
     assert_eq!(ended.state, JobState::Failed);
     let error = ended.error.unwrap_or_default();
     assert!(error.contains("kinematics service went away"), "{error}");
     wait_for("an arm Stop reaches the cell", DEADLINE, || {
-        (stops.load(std::sync::atomic::Ordering::SeqCst) > 0).then_some(())
+        (stops.load(Ordering::SeqCst) > 0).then_some(())
     })
     .await;
     // Nobody is left to cancel with.
-    assert_eq!(cancels.load(std::sync::atomic::Ordering::SeqCst), 0);
+    assert_eq!(cancels.load(Ordering::SeqCst), 0);
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -261,7 +286,7 @@ async fn a_vanished_detector_fails_the_job_after_the_cells_grace_cancelling_the_
     let (runner, store, endpoint, gateway_bus) = gateway(&dir).await;
     let mut cell = StandIn::connect(&endpoint).await;
     let (stops, cancels) = cell.watch_stops().await;
-    let job = running_job(&runner, &store, &cell, &gateway_bus).await;
+    let job = running_job(&runner, &store, &cell, &gateway_bus, Reports::Forever).await;
     cell.kill("detector");
     let ended = wait_for("the job ends", DEADLINE, || job_in(&store, &job.id, &ENDED)).await;
     assert_eq!(ended.state, JobState::Failed);
@@ -271,9 +296,7 @@ async fn a_vanished_detector_fails_the_job_after_the_cells_grace_cancelling_the_
         "{error}"
     );
     wait_for("a Stop and a cancel reach the cell", DEADLINE, || {
-        (stops.load(std::sync::atomic::Ordering::SeqCst) > 0
-            && cancels.load(std::sync::atomic::Ordering::SeqCst) > 0)
-            .then_some(())
+        (stops.load(Ordering::SeqCst) > 0 && cancels.load(Ordering::SeqCst) > 0).then_some(())
     })
     .await;
 }
@@ -313,7 +336,7 @@ async fn a_result_missed_during_a_lost_link_is_applied_once_it_is_back() {
     let dir = tempfile::tempdir().unwrap();
     let (runner, store, endpoint, gateway_bus) = gateway(&dir).await;
     let cell = StandIn::connect(&endpoint).await;
-    let job = running_job(&runner, &store, &cell, &gateway_bus).await;
+    let job = running_job(&runner, &store, &cell, &gateway_bus, Reports::Forever).await;
     cut(&runner, &store, cell, &job).await;
     // The cell finished the trace while the gateway was cut off; back, it tells so.
     let back = StandIn::connect(&endpoint).await;
@@ -340,7 +363,7 @@ async fn a_result_missed_during_a_lost_link_is_applied_once_it_is_back() {
         edge_world: line(0.22),
         ..Default::default()
     };
-    back.serve_status(status, truth).await;
+    back.serve_status(Arc::new(Mutex::new(status)), truth).await;
     let ended = wait_for("the job ends", DEADLINE, || job_in(&store, &job.id, &ENDED)).await;
     assert_eq!(ended.state, JobState::Succeeded, "{:?}", ended.error);
     let rms = ended.result.unwrap()["accuracy"]["rms_mm"]
@@ -357,7 +380,7 @@ async fn a_job_the_cell_no_longer_knows_after_a_lost_link_fails_saying_so() {
     let dir = tempfile::tempdir().unwrap();
     let (runner, store, endpoint, gateway_bus) = gateway(&dir).await;
     let cell = StandIn::connect(&endpoint).await;
-    let job = running_job(&runner, &store, &cell, &gateway_bus).await;
+    let job = running_job(&runner, &store, &cell, &gateway_bus, Reports::Forever).await;
     cut(&runner, &store, cell, &job).await;
     // Back, the cell (restarted meanwhile) knows nothing of the job.
     let back = StandIn::connect(&endpoint).await;
@@ -365,9 +388,50 @@ async fn a_job_the_cell_no_longer_knows_after_a_lost_link_fails_saying_so() {
         cell_id: CELL.into(),
         ..Default::default()
     };
-    back.serve_status(status, GroundTruth::default()).await;
+    back.serve_status(Arc::new(Mutex::new(status)), GroundTruth::default())
+        .await;
     let ended = wait_for("the job ends", DEADLINE, || job_in(&store, &job.id, &ENDED)).await;
     assert_eq!(ended.state, JobState::Failed);
     let error = ended.error.unwrap_or_default();
     assert!(error.contains("no longer knows"), "{error}");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_result_lost_on_the_way_is_fetched_once_the_cell_goes_quiet() {
+    let dir = tempfile::tempdir().unwrap();
+    let (runner, store, endpoint, gateway_bus) = gateway(&dir).await;
+    let cell = StandIn::connect(&endpoint).await;
+    let job = running_job(&runner, &store, &cell, &gateway_bus, Reports::Once).await;
+    // The cell says it is tracing the job until the gateway has asked at least once (a quiet
+    // cell is asked; so may a resync be, as the gateway first saw the cell).
+    let status = Arc::new(Mutex::new(TraceStatus {
+        cell_id: CELL.into(),
+        running_job_id: job.id.clone(),
+        ..Default::default()
+    }));
+    let asked = cell
+        .serve_status(status.clone(), GroundTruth::default())
+        .await;
+    wait_for("the gateway asks how the job stands", DEADLINE, || {
+        (asked.load(Ordering::SeqCst) > 0).then_some(())
+    })
+    .await;
+    assert!(job_in(&store, &job.id, &[JobState::Running]).is_some());
+    // Then the cell ended the job, and its result never reached the gateway (published while
+    // the router restarted); the link itself never went.
+    *status.lock().unwrap() = TraceStatus {
+        cell_id: CELL.into(),
+        running_job_id: String::new(),
+        progress: None,
+        recent_results: vec![TraceResult {
+            job_id: job.id.clone(),
+            success: false,
+            reason: "arm: watchdog: no command for 0.210 s".into(),
+            ..Default::default()
+        }],
+    };
+    let ended = wait_for("the job ends", DEADLINE, || job_in(&store, &job.id, &ENDED)).await;
+    assert_eq!(ended.state, JobState::Failed);
+    let error = ended.error.unwrap_or_default();
+    assert!(error.contains("watchdog"), "the cell's own reason: {error}");
 }
