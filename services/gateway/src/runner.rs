@@ -67,9 +67,10 @@ const LINK_POLL: Duration = Duration::from_millis(100);
 /// kinematics may still be reconnecting after a router restart).
 const STATUS_TIMEOUT: Duration = Duration::from_secs(2);
 const RESYNC_WINDOW: Duration = Duration::from_secs(15);
-/// A running job's cell that has sent nothing for this long is asked how the job stands: a
-/// result lost on the way (published while the router restarted, before the gateway's
-/// subscription was back) would otherwise leave the job `running` until [`TRACE_TIMEOUT`].
+/// A running job's cell that has sent nothing for this long while the gateway reaches the bus
+/// is asked how the job stands: a result lost on the way (published while the router
+/// restarted, before the gateway's subscription was back) would otherwise leave the job
+/// `running` until [`TRACE_TIMEOUT`].
 const QUIET_AFTER: Duration = Duration::from_secs(5);
 /// The cell services whose going away ends a job (the gateway's and a calibration's do not).
 const JOB_SERVICES: &[&str] = &["arm-driver", "camera", "detector", KINEMATICS];
@@ -580,6 +581,8 @@ impl Runner {
         }
         let trace_deadline = Instant::now() + TRACE_TIMEOUT;
         let mut quiet_deadline = Instant::now() + QUIET_AFTER;
+        // Whether the gateway's session reaches the bus, as the cell watch last said.
+        let mut link_up = true;
         let mut cancel_deadline = None;
         let mut cancel_reason: Option<String> = None;
         // A cell service other than the kinematics that went away, and until when the cell
@@ -625,8 +628,17 @@ impl Runner {
                             "the gateway lost the bus while this job was running",
                         ));
                     }
-                    // The link, not the service: what went with it is not judged.
-                    Ok(CellEvent::LinkLost { .. }) => service_gone = None,
+                    // The link, not the service: what went with it is not judged, and
+                    // silence says nothing until it is back (and a resync asks the cell).
+                    Ok(CellEvent::LinkLost { .. }) => {
+                        service_gone = None;
+                        evidence = None;
+                        link_up = false;
+                    }
+                    Ok(CellEvent::LinkBack) => {
+                        link_up = true;
+                        quiet_deadline = Instant::now() + QUIET_AFTER;
+                    }
                     Ok(_) => {}
                     Err(broadcast::error::RecvError::Lagged(n)) => {
                         tracing::warn!(job = %job.id, "missed {n} liveliness events: asking the cell how the job stands");
@@ -709,7 +721,7 @@ impl Runner {
                 }
                 _ = tokio::time::sleep_until(quiet_deadline) => {
                     quiet_deadline = Instant::now() + QUIET_AFTER;
-                    if evidence.is_none() {
+                    if evidence.is_none() && link_up {
                         tracing::info!(job = %job.id, "cell {} sent nothing for {} s: asking how the job stands", job.cell, QUIET_AFTER.as_secs());
                         self.ask_status(&cell, status_sender.clone());
                         evidence = Some((
