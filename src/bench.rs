@@ -198,8 +198,13 @@ fn time_service(frame: &Frame, iterations: usize, planes: Planes) -> anyhow::Res
         header: None,
         width: frame.intrinsics.width,
         height: frame.intrinsics.height,
-        color_rgb8: frame.color.clone(),
-        depth_u16le: frame.depth.iter().flat_map(|d| d.to_le_bytes()).collect(),
+        color_rgb8: frame.color.clone().into(),
+        depth_u16le: frame
+            .depth
+            .iter()
+            .flat_map(|d| d.to_le_bytes())
+            .collect::<Vec<u8>>()
+            .into(),
         depth_scale_m: frame.depth_scale_m,
         t_base_camera: None,
     });

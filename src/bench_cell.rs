@@ -114,7 +114,7 @@ pub async fn record(out: &Path, tool_speed: f64) -> anyhow::Result<Recorded> {
                 let frame = frame?;
                 depth_scale_m = frame.depth_scale_m;
                 recorded.push(RecordedFrame {
-                    color_rgb: frame.color_rgb8,
+                    color_rgb: frame.color_rgb8.to_vec(),
                     depth: frame
                         .depth_u16le
                         .chunks_exact(2)

@@ -14,5 +14,8 @@ fn main() -> std::io::Result<()> {
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
     prost_build::Config::new()
         .file_descriptor_set_path(out.join("edgetrace.v1.bin"))
+        // A frame's images decode as `Bytes` (one copy out of the received buffer instead of
+        // two for a `Vec<u8>`: megabytes a frame) and clone for free.
+        .bytes([".edgetrace.v1.RgbdFrame"])
         .compile_protos(&files, &[root])
 }

@@ -228,6 +228,10 @@ pub fn ground_truth(cell: &impl Cells) -> Service<v1::Header, v1::GroundTruth> {
 pub fn detector_edge(cell: &impl Cells) -> Topic<v1::EdgeObservation> {
     Topic::new(cell_key(cell, "detector/edge"))
 }
+/// The same key, read for each observation's header, timing and error only.
+pub fn detector_edge_summary(cell: &impl Cells) -> Topic<v1::EdgeObservationSummary> {
+    Topic::new(cell_key(cell, "detector/edge"))
+}
 pub fn detector_method(cell: &impl Cells) -> Service<v1::DetectorMethod, v1::Ack> {
     Service::new(cell_key(cell, "detector/method"))
 }

@@ -589,8 +589,14 @@ mod tests {
             header: Some(Header::new("test").now()),
             width,
             height,
-            color_rgb8: (0..pixels * 3).map(|i| (i * 7 % 251) as u8).collect(),
-            depth_u16le: (0..pixels * 2).map(|i| (i * 13 % 253) as u8).collect(),
+            color_rgb8: (0..pixels * 3)
+                .map(|i| (i * 7 % 251) as u8)
+                .collect::<Vec<u8>>()
+                .into(),
+            depth_u16le: (0..pixels * 2)
+                .map(|i| (i * 13 % 253) as u8)
+                .collect::<Vec<u8>>()
+                .into(),
             depth_scale_m: 0.001,
             t_base_camera: None,
         }

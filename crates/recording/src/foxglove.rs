@@ -60,7 +60,7 @@ pub fn depth_image(frame: &RgbdFrame) -> RawImage {
         height: frame.height,
         encoding: "16UC1".into(),
         step: frame.width * 2,
-        data: frame.depth_u16le.clone(),
+        data: frame.depth_u16le.to_vec(),
         frame_id: frames::CAMERA.into(),
     }
 }
@@ -209,8 +209,8 @@ mod tests {
         let frame = RgbdFrame {
             width: 2,
             height: 1,
-            color_rgb8: vec![255, 0, 0, 0, 255, 0],
-            depth_u16le: vec![1, 0, 2, 0],
+            color_rgb8: vec![255, 0, 0, 0, 255, 0].into(),
+            depth_u16le: vec![1, 0, 2, 0].into(),
             ..Default::default()
         };
         let color = color_image(&frame).unwrap();
@@ -219,7 +219,7 @@ mod tests {
         let depth = depth_image(&frame);
         assert_eq!((depth.encoding.as_str(), depth.step), ("16UC1", 4));
         let short = RgbdFrame {
-            color_rgb8: vec![0; 3],
+            color_rgb8: vec![0; 3].into(),
             ..frame
         };
         assert!(color_image(&short).unwrap_err().contains("needs 6"));

@@ -256,8 +256,8 @@ mod tests {
             header: Some(header.clone()),
             width: 2,
             height: 1,
-            color_rgb8: vec![9; 6],
-            depth_u16le: vec![1, 2, 3, 4],
+            color_rgb8: vec![9; 6].into(),
+            depth_u16le: vec![1, 2, 3, 4].into(),
             depth_scale_m: 0.001,
             t_base_camera: Some(Pose {
                 qw: 1.0,
@@ -294,7 +294,7 @@ mod tests {
         let r = Recording::open(&path).unwrap();
         assert_eq!(r.about["job_id"], "j-1");
         assert_eq!(r.frames.len(), 1);
-        assert_eq!(r.frames[0].depth_u16le, vec![1, 2, 3, 4]);
+        assert_eq!(r.frames[0].depth_u16le, [1u8, 2, 3, 4][..]);
         assert_eq!(r.observations[0].pixels[0].u, 1);
         assert_eq!(r.count("foxglove.CompressedImage"), 1);
         assert_eq!(r.count("foxglove.RawImage"), 1);

@@ -5,7 +5,9 @@
 
 use crate::metrics::Metrics;
 use edgetrace_bus::{AnyCell, Bus, keys};
-use edgetrace_proto::v1::{ArmState, CameraInfo, EdgeObservation, TraceProgress, TraceResult};
+use edgetrace_proto::v1::{
+    ArmState, CameraInfo, EdgeObservationSummary, TraceProgress, TraceResult,
+};
 use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -119,9 +121,8 @@ impl Fleet {
                 .await?,
             "kinematics"
         );
-        let edges = bus
-            .subscribe::<EdgeObservation>(keys::detector_edge(any))
-            .await?;
+        // Every observation of every cell, read without its points (tens of kilobytes each).
+        let edges = bus.subscribe(keys::detector_edge_summary(any)).await?;
         let fleet = self.clone();
         tokio::spawn(async move {
             while let Ok(observation) = edges.recv().await {
@@ -142,7 +143,7 @@ impl Fleet {
     }
 
     /// Records one edge observation: the detector was heard, its rate, latency and skips.
-    pub fn observed(&self, observation: &EdgeObservation, now: Instant) {
+    pub fn observed(&self, observation: &EdgeObservationSummary, now: Instant) {
         let Some(header) = &observation.header else {
             return;
         };
@@ -201,7 +202,8 @@ impl Fleet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use edgetrace_proto::v1::Header;
+    use edgetrace_proto::v1::{EdgeObservation, Header, Vec3};
+    use prost::Message;
 
     #[test]
     fn the_frame_rate_and_skipped_frames_follow_the_observations() {
@@ -232,14 +234,26 @@ mod tests {
     fn observations_make_the_cell_known_with_the_age_of_its_last_message() {
         let fleet = Fleet::new(Arc::new(Metrics::new()));
         let now = Instant::now();
-        let observation = |cell: &str, sequence| EdgeObservation {
-            header: Some(Header {
-                cell_id: cell.into(),
-                sequence,
-                stamp_ns: 0,
-            }),
-            detect_seconds: 0.02,
-            ..Default::default()
+        // As it comes off the wire: a whole observation, read as its summary.
+        let observation = |cell: &str, sequence| {
+            let whole = EdgeObservation {
+                header: Some(Header {
+                    cell_id: cell.into(),
+                    sequence,
+                    stamp_ns: 0,
+                }),
+                points_base: vec![Vec3::default(); 500],
+                detect_seconds: 0.02,
+                error: "no edge in view".into(),
+                ..Default::default()
+            };
+            let summary = EdgeObservationSummary::decode(whole.encode_to_vec().as_slice()).unwrap();
+            assert_eq!(summary.header, whole.header);
+            assert_eq!(
+                (summary.detect_seconds, summary.error.as_str()),
+                (0.02, "no edge in view")
+            );
+            summary
         };
         fleet.observed(&observation("cell-1", 1), now);
         fleet.observed(&observation("cell-1", 2), now + Duration::from_millis(100));

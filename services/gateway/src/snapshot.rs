@@ -44,7 +44,7 @@ pub fn render_png(
             expected,
         });
     }
-    let mut rgb = frame.color_rgb8.clone();
+    let mut rgb = frame.color_rgb8.to_vec();
     if let Some(edge) = edge {
         let pixels: Vec<(i64, i64)> = edge
             .pixels
@@ -111,7 +111,7 @@ mod tests {
         RgbdFrame {
             width,
             height,
-            color_rgb8: vec![100; (width * height * 3) as usize],
+            color_rgb8: vec![100; (width * height * 3) as usize].into(),
             ..Default::default()
         }
     }
@@ -157,7 +157,7 @@ mod tests {
     #[test]
     fn a_frame_whose_bytes_do_not_match_its_size_is_refused() {
         let mut frame = grey_frame(4, 3);
-        frame.color_rgb8.pop();
+        frame.color_rgb8.truncate(frame.color_rgb8.len() - 1);
         assert_eq!(
             render_png(&frame, None),
             Err(SnapshotError::BadFrame {
