@@ -653,6 +653,8 @@ def fault_misses(row):
             misses.append(f"the reason does not say {wanted!r}")
     elif fault.startswith("network cut") and row["job_state"] != "succeeded":
         misses.append(f"after the cut the job ended {row['job_state']}, not succeeded with the cell's result")
+    elif fault == "router restart" and row["job_state"] == "failed" and "router" not in (row["reason"] or ""):
+        misses.append("the job failed with a reason that does not say the router was lost")
     return misses
 
 

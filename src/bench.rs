@@ -199,12 +199,7 @@ fn time_service(frame: &Frame, iterations: usize, planes: Planes) -> anyhow::Res
         width: frame.intrinsics.width,
         height: frame.intrinsics.height,
         color_rgb8: frame.color.clone().into(),
-        depth_u16le: frame
-            .depth
-            .iter()
-            .flat_map(|d| d.to_le_bytes())
-            .collect::<Vec<u8>>()
-            .into(),
+        depth_u16le: edgetrace_proto::depth_bytes(&frame.depth),
         depth_scale_m: frame.depth_scale_m,
         t_base_camera: None,
     });

@@ -115,11 +115,7 @@ pub async fn record(out: &Path, tool_speed: f64) -> anyhow::Result<Recorded> {
                 depth_scale_m = frame.depth_scale_m;
                 recorded.push(RecordedFrame {
                     color_rgb: frame.color_rgb8.to_vec(),
-                    depth: frame
-                        .depth_u16le
-                        .chunks_exact(2)
-                        .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                        .collect(),
+                    depth: edgetrace_proto::depth_values(&frame.depth_u16le),
                     t_base_camera: frame.t_base_camera.as_ref().and_then(isometry_from_pose),
                 });
             }

@@ -118,11 +118,7 @@ async fn receive(
             "no frame from the camera within {FRAME_TIMEOUT:?}"
         );
     };
-    let depth: Vec<u16> = frame
-        .depth_u16le
-        .chunks_exact(2)
-        .map(|b| u16::from_le_bytes([b[0], b[1]]))
-        .collect();
+    let depth = edgetrace_proto::depth_values(&frame.depth_u16le);
     std::hint::black_box(depth);
     Ok(frame)
 }

@@ -174,11 +174,7 @@ async fn the_bag_plays_through_the_camera_service_with_its_intrinsics_and_edge()
     .await;
     stand_in.abort();
     assert_eq!((frame.width, frame.height), (width, height));
-    let depth: Vec<u16> = frame
-        .depth_u16le
-        .chunks_exact(2)
-        .map(|b| u16::from_le_bytes([b[0], b[1]]))
-        .collect();
+    let depth = edgetrace_proto::depth_values(&frame.depth_u16le);
     let k = edgetrace_detector::service::intrinsics_from_info(&info).unwrap();
     let config = DetectorConfig::default();
     let detect = |color_rgb: &[u8], depth: &[u16], k, depth_scale_m| {

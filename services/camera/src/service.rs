@@ -369,12 +369,7 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                     width,
                     height,
                     color_rgb8: capture.color_rgb.into(),
-                    depth_u16le: capture
-                        .depth
-                        .iter()
-                        .flat_map(|d| d.to_le_bytes())
-                        .collect::<Vec<u8>>()
-                        .into(),
+                    depth_u16le: edgetrace_proto::depth_bytes(&capture.depth),
                     depth_scale_m,
                     t_base_camera: Some(pose_from_isometry(&taken_at.unwrap_or(t_base_camera))),
                 };

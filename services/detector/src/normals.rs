@@ -203,6 +203,19 @@ mod tests {
         data
     }
 
+    /// The edge along image row 50 of `data`, deprojected.
+    fn edge_along_row_50(data: &[u16]) -> (Vec<[u32; 2]>, Vec<Point3<f64>>) {
+        let pixels: Vec<[u32; 2]> = (20..100).map(|u| [u, 50]).collect();
+        let points = pixels
+            .iter()
+            .map(|p| {
+                let z = f64::from(data[p[1] as usize * W + p[0] as usize]) / 1000.0;
+                pinhole([f64::from(p[0]), f64::from(p[1])], z)
+            })
+            .collect();
+        (pixels, points)
+    }
+
     #[test]
     fn the_face_beside_an_edge_gives_its_normal_towards_the_camera() {
         let tilt = 25f64.to_radians();
@@ -212,14 +225,7 @@ mod tests {
             height: H,
             data: &data,
         };
-        let pixels: Vec<[u32; 2]> = (20..100).map(|u| [u, 50]).collect();
-        let points: Vec<Point3<f64>> = pixels
-            .iter()
-            .map(|p| {
-                let z = f64::from(data[p[1] as usize * W + p[0] as usize]) / 1000.0;
-                pinhole([f64::from(p[0]), f64::from(p[1])], z)
-            })
-            .collect();
+        let (pixels, points) = edge_along_row_50(&data);
         let mut cache = NormalCache::default();
         let identity = Isometry3::identity();
         let normals = surface_normals(
@@ -244,14 +250,7 @@ mod tests {
             height: H,
             data: &data,
         };
-        let pixels: Vec<[u32; 2]> = (20..100).map(|u| [u, 50]).collect();
-        let points: Vec<Point3<f64>> = pixels
-            .iter()
-            .map(|p| {
-                let z = f64::from(data[p[1] as usize * W + p[0] as usize]) / 1000.0;
-                pinhole([f64::from(p[0]), f64::from(p[1])], z)
-            })
-            .collect();
+        let (pixels, points) = edge_along_row_50(&data);
         // A camera turned about the base's z axis: reused planes come back in its frame.
         let pose = Isometry3::new(Vector3::new(0.3, -0.1, 0.5), Vector3::z() * 0.7);
         let truth = Vector3::new(0.0, -tilt.sin(), -tilt.cos());

@@ -93,11 +93,7 @@ pub fn observe(
                 frame.depth_u16le.len()
             ));
         }
-        let depth: Vec<u16> = frame
-            .depth_u16le
-            .chunks_exact(2)
-            .map(|b| u16::from_le_bytes([b[0], b[1]]))
-            .collect();
+        let depth = edgetrace_proto::depth_values(&frame.depth_u16le);
         let image = ImageView {
             width: frame.width,
             height: frame.height,

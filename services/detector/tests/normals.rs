@@ -34,12 +34,7 @@ fn normal_errors_deg(pose: &Isometry3<f64>, seed: u64, cache: &mut NormalCache) 
         width: rendered.width,
         height: rendered.height,
         color_rgb8: rendered.color_rgb.clone().into(),
-        depth_u16le: rendered
-            .depth_mm
-            .iter()
-            .flat_map(|d| d.to_le_bytes())
-            .collect::<Vec<u8>>()
-            .into(),
+        depth_u16le: edgetrace_proto::depth_bytes(&rendered.depth_mm),
         depth_scale_m: 0.001,
         t_base_camera: Some(pose_from_isometry(pose)),
     };

@@ -1,7 +1,9 @@
 //! The cell's jobs: accepting a `trace/start` (one job at a time), running its trace on a
 //! supervised task (a panic still ends the job, failed, with the arm stopped and the cell
 //! freed), cancelling or halting it from outside, publishing its one `trace/result` and keeping
-//! the book `trace/status` answers from.
+//! the book `trace/status` answers from. A job that fails while (or after) this cell's session
+//! lost the router says so in its reason: the arm's watchdog, which then stops it, names only
+//! the silence.
 
 use crate::error::{Halt, TraceError};
 use crate::status::StatusBook;
@@ -17,12 +19,37 @@ use tokio::sync::watch;
 /// The job running on this cell, if any, and the switch that halts it.
 type Running = Option<(String, watch::Sender<Option<Halt>>)>;
 
+/// When this cell's session last lost the router, and how long it was without it (`None` while
+/// it still is).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkLoss {
+    pub at: Instant,
+    pub lasted: Option<Duration>,
+}
+
+/// A failed job's `reason`, with the link loss added when it came after the job `started`.
+pub fn with_link_loss(reason: &str, loss: Option<LinkLoss>, started: Instant) -> String {
+    match loss {
+        Some(loss) if loss.at >= started => {
+            let lasted = loss
+                .lasted
+                .map(|d| format!(" for {:.1} s", d.as_secs_f64()))
+                .unwrap_or_default();
+            format!(
+                "{reason} (this cell's kinematics lost its link to the router during the job{lasted}: what it sent the arm meanwhile went nowhere)"
+            )
+        }
+        _ => reason.to_string(),
+    }
+}
+
 /// A cell's jobs. Shared by the service's tasks.
 pub struct Jobs {
     tracer: Arc<Tracer>,
     running: Mutex<Running>,
     results: Publisher<TraceResult>,
     book: Arc<Mutex<StatusBook>>,
+    link_loss: Mutex<Option<LinkLoss>>,
 }
 
 fn refuse(reason: String) -> Ack {
@@ -48,7 +75,24 @@ impl Jobs {
             running: Mutex::new(None),
             results,
             book,
+            link_loss: Mutex::new(None),
         })
+    }
+
+    /// This cell's session was found without a router at `at` (the liveliness watch looks).
+    pub fn link_lost(&self, at: Instant) {
+        let mut loss = self.link_loss.lock().unwrap_or_else(|e| e.into_inner());
+        if loss.is_none_or(|l| l.lasted.is_some()) {
+            *loss = Some(LinkLoss { at, lasted: None });
+        }
+    }
+
+    /// This cell's session was found linked at `at`: a loss still open ends.
+    pub fn link_back(&self, at: Instant) {
+        let mut loss = self.link_loss.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(l) = loss.as_mut().filter(|l| l.lasted.is_none()) {
+            l.lasted = Some(at.saturating_duration_since(l.at));
+        }
     }
 
     /// The job running now, if one is.
@@ -94,9 +138,10 @@ impl Jobs {
             tokio::spawn(async move { tracer::trace(&tracer, &job, mode, region, halt).await })
         };
         let jobs = self.clone();
+        let started = Instant::now();
         // The trace runs in a task of its own, supervised: if it panics, the job still ends.
         tokio::spawn(async move {
-            let result = match traced.await {
+            let mut result = match traced.await {
                 Ok(result) => result,
                 Err(e) => {
                     let error = TraceError::Panicked(e.to_string());
@@ -113,6 +158,10 @@ impl Jobs {
                     }
                 }
             };
+            if !result.success {
+                let loss = *jobs.link_loss.lock().unwrap_or_else(|e| e.into_inner());
+                result.reason = with_link_loss(&result.reason, loss, started);
+            }
             jobs.ended(result).await;
         });
         ACCEPTED
@@ -167,5 +216,38 @@ impl Jobs {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_jobs_reason_tells_of_a_link_loss_during_it_only() {
+        let started = Instant::now();
+        let watchdog = "arm: watchdog: no command for 0.201 s during trajectory 7";
+        assert_eq!(with_link_loss(watchdog, None, started), watchdog);
+        let before = LinkLoss {
+            at: started - Duration::from_secs(60),
+            lasted: Some(Duration::from_secs(3)),
+        };
+        assert_eq!(with_link_loss(watchdog, Some(before), started), watchdog);
+        let during = LinkLoss {
+            at: started + Duration::from_secs(10),
+            lasted: Some(Duration::from_millis(9400)),
+        };
+        let told = with_link_loss(watchdog, Some(during), started);
+        assert!(told.starts_with(watchdog), "{told}");
+        assert!(
+            told.contains("lost its link to the router during the job for 9.4 s"),
+            "{told}"
+        );
+        let open = LinkLoss {
+            lasted: None,
+            ..during
+        };
+        let told = with_link_loss(watchdog, Some(open), started);
+        assert!(told.contains("during the job: what it sent"), "{told}");
     }
 }
