@@ -75,7 +75,7 @@ fn frame_of(color_rgb: Vec<u8>, depth: &[u16], k: &Intrinsics, depth_scale_m: f6
         width: k.width,
         height: k.height,
         color_rgb8: color_rgb.into(),
-        depth_u16le: edgetrace_proto::depth_bytes(&depth),
+        depth_u16le: edgetrace_proto::depth_bytes(depth),
         depth_scale_m,
         // No arm: the camera frame is the base frame.
         t_base_camera: Some(identity_pose()),
