@@ -19,26 +19,14 @@ use tokio::sync::watch;
 /// The job running on this cell, if any, and the switch that halts it.
 type Running = Option<(String, watch::Sender<Option<Halt>>)>;
 
-/// When this cell's session last lost the router, and how long it was without it (`None` while
-/// it still is).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LinkLoss {
-    pub at: Instant,
-    pub lasted: Option<Duration>,
-}
-
-/// A failed job's `reason`, with the link loss added when it came after the job `started`.
-pub fn with_link_loss(reason: &str, loss: Option<LinkLoss>, started: Instant) -> String {
-    match loss {
-        Some(loss) if loss.at >= started => {
-            let lasted = loss
-                .lasted
-                .map(|d| format!(" for {:.1} s", d.as_secs_f64()))
-                .unwrap_or_default();
-            format!(
-                "{reason} (this cell's kinematics lost its link to the router during the job{lasted}: what it sent the arm meanwhile went nowhere)"
-            )
-        }
+/// A failed job's `reason`, with a note when this cell's session was found without the router
+/// (`unlinked_at`, the last time) after the job `started`. How long the link was down is not
+/// said: the data session notices a router that went only when its lease runs out.
+pub fn with_link_loss(reason: &str, unlinked_at: Option<Instant>, started: Instant) -> String {
+    match unlinked_at {
+        Some(at) if at >= started => format!(
+            "{reason} (this cell's kinematics lost its link to the router during the job: what it sent the arm meanwhile went nowhere)"
+        ),
         _ => reason.to_string(),
     }
 }
@@ -49,7 +37,8 @@ pub struct Jobs {
     running: Mutex<Running>,
     results: Publisher<TraceResult>,
     book: Arc<Mutex<StatusBook>>,
-    link_loss: Mutex<Option<LinkLoss>>,
+    /// When this cell's session was last found without a router.
+    unlinked_at: Mutex<Option<Instant>>,
 }
 
 fn refuse(reason: String) -> Ack {
@@ -75,24 +64,13 @@ impl Jobs {
             running: Mutex::new(None),
             results,
             book,
-            link_loss: Mutex::new(None),
+            unlinked_at: Mutex::new(None),
         })
     }
 
     /// This cell's session was found without a router at `at` (the liveliness watch looks).
-    pub fn link_lost(&self, at: Instant) {
-        let mut loss = self.link_loss.lock().unwrap_or_else(|e| e.into_inner());
-        if loss.is_none_or(|l| l.lasted.is_some()) {
-            *loss = Some(LinkLoss { at, lasted: None });
-        }
-    }
-
-    /// This cell's session was found linked at `at`: a loss still open ends.
-    pub fn link_back(&self, at: Instant) {
-        let mut loss = self.link_loss.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(l) = loss.as_mut().filter(|l| l.lasted.is_none()) {
-            l.lasted = Some(at.saturating_duration_since(l.at));
-        }
+    pub fn unlinked(&self, at: Instant) {
+        *self.unlinked_at.lock().unwrap_or_else(|e| e.into_inner()) = Some(at);
     }
 
     /// The job running now, if one is.
@@ -159,8 +137,8 @@ impl Jobs {
                 }
             };
             if !result.success {
-                let loss = *jobs.link_loss.lock().unwrap_or_else(|e| e.into_inner());
-                result.reason = with_link_loss(&result.reason, loss, started);
+                let unlinked_at = *jobs.unlinked_at.lock().unwrap_or_else(|e| e.into_inner());
+                result.reason = with_link_loss(&result.reason, unlinked_at, started);
             }
             jobs.ended(result).await;
         });
@@ -228,26 +206,14 @@ mod tests {
         let started = Instant::now();
         let watchdog = "arm: watchdog: no command for 0.201 s during trajectory 7";
         assert_eq!(with_link_loss(watchdog, None, started), watchdog);
-        let before = LinkLoss {
-            at: started - Duration::from_secs(60),
-            lasted: Some(Duration::from_secs(3)),
-        };
+        let before = started - Duration::from_secs(60);
         assert_eq!(with_link_loss(watchdog, Some(before), started), watchdog);
-        let during = LinkLoss {
-            at: started + Duration::from_secs(10),
-            lasted: Some(Duration::from_millis(9400)),
-        };
+        let during = started + Duration::from_secs(10);
         let told = with_link_loss(watchdog, Some(during), started);
         assert!(told.starts_with(watchdog), "{told}");
         assert!(
-            told.contains("lost its link to the router during the job for 9.4 s"),
+            told.contains("lost its link to the router during the job"),
             "{told}"
         );
-        let open = LinkLoss {
-            lasted: None,
-            ..during
-        };
-        let told = with_link_loss(watchdog, Some(open), started);
-        assert!(told.contains("during the job: what it sent"), "{told}");
     }
 }

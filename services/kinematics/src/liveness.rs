@@ -157,9 +157,8 @@ pub async fn watch(bus: Bus, jobs: Arc<Jobs>, lost_after: Duration) {
                 Vec::new()
             });
         let linked = bus.linked().await;
-        match linked {
-            true => jobs.link_back(Instant::now()),
-            false => jobs.link_lost(Instant::now()),
+        if !linked {
+            jobs.unlinked(Instant::now());
         }
         for gone in tokens.judge(bus.cell(), &answer, linked, Instant::now()) {
             match jobs.running() {
