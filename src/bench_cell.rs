@@ -25,13 +25,18 @@ use std::time::{Duration, Instant};
 /// The demo's cell, and the first of the copies.
 pub const CELL: &str = "cell-1";
 /// A cell's services, each a process.
-const SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
+pub const SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
 /// How long a gateway or cell may take to come up (a replaying camera decodes its folder first).
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(180);
 /// How long one trace job may take.
 const JOB_TIMEOUT: Duration = Duration::from_secs(180);
 /// Fewer recorded frames than this cannot stand in for a trace.
 const MIN_RECORDED_FRAMES: usize = 10;
+
+/// The process of `cell`'s `service`, as [`Cells::start`] names it.
+pub fn process_name(cell: &str, service: &str) -> String {
+    format!("{cell}-{service}")
+}
 
 /// A cell's frames recorded for replay, and the cell file they were recorded with.
 pub struct Recorded {
@@ -257,7 +262,7 @@ impl Cells {
             std::fs::write(&file, cell_file(recorded, name, &zenoh, &settings)?)?;
             for service in SERVICES {
                 processes.spawn(
-                    &format!("{name}-{service}"),
+                    &process_name(name, service),
                     &[
                         OsStr::new(service),
                         OsStr::new("--config"),

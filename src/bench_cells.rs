@@ -10,7 +10,8 @@
 //! largest N at which every cell kept up.
 
 use crate::bench::percentile;
-use crate::bench_cell::{self, CellSettings, Cells};
+use crate::bench_cell::{self, CellSettings, Cells, Processes};
+use crate::cpu_time::process_cpu_ms;
 use edgetrace_bus::{Bus, BusConfig};
 use serde_json::{Value, json};
 use std::path::PathBuf;
@@ -79,12 +80,73 @@ impl CellRun {
     }
 }
 
+/// The processes of a run by what they are: the gateway, and each service of every cell.
+fn process_groups(cells: &Cells) -> Vec<(&'static str, Vec<String>)> {
+    let mut groups = vec![("gateway", vec!["gateway".to_string()])];
+    for service in bench_cell::SERVICES {
+        let names = cells
+            .names
+            .iter()
+            .map(|cell| bench_cell::process_name(cell, service))
+            .collect();
+        groups.push((service, names));
+    }
+    groups
+}
+
+/// Each group's CPU time so far, milliseconds.
+fn cpu_ms(processes: &Processes, groups: &[(&str, Vec<String>)]) -> anyhow::Result<Vec<f64>> {
+    groups
+        .iter()
+        .map(|(_, names)| {
+            names.iter().try_fold(0.0, |sum, name| {
+                let pid = processes
+                    .pid(name)
+                    .ok_or_else(|| anyhow::anyhow!("no process {name}"))?;
+                Ok(sum + process_cpu_ms(&pid.to_string())?)
+            })
+        })
+        .collect()
+}
+
+/// What the run cost the host, in cores (CPU seconds per second): each service per cell, the
+/// gateway, and all of it per cell.
+fn cpu_cores(
+    groups: &[(&str, Vec<String>)],
+    before: &[f64],
+    after: &[f64],
+    wall: Duration,
+    cells: usize,
+) -> Value {
+    let mut cores = serde_json::Map::new();
+    let mut total = 0.0;
+    for (((name, members), b), a) in groups.iter().zip(before).zip(after) {
+        let used = (a - b) / 1e3 / wall.as_secs_f64();
+        total += used;
+        // A cell's service: its mean over the cells; the gateway: all of it.
+        let share = if *name == "gateway" {
+            used
+        } else {
+            used / members.len() as f64
+        };
+        cores.insert((*name).to_string(), json!(share));
+    }
+    cores.insert("per_cell".into(), json!(total / cells as f64));
+    Value::Object(cores)
+}
+
+/// How each cell's detector did over a run of `n` cells, and what the run cost in cores.
+struct Tried {
+    runs: Vec<CellRun>,
+    cpu_cores: Value,
+}
+
 /// Runs `n` cells for `seconds`; how each cell's detector did.
 async fn try_cells(
     args: &CellsArgs,
     recorded: &bench_cell::Recorded,
     n: usize,
-) -> anyhow::Result<Vec<CellRun>> {
+) -> anyhow::Result<Tried> {
     let settings = CellSettings {
         cells: n,
         camera_rate_hz: CAMERA_RATE_HZ,
@@ -98,7 +160,9 @@ async fn try_cells(
     };
     let bus = Bus::open(&config, &bench_cell::CELL.parse()?).await?;
     let duration = Duration::from_secs_f64(args.seconds);
-    let until = Instant::now() + duration;
+    let groups = process_groups(&cells);
+    let (started, cpu_before) = (Instant::now(), cpu_ms(&cells.processes, &groups)?);
+    let until = started + duration;
     let mut running = Vec::new();
     for name in &cells.names {
         let (bus, cell, http) = (
@@ -130,9 +194,11 @@ async fn try_cells(
         });
     }
     cells.processes.check_alive()?;
+    let cpu_after = cpu_ms(&cells.processes, &groups)?;
+    let cpu_cores = cpu_cores(&groups, &cpu_before, &cpu_after, started.elapsed(), n);
     bus.close().await;
     drop(cells);
-    Ok(runs)
+    Ok(Tried { runs, cpu_cores })
 }
 
 pub async fn run(args: CellsArgs) -> anyhow::Result<bool> {
@@ -144,7 +210,7 @@ pub async fn run(args: CellsArgs) -> anyhow::Result<bool> {
     let mut best = 0;
     let mut tried = Vec::new();
     for n in args.min..=args.max {
-        let runs = try_cells(&args, &recorded, n).await?;
+        let Tried { runs, cpu_cores } = try_cells(&args, &recorded, n).await?;
         let all = runs.iter().all(|r| r.keeps_up(args.max_age_ms));
         if !args.json {
             for r in &runs {
@@ -164,10 +230,21 @@ pub async fn run(args: CellsArgs) -> anyhow::Result<bool> {
                     }
                 );
             }
+            let shares: Vec<String> = cpu_cores
+                .as_object()
+                .into_iter()
+                .flatten()
+                .map(|(what, cores)| format!("{what} {:.3}", cores.as_f64().unwrap_or(f64::NAN)))
+                .collect();
+            println!(
+                "{n} cells  CPU, cores (a service: per cell): {}",
+                shares.join(", ")
+            );
         }
         tried.push(json!({
             "cells": n,
             "all_keep_up": all,
+            "cpu_cores": cpu_cores,
             "per_cell": runs.iter().map(|r| r.json(args.max_age_ms)).collect::<Vec<_>>(),
         }));
         if !all {

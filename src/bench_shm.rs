@@ -16,6 +16,7 @@
 //! read from the loopback socket, and the fragments joined into one buffer before decoding.
 
 use crate::bench_cell::Processes;
+use crate::cpu_time;
 use anyhow::Context;
 use edgetrace_bus::{Bus, BusConfig, Latest, keys};
 use edgetrace_camera::replay::{RecordedFrame, write_folder};
@@ -72,36 +73,8 @@ fn render_frames(dir: &Path, width: u32, height: u32) -> anyhow::Result<()> {
     write_folder(dir, &k, 0.001, &frames)
 }
 
-unsafe extern "C" {
-    fn sysconf(name: i32) -> i64;
-}
-
-/// Linux's _SC_CLK_TCK.
-const CLOCK_TICKS: i32 = 2;
-
-/// User + system CPU time of process `pid` ("self" for this one), milliseconds.
-fn process_cpu_ms(pid: &str) -> anyhow::Result<f64> {
-    let path = format!("/proc/{pid}/stat");
-    let stat = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
-    // The fields after the command name (which may hold spaces) in parentheses.
-    let rest = stat
-        .rsplit_once(')')
-        .map(|(_, rest)| rest)
-        .with_context(|| format!("{path}: no command name"))?;
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name.
-    let ticks = |i: usize| -> anyhow::Result<f64> {
-        Ok(fields
-            .get(i)
-            .with_context(|| format!("{path}: too few fields"))?
-            .parse::<f64>()?)
-    };
-    // SAFETY: sysconf takes a constant and returns a number; it has no other effect.
-    let per_second = unsafe { sysconf(CLOCK_TICKS) } as f64;
-    Ok((ticks(11)? + ticks(12)?) * 1e3 / per_second)
-}
-
-/// The next frame, its depth unpacked into values as the detector does before detecting;
+/// The next frame, its depth read as values as the detector does before detecting (in place
+/// when it can be, see [`edgetrace_proto::depth_view`]);
 /// fails within half a second, with its log, when a process of the case has exited.
 async fn receive(
     frames: &Latest<RgbdFrame>,
@@ -118,8 +91,7 @@ async fn receive(
             "no frame from the camera within {FRAME_TIMEOUT:?}"
         );
     };
-    let depth = edgetrace_proto::depth_values(&frame.depth_u16le);
-    std::hint::black_box(depth);
+    std::hint::black_box(&*edgetrace_proto::depth_view(&frame.depth_u16le));
     Ok(frame)
 }
 
@@ -175,7 +147,10 @@ async fn measure(
         receive(&frames, &mut processes).await?;
     }
     let shm_before = bus.shm_received();
-    let (camera_before, own_before) = (process_cpu_ms(&camera_pid)?, process_cpu_ms("self")?);
+    let (camera_before, own_before) = (
+        cpu_time::process_cpu_ms(&camera_pid)?,
+        cpu_time::process_cpu_ms("self")?,
+    );
     let started = Instant::now();
     let first = receive(&frames, &mut processes).await?;
     let first_sequence = first.header.map_or(0, |h| h.sequence);
@@ -187,8 +162,8 @@ async fn measure(
         received += 1;
     }
     let wall_s = started.elapsed().as_secs_f64();
-    let camera_ms = process_cpu_ms(&camera_pid)? - camera_before;
-    let own_ms = process_cpu_ms("self")? - own_before;
+    let camera_ms = cpu_time::process_cpu_ms(&camera_pid)? - camera_before;
+    let own_ms = cpu_time::process_cpu_ms("self")? - own_before;
     let in_shm = bus.shm_received() - shm_before;
     processes.check_alive()?;
     drop(processes);

@@ -11,7 +11,7 @@ use edgetrace_camera::align::align_depth_to_color;
 use edgetrace_camera::replay::{
     INTRINSICS_FILE, Recording, ReplaySource, load_color_png, load_depth_png,
 };
-use edgetrace_camera::source::FrameSource;
+use edgetrace_camera::source::{Capture, FrameSource};
 use edgetrace_detector::NormalCache;
 use edgetrace_detector::service::{DetectorSection, Method, intrinsics_from_info, observe};
 use edgetrace_optics::Intrinsics;
@@ -69,13 +69,13 @@ fn identity_pose() -> Pose {
     }
 }
 
-fn frame_of(color_rgb: Vec<u8>, depth: &[u16], k: &Intrinsics, depth_scale_m: f64) -> RgbdFrame {
+fn frame_of(capture: Capture, k: &Intrinsics, depth_scale_m: f64) -> RgbdFrame {
     RgbdFrame {
         header: None,
         width: k.width,
         height: k.height,
-        color_rgb8: color_rgb.into(),
-        depth_u16le: edgetrace_proto::depth_bytes(depth),
+        color_rgb8: capture.color_rgb,
+        depth_u16le: capture.depth_u16le,
         depth_scale_m,
         // No arm: the camera frame is the base frame.
         t_base_camera: Some(identity_pose()),
@@ -112,8 +112,7 @@ fn load_pair(color: &Path, depth: &Path, intrinsics: &Path) -> anyhow::Result<In
     Ok(Input {
         name,
         frame: frame_of(
-            color_rgb,
-            &aligned,
+            Capture::new(color_rgb, &aligned),
             &recording.color,
             recording.depth_scale_m,
         ),
@@ -134,7 +133,7 @@ fn capture_all(
             let capture = source.capture(&Isometry3::identity())?;
             Ok(Input {
                 name: format!("{prefix}{i:03}"),
-                frame: frame_of(capture.color_rgb, &capture.depth, &k, scale),
+                frame: frame_of(capture, &k, scale),
                 intrinsics: k.clone(),
             })
         })

@@ -14,6 +14,7 @@ mod bench_latency;
 mod bench_shm;
 mod calibrate;
 mod certs;
+mod cpu_time;
 mod demo;
 mod detect;
 mod evaluate;

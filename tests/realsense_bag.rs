@@ -197,7 +197,7 @@ async fn the_bag_plays_through_the_camera_service_with_its_intrinsics_and_edge()
     );
     let replayed = detect(
         &capture.color_rgb,
-        &capture.depth,
+        &capture.depth(),
         replay.intrinsics(),
         replay.depth_scale_m(),
     );

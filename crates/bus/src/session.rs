@@ -3,7 +3,7 @@
 //! Large messages (camera frames) go through Zenoh's shared memory between processes on one
 //! host: a publisher encodes such a message straight into a buffer of the session's SHM
 //! provider, and a subscriber on the same host reads it where it lies (the payload is one
-//! contiguous SHM slice, decoded in place). A peer on another host, or one with shared memory
+//! contiguous SHM slice, decoded in place: the message's byte fields are slices of it). A peer on another host, or one with shared memory
 //! off (`[bus] shared_memory = false`), gets the same message over the network: Zenoh falls
 //! back by itself when its SHM probe of the link fails.
 
@@ -11,12 +11,14 @@ use crate::keys::{self, CellId, Service, Topic};
 use crate::{clock, config::BusConfig};
 use edgetrace_proto::v1;
 use prost::Message;
+use prost::bytes::Bytes;
 use std::marker::PhantomData;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 use zenoh::Wait;
+use zenoh::bytes::ZBytes;
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::ConsolidationMode;
@@ -459,7 +461,7 @@ impl<M: Message + Default, H> Subscriber<M, H> {
         if payload.as_shm().is_some() {
             self.counters.shm_received.fetch_add(1, Ordering::Relaxed);
         }
-        match M::decode(&*payload.to_bytes()) {
+        match M::decode(payload_bytes(payload)) {
             Ok(message) => Some(message),
             Err(e) => {
                 let n = self.counters.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
@@ -481,6 +483,26 @@ impl<M: Message + Default> Subscriber<M, RingChannelHandler<Sample>> {
             .try_recv()
             .map_err(|_| BusError::Closed(self.key.clone()))?;
         Ok(sample.and_then(|sample| self.decode(&sample)))
+    }
+}
+
+/// A payload as `Bytes` that a message's byte fields (a frame's images) are decoded out of as
+/// shared slices, not copies: a payload in one piece (a shared-memory buffer, or a message that
+/// came in one batch) is kept alive by them; one in pieces is joined once.
+fn payload_bytes(payload: &ZBytes) -> Bytes {
+    if payload.slices().nth(1).is_none() {
+        Bytes::from_owner(OnePiece(payload.clone()))
+    } else {
+        Bytes::from(payload.to_bytes().into_owned())
+    }
+}
+
+/// A payload in one piece, lent as that piece.
+struct OnePiece(ZBytes);
+
+impl AsRef<[u8]> for OnePiece {
+    fn as_ref(&self) -> &[u8] {
+        self.0.slices().next().unwrap_or_default()
     }
 }
 

@@ -49,7 +49,7 @@ impl SurfaceNormals {
             .points
             .iter()
             .zip(&self.normals)
-            .filter(|(q, _)| (*q - p).norm() <= NORMAL_RADIUS_M)
+            .filter(|(q, _)| (*q - p).norm_squared() <= NORMAL_RADIUS_M * NORMAL_RADIUS_M)
             .map(|(_, n)| n)
             .sum();
         sum.try_normalize(1e-6)
@@ -119,12 +119,20 @@ impl EdgeMap {
             return;
         }
         let last_segment = seen.len() - 2;
+        // A vertex outside the observation's bounds grown by the gate is farther than the gate
+        // from all of it: the map behind the tool is passed over without projecting it.
+        let (low, high) = bounds(&seen);
+        let gate = Vector3::repeat(GATE_M);
+        let (low, high) = (low - gate, high + gate);
         let vertices = self
             .points
             .iter_mut()
             .zip(self.normals.iter_mut())
             .zip(self.weights.iter_mut());
         for ((p, n), w) in vertices {
+            if (0..3).any(|k| p[k] < low[k] || p[k] > high[k]) {
+                continue;
+            }
             let Some((i, f, d)) = path::project(&seen, p) else {
                 continue;
             };
@@ -153,6 +161,15 @@ impl EdgeMap {
                 .extend(std::iter::repeat_n(1.0, extension.len() - 1));
         }
     }
+}
+
+/// The least and greatest coordinates of `points` (not empty).
+fn bounds(points: &[Point3<f64>]) -> (Point3<f64>, Point3<f64>) {
+    points
+        .iter()
+        .fold((points[0], points[0]), |(low, high), p| {
+            (low.inf(p), high.sup(p))
+        })
 }
 
 #[cfg(test)]

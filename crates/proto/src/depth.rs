@@ -2,23 +2,29 @@
 //! as little-endian byte pairs, row-major.
 
 use prost::bytes::Bytes;
+use std::borrow::Cow;
 
 /// The depth values as the wire carries them.
 pub fn depth_bytes(depth: &[u16]) -> Bytes {
-    depth
-        .iter()
-        .flat_map(|d| d.to_le_bytes())
-        .collect::<Vec<u8>>()
-        .into()
+    let pairs: Vec<[u8; 2]> = depth.iter().map(|d| d.to_le_bytes()).collect();
+    pairs.into_flattened().into()
 }
 
 /// The depth values of the wire's bytes; a trailing odd byte is ignored (callers that must
 /// refuse it check the length first).
 pub fn depth_values(bytes: &[u8]) -> Vec<u16> {
-    bytes
-        .chunks_exact(2)
-        .map(|b| u16::from_le_bytes([b[0], b[1]]))
-        .collect()
+    let (pairs, _odd) = bytes.as_chunks::<2>();
+    pairs.iter().map(|&pair| u16::from_le_bytes(pair)).collect()
+}
+
+/// [`depth_values`] without a copy where it can be: on a little-endian host, bytes that start
+/// on a `u16` boundary already are the values (a frame decoded in place in shared memory).
+pub fn depth_view(bytes: &[u8]) -> Cow<'_, [u16]> {
+    let pairs = &bytes[..bytes.len() & !1];
+    match bytemuck::try_cast_slice(pairs) {
+        Ok(values) if cfg!(target_endian = "little") => Cow::Borrowed(values),
+        _ => Cow::Owned(depth_values(bytes)),
+    }
 }
 
 #[cfg(test)]
@@ -31,5 +37,22 @@ mod tests {
         let bytes = depth_bytes(&depth);
         assert_eq!(&bytes[..], &[0, 0, 1, 0, 2, 1, 255, 255]);
         assert_eq!(depth_values(&bytes), depth);
+        assert_eq!(&*depth_view(&bytes), &depth);
+    }
+
+    #[test]
+    fn a_view_is_the_values_on_a_u16_boundary_and_a_copy_off_it() {
+        let depth = [7u16, 300, 65000];
+        // A trailing odd byte is ignored either way.
+        let mut on_boundary = depth_bytes(&depth).to_vec();
+        on_boundary.push(9);
+        let mut off_boundary = vec![0u8];
+        off_boundary.extend_from_slice(&on_boundary);
+        let (view, copy) = (depth_view(&on_boundary), depth_view(&off_boundary[1..]));
+        assert_eq!((&*view, &*copy), (&depth[..], &depth[..]));
+        assert!(matches!(copy, Cow::Owned(_)));
+        if cfg!(target_endian = "little") {
+            assert!(matches!(view, Cow::Borrowed(_)));
+        }
     }
 }

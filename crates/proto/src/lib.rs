@@ -17,7 +17,9 @@ mod geometry;
 mod trajectory;
 mod vocab;
 
-pub use depth::{depth_bytes, depth_values};
+pub use depth::{depth_bytes, depth_values, depth_view};
 pub use geometry::{isometry_from_pose, point_from_vec3, pose_from_isometry, vec3_from_point};
+/// The buffer type of a message's byte fields (a frame's images).
+pub use prost::bytes::Bytes;
 pub use trajectory::{timed_points, trajectory_points};
 pub use vocab::UnknownName;

@@ -439,12 +439,12 @@ impl FrameSource for RealSenseSource {
             depth.height()
         );
         let color_rgb = packed(&color, Rs2Format::Rgb8, 3).context("colour frame")?;
-        let depth = packed(&depth, Rs2Format::Z16, 2)
+        let depth: Vec<u16> = packed(&depth, Rs2Format::Z16, 2)
             .context("aligned depth frame")?
             .chunks_exact(2)
             .map(|b| u16::from_ne_bytes([b[0], b[1]]))
             .collect();
-        Ok(Capture { color_rgb, depth })
+        Ok(Capture::new(color_rgb, &depth))
     }
 }
 
@@ -632,11 +632,11 @@ mod tests {
                 println!("5 frames in {:?}", started.elapsed());
                 for f in &frames {
                     assert_eq!(f.color_rgb.len(), 640 * 480 * 3);
-                    assert_eq!(f.depth.len(), 640 * 480);
+                    assert_eq!(f.depth().len(), 640 * 480);
                 }
                 // The recording holds two depth frames to its one colour frame; librealsense's
                 // syncer pairs the colour frame with either as the loop comes round.
-                let depths: BTreeSet<&Vec<u16>> = frames.iter().map(|f| &f.depth).collect();
+                let depths: BTreeSet<Vec<u16>> = frames.iter().map(Capture::depth).collect();
                 assert!(depths.len() <= 2, "{} different depth images", depths.len());
                 // The colour frame is the recording's one colour frame, as the replay folder has it.
                 let replay = ReplaySource::open(&office()).unwrap();
@@ -663,7 +663,7 @@ mod tests {
                 ))
                 .unwrap();
                 let pose = Isometry3::identity();
-                let by_librealsense = bag.capture(&pose).unwrap().depth;
+                let by_librealsense = bag.capture(&pose).unwrap().depth();
                 let folder = tempfile::tempdir().unwrap();
                 for file in ["intrinsics.json", "color_000.png", "depth_001.png"] {
                     std::fs::copy(office().join(file), folder.path().join(file)).unwrap();
@@ -672,7 +672,7 @@ mod tests {
                     .unwrap()
                     .capture(&pose)
                     .unwrap()
-                    .depth;
+                    .depth();
                 let differing: Vec<(usize, u16, u16)> = by_librealsense
                     .iter()
                     .zip(&by_replay)

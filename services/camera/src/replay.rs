@@ -451,7 +451,7 @@ impl ReplaySource {
                     recording.depth_scale_m,
                 )
             };
-            frames.push(Capture { color_rgb, depth });
+            frames.push(Capture::new(color_rgb, &depth));
         }
         let poses = load_poses(dir, frames.len())?;
         Ok(Self {
@@ -559,17 +559,17 @@ mod tests {
         let frames: Vec<Capture> = (0..3).map(|_| source.capture(&pose).unwrap()).collect();
         for f in &frames {
             assert_eq!(f.color_rgb.len(), 640 * 480 * 3);
-            assert_eq!(f.depth.len(), 640 * 480);
+            assert_eq!(f.depth().len(), 640 * 480);
         }
-        assert_eq!(frames[0].depth, frames[2].depth, "replay does not loop");
-        assert_ne!(frames[0].depth, frames[1].depth);
+        assert_eq!(frames[0].depth(), frames[2].depth(), "replay does not loop");
+        assert_ne!(frames[0].depth(), frames[1].depth());
         // Both depth frames pair with the one colour frame.
         assert_eq!(frames[0].color_rgb, frames[1].color_rgb);
 
         let raw =
             load_depth_png(&office().join("depth_000.png"), &source.recording().depth).unwrap();
         let (raw_fraction, aligned_fraction) =
-            (nonzero_fraction(&raw), nonzero_fraction(&frames[0].depth));
+            (nonzero_fraction(&raw), nonzero_fraction(&frames[0].depth()));
         println!(
             "office depth_000: raw depth non-zero on {:.1}% of depth pixels, aligned on {:.1}% \
              of colour pixels",
@@ -587,7 +587,7 @@ mod tests {
         let mut source = ReplaySource::open(&office()).unwrap();
         let recording = source.recording().clone();
         let raw = load_depth_png(&office().join("depth_000.png"), &recording.depth).unwrap();
-        let aligned = source.capture(&Isometry3::identity()).unwrap().depth;
+        let aligned = source.capture(&Isometry3::identity()).unwrap().depth();
 
         // The extrinsics as stored, applied the way rs2_transform_point_to_point does.
         let json: serde_json::Value =
@@ -686,14 +686,14 @@ mod tests {
         let (capture, taken) = source
             .capture_at(&Isometry3::identity(), &pose(0.09, 0.1))
             .unwrap();
-        assert_eq!(capture.depth, frames[2].depth);
+        assert_eq!(capture.depth(), frames[2].depth);
         assert_eq!(capture.color_rgb, frames[2].color_rgb);
         let taken = taken.expect("the recorded pose");
         assert!((taken.translation.vector - pose(0.1, 0.0).translation.vector).norm() < 1e-12);
         let (capture, _) = source
             .capture_at(&Isometry3::identity(), &pose(0.0, 0.0))
             .unwrap();
-        assert_eq!(capture.depth, frames[0].depth);
+        assert_eq!(capture.depth(), frames[0].depth);
 
         // A pose file that does not match the frames is an error naming it.
         std::fs::write(

@@ -368,8 +368,8 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                     header: Some(frame_header.next(stamp)),
                     width,
                     height,
-                    color_rgb8: capture.color_rgb.into(),
-                    depth_u16le: edgetrace_proto::depth_bytes(&capture.depth),
+                    color_rgb8: capture.color_rgb,
+                    depth_u16le: capture.depth_u16le,
                     depth_scale_m,
                     t_base_camera: Some(pose_from_isometry(&taken_at.unwrap_or(t_base_camera))),
                 };
@@ -543,7 +543,7 @@ mod tests {
             f64::from(frame.color_rgb[(middle as isize + 3 * (dv * 424 + du)) as usize])
         };
         assert!((at(-4, -4) - at(4, -4)).abs() > 100.0);
-        assert!((299..=301).contains(&frame.depth[120 * 424 + 212]));
+        assert!((299..=301).contains(&frame.depth()[120 * 424 + 212]));
         let e = open_err(&with(board.clone(), "loud"));
         assert!(
             e.contains("[camera.sim] color_noise") && e.contains("\"loud\""),

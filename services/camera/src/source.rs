@@ -4,14 +4,31 @@
 //! streams a live D435.
 
 use edgetrace_optics::Intrinsics;
+use edgetrace_proto::Bytes;
 use edgetrace_sim::{Checkerboard, NoiseModel, RenderedFrame, Scene};
 use nalgebra::{Isometry3, Point3};
 
-/// One capture: row-major RGB8 and depth in `depth_scale_m` units (0 = no data).
+/// One capture in the form a frame carries it: row-major RGB8, and depth in `depth_scale_m`
+/// units (0 = no data) as [`edgetrace_proto::depth_bytes`] packs it. A clone shares the
+/// buffers, so a recording keeps its frames in this form and plays them without a copy.
 #[derive(Debug, Clone)]
 pub struct Capture {
-    pub color_rgb: Vec<u8>,
-    pub depth: Vec<u16>,
+    pub color_rgb: Bytes,
+    pub depth_u16le: Bytes,
+}
+
+impl Capture {
+    pub fn new(color_rgb: Vec<u8>, depth: &[u16]) -> Self {
+        Self {
+            color_rgb: color_rgb.into(),
+            depth_u16le: edgetrace_proto::depth_bytes(depth),
+        }
+    }
+
+    /// The depth values.
+    pub fn depth(&self) -> Vec<u16> {
+        edgetrace_proto::depth_values(&self.depth_u16le)
+    }
 }
 
 pub trait FrameSource: Send {
@@ -111,9 +128,6 @@ impl FrameSource for SimSource {
             self.frames,
         );
         self.frames += 1;
-        Ok(Capture {
-            color_rgb,
-            depth: depth_mm,
-        })
+        Ok(Capture::new(color_rgb, &depth_mm))
     }
 }

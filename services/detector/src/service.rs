@@ -93,7 +93,7 @@ pub fn observe(
                 frame.depth_u16le.len()
             ));
         }
-        let depth = edgetrace_proto::depth_values(&frame.depth_u16le);
+        let depth = edgetrace_proto::depth_view(&frame.depth_u16le);
         let image = ImageView {
             width: frame.width,
             height: frame.height,

@@ -4,12 +4,13 @@
 //! complete (summary and footer written) before the job's end is stored, so a job that has
 //! ended has a recording that can be downloaded at once.
 //!
-//! One async task forwards what the cell publishes to a writer thread (PNG encoding and zstd
-//! compression stay off the runtime). The thread keeps every progress report, command and
-//! result, the arm state at [`ARM_STATE_HZ`], each frame the detector found an edge in at most
-//! once per `frame_interval_s` (with its observation), and the other observations at
-//! [`OBSERVATION_HZ`]. Frames come latest-only and the task takes (and decodes) the newest only
-//! when an observation arrives and a frame is due, about one a second instead of thirty: the
+//! One async task picks what is kept of what the cell publishes and hands it to a writer
+//! thread (PNG encoding and zstd compression stay off the runtime). It keeps every progress
+//! report, command and result, the arm's (and a base's) newest state at [`ARM_STATE_HZ`], each
+//! frame the detector found an edge in at most once per `frame_interval_s` (with its
+//! observation), and the other observations at [`OBSERVATION_HZ`]. States and frames come
+//! latest-only and are taken (and decoded) only when due: the task takes the newest frame when
+//! an observation arrives and a frame is due, about one a second instead of thirty, since the
 //! frame an observation was found in is nearly always the newest when it arrives.
 
 use edgetrace_bus::{Bus, CellId, keys};
@@ -24,6 +25,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::sync::oneshot;
+use tokio::time::MissedTickBehavior;
 
 /// How often the arm state is kept.
 pub const ARM_STATE_HZ: f64 = 10.0;
@@ -144,10 +146,15 @@ impl Recorder {
         let (stop, mut stopped) = oneshot::channel();
         let task = tokio::spawn(async move {
             let mut matcher = FrameMatcher::new(FRAMES_REMEMBERED, interval_ns);
-            loop {
-                let entry = tokio::select! {
+            let mut observation_rate = RateLimit::new((1e9 / OBSERVATION_HZ) as u64);
+            // The arm's and the base's states come latest-only and are taken when due: the
+            // other nine in ten are never decoded or handed to the writer.
+            let mut states_due = tokio::time::interval(Duration::from_secs_f64(1.0 / ARM_STATE_HZ));
+            states_due.set_missed_tick_behavior(MissedTickBehavior::Skip);
+            'recording: loop {
+                let entries: Result<Vec<Entry>, _> = tokio::select! {
                     _ = &mut stopped => break,
-                    m = info.recv() => m.map(Entry::Info),
+                    m = info.recv() => m.map(|m| vec![Entry::Info(m)]),
                     m = edge.recv() => m.and_then(|observation| {
                         if matcher.wants_frame(&observation)
                             && let Some(frame) = frames.take_newest()?
@@ -155,18 +162,29 @@ impl Recorder {
                             matcher.frame(frame);
                         }
                         let frame = matcher.observation(&observation);
-                        Ok(Entry::Edge(observation, frame))
+                        // Kept with its frame, or else at OBSERVATION_HZ.
+                        let t = stamp(observation.header.as_ref(), now_ns());
+                        let kept = frame.is_some() || observation_rate.admit(t);
+                        Ok(kept.then(|| Entry::Edge(observation, frame)).into_iter().collect())
                     }),
-                    m = arm.recv() => m.map(Entry::Arm),
-                    m = command.recv() => m.map(Entry::Command),
-                    m = base.recv() => m.map(Entry::Base),
-                    m = progress.recv() => m.map(Entry::Progress),
-                    m = result.recv() => m.map(Entry::Result),
+                    _ = states_due.tick() => arm.take_newest().and_then(|arm_state| {
+                        let base_state = base.take_newest()?;
+                        Ok(arm_state
+                            .map(Entry::Arm)
+                            .into_iter()
+                            .chain(base_state.map(Entry::Base))
+                            .collect())
+                    }),
+                    m = command.recv() => m.map(|m| vec![Entry::Command(m)]),
+                    m = progress.recv() => m.map(|m| vec![Entry::Progress(m)]),
+                    m = result.recv() => m.map(|m| vec![Entry::Result(m)]),
                 };
-                match entry {
-                    Ok(entry) => {
-                        if send.send((now_ns(), entry)).is_err() {
-                            break; // the writer gave up; its error is reported below
+                match entries {
+                    Ok(entries) => {
+                        for entry in entries {
+                            if send.send((now_ns(), entry)).is_err() {
+                                break 'recording; // the writer gave up; its error is reported below
+                            }
                         }
                     }
                     Err(e) => {
@@ -205,15 +223,12 @@ impl Recorder {
     }
 }
 
-/// The writer thread: decides what is kept (see the module documentation) and writes it.
+/// The writer thread: writes what the task kept (see the module documentation).
 fn write_all(
     mut w: RecordingWriter,
     cell: &CellId,
     entries: mpsc::Receiver<(u64, Entry)>,
 ) -> Result<u64, String> {
-    let mut arm_rate = RateLimit::new((1e9 / ARM_STATE_HZ) as u64);
-    let mut observation_rate = RateLimit::new((1e9 / OBSERVATION_HZ) as u64);
-    let mut base_rate = RateLimit::new((1e9 / ARM_STATE_HZ) as u64);
     let mut t_base_flange: Option<Pose> = None;
     let mut world_base_sent = false;
     for (log, entry) in entries {
@@ -229,18 +244,11 @@ fn write_all(
                     {
                         w.transform(frames::FLANGE, frames::CAMERA, &pose, log, t)?;
                     }
-                    w.edge(key.as_str(), &observation, log)
-                } else if observation_rate.admit(t) {
-                    w.edge(key.as_str(), &observation, log)
-                } else {
-                    Ok(())
                 }
+                w.edge(key.as_str(), &observation, log)
             })(),
             Entry::Arm(state) => (|| {
                 let t = stamp(state.header.as_ref(), log);
-                if !arm_rate.admit(t) {
-                    return Ok(());
-                }
                 w.project(
                     keys::arm_state(cell).as_str(),
                     "edgetrace.v1.ArmState",
@@ -270,17 +278,13 @@ fn write_all(
             }
             Entry::Base(state) => {
                 let t = stamp(state.header.as_ref(), log);
-                if base_rate.admit(t) {
-                    w.project(
-                        keys::base_state(cell).as_str(),
-                        "edgetrace.v1.BaseState",
-                        &state,
-                        log,
-                        t,
-                    )
-                } else {
-                    Ok(())
-                }
+                w.project(
+                    keys::base_state(cell).as_str(),
+                    "edgetrace.v1.BaseState",
+                    &state,
+                    log,
+                    t,
+                )
             }
             Entry::Progress(progress) => {
                 let t = stamp(progress.header.as_ref(), log);
