@@ -286,11 +286,23 @@ impl Bus {
         &self,
         topic: Topic<M>,
     ) -> Result<Subscriber<M, RingChannelHandler<Sample>>, BusError> {
+        self.subscribe_newest(topic, 1).await
+    }
+
+    /// Only the newest `depth` messages, oldest first: for a reader that must take every one of
+    /// a stream while it keeps up (a detector and its frames), so that two arriving together
+    /// (a host too busy for a moment to run the reader, or the sender, between them) cost
+    /// none, while a reader that falls behind still skips to the newest.
+    pub async fn subscribe_newest<M: Message + Default>(
+        &self,
+        topic: Topic<M>,
+        depth: usize,
+    ) -> Result<Subscriber<M, RingChannelHandler<Sample>>, BusError> {
         let key = topic.as_str().to_string();
         let subscriber = self
             .session
             .declare_subscriber(key.clone())
-            .with(RingChannel::new(1))
+            .with(RingChannel::new(depth))
             .await
             .map_err(zerr)?;
         Ok(Subscriber::new(subscriber, key, self.counters()))

@@ -186,12 +186,19 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
     serve(bus, config, shutdown).await
 }
 
+/// Frames held for the detector while it works, the newest: two, so that two frames that
+/// arrive together (the host kept the camera's sender or this reader waiting a frame period)
+/// are both detected, while a detector slower than the camera works on the newest but one.
+const FRAMES_HELD: usize = 2;
+
 /// Detects edges in the cell's frames on `bus` until `shutdown` fires, then closes the session.
 pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> anyhow::Result<()> {
     let _alive = bus.announce("detector").await?;
     let cell = bus.cell().clone();
     let info = bus.subscribe_latest(keys::camera_info(&cell)).await?;
-    let frames = bus.subscribe_latest(keys::camera_frame(&cell)).await?;
+    let frames = bus
+        .subscribe_newest(keys::camera_frame(&cell), FRAMES_HELD)
+        .await?;
     let edges = bus.publisher_latest(keys::detector_edge(&cell)).await?;
     let method_queries = bus.queryable(keys::detector_method(&cell)).await?;
     let mut method = Method::Acute;
