@@ -367,6 +367,8 @@ pub struct Seen {
     pub published_ns: u64,
     /// The detector's time on the frame, seconds.
     pub detect_s: f64,
+    /// Frames the detector had not taken when it published this one, since it started.
+    pub frames_skipped: u64,
 }
 
 impl Seen {
@@ -376,13 +378,14 @@ impl Seen {
     }
 }
 
-/// Every edge observation the cell `cell`'s detector publishes within `duration`, in order.
+/// Every edge observation the cell `cell`'s detector publishes within `duration`, in order, read
+/// for its stamps and counts only.
 pub async fn watch_observations(
     bus: &Bus,
     cell: &CellId,
     duration: Duration,
 ) -> anyhow::Result<Vec<Seen>> {
-    let edges = bus.subscribe(keys::detector_edge(cell)).await?;
+    let edges = bus.subscribe(keys::detector_edge_summary(cell)).await?;
     let deadline = tokio::time::Instant::now() + duration;
     let mut seen = Vec::new();
     loop {
@@ -396,6 +399,7 @@ pub async fn watch_observations(
                         captured_ns: header.stamp_ns,
                         published_ns: observation.published_ns,
                         detect_s: observation.detect_seconds,
+                        frames_skipped: observation.frames_skipped,
                     });
                 }
             }
@@ -404,12 +408,23 @@ pub async fn watch_observations(
     }
 }
 
-/// Frames the detector never observed between the first and the last one it did: gaps in the
-/// frame sequence.
+/// Frames the detector did not take between the first and the last observation seen, by its
+/// own count (a detector that started again in between counts from zero).
 pub fn skipped_frames(seen: &[Seen]) -> u64 {
     seen.windows(2)
-        .map(|w| w[1].sequence.saturating_sub(w[0].sequence + 1))
+        .map(|w| w[1].frames_skipped.saturating_sub(w[0].frames_skipped))
         .sum()
+}
+
+/// Observations the bench did not receive between the first and the last it did: gaps in the
+/// frame sequence of those seen that the detector's skipped frames do not account for (lost on
+/// the way to the bench, not passed over by the detector).
+pub fn missed_observations(seen: &[Seen]) -> u64 {
+    let gaps: u64 = seen
+        .windows(2)
+        .map(|w| w[1].sequence.saturating_sub(w[0].sequence + 1))
+        .sum();
+    gaps.saturating_sub(skipped_frames(seen))
 }
 
 #[cfg(test)]
@@ -417,16 +432,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn gaps_in_the_frame_sequence_are_skipped_frames() {
-        let seen = |sequence| Seen {
+    fn the_detectors_count_gives_the_skipped_frames_and_other_gaps_are_missed_observations() {
+        let seen = |sequence, frames_skipped| Seen {
             sequence,
             captured_ns: 1_000_000,
             published_ns: 6_000_000,
             detect_s: 0.002,
+            frames_skipped,
         };
-        let run: Vec<Seen> = [3, 4, 5, 8, 9, 11].into_iter().map(seen).collect();
-        assert_eq!(skipped_frames(&run), 3);
+        // The detector skipped frame 6 and 7; the bench missed the observation of frame 10.
+        let run: Vec<Seen> = [(3, 4), (4, 4), (5, 4), (8, 6), (9, 6), (11, 6)]
+            .into_iter()
+            .map(|(sequence, skipped)| seen(sequence, skipped))
+            .collect();
+        assert_eq!(skipped_frames(&run), 2);
+        assert_eq!(missed_observations(&run), 1);
         assert_eq!(skipped_frames(&run[..3]), 0);
+        assert_eq!(missed_observations(&run[..3]), 0);
         assert!((run[0].age_ms() - 5.0).abs() < 1e-9);
+        // A detector that started again counts from zero: no frames skipped from the drop.
+        let restarted = [seen(20, 9), seen(1, 0), seen(2, 0)];
+        assert_eq!(skipped_frames(&restarted), 0);
     }
 }

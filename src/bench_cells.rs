@@ -4,10 +4,11 @@
 //! frames at 848x480 and 30 fps with no rendering, its detector, kinematics and arm-driver, all
 //! separate processes, trace one job after another on one gateway, for N = 1, 2, ... until a
 //! cell's detector falls behind. A detector keeps up when no frame it observed was older than
-//! `--max-age-ms` when its observation was published and it skipped none: with latest-only
-//! delivery a frame is passed over only when the next arrives while the detector is still busy,
-//! so any gap in the observed frame sequence is the detector falling behind. `cells` is the
-//! largest N at which every cell kept up.
+//! `--max-age-ms` when its observation was published and it skipped none, by its own count of the
+//! gaps in the frames it took (`EdgeObservation.frames_skipped`): frames are held for it two
+//! deep, so a frame is passed over only when two more arrive while it is still busy. An
+//! observation that did not reach the bench is counted apart (`observations_missed`), not as the
+//! detector's. `cells` is the largest N at which every cell kept up.
 
 use crate::bench::percentile;
 use crate::bench_cell::{self, CellSettings, Cells, Processes};
@@ -55,6 +56,8 @@ struct CellRun {
     cell: String,
     observed: usize,
     skipped: u64,
+    /// Observations published that did not reach the bench (not the detector's doing).
+    missed: u64,
     p99_age_ms: f64,
     max_age_ms: f64,
     jobs: usize,
@@ -71,6 +74,7 @@ impl CellRun {
             "cell": self.cell,
             "observed": self.observed,
             "skipped": self.skipped,
+            "observations_missed": self.missed,
             "p99_age_ms": self.p99_age_ms,
             "max_age_ms": self.max_age_ms,
             "jobs": self.jobs,
@@ -187,6 +191,7 @@ async fn try_cells(
             cell,
             observed: seen.len(),
             skipped: bench_cell::skipped_frames(&seen),
+            missed: bench_cell::missed_observations(&seen),
             p99_age_ms: percentile(&ages, 99.0),
             max_age_ms: ages.iter().copied().fold(f64::NAN, f64::max),
             jobs,
@@ -215,10 +220,11 @@ pub async fn run(args: CellsArgs) -> anyhow::Result<bool> {
         if !args.json {
             for r in &runs {
                 println!(
-                    "{n} cells  {:<8} observed {:>5}  skipped {:>4}  age p99 {:>7.1} ms  max {:>7.1} ms  jobs {}/{}  {}",
+                    "{n} cells  {:<8} observed {:>5}  skipped {:>4}  missed {:>3}  age p99 {:>7.1} ms  max {:>7.1} ms  jobs {}/{}  {}",
                     r.cell,
                     r.observed,
                     r.skipped,
+                    r.missed,
                     r.p99_age_ms,
                     r.max_age_ms,
                     r.jobs_succeeded,

@@ -87,13 +87,22 @@ impl ServiceArgs {
     }
 }
 
-fn init_logging() {
+/// A service logs to stderr through a writer thread of its own, so that its loops never wait on
+/// a log write (stderr is often a file, on a disk that may be busy writing back recordings).
+/// Nothing is dropped (a full queue, 128 000 lines, waits); the guard writes out what is queued
+/// when the service ends.
+fn init_logging() -> tracing_appender::non_blocking::WorkerGuard {
+    let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+        .lossy(false)
+        .thread_name("log-writer")
+        .finish(std::io::stderr());
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(writer)
         .init();
+    guard
 }
 
 #[tokio::main]
@@ -121,7 +130,7 @@ async fn main() -> std::process::ExitCode {
         Command::Bench(bench) => bench::run(bench).await,
         Command::Certs(args) => certs::run(args),
         service => {
-            init_logging();
+            let _logs = init_logging();
             let ran = match service {
                 Command::Camera(a) => edgetrace_camera::service::run(&a.config, &a.ready()).await,
                 Command::Detector(a) => {

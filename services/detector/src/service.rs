@@ -186,6 +186,29 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
     serve(bus, config, shutdown).await
 }
 
+/// Frames of the camera's sequence the detector has not taken: the gaps in the sequence of those
+/// it took. A camera that starts again (its sequence goes back) starts a new count of gaps.
+#[derive(Debug, Default)]
+struct SkippedFrames {
+    last: Option<u64>,
+    skipped: u64,
+}
+
+impl SkippedFrames {
+    /// Notes a frame taken (its header); the frames skipped so far.
+    fn taken(&mut self, header: Option<&v1::Header>) -> u64 {
+        if let Some(sequence) = header.map(|h| h.sequence) {
+            if let Some(last) = self.last
+                && sequence > last
+            {
+                self.skipped += sequence - last - 1;
+            }
+            self.last = Some(sequence);
+        }
+        self.skipped
+    }
+}
+
 /// Frames held for the detector while it works, the newest: two, so that two frames that
 /// arrive together (the host kept the camera's sender or this reader waiting a frame period)
 /// are both detected, while a detector slower than the camera works on the newest but one.
@@ -206,6 +229,7 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
 
     let mut intrinsics: Option<Intrinsics> = None;
     let mut normals = NormalCache::default();
+    let mut skipped = SkippedFrames::default();
     loop {
         tokio::select! {
             _ = shutdown.requested() => break,
@@ -232,6 +256,7 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
             }
             frame = frames.recv() => {
                 let frame = frame.context("frame subscription")?;
+                let frames_skipped = skipped.taken(frame.header.as_ref());
                 let Some(k) = intrinsics.clone() else {
                     tracing::debug!("frame before camera info: skipped");
                     continue;
@@ -245,6 +270,7 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
                 .await?;
                 normals = cache;
                 observation.published_ns = clock::now_ns();
+                observation.frames_skipped = frames_skipped;
                 if !observation.error.is_empty() {
                     tracing::debug!("no edge: {}", observation.error);
                 }
@@ -257,4 +283,24 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
     drop(_alive);
     bus.close().await;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_in_the_sequence_of_frames_taken_are_counted_and_a_restart_is_not_one() {
+        let header = |sequence| v1::Header {
+            sequence,
+            ..Default::default()
+        };
+        let mut skipped = SkippedFrames::default();
+        let counts: Vec<u64> = [5, 6, 8, 9, 12, 2, 3]
+            .into_iter()
+            .map(|s| skipped.taken(Some(&header(s))))
+            .collect();
+        assert_eq!(counts, [0, 0, 1, 1, 3, 3, 3]);
+        assert_eq!(skipped.taken(None), 3);
+    }
 }
