@@ -3,9 +3,10 @@
 //! Large messages (camera frames) go through Zenoh's shared memory between processes on one
 //! host: a publisher encodes such a message straight into a buffer of the session's SHM
 //! provider, and a subscriber on the same host reads it where it lies (the payload is one
-//! contiguous SHM slice, decoded in place: the message's byte fields are slices of it). A peer on another host, or one with shared memory
-//! off (`[bus] shared_memory = false`), gets the same message over the network: Zenoh falls
-//! back by itself when its SHM probe of the link fails.
+//! contiguous SHM slice, decoded in place: the message's byte fields are slices of it). A peer
+//! on another host, or one with shared memory off (`[bus] shared_memory = false`), gets the
+//! same message over the network: Zenoh falls back by itself when its SHM probe of the link
+//! fails.
 
 use crate::keys::{self, CellId, Service, Topic};
 use crate::{clock, config::BusConfig};
