@@ -3,7 +3,8 @@
 //! N copies of the UR5e cell (see [`crate::bench_cell`]), each its camera replaying recorded
 //! frames at 848x480 and 30 fps with no rendering, its detector, kinematics and arm-driver, all
 //! separate processes, trace one job after another on one gateway, for N = 1, 2, ... until a
-//! cell's detector falls behind. A detector keeps up when no frame it observed was older than
+//! cell's detector falls behind. The cells' jobs are out of step ([`JOB_STAGGER`]), and the
+//! measured window begins when the last cell has started tracing. A detector keeps up when no frame it observed was older than
 //! `--max-age-ms` when its observation was published and it skipped none, by its own count of the
 //! gaps in the frames it took (`EdgeObservation.frames_skipped`): frames are held for it two
 //! deep, so a frame is passed over only when two more arrive while it is still busy. An
@@ -22,6 +23,11 @@ use std::time::{Duration, Instant};
 const CAMERA_RATE_HZ: f64 = 30.0;
 /// The goal: cells on this host.
 const GOAL_CELLS: usize = 8;
+/// How much later each cell starts its first job than the one before: cells of a plant do not
+/// start their jobs in step. A job of the replaying cell takes about 6.5 s, and jobs that start
+/// together stay together. Every cell's detector stalled for up to 300 ms at the job starts
+/// when all cells began at once (docs/performance.md).
+const JOB_STAGGER: Duration = Duration::from_millis(1300);
 
 #[derive(clap::Args)]
 pub struct CellsArgs {
@@ -164,22 +170,29 @@ async fn try_cells(
     };
     let bus = Bus::open(&config, &bench_cell::CELL.parse()?).await?;
     let duration = Duration::from_secs_f64(args.seconds);
+    // Each cell's first job starts a stagger after the one before, and the measured window
+    // begins once every cell is tracing.
+    let measured_from = Instant::now() + JOB_STAGGER * n.saturating_sub(1) as u32;
+    let until = measured_from + duration;
+    let mut tracing = Vec::new();
+    for (i, name) in cells.names.iter().enumerate() {
+        let (http, cell) = (cells.http.clone(), name.clone());
+        let first_job = Instant::now() + JOB_STAGGER * i as u32;
+        tracing.push(tokio::spawn(async move {
+            tokio::time::sleep_until(first_job.into()).await;
+            bench_cell::trace_until(&http, &cell, until).await
+        }));
+    }
+    tokio::time::sleep_until(measured_from.into()).await;
     let groups = process_groups(&cells);
     let (started, cpu_before) = (Instant::now(), cpu_ms(&cells.processes, &groups)?);
-    let until = started + duration;
     let mut running = Vec::new();
-    for name in &cells.names {
-        let (bus, cell, http) = (
-            bus.clone(),
-            name.parse::<edgetrace_bus::CellId>()?,
-            cells.http.clone(),
-        );
+    for (name, jobs) in cells.names.iter().zip(tracing) {
+        let (bus, cell) = (bus.clone(), name.parse::<edgetrace_bus::CellId>()?);
         let watch =
             tokio::spawn(
                 async move { bench_cell::watch_observations(&bus, &cell, duration).await },
             );
-        let cell = name.clone();
-        let jobs = tokio::spawn(async move { bench_cell::trace_until(&http, &cell, until).await });
         running.push((name.clone(), watch, jobs));
     }
     let mut runs = Vec::new();
