@@ -10,6 +10,15 @@ pub fn depth_bytes(depth: &[u16]) -> Bytes {
     pairs.into_flattened().into()
 }
 
+/// The wire's bytes of depth that `native` holds as `u16`s in the host's byte order (a camera
+/// SDK's Z16 buffer): `native` itself on a little-endian host, each pair swapped otherwise.
+pub fn depth_bytes_from_native(mut native: Vec<u8>) -> Bytes {
+    if cfg!(target_endian = "big") {
+        native.chunks_exact_mut(2).for_each(|pair| pair.swap(0, 1));
+    }
+    native.into()
+}
+
 /// The depth values of the wire's bytes; a trailing odd byte is ignored (callers that must
 /// refuse it check the length first).
 pub fn depth_values(bytes: &[u8]) -> Vec<u16> {
@@ -38,6 +47,13 @@ mod tests {
         assert_eq!(&bytes[..], &[0, 0, 1, 0, 2, 1, 255, 255]);
         assert_eq!(depth_values(&bytes), depth);
         assert_eq!(&*depth_view(&bytes), &depth);
+    }
+
+    #[test]
+    fn native_depth_becomes_the_wire_form() {
+        let depth = [0u16, 1, 258, 65535];
+        let native: Vec<u8> = depth.iter().flat_map(|d| d.to_ne_bytes()).collect();
+        assert_eq!(depth_bytes_from_native(native), depth_bytes(&depth));
     }
 
     #[test]

@@ -17,7 +17,7 @@ mod geometry;
 mod trajectory;
 mod vocab;
 
-pub use depth::{depth_bytes, depth_values, depth_view};
+pub use depth::{depth_bytes, depth_bytes_from_native, depth_values, depth_view};
 pub use geometry::{isometry_from_pose, point_from_vec3, pose_from_isometry, vec3_from_point};
 /// The buffer type of a message's byte fields (a frame's images).
 pub use prost::bytes::Bytes;

@@ -439,12 +439,11 @@ impl FrameSource for RealSenseSource {
             depth.height()
         );
         let color_rgb = packed(&color, Rs2Format::Rgb8, 3).context("colour frame")?;
-        let depth: Vec<u16> = packed(&depth, Rs2Format::Z16, 2)
-            .context("aligned depth frame")?
-            .chunks_exact(2)
-            .map(|b| u16::from_ne_bytes([b[0], b[1]]))
-            .collect();
-        Ok(Capture::new(color_rgb, &depth))
+        let depth = packed(&depth, Rs2Format::Z16, 2).context("aligned depth frame")?;
+        Ok(Capture {
+            color_rgb: color_rgb.into(),
+            depth_u16le: edgetrace_proto::depth_bytes_from_native(depth),
+        })
     }
 }
 
