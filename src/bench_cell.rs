@@ -21,6 +21,7 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use tokio::sync::oneshot;
 
 /// The demo's cell, and the first of the copies.
 pub const CELL: &str = "cell-1";
@@ -344,18 +345,29 @@ pub async fn run_job(http: &reqwest::Client, base: &str, cell: &str) -> anyhow::
     )
 }
 
-/// Submits trace jobs on `cell` one after the other until `until`; how many succeeded and how
-/// many ran.
-pub async fn trace_until(base: &str, cell: &str, until: Instant) -> anyhow::Result<(usize, usize)> {
+/// Submits trace jobs on `cell` one after the other, at least one, while `more()` holds when a
+/// job ends; how many succeeded and how many ran. `first_ended`, when given, is told when the
+/// first job has ended.
+pub async fn trace_jobs(
+    base: &str,
+    cell: &str,
+    mut first_ended: Option<oneshot::Sender<()>>,
+    more: impl Fn() -> bool,
+) -> anyhow::Result<(usize, usize)> {
     let http = reqwest::Client::builder()
         .timeout(Duration::from_secs(10))
         .build()?;
     let (mut succeeded, mut ran) = (0, 0);
-    while Instant::now() < until {
+    loop {
         succeeded += usize::from(run_job(&http, base, cell).await?);
         ran += 1;
+        if let Some(told) = first_ended.take() {
+            let _ = told.send(());
+        }
+        if !more() {
+            return Ok((succeeded, ran));
+        }
     }
-    Ok((succeeded, ran))
 }
 
 /// One edge observation as the bench saw it.

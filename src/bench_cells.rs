@@ -3,13 +3,14 @@
 //! N copies of the UR5e cell (see [`crate::bench_cell`]), each its camera replaying recorded
 //! frames at 848x480 and 30 fps with no rendering, its detector, kinematics and arm-driver, all
 //! separate processes, trace one job after another on one gateway, for N = 1, 2, ... until a
-//! cell's detector falls behind. The cells' jobs are out of step ([`JOB_STAGGER`]), and the
-//! measured window begins when the last cell has started tracing. A detector keeps up when no frame it observed was older than
-//! `--max-age-ms` when its observation was published and it skipped none, by its own count of the
-//! gaps in the frames it took (`EdgeObservation.frames_skipped`): frames are held for it two
-//! deep, so a frame is passed over only when two more arrive while it is still busy. An
-//! observation that did not reach the bench is counted apart (`observations_missed`), not as the
-//! detector's. `cells` is the largest N at which every cell kept up.
+//! cell's detector falls behind. The cells' jobs are out of step (`--stagger-s`; 0 starts them
+//! in step, as a fleet job does), and the measured window begins when every cell has ended its
+//! first job. A detector keeps up when no frame it observed was older than `--max-age-ms` when
+//! its observation was published and it skipped none, by its own count of the gaps in the
+//! frames it took (`EdgeObservation.frames_skipped`): frames are held for it two deep, so a
+//! frame is passed over only when two more arrive while it is still busy. An observation that
+//! did not reach the bench is counted apart (`observations_missed`), not as the detector's.
+//! `cells` is the largest N at which every cell kept up.
 
 use crate::bench::percentile;
 use crate::bench_cell::{self, CellSettings, Cells, Processes};
@@ -23,12 +24,6 @@ use std::time::{Duration, Instant};
 const CAMERA_RATE_HZ: f64 = 30.0;
 /// The goal: cells on this host.
 const GOAL_CELLS: usize = 8;
-/// How much later each cell starts its first job than the one before: cells of a plant do not
-/// start their jobs in step. A job of the replaying cell takes about 6.5 s, and jobs that start
-/// together stay together. Every cell's detector stalled for up to 300 ms at the job starts
-/// when all cells began at once (docs/performance.md).
-const JOB_STAGGER: Duration = Duration::from_millis(1300);
-
 #[derive(clap::Args)]
 pub struct CellsArgs {
     /// The most cells to try.
@@ -43,6 +38,12 @@ pub struct CellsArgs {
     /// A frame older than this when its observation is published means the detector is behind.
     #[arg(long, default_value_t = 100.0)]
     max_age_ms: f64,
+    /// How much later each cell starts its first job than the one before, seconds: cells of a
+    /// plant do not start their jobs in step. A job of the replaying cell takes about 6.5 s, and
+    /// jobs that start together stay together; 0 starts every cell's jobs at once, as a fleet
+    /// job does.
+    #[arg(long, default_value_t = 1.3)]
+    stagger_s: f64,
     /// The tool speed asked for, m/s.
     #[arg(long, default_value_t = 0.1)]
     tool_speed: f64,
@@ -170,20 +171,34 @@ async fn try_cells(
     };
     let bus = Bus::open(&config, &bench_cell::CELL.parse()?).await?;
     let duration = Duration::from_secs_f64(args.seconds);
-    // Each cell's first job starts a stagger after the one before, and the measured window
-    // begins once every cell is tracing.
-    let measured_from = Instant::now() + JOB_STAGGER * n.saturating_sub(1) as u32;
-    let until = measured_from + duration;
-    let mut tracing = Vec::new();
+    // Each cell's first job starts a stagger after the one before. The first jobs warm the
+    // cells up (a host that starts every cell at once is busy for a second or two: the cameras'
+    // first frames into fresh shared memory, the detectors' first frames, the first jobs), so
+    // the measured window begins once every cell has ended one job, and the jobs go on until
+    // it ends.
+    let stagger = Duration::from_secs_f64(args.stagger_s);
+    let (window_end, window) = tokio::sync::watch::channel(None::<Instant>);
+    let (mut tracing, mut warm_ups) = (Vec::new(), Vec::new());
     for (i, name) in cells.names.iter().enumerate() {
-        let (http, cell) = (cells.http.clone(), name.clone());
-        let first_job = Instant::now() + JOB_STAGGER * i as u32;
+        let (http, cell, window) = (cells.http.clone(), name.clone(), window.clone());
+        let first_job = Instant::now() + stagger * i as u32;
+        let (warmed, warm_up) = tokio::sync::oneshot::channel();
+        warm_ups.push(warm_up);
         tracing.push(tokio::spawn(async move {
             tokio::time::sleep_until(first_job.into()).await;
-            bench_cell::trace_until(&http, &cell, until).await
+            let more = move || window.borrow().is_none_or(|end| Instant::now() < end);
+            bench_cell::trace_jobs(&http, &cell, Some(warmed), more).await
         }));
     }
-    tokio::time::sleep_until(measured_from.into()).await;
+    for (i, warm_up) in warm_ups.into_iter().enumerate() {
+        if warm_up.await.is_err() {
+            // The cell's jobs ended before its first did: that is an error, said by the task.
+            let ended = (&mut tracing[i]).await?;
+            ended?;
+            anyhow::bail!("{}'s first job did not end", cells.names[i]);
+        }
+    }
+    window_end.send_replace(Some(Instant::now() + duration));
     let groups = process_groups(&cells);
     let (started, cpu_before) = (Instant::now(), cpu_ms(&cells.processes, &groups)?);
     let mut running = Vec::new();
@@ -223,6 +238,11 @@ pub async fn run(args: CellsArgs) -> anyhow::Result<bool> {
     anyhow::ensure!(
         args.min >= 1 && args.min <= args.max,
         "--min must be at least 1 and at most --max"
+    );
+    anyhow::ensure!(
+        args.stagger_s.is_finite() && (0.0..=60.0).contains(&args.stagger_s),
+        "--stagger-s must be within 0..60 s, got {}",
+        args.stagger_s
     );
     let recorded = bench_cell::record(&args.out, args.tool_speed).await?;
     let mut best = 0;
@@ -281,6 +301,7 @@ pub async fn run(args: CellsArgs) -> anyhow::Result<bool> {
                 "camera_rate_hz": CAMERA_RATE_HZ,
                 "max_age_ms": args.max_age_ms,
                 "seconds_per_try": args.seconds,
+                "stagger_s": args.stagger_s,
                 "shared_memory": !args.no_shared_memory,
                 "tried": tried,
             })

@@ -70,7 +70,8 @@ pub async fn run(args: LatencyArgs) -> anyhow::Result<bool> {
     eprintln!("tracing for {:.0} s", args.seconds);
     let recorder = edgetrace_kinematics::latency::record(&bus, &cell, duration);
     let observations = bench_cell::watch_observations(&bus, &cell, duration);
-    let jobs = bench_cell::trace_until(&cells.http, CELL, Instant::now() + duration);
+    let until = Instant::now() + duration;
+    let jobs = bench_cell::trace_jobs(&cells.http, CELL, None, || Instant::now() < until);
     let (latencies, observations, jobs) = tokio::join!(recorder, observations, jobs);
     let (latencies, observations, (succeeded, ran)) = (latencies?, observations?, jobs?);
     cells.processes.check_alive()?;
