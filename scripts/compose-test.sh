@@ -3,7 +3,8 @@
 # a Debian base, the real zenohd 1.10.2, the edgetrace binary `make test` built), then runs
 # docker-compose.yml for real with deploy/compose.ci.yml's changes (scripts/compose_test.py).
 # The last line printed is the JSON summary; the exit status says whether the stack's jobs,
-# fleet job, restart and security checks passed (with --strict-bars, also every fault bar).
+# fleet job, restart and security checks passed, and that no fault left a job running, ended it
+# wrongly or kept the cell from its next job (with --strict-bars, also the bars of time and wording).
 #   bash scripts/compose-test.sh [--no-faults] [--strict-bars] [--keep]
 set -euo pipefail
 cd "$(dirname "$0")/.."

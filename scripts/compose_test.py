@@ -26,7 +26,8 @@ tools' venv (PyYAML, eclipse-zenoh). Steps, each waiting on a condition with a d
    arm is still (from arm/state), when the job ends, its state and reason; then, once the
    service is back (compose's restart policy, or `docker start` after a stop), a short job on
    the cell must succeed. The bars are issue 11 part 3's (see FAULT BARS below): every miss is
-   logged as BAR MISSED, and with --strict-bars a miss fails the test.
+   logged as BAR MISSED. A job left running or not ended as it must, or a cell that does not
+   take its next job, fails the test; a bar of time or wording fails it with --strict-bars.
 8. `docker-compose down -v`, also on failure (unless --keep).
 
 The last line printed is one JSON object with what was measured.
@@ -486,18 +487,39 @@ def back_to_service(stack, base_of, token, cell, what):
     return done["state"]
 
 
+def monotonic_of(stamp):
+    """A UTC stamp (`2026-12-22T13:20:57.700319Z`, as Docker and the services' logs write them)
+    on this process's monotonic clock; None if it is not one."""
+    match = re.fullmatch(r"(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d)(?:\.(\d+))?Z", stamp)
+    if not match or stamp.startswith("0001-"):
+        return None
+    whole = datetime.datetime.strptime(match[1], "%Y-%m-%dT%H:%M:%S").replace(tzinfo=datetime.timezone.utc)
+    epoch = whole.timestamp() + float(f"0.{match[2] or 0}")
+    return epoch - (time.time() - time.monotonic())
+
+
 def died_at(container):
     """When `container`'s process last exited (Docker's State.FinishedAt), on this process's
     monotonic clock; None if Docker cannot tell."""
     out = subprocess.run(["docker", "inspect", "-f", "{{.State.FinishedAt}}", container],
                          capture_output=True, text=True)
-    stamp = out.stdout.strip()
-    match = re.fullmatch(r"(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d)(?:\.(\d+))?Z", stamp)
-    if out.returncode != 0 or not match or stamp.startswith("0001-"):
-        return None
-    whole = datetime.datetime.strptime(match[1], "%Y-%m-%dT%H:%M:%S").replace(tzinfo=datetime.timezone.utc)
-    epoch = whole.timestamp() + float(f"0.{match[2] or 0}")
-    return epoch - (time.time() - time.monotonic())
+    return monotonic_of(out.stdout.strip()) if out.returncode == 0 else None
+
+
+ANSI_ESCAPE = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def signalled_at(container, since_epoch):
+    """When `container`'s service logged that a SIGTERM reached it (`edgetrace_bus::shutdown`:
+    "SIGTERM: shutting down"), since `since_epoch`, on this process's monotonic clock; None if
+    it logged none."""
+    out = subprocess.run(["docker", "logs", "--since", f"{since_epoch:.3f}", container],
+                         capture_output=True, text=True)
+    for line in (out.stdout + out.stderr).splitlines():
+        fields = ANSI_ESCAPE.sub("", line).split()
+        if len(fields) >= 5 and fields[2:5] == ["edgetrace_bus::shutdown:", "SIGTERM:", "shutting"]:
+            return monotonic_of(fields[0])
+    return None
 
 
 def fault_row(stack, base, token, watcher, cell, service, signal):
@@ -510,19 +532,28 @@ def fault_row(stack, base, token, watcher, cell, service, signal):
         wait_for("10 s into the trace", 11, lambda: time.monotonic() - t_running >= 10, interval_s=0.1)
         container = stack.container(f"{cell}-{service}")
         t_fault = time.monotonic()
-        kill_call_ms = None
+        call_ms = None  # how long the docker call took: ("kill_call_ms" | "stop_call_ms", ms)
         if signal == "SIGKILL":
             subprocess.run(["docker", "kill", "-s", "KILL", container], check=True, capture_output=True)
             # `docker kill` takes from 0.4 s to 1.7 s to return on the loaded 2-core host, and
             # the signal lands somewhere in between: the fault's moment is when the container's
             # process died, as Docker recorded it (the restart policy leaves it until the next exit).
             t_returned = time.monotonic()
-            kill_call_ms = round((t_returned - t_fault) * 1000)
+            call_ms = ("kill_call_ms", round((t_returned - t_fault) * 1000))
             died = died_at(container)
             if died is not None and t_fault <= died <= t_returned + 0.5:
                 t_fault = died
         else:
+            called_at = time.time()
             subprocess.run(["docker", "stop", "-t", "10", container], check=True, capture_output=True)
+            # `docker stop` returns once the process has exited; the service's own log says
+            # when the SIGTERM reached it, and that is the fault's moment (Docker's delivery of
+            # the signal is not the cell's to answer for).
+            t_returned = time.monotonic()
+            call_ms = ("stop_call_ms", round((t_returned - t_fault) * 1000))
+            signalled = signalled_at(container, called_at - 1.0)
+            if signalled is not None and t_fault - 0.05 <= signalled <= t_returned:
+                t_fault = signalled
         state, reason, ended = job_end(lambda: base, jid, t_fault, 20)
         if service != "arm-driver":
             # The arm may stop only as the job ends: a second of states after that shows it still.
@@ -532,8 +563,8 @@ def fault_row(stack, base, token, watcher, cell, service, signal):
         still = arm_still_after(seen, t_fault) if service != "arm-driver" else None
         row = {"fault": what, "arm_still_ms": still, "job_end_s": ended, "job_state": state,
                "reason": reason}
-        if kill_call_ms is not None:
-            row["kill_call_ms"] = kill_call_ms
+        if call_ms is not None:
+            row[call_ms[0]] = call_ms[1]
         if state == "running":
             http("POST", f"{base}/v1/jobs/{jid}/cancel", {}, token)
             wait_job_end(base, jid, 60)
@@ -631,31 +662,35 @@ def measured(fault, run_row):
 
 
 def fault_misses(row):
-    """The bars a fault row misses, each as a short sentence (none: it met them all)."""
-    fault, misses = row["fault"], []
+    """The bars a fault row misses, as two lists of short sentences (both empty: it met them
+    all). Hard misses, which fail the test: the row could not be measured, the job was left
+    running or did not end as it must (a dead service's job `failed`, the cut's `succeeded`),
+    the cell did not take its next job. Timed misses, which fail it with --strict-bars: how
+    soon the arm was still and the job ended, and what the reason says."""
+    fault, hard, timed = row["fault"], [], []
     if "error" in row:
-        return [f"not measured: {row['error']}"]
+        return [f"not measured: {row['error']}"], []
     if row["job_state"] == "running":
-        misses.append("the job was left running")
+        hard.append("the job was left running")
     if row.get("next_job") != "succeeded":
-        misses.append(f"the next job on the cell ended {row.get('next_job')}")
+        hard.append(f"the next job on the cell ended {row.get('next_job')}")
     if fault.startswith(("SIGKILL", "SIGTERM")):
         service = fault.split(" ", 1)[1].removeprefix("cell-1-")
         if service != "arm-driver" and (row["arm_still_ms"] is None or row["arm_still_ms"] > ARM_STILL_MS):
-            misses.append(f"arm still after {row['arm_still_ms']} ms (bar {ARM_STILL_MS})")
+            timed.append(f"arm still after {row['arm_still_ms']} ms (bar {ARM_STILL_MS})")
         if row["job_end_s"] is None or row["job_end_s"] > JOB_END_S:
-            misses.append(f"job ended after {row['job_end_s']} s (bar {JOB_END_S})")
-        if row["job_state"] != "failed":
-            misses.append(f"job {row['job_state']}, not failed")
+            timed.append(f"job ended after {row['job_end_s']} s (bar {JOB_END_S})")
+        if row["job_state"] not in ("failed", "running"):
+            hard.append(f"job {row['job_state']}, not failed")
         reason = row["reason"] or ""
         wanted = "shut down" if fault == "SIGTERM cell-1-kinematics" else service
         if wanted not in reason:
-            misses.append(f"the reason does not say {wanted!r}")
-    elif fault.startswith("network cut") and row["job_state"] != "succeeded":
-        misses.append(f"after the cut the job ended {row['job_state']}, not succeeded with the cell's result")
+            timed.append(f"the reason does not say {wanted!r}")
+    elif fault.startswith("network cut") and row["job_state"] not in ("succeeded", "running"):
+        hard.append(f"after the cut the job ended {row['job_state']}, not succeeded with the cell's result")
     elif fault == "router restart" and row["job_state"] == "failed" and "router" not in (row["reason"] or ""):
-        misses.append("the job failed with a reason that does not say the router was lost")
-    return misses
+        timed.append("the job failed with a reason that does not say the router was lost")
+    return hard, timed
 
 
 # ---------------------------------------------------------------- main
@@ -667,7 +702,7 @@ def main():
     ap.add_argument("--keep", action="store_true", help="leave the stack up (no down -v)")
     ap.add_argument("--no-faults", action="store_true", help="skip the fault table")
     ap.add_argument("--strict-bars", action="store_true",
-                    help="fail when a fault row misses a bar (otherwise the table is measured and printed)")
+                    help="fail also when a fault row misses a bar of time or wording (otherwise those are measured and printed)")
     args = ap.parse_args()
 
     started = time.monotonic()
@@ -836,14 +871,19 @@ def main():
         out["error"] = summary["error"]
     print(json.dumps(out), flush=True)
     sec = summary.get("security", {})
-    misses = {row["fault"]: fault_misses(row) for row in out["faults"]}
-    misses = {fault: m for fault, m in misses.items() if m}
-    for fault, m in misses.items():
-        log(f"BAR MISSED: {fault}: {'; '.join(m)}")
+    hard_missed = timed_missed = False
+    for row in out["faults"]:
+        hard, timed = fault_misses(row)
+        if hard:
+            log(f"BAR MISSED (fails the test): {row['fault']}: {'; '.join(hard)}")
+        if timed:
+            log(f"BAR MISSED{' (fails the test)' if args.strict_bars else ''}: {row['fault']}: {'; '.join(timed)}")
+        hard_missed, timed_missed = hard_missed or bool(hard), timed_missed or bool(timed)
     fleet_rms = out["fleet"].get("rms_mm")
     ok = (
         "error" not in summary
-        and (not misses or not args.strict_bars)
+        and not hard_missed
+        and (not timed_missed or not args.strict_bars)
         and (args.no_faults or len(out["faults"]) == 10)
         and out["restart_kept_jobs"]
         and out["fleet"]["state"] == "succeeded"
