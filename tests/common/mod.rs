@@ -317,7 +317,8 @@ pub fn start_gateway(config: &Path, log: &Path, env: &[(&str, &str)]) -> Gateway
     }
 }
 
-/// Polls a job until `done` holds for it.
+/// Polls a job until `done` holds for it; fails, saying where the job got to, when it has
+/// ended without, or when `timeout` runs out.
 pub async fn wait_for_job_state(
     base: &str,
     id: &str,
@@ -325,16 +326,26 @@ pub async fn wait_for_job_state(
     done: impl Fn(&Value) -> bool,
 ) -> Value {
     let deadline = Instant::now() + timeout;
+    let mut last = Value::Null;
     loop {
         if let Ok(response) = http().get(format!("{base}/v1/jobs/{id}")).send().await
             && let Ok(job) = response.json::<Value>().await
-            && done(&job)
         {
-            return job;
+            if done(&job) {
+                return job;
+            }
+            assert!(
+                !matches!(
+                    job["state"].as_str(),
+                    Some("succeeded" | "failed" | "cancelled")
+                ),
+                "job {id} ended before it got there: {job}"
+            );
+            last = job;
         }
         assert!(
             Instant::now() < deadline,
-            "job {id} did not get there in time"
+            "job {id} did not get there in time; the last seen of it: {last}"
         );
         tokio::time::sleep(Duration::from_millis(200)).await;
     }

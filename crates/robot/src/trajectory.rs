@@ -289,6 +289,33 @@ pub fn joint_move(robot: &RobotModel, from: &[f64], to: &[f64], fraction: f64) -
         .collect()
 }
 
+/// `points`, planned to start at rest at `planned`, moved to start at `actual` instead: the
+/// offset is carried in full at the start and eased out (smoothstep, no jump in velocity or
+/// acceleration) over the first `blend_s` seconds. An arm that stopped a hair short of where
+/// its next trajectory was planned from (a real controller's final error) then starts that
+/// trajectory where it stands, which a driver checking from its measured joints accepts.
+pub fn started_from(
+    points: &[(f64, Vec<f64>)],
+    planned: &[f64],
+    actual: &[f64],
+    blend_s: f64,
+) -> Timed {
+    let offset: Vec<f64> = actual.iter().zip(planned).map(|(a, p)| a - p).collect();
+    points
+        .iter()
+        .map(|(t, q)| {
+            let s = (t / blend_s).clamp(0.0, 1.0);
+            let carried = 1.0 - s * s * (3.0 - 2.0 * s);
+            let q = q
+                .iter()
+                .zip(&offset)
+                .map(|(q, o)| q + o * carried)
+                .collect();
+            (*t, q)
+        })
+        .collect()
+}
+
 /// `points` up to time `at`, then `q_at` at `at`, then `next` (timed from `at`): a trajectory
 /// spliced at `at` into the one that continues it.
 pub fn spliced(
@@ -370,6 +397,32 @@ pub fn sampled_limit_ratios(robot: &RobotModel, start: &[f64], points: &Timed) -
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_trajectory_started_from_where_the_arm_stopped_passes_where_the_planned_start_fails() {
+        let robot = RobotModel::mover6();
+        let planned = vec![0.1, 0.2, 0.3, 0.0, 0.4, 0.0];
+        let mut goal = planned.clone();
+        goal[2] += 0.2;
+        let stretch = joint_move(&robot, &planned, &goal, 0.9);
+        // The arm stopped 0.9 mrad short on joint 2, as a CRI controller's final error did.
+        let mut actual = planned.clone();
+        actual[2] -= 0.0009;
+        let at_rest = StartState {
+            positions: &actual,
+            velocities: &[0.0; 6],
+            interval_s: 0.0,
+        };
+        assert!(check(&robot, at_rest, &stretch, 1.02).is_err());
+        let moved = started_from(&stretch, &planned, &actual, 0.5);
+        check(&robot, at_rest, &moved, 1.02).unwrap();
+        // Past the blend, the trajectory is the one planned.
+        let (end, end_planned) = (moved.last().unwrap(), stretch.last().unwrap());
+        assert_eq!(end, end_planned);
+        let first_s = moved[0].0;
+        let carried = (moved[0].1[2] - stretch[0].1[2]) / -0.0009;
+        assert!(carried > 0.9 && first_s < 0.1, "{carried} at {first_s} s");
+    }
     use super::*;
 
     fn rest(q: &[f64]) -> StartState<'_> {

@@ -27,6 +27,10 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use std::sync::atomic::AtomicU64;
 use std::time::{Duration, Instant};
 
+/// Over how long a stretch eases out the difference between where the approach was planned to
+/// end and where the arm stopped ([`trajectory::started_from`]).
+const START_BLEND_S: f64 = 0.5;
+
 /// How long to wait for the arm's first state.
 const ARM_STATE_TIMEOUT: Duration = Duration::from_secs(5);
 
@@ -302,10 +306,13 @@ async fn run(
                 map: map.take().expect("a map exists once an edge is seen"),
                 region: region_base,
             };
+            // The stretch was planned from the approach's end; a real arm stops a hair off
+            // it (its controller's final error), and the driver checks from where it stands.
+            let points = trajectory::started_from(&plan.points, &plan.start, &q, START_BLEND_S);
             let end = motion::follow(
                 tracer,
-                plan.start.clone(),
-                plan.points,
+                q.clone(),
+                points,
                 Some(along),
                 halt,
                 progress,
