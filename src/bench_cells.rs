@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 const CAMERA_RATE_HZ: f64 = 30.0;
 /// The goal: cells on this host.
 const GOAL_CELLS: usize = 8;
+
 #[derive(clap::Args)]
 pub struct CellsArgs {
     /// The most cells to try.

@@ -397,32 +397,6 @@ pub fn sampled_limit_ratios(robot: &RobotModel, start: &[f64], points: &Timed) -
 
 #[cfg(test)]
 mod tests {
-
-    #[test]
-    fn a_trajectory_started_from_where_the_arm_stopped_passes_where_the_planned_start_fails() {
-        let robot = RobotModel::mover6();
-        let planned = vec![0.1, 0.2, 0.3, 0.0, 0.4, 0.0];
-        let mut goal = planned.clone();
-        goal[2] += 0.2;
-        let stretch = joint_move(&robot, &planned, &goal, 0.9);
-        // The arm stopped 0.9 mrad short on joint 2, as a CRI controller's final error did.
-        let mut actual = planned.clone();
-        actual[2] -= 0.0009;
-        let at_rest = StartState {
-            positions: &actual,
-            velocities: &[0.0; 6],
-            interval_s: 0.0,
-        };
-        assert!(check(&robot, at_rest, &stretch, 1.02).is_err());
-        let moved = started_from(&stretch, &planned, &actual, 0.5);
-        check(&robot, at_rest, &moved, 1.02).unwrap();
-        // Past the blend, the trajectory is the one planned.
-        let (end, end_planned) = (moved.last().unwrap(), stretch.last().unwrap());
-        assert_eq!(end, end_planned);
-        let first_s = moved[0].0;
-        let carried = (moved[0].1[2] - stretch[0].1[2]) / -0.0009;
-        assert!(carried > 0.9 && first_s < 0.1, "{carried} at {first_s} s");
-    }
     use super::*;
 
     fn rest(q: &[f64]) -> StartState<'_> {
@@ -478,5 +452,26 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn a_trajectory_started_from_where_the_arm_stopped_passes_where_the_planned_start_fails() {
+        let robot = RobotModel::mover6();
+        let planned = vec![0.1, 0.2, 0.3, 0.0, 0.4, 0.0];
+        let mut goal = planned.clone();
+        goal[2] += 0.2;
+        let stretch = joint_move(&robot, &planned, &goal, 0.9);
+        // The arm stopped 0.9 mrad short on joint 2, as a CRI controller's final error did.
+        let mut actual = planned.clone();
+        actual[2] -= 0.0009;
+        assert!(check(&robot, rest(&actual), &stretch, 1.02).is_err());
+        let moved = started_from(&stretch, &planned, &actual, 0.5);
+        check(&robot, rest(&actual), &moved, 1.02).unwrap();
+        // Past the blend, the trajectory is the one planned.
+        let (end, end_planned) = (moved.last().unwrap(), stretch.last().unwrap());
+        assert_eq!(end, end_planned);
+        let first_s = moved[0].0;
+        let carried = (moved[0].1[2] - stretch[0].1[2]) / -0.0009;
+        assert!(carried > 0.9 && first_s < 0.1, "{carried} at {first_s} s");
     }
 }
