@@ -8,6 +8,7 @@
 //! edgetrace/cell/{cell}/detector/method    queryable: DetectorMethod -> Ack
 //! edgetrace/cell/{cell}/arm/state          ArmState
 //! edgetrace/cell/{cell}/arm/command        ArmCommand (trajectory | stop | keep-alive)
+//! edgetrace/cell/{cell}/arm/estop          EmergencyStop (the gateway's; the driver only stops)
 //! edgetrace/cell/{cell}/base/state         BaseState (a simulated mobile base)
 //! edgetrace/cell/{cell}/base/command       BaseCommand
 //! edgetrace/cell/{cell}/trace/start        queryable: TraceStart -> Ack
@@ -242,6 +243,10 @@ pub fn arm_state(cell: &impl Cells) -> Topic<v1::ArmState> {
 pub fn arm_command(cell: &impl Cells) -> Topic<v1::ArmCommand> {
     Topic::new(cell_key(cell, "arm/command"))
 }
+/// The gateway's e-stop: the driver treats every message on it as a stop.
+pub fn arm_estop(cell: &impl Cells) -> Topic<v1::EmergencyStop> {
+    Topic::new(cell_key(cell, "arm/estop"))
+}
 pub fn base_state(cell: &impl Cells) -> Topic<v1::BaseState> {
     Topic::new(cell_key(cell, "base/state"))
 }
@@ -274,7 +279,33 @@ pub fn alive(cell: &CellId, service: &str) -> String {
 /// Matches every liveliness token of every cell.
 pub const ALL_ALIVE: &str = "edgetrace/cell/*/alive/*";
 
-/// Splits a liveliness key `edgetrace/cell/{cell}/alive/{service}` into (cell, service).
+/// Whether a sample or query on `key` is one a subscriber or queryable declared on `declared`
+/// may take: the very key, or, where `declared` has `*` chunks (a subscriber of every cell),
+/// a key with a valid name in each of them. A key with a wildcard in it (`$*`, `*`, `**`) is
+/// never one: someone put or queried on a key expression, not on a key.
+pub fn delivers(declared: &str, key: &str) -> bool {
+    let (mut declared, mut key) = (declared.split('/'), key.split('/'));
+    loop {
+        match (declared.next(), key.next()) {
+            (None, None) => return true,
+            (Some("*"), Some(chunk)) if validate_name("key chunk", chunk).is_ok() => {}
+            (Some(want), Some(chunk)) if want == chunk && !chunk.contains('*') => {}
+            _ => return false,
+        }
+    }
+}
+
+/// The cell a concrete key `edgetrace/cell/{cell}/...` names.
+pub fn cell_of(key: &str) -> Option<CellId> {
+    let mut parts = key.split('/');
+    match (parts.next(), parts.next(), parts.next(), parts.next()) {
+        (Some(ROOT), Some("cell"), Some(cell), Some(_)) => cell.parse().ok(),
+        _ => None,
+    }
+}
+
+/// Splits a liveliness key `edgetrace/cell/{cell}/alive/{service}` into (cell, service), both
+/// valid names (a token declared on a key expression names no cell).
 pub fn parse_alive(key: &str) -> Option<(&str, &str)> {
     let mut parts = key.split('/');
     match (
@@ -285,7 +316,9 @@ pub fn parse_alive(key: &str) -> Option<(&str, &str)> {
         parts.next(),
         parts.next(),
     ) {
-        (Some(ROOT), Some("cell"), Some(cell), Some("alive"), Some(service), None) => {
+        (Some(ROOT), Some("cell"), Some(cell), Some("alive"), Some(service), None)
+            if validate_name("cell", cell).is_ok() && validate_name("service", service).is_ok() =>
+        {
             Some((cell, service))
         }
         _ => None,
@@ -303,6 +336,41 @@ mod tests {
         assert_eq!(parse_alive(&key), Some(("cell-1", "camera")));
         assert_eq!(parse_alive("edgetrace/cell/c/arm/state"), None);
         assert_eq!(parse_alive("edgetrace/cell/c/alive/x/y"), None);
+    }
+
+    #[test]
+    fn only_the_declared_key_or_concrete_keys_of_its_pattern_are_delivered() {
+        let exact = "edgetrace/cell/cell-1/arm/command";
+        assert!(delivers(exact, exact));
+        for forged in [
+            "edgetrace/cell/cell-1/arm/comm$*",
+            "edgetrace/cell/cell-1/*/command",
+            "edgetrace/cell/cell-1/arm/**",
+            "edgetrace/cell/cell-1/**",
+            "edgetrace/cell/*/arm/command",
+            "edgetrace/**",
+            "edgetrace/cell/cell-1/arm/command/x",
+            "edgetrace/cell/cell-1/arm",
+        ] {
+            assert!(!delivers(exact, forged), "{forged}");
+        }
+        let any = "edgetrace/cell/*/trace/result";
+        assert!(delivers(any, "edgetrace/cell/cell-2/trace/result"));
+        for forged in [
+            "edgetrace/cell/*/trace/result",
+            "edgetrace/cell/c$*/trace/result",
+            "edgetrace/cell/**/trace/result",
+            "edgetrace/cell/cell-2/trace/res$*",
+        ] {
+            assert!(!delivers(any, forged), "{forged}");
+        }
+        assert_eq!(
+            cell_of("edgetrace/cell/cell-2/trace/result").unwrap(),
+            "cell-2"
+        );
+        assert_eq!(cell_of("edgetrace/cell/*/trace/result"), None);
+        assert_eq!(parse_alive("edgetrace/cell/*/alive/kinematics"), None);
+        assert_eq!(parse_alive("edgetrace/cell/cell-1/alive/$*"), None);
     }
 
     #[test]

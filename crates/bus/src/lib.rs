@@ -3,8 +3,11 @@
 //! as it changes ([`liveliness`]).
 //!
 //! A payload that fails to decode is counted (see [`Bus::decode_errors`]) and logged, never a
-//! crash: subscribers skip it and wait for the next message.
+//! crash: subscribers skip it and wait for the next message. So is a sample or query that
+//! arrives on a key other than the one declared (a wildcard put, a query on `…/trace/star$*`):
+//! see [`Bus::foreign_keys`]. Who may use which key is [`access`]'s table.
 
+pub mod access;
 pub mod clock;
 pub mod config;
 pub mod keys;

@@ -15,7 +15,7 @@ use prost::Message;
 use prost::bytes::Bytes;
 use std::marker::PhantomData;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 use thiserror::Error;
 use zenoh::Wait;
@@ -97,6 +97,7 @@ pub struct Bus {
     cell: CellId,
     decode_errors: Arc<AtomicU64>,
     shm_received: Arc<AtomicU64>,
+    foreign_keys: Arc<AtomicU64>,
 }
 
 /// Keeps a service visible in the fleet registry while it lives.
@@ -129,6 +130,7 @@ impl Bus {
             cell: cell.clone(),
             decode_errors: Arc::new(AtomicU64::new(0)),
             shm_received: Arc::new(AtomicU64::new(0)),
+            foreign_keys: Arc::new(AtomicU64::new(0)),
         })
     }
 
@@ -195,6 +197,13 @@ impl Bus {
     /// Payloads that failed to decode on this session's subscribers, since it opened.
     pub fn decode_errors(&self) -> u64 {
         self.decode_errors.load(Ordering::Relaxed)
+    }
+
+    /// Samples and queries this session's subscribers and queryables dropped since it opened
+    /// because they came on a key other than the one declared: a put or query on a key
+    /// expression (`…/arm/comm$*`, `…/*/command`) that the router should have refused.
+    pub fn foreign_keys(&self) -> u64 {
+        self.foreign_keys.load(Ordering::Relaxed)
     }
 
     /// Messages this session's subscribers received in shared memory, since it opened.
@@ -313,14 +322,16 @@ impl Bus {
         Counters {
             decode_errors: self.decode_errors.clone(),
             shm_received: self.shm_received.clone(),
+            foreign_keys: self.foreign_keys.clone(),
+            foreign_logged: Arc::new(AtomicBool::new(false)),
         }
     }
 
-    /// Sends `request` as a query on `service` and decodes the first reply, as soon as it comes:
-    /// no consolidation, which would hold every reply back until all the queryables had
-    /// answered, so a queryable of a process that died and whose session the router has not
-    /// dropped yet (over UDP, until its lease runs out) would delay the live one's answer to
-    /// the timeout.
+    /// Sends `request` as a query on `service` and decodes the first reply on that very key, as
+    /// soon as it comes: no consolidation, which would hold every reply back until all the
+    /// queryables had answered, so a queryable of a process that died and whose session the
+    /// router has not dropped yet (over UDP, until its lease runs out) would delay the live
+    /// one's answer to the timeout. A reply on another key is dropped and counted.
     pub async fn query<Q: Message, R: Message + Default>(
         &self,
         service: &Service<Q, R>,
@@ -336,10 +347,19 @@ impl Bus {
             .timeout(timeout)
             .await
             .map_err(zerr)?;
-        let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
-            key: key.clone(),
-            timeout,
-        })?;
+        let reply = loop {
+            let reply = replies.recv_async().await.map_err(|_| BusError::NoReply {
+                key: key.clone(),
+                timeout,
+            })?;
+            match reply.result() {
+                Ok(sample) if sample.key_expr().as_str() != key => {
+                    let n = self.foreign_keys.fetch_add(1, Ordering::Relaxed) + 1;
+                    tracing::warn!(%key, on = %sample.key_expr(), "dropped a reply on another key; {n} so far");
+                }
+                _ => break reply,
+            }
+        };
         match reply.result() {
             Ok(sample) => R::decode(&*sample.payload().to_bytes()).map_err(|e| BusError::Decode {
                 kind: "reply",
@@ -367,7 +387,7 @@ impl Bus {
         Ok(Queryable {
             queryable,
             key,
-            decode_errors: self.decode_errors.clone(),
+            counters: self.counters(),
             _messages: PhantomData,
         })
     }
@@ -441,11 +461,33 @@ impl<M: Message> Publisher<M> {
     }
 }
 
-/// What a session's subscribers count.
+/// What a session's subscribers and queryables count.
 #[derive(Clone)]
 struct Counters {
     decode_errors: Arc<AtomicU64>,
     shm_received: Arc<AtomicU64>,
+    foreign_keys: Arc<AtomicU64>,
+    /// Whether this subscriber or queryable has logged a foreign key yet (it logs the first).
+    foreign_logged: Arc<AtomicBool>,
+}
+
+impl Counters {
+    /// Whether `key` is one the subscription or queryable on `declared` takes; one that is
+    /// not is counted, and the first of them logged.
+    fn takes(&self, declared: &str, key: &str) -> bool {
+        if keys::delivers(declared, key) {
+            return true;
+        }
+        let n = self.foreign_keys.fetch_add(1, Ordering::Relaxed) + 1;
+        if !self.foreign_logged.swap(true, Ordering::Relaxed) {
+            tracing::warn!(
+                declared,
+                key,
+                "dropped a message on a key other than the one declared (a key expression the router should have refused); {n} on this session so far, later ones counted only"
+            );
+        }
+        false
+    }
 }
 
 /// Receiving end of a subscription; the handler decides whether every message or only the
@@ -467,9 +509,13 @@ impl<M: Message + Default, H> Subscriber<M, H> {
         }
     }
 
-    /// Decodes one sample, counting and logging (not returning) a payload that is not an `M`.
-    /// A payload in shared memory is one slice, read in place.
+    /// Decodes one sample, counting and logging (not returning) a payload that is not an `M`
+    /// or that came on a key this subscription did not declare. A payload in shared memory is
+    /// one slice, read in place.
     fn decode(&self, sample: &Sample) -> Option<M> {
+        if !self.counters.takes(&self.key, sample.key_expr().as_str()) {
+            return None;
+        }
         let payload = sample.payload();
         if payload.as_shm().is_some() {
             self.counters.shm_received.fetch_add(1, Ordering::Relaxed);
@@ -552,13 +598,32 @@ impl<M: Message + Default, H: SampleChannel> Subscriber<M, H> {
             }
         }
     }
+
+    /// The next message that decodes, with the cell its key names: for a subscription of every
+    /// cell ([`keys::AnyCell`]), where the cell comes from the key the router delivered it on,
+    /// never from the message's own header.
+    pub async fn recv_from_cell(&self) -> Result<(CellId, M), BusError> {
+        loop {
+            let sample = self
+                .subscriber
+                .handler()
+                .next()
+                .await
+                .ok_or_else(|| BusError::Closed(self.key.clone()))?;
+            if let Some(message) = self.decode(&sample)
+                && let Some(cell) = keys::cell_of(sample.key_expr().as_str())
+            {
+                return Ok((cell, message));
+            }
+        }
+    }
 }
 
 /// Serves queries with typed requests (`Q`) and replies (`R`).
 pub struct Queryable<Q, R> {
     queryable: zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
     key: String,
-    decode_errors: Arc<AtomicU64>,
+    counters: Counters,
     _messages: PhantomData<fn(Q) -> R>,
 }
 
@@ -579,8 +644,9 @@ impl<Q, R: Message> Query<Q, R> {
 }
 
 impl<Q: Message + Default, R> Queryable<Q, R> {
-    /// The next query whose payload decodes as `Q`; one that does not is answered with an
-    /// error reply, counted and logged.
+    /// The next query on the declared key whose payload decodes as `Q`; one that does not
+    /// decode is answered with an error reply, counted and logged; one on a key expression
+    /// (`…/trace/star$*`) is dropped unanswered and counted.
     pub async fn recv(&self) -> Result<Query<Q, R>, BusError> {
         loop {
             let query = self
@@ -588,6 +654,9 @@ impl<Q: Message + Default, R> Queryable<Q, R> {
                 .recv_async()
                 .await
                 .map_err(|_| BusError::Closed(self.key.clone()))?;
+            if !self.counters.takes(&self.key, query.key_expr().as_str()) {
+                continue;
+            }
             let bytes = query
                 .payload()
                 .map(|p| p.to_bytes().into_owned())
@@ -601,7 +670,7 @@ impl<Q: Message + Default, R> Queryable<Q, R> {
                     });
                 }
                 Err(e) => {
-                    let n = self.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
+                    let n = self.counters.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
                     tracing::warn!(key = %self.key, "answered an undecodable query ({e}); {n} so far");
                     let message = format!("could not decode the request: {e}");
                     if let Err(e) = query.reply_err(message).await {
@@ -616,6 +685,7 @@ impl<Q: Message + Default, R> Queryable<Q, R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::keys::AnyCell;
 
     /// A frame of `width` x `height` with a pattern in both images.
     fn frame(width: u32, height: u32) -> v1::RgbdFrame {
@@ -678,6 +748,108 @@ mod tests {
         subscriber_bus.close().await;
         publisher_bus.close().await;
         (received, in_shm)
+    }
+
+    /// A session of a service (`cell-1`) and a raw Zenoh session of someone else's on loopback,
+    /// connected to it, with no router between them to refuse anything.
+    async fn service_and_raw_session() -> (Bus, zenoh::Session) {
+        let cell: CellId = "cell-1".parse().unwrap();
+        let bus = Bus::open(&BusConfig::default(), &cell).await.unwrap();
+        let endpoint = bus.listening().await[0].clone();
+        let mut config = zenoh::Config::default();
+        config
+            .insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
+            .unwrap();
+        config
+            .insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        (bus, zenoh::open(config).await.unwrap())
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn samples_and_queries_on_key_expressions_are_dropped_and_counted() {
+        let (bus, raw) = service_and_raw_session().await;
+        let cell = bus.cell().clone();
+        let commands = bus.subscribe(keys::arm_command(&cell)).await.unwrap();
+        let every = bus.subscribe(keys::trace_result(&AnyCell)).await.unwrap();
+        let starts = bus.queryable(keys::trace_start(&cell)).await.unwrap();
+        let stop = |reason: &str| v1::ArmCommand {
+            header: Some(Header::new("cell-1").now()),
+            command: Some(v1::arm_command::Command::Stop(v1::Stop {
+                reason: reason.into(),
+            })),
+        };
+        let result = |job: &str| v1::TraceResult {
+            job_id: job.into(),
+            ..Default::default()
+        };
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+        // Forged first, then the real key, over and over until the real one arrives: whatever
+        // came through before it must be the real one.
+        let exact = loop {
+            assert!(tokio::time::Instant::now() < deadline, "nothing arrived");
+            for forged in [
+                "edgetrace/cell/cell-1/arm/comm$*",
+                "edgetrace/cell/cell-1/*/command",
+                "edgetrace/cell/cell-1/arm/**",
+            ] {
+                raw.put(forged, stop("forged").encode_to_vec())
+                    .await
+                    .unwrap();
+            }
+            raw.put(
+                "edgetrace/cell/*/trace/result",
+                result("forged").encode_to_vec(),
+            )
+            .await
+            .unwrap();
+            raw.put(
+                "edgetrace/cell/cell-2/trace/result",
+                result("real").encode_to_vec(),
+            )
+            .await
+            .unwrap();
+            raw.put(
+                keys::arm_command(&cell).as_str(),
+                stop("real").encode_to_vec(),
+            )
+            .await
+            .unwrap();
+            if let Ok(command) =
+                tokio::time::timeout(Duration::from_millis(300), commands.recv()).await
+            {
+                break command.unwrap();
+            }
+        };
+        assert_eq!(exact.command, stop("real").command);
+        let (from, first) = every.recv_from_cell().await.unwrap();
+        assert_eq!((from.as_str(), first.job_id.as_str()), ("cell-2", "real"));
+        assert!(bus.foreign_keys() >= 4, "{} dropped", bus.foreign_keys());
+        // A query on a key expression that covers trace/start is not served; the exact one is.
+        let replies = raw
+            .get("edgetrace/cell/cell-1/trace/star$*")
+            .timeout(Duration::from_millis(500))
+            .await
+            .unwrap();
+        let served = tokio::spawn(async move {
+            let query = starts.recv().await.unwrap();
+            query.reply(&v1::Ack::default()).await.unwrap();
+            query.request
+        });
+        assert!(
+            replies.recv_async().await.is_err(),
+            "the forged query got a reply"
+        );
+        let replies = raw
+            .get(keys::trace_start(&cell).as_str())
+            .payload(v1::TraceStart::default().encode_to_vec())
+            .timeout(Duration::from_secs(5))
+            .await
+            .unwrap();
+        assert!(replies.recv_async().await.unwrap().result().is_ok());
+        assert_eq!(served.await.unwrap(), v1::TraceStart::default());
+        raw.close().await.unwrap();
+        bus.close().await;
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -14,7 +14,8 @@ use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Shutdown, clock, keys};
 use edgetrace_proto::pose_from_isometry;
 use edgetrace_proto::v1::{
-    ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, arm_command::Command,
+    ArmCommand, ArmState, ArmStatus, BaseCommand, BaseState, BaseStatus, EmergencyStop,
+    arm_command::Command,
 };
 use edgetrace_robot::base::{BaseSettings, Pose2};
 use edgetrace_robot::robot::RobotModel;
@@ -132,6 +133,7 @@ pub async fn serve(
     ready.report(&bus, None).await?;
     let cell = bus.cell().clone();
     let commands = bus.subscribe(keys::arm_command(&cell)).await?;
+    let estops = bus.subscribe(keys::arm_estop(&cell)).await?;
     let state_out = bus.publisher_latest(keys::arm_state(&cell)).await?;
     let base_commands = bus.subscribe(keys::base_command(&cell)).await?;
     let base_out = bus.publisher_latest(keys::base_state(&cell)).await?;
@@ -158,6 +160,10 @@ pub async fn serve(
                 let moving = arm.status().0 == Motion::Moving;
                 note_arrival(&mut gaps, &command, moving);
                 apply(&mut arm, &mut plant, command, clock.elapsed().as_secs_f64());
+            }
+            estop = estops.recv() => {
+                let estop: EmergencyStop = estop.context("e-stop subscription")?;
+                emergency_stop(&mut arm, &mut plant, base.as_mut(), &estop.reason);
             }
             command = base_commands.recv() => {
                 let command = command.context("base command subscription")?;
@@ -281,6 +287,21 @@ fn apply(arm: &mut Supervisor, plant: &mut Plant, command: ArmCommand, now: f64)
             plant.hold();
         }
         None => tracing::warn!("arm command with no command in it ignored"),
+    }
+}
+
+/// The gateway's e-stop: whatever the arm (and the base) was doing, it stops now.
+fn emergency_stop(
+    arm: &mut Supervisor,
+    plant: &mut Plant,
+    base: Option<&mut SimBase>,
+    reason: &str,
+) {
+    tracing::warn!("e-stop: {reason}");
+    arm.stop(&format!("e-stop: {reason}"));
+    plant.hold();
+    if let Some(base) = base {
+        base.halt();
     }
 }
 

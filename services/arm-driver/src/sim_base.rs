@@ -175,6 +175,14 @@ impl SimBase {
         Ok(())
     }
 
+    /// Ends the move in progress where the base is now (an e-stop; the simulated base stops
+    /// dead, where a real one brakes).
+    pub fn halt(&mut self) {
+        if let Some(m) = self.active.take() {
+            self.message = format!("move {} halted by an e-stop", m.id);
+        }
+    }
+
     /// Advances the base to time `now`.
     pub fn step(&mut self, now: f64) {
         let Some(m) = &self.active else { return };
@@ -262,6 +270,24 @@ mod tests {
             assert!(a <= settings.max_acceleration_m_s2 * 1.01, "{a}");
         }
         assert!((base.travelled_m() - goal.x.hypot(goal.y)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_halt_ends_the_move_where_the_base_is() {
+        let mut base = SimBase::new(BaseSettings::default(), Pose2::default());
+        let goal = Pose2 {
+            x: 0.5,
+            ..Pose2::default()
+        };
+        base.start(7, goal, 0.0).unwrap();
+        base.step(1.0);
+        let there = base.odometry();
+        assert!(there.x > 0.0 && there.x < goal.x, "{there:?}");
+        base.halt();
+        base.step(5.0);
+        assert!(!base.is_moving());
+        assert_eq!(base.odometry().x, there.x);
+        assert!(base.message().contains("halted"), "{}", base.message());
     }
 
     #[test]

@@ -112,10 +112,12 @@ pub async fn list_cells(State(state): State<AppState>) -> Result<Json<CellList>,
         .in_state(JobState::Queued)
         .map_err(ApiError::internal)?;
     let now = Instant::now();
+    // The cells liveliness knows (tokens only a cell's own services may declare) and those
+    // running a job: a data message never makes a cell.
     let ids: BTreeSet<String> = alive
         .iter()
         .map(|(c, _)| c.clone())
-        .chain(state.fleet.cells())
+        .chain(current.keys().cloned())
         .collect();
     let mut asks = tokio::task::JoinSet::new();
     for id in &ids {

@@ -1,10 +1,11 @@
 //! What the gateway sees of the fleet on the bus, besides liveliness: when each cell's services
 //! last sent a message (camera: camera/info, arm-driver: arm/state, detector: detector/edge,
 //! kinematics: trace/progress and trace/result), and each cell's detector frame rate. It feeds
-//! the detection metrics too.
+//! the detection metrics too. A message's cell is the one its key names (the router lets only
+//! that cell's services put there), never the cell its header claims.
 
 use crate::metrics::Metrics;
-use edgetrace_bus::{AnyCell, Bus, keys};
+use edgetrace_bus::{AnyCell, Bus, CellId, keys};
 use edgetrace_proto::v1::{
     ArmState, CameraInfo, EdgeObservationSummary, TraceProgress, TraceResult,
 };
@@ -92,10 +93,8 @@ impl Fleet {
                 let subscription = $subscription;
                 let fleet = self.clone();
                 tokio::spawn(async move {
-                    while let Ok(message) = subscription.recv().await {
-                        if let Some(header) = &message.header {
-                            fleet.heard(&header.cell_id, $service, Instant::now());
-                        }
+                    while let Ok((cell, _)) = subscription.recv_from_cell().await {
+                        fleet.heard(&cell, $service, Instant::now());
                     }
                 });
             }};
@@ -125,32 +124,23 @@ impl Fleet {
         let edges = bus.subscribe(keys::detector_edge_summary(any)).await?;
         let fleet = self.clone();
         tokio::spawn(async move {
-            while let Ok(observation) = edges.recv().await {
-                fleet.observed(&observation, Instant::now());
+            while let Ok((cell, observation)) = edges.recv_from_cell().await {
+                fleet.observed(&cell, &observation, Instant::now());
             }
         });
         Ok(())
     }
 
-    fn heard(&self, cell: &str, service: &str, now: Instant) {
-        // The cell id comes off the wire: only names that could be a cell are kept.
-        if keys::validate_name("cell", cell).is_err() {
-            return;
-        }
+    fn heard(&self, cell: &CellId, service: &str, now: Instant) {
         let mut seen = self.seen.lock().unwrap();
         seen.last_message
             .insert((cell.to_string(), service.to_string()), now);
     }
 
-    /// Records one edge observation: the detector was heard, its rate, latency and skips.
-    pub fn observed(&self, observation: &EdgeObservationSummary, now: Instant) {
-        let Some(header) = &observation.header else {
-            return;
-        };
-        let cell = header.cell_id.as_str();
-        if keys::validate_name("cell", cell).is_err() {
-            return;
-        }
+    /// Records one edge observation of `cell` (its key's): the detector was heard, its rate,
+    /// latency and skips.
+    pub fn observed(&self, cell: &CellId, observation: &EdgeObservationSummary, now: Instant) {
+        let sequence = observation.header.as_ref().map_or(0, |h| h.sequence);
         self.heard(cell, "detector", now);
         let skipped = self
             .seen
@@ -159,7 +149,7 @@ impl Fleet {
             .meters
             .entry(cell.to_string())
             .or_default()
-            .record(header.sequence, now);
+            .record(sequence, now);
         self.metrics.observed(
             cell,
             observation.detect_seconds,
@@ -177,7 +167,8 @@ impl Fleet {
             .map(|t| now.duration_since(*t))
     }
 
-    /// Every cell heard from, sorted.
+    /// Every cell heard from, sorted: a cell whose services put messages on its keys. Which
+    /// cells exist is liveliness's to say (their tokens); this only says who spoke.
     pub fn cells(&self) -> Vec<String> {
         let seen = self.seen.lock().unwrap();
         let mut cells: Vec<String> = seen.last_message.keys().map(|(c, _)| c.clone()).collect();
@@ -255,10 +246,19 @@ mod tests {
             );
             summary
         };
-        fleet.observed(&observation("cell-1", 1), now);
-        fleet.observed(&observation("cell-1", 2), now + Duration::from_millis(100));
-        fleet.observed(&observation("bad/cell", 1), now);
-        assert_eq!(fleet.cells(), vec!["cell-1".to_string()]);
+        let (one, two): (CellId, CellId) = ("cell-1".parse().unwrap(), "cell-2".parse().unwrap());
+        fleet.observed(&one, &observation("cell-1", 1), now);
+        fleet.observed(
+            &one,
+            &observation("cell-1", 2),
+            now + Duration::from_millis(100),
+        );
+        // A header naming another cell changes nothing of it: the key's cell counts.
+        fleet.observed(&two, &observation("cell-1", 1), now);
+        assert_eq!(
+            fleet.cells(),
+            vec!["cell-1".to_string(), "cell-2".to_string()]
+        );
         let later = now + Duration::from_millis(600);
         assert_eq!(
             fleet.last_message_age("cell-1", "detector", later),

@@ -31,8 +31,8 @@ use crate::resync::{self, Reconciled};
 use crate::store::{Job, JobState, JobStore};
 use edgetrace_bus::{Bus, CellId, keys};
 use edgetrace_proto::v1::{
-    ArmCommand, CellInfo, Header, Stop, TraceCancel, TraceProgress, TraceResult, TraceStart,
-    TraceStatus, arm_command::Command,
+    CellInfo, EmergencyStop, Header, TraceCancel, TraceProgress, TraceResult, TraceStart,
+    TraceStatus,
 };
 use serde_json::{Value, json};
 use std::collections::{HashMap, HashSet};
@@ -436,20 +436,15 @@ impl Runner {
         }
     }
 
-    /// Publishes an arm Stop on `cell`'s arm command key.
+    /// Publishes an e-stop on `cell`'s e-stop key (the only arm key the gateway may put).
     pub async fn stop_arm(&self, cell: &str, reason: &str) -> Result<(), RunnerError> {
         let cell: CellId = cell.parse()?;
-        let publisher = self
-            .bus
-            .publisher_commands(keys::arm_command(&cell))
-            .await?;
-        let command = ArmCommand {
+        let publisher = self.bus.publisher_commands(keys::arm_estop(&cell)).await?;
+        let stop = EmergencyStop {
             header: Some(edgetrace_bus::Header::new(self.bus.cell()).now()),
-            command: Some(Command::Stop(Stop {
-                reason: reason.to_string(),
-            })),
+            reason: reason.to_string(),
         };
-        Ok(publisher.put(&command).await?)
+        Ok(publisher.put(&stop).await?)
     }
 
     /// Stops the arms of `cells` at once (all stops sent concurrently), then cancels the jobs

@@ -10,8 +10,8 @@ use edgetrace_bus::{Bus, BusConfig, LiveToken, keys};
 use edgetrace_gateway::runner::Runner;
 use edgetrace_gateway::store::{Job, JobState, JobStore};
 use edgetrace_proto::v1::{
-    Ack, ArmCommand, GroundTruth, TracePhase, TraceProgress, TraceResult, TraceStart, TraceStatus,
-    Vec3, arm_command::Command,
+    Ack, EmergencyStop, GroundTruth, TracePhase, TraceProgress, TraceResult, TraceStart,
+    TraceStatus, Vec3,
 };
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -153,17 +153,15 @@ impl StandIn {
     ) {
         use std::sync::atomic::{AtomicU32, Ordering};
         let (stops, cancels) = (Arc::new(AtomicU32::new(0)), Arc::new(AtomicU32::new(0)));
-        let commands = self
+        let estops = self
             .bus
-            .subscribe::<ArmCommand>(keys::arm_command(&cell_id()))
+            .subscribe::<EmergencyStop>(keys::arm_estop(&cell_id()))
             .await
             .unwrap();
         let counted = stops.clone();
         tokio::spawn(async move {
-            while let Ok(command) = commands.recv().await {
-                if matches!(command.command, Some(Command::Stop(_))) {
-                    counted.fetch_add(1, Ordering::SeqCst);
-                }
+            while estops.recv().await.is_ok() {
+                counted.fetch_add(1, Ordering::SeqCst);
             }
         });
         let cancel_queries = self
