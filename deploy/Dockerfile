@@ -33,8 +33,12 @@ RUN apt-get update \
     && rm -rf /var/lib/apt/lists/*
 COPY --from=builder /closure/ /opt/edgetrace/lib/
 ENV LD_LIBRARY_PATH=/opt/edgetrace/lib
-# The gateway's job store; a named volume mounted here starts with this owner.
-RUN useradd --system --home-dir /var/lib/edgetrace --shell /usr/sbin/nologin edgetrace \
+# The gateway's job store; a named volume mounted here starts with this owner. The user's
+# uid is fixed, 10001, so that keys made for it on the host (`edgetrace certs --key-owner
+# 10001`, mode 0600) are readable in the container through their read-only bind mount.
+RUN groupadd --system --gid 10001 edgetrace \
+    && useradd --system --uid 10001 --gid 10001 --home-dir /var/lib/edgetrace \
+       --shell /usr/sbin/nologin edgetrace \
     && mkdir -p /var/lib/edgetrace /etc/edgetrace \
     && chown edgetrace:edgetrace /var/lib/edgetrace
 COPY --from=builder /usr/local/bin/edgetrace /usr/local/bin/edgetrace

@@ -11,8 +11,9 @@
 # - networks: as across a plant network, the gateway and each cell on a network of its own,
 #   the router on all of them: a cell reaches only the router. Cell networks are internal
 #   (no route out of the Docker host).
-# Everything else (commands, config files, restart policy, the jobs volume, the token) is the
-# user's docker-compose.yml as it is.
+# Everything else (commands, config files, secrets, restart policy, the jobs volume, the
+# tokens) is the user's docker-compose.yml as it is; the test only points the config volumes
+# and the secrets' files at its run folder (its own config copy and fresh certificates).
 
 x-cell-1: &cell-1
   image: edgetrace:ci

@@ -9,7 +9,8 @@
 #   already reports 1.10.2) on top of the base; built once.
 # - edgetrace:ci                 the base plus target/release/edgetrace as `make test` built it,
 #   with every shared library it loads (its ldd closure, the pyrealsense2 shim included) under
-#   /opt/edgetrace/lib. Docker's layer cache makes a rebuild with the same binary instant.
+#   /opt/edgetrace/lib, run as the user uid 10001 that owns the keys. Docker's layer cache makes
+#   a rebuild with the same binary instant.
 #
 # Prints nothing on stdout but the three tags, one a line (base, router, runtime).
 set -euo pipefail
@@ -69,6 +70,13 @@ docker run --rm "$runtime_tag" --help >/dev/null || {
   log "$runtime_tag: 'edgetrace --help' failed in the container"
   exit 1
 }
+# The keys are given to uid 10001 (`edgetrace certs --key-owner 10001`, mode 0600): the image's
+# user must be that one, or no service can read its key.
+uid=$(docker run --rm --entrypoint id "$runtime_tag" -u)
+if [ "$uid" != 10001 ]; then
+  log "$runtime_tag runs as uid $uid, not 10001 (deploy/ci/edgetrace.Dockerfile)"
+  exit 1
+fi
 log "$runtime_tag built ($(du -sh "$ctx" | cut -f1) of binary and libraries)"
 rm -rf "$ctx"; trap - EXIT
 

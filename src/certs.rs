@@ -100,7 +100,7 @@ pub fn run(args: CertsArgs) -> Result<bool> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let ca_dir = args.ca_dir.clone().unwrap_or_else(|| args.out.clone());
     std::fs::create_dir_all(&ca_dir).with_context(|| format!("creating {}", ca_dir.display()))?;
-    let (ca_params, ca_key, made) = load_or_make_ca(&ca_dir, &keys)?;
+    let (ca_params, ca_key, made) = load_or_make_ca(&ca_dir, &args.out)?;
     if made {
         eprintln!("made a new CA in {}", ca_dir.display());
     }
@@ -244,8 +244,10 @@ fn ca_params() -> Result<CertificateParams> {
     Ok(params)
 }
 
-/// The CA of `dir` (`ca.pem`, `ca.key`), or a new one written there.
-fn load_or_make_ca(dir: &Path, keys: &KeyFiles) -> Result<(CertificateParams, KeyPair, bool)> {
+/// The CA of `dir` (`ca.pem`, `ca.key`), or a new one written there, unless `out` already
+/// holds certificates (of a CA whose folder was not given: a new CA would orphan them). Its key
+/// stays with whoever runs this: it is never given to the services' user.
+fn load_or_make_ca(dir: &Path, out: &Path) -> Result<(CertificateParams, KeyPair, bool)> {
     let (cert, key) = (dir.join("ca.pem"), dir.join("ca.key"));
     match (cert.exists(), key.exists()) {
         (true, true) => {
@@ -255,10 +257,19 @@ fn load_or_make_ca(dir: &Path, keys: &KeyFiles) -> Result<(CertificateParams, Ke
             Ok((ca_params()?, key, false))
         }
         (false, false) => {
+            if let Some(found) = certificate_in(out)? {
+                bail!(
+                    "{} has no CA (ca.pem, ca.key), yet {} already holds certificates ({}): point --ca-dir at the folder of the CA that issued them, or empty {} to start a new CA",
+                    dir.display(),
+                    out.display(),
+                    found.display(),
+                    out.display()
+                );
+            }
             let key_pair = KeyPair::generate()?;
             let params = ca_params()?;
             let ca = params.self_signed(&key_pair)?;
-            keys.write(&key, &key_pair.serialize_pem())?;
+            KeyFiles { owner: None }.write(&key, &key_pair.serialize_pem())?;
             std::fs::write(&cert, ca.pem())?;
             Ok((params, key_pair, true))
         }
@@ -267,6 +278,22 @@ fn load_or_make_ca(dir: &Path, keys: &KeyFiles) -> Result<(CertificateParams, Ke
             dir.display()
         ),
     }
+}
+
+/// A certificate (`*.pem`) already in `dir`, if any.
+fn certificate_in(dir: &Path) -> Result<Option<PathBuf>> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", dir.display())),
+    };
+    for entry in entries {
+        let path = entry?.path();
+        if path.extension().is_some_and(|e| e == "pem") {
+            return Ok(Some(path));
+        }
+    }
+    Ok(None)
 }
 
 /// Writes `{name}.pem` and `{name}.key` signed by the CA, unless both exist (returns false).
@@ -519,10 +546,7 @@ mod tests {
         let config = router_config(&cells(&["cell-1", "cell-2"]), &["viewer".into()], "/c");
         let command = "edgetrace/cell/cell-1/arm/command".to_string();
         let estop = "edgetrace/cell/cell-1/arm/estop".to_string();
-        assert_eq!(
-            ingress(&config, "cell-1-kinematics", "put").contains(&command),
-            true
-        );
+        assert!(ingress(&config, "cell-1-kinematics", "put").contains(&command));
         assert!(!ingress(&config, "cell-2-kinematics", "put").contains(&command));
         for cn in [
             "cell-1-camera",
@@ -599,6 +623,18 @@ mod tests {
             "ca.key left beside the certificates"
         );
         assert!(ca_dir.path().join("ca.key").exists());
+        // The CA's folder missing (offline media not inserted): no new CA over the old one's
+        // certificates.
+        let elsewhere = tempfile::tempdir().unwrap();
+        let error = run(CertsArgs {
+            ca_dir: Some(elsewhere.path().to_path_buf()),
+            ..args(&["cell-1", "cell-3"])
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(error.contains("already holds certificates"), "{error}");
+        assert!(!elsewhere.path().join("ca.key").exists());
+        assert!(!dir.path().join("cell-3-camera.pem").exists());
         let config = std::fs::read_to_string(dir.path().join("zenohd.json5")).unwrap();
         assert!(config.contains("cell-2-arm-driver"));
         #[cfg(unix)]

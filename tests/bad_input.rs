@@ -79,6 +79,7 @@ async fn bad_input_is_refused_survived_and_reported() {
         keys::detector_edge(&cell_id).to_string(),
         keys::arm_state(&cell_id).to_string(),
         keys::arm_command(&cell_id).to_string(),
+        keys::arm_estop(&cell_id).to_string(),
         keys::trace_progress(&cell_id).to_string(),
         keys::trace_result(&cell_id).to_string(),
     ] {

@@ -1,5 +1,8 @@
-//! The deployment files under `deploy/config/` load with the loaders the services use, and every
-//! config file `docker-compose.yml` names exists.
+//! The deployment files under `deploy/config/` load with the loaders the services use, every
+//! config file `docker-compose.yml` names exists, and every container is given its own TLS
+//! files and no other: the files its config names under `/run/secrets/` are among the secrets
+//! compose mounts for it, and those are exactly the CA certificate and its own certificate and
+//! key, from `deploy/certs/` (never the CA's key).
 
 use edgetrace_arm_driver::service::ArmConfig;
 use edgetrace_bus::BusConfig;
@@ -8,10 +11,13 @@ use edgetrace_detector::service::DetectorSection;
 use edgetrace_gateway::config::GatewayConfig;
 use edgetrace_planning::plan::TraceSettings;
 use edgetrace_robot::base::BaseSettings;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Where the compose file mounts `deploy/config/`.
 const MOUNT: &str = "/etc/edgetrace/";
+/// Where compose mounts a container's secrets (its TLS files), each by its name.
+const SECRETS: &str = "/run/secrets/";
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -173,5 +179,202 @@ fn compose_references_existing_configs() {
         missing.is_empty(),
         "{} references files missing from deploy/config/: {missing:?}",
         path.display()
+    );
+}
+
+/// What `docker-compose.yml` says of one service: its command and the secrets it is given.
+#[derive(Debug, Default)]
+struct ComposeService {
+    command: Vec<String>,
+    secrets: Vec<String>,
+}
+
+/// The parts of `docker-compose.yml` the secrets checks read: each service's `command` and
+/// `secrets` (flow lists, `[a, b]`), and the top-level `secrets`' files (`name: {file: path}`).
+/// The file keeps to that form so that it can be read without a YAML library; anything else
+/// under those keys fails here, naming the line.
+#[derive(Debug, Default)]
+struct Compose {
+    services: BTreeMap<String, ComposeService>,
+    secret_files: BTreeMap<String, String>,
+}
+
+/// `[a, "b", c]` as its items.
+fn flow_list(value: &str, line: &str) -> Vec<String> {
+    let inner = value
+        .strip_prefix('[')
+        .and_then(|v| v.strip_suffix(']'))
+        .unwrap_or_else(|| panic!("docker-compose.yml: expected a flow list `[...]`: {line:?}"));
+    inner
+        .split(',')
+        .map(|item| item.trim().trim_matches('"').to_string())
+        .filter(|item| !item.is_empty())
+        .collect()
+}
+
+fn read_compose() -> Compose {
+    let path = root().join("docker-compose.yml");
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let mut compose = Compose::default();
+    let (mut section, mut service) = (String::new(), None::<String>);
+    for raw in text.lines() {
+        let line = raw.split(" #").next().unwrap_or_default().trim_end();
+        if line.trim_start().starts_with('#') || line.trim().is_empty() {
+            continue;
+        }
+        let indent = line.len() - line.trim_start().len();
+        let Some((key, value)) = line.trim_start().split_once(':') else {
+            continue;
+        };
+        let value = value.trim();
+        match (indent, section.as_str()) {
+            (0, _) => {
+                section = key.to_string();
+                service = None;
+            }
+            (2, "services") => {
+                service = Some(key.to_string());
+                compose.services.entry(key.to_string()).or_default();
+            }
+            (4, "services") => {
+                let entry = compose.services.get_mut(service.as_ref().unwrap()).unwrap();
+                match key {
+                    "command" => entry.command = flow_list(value, raw),
+                    "secrets" => entry.secrets = flow_list(value, raw),
+                    _ => {}
+                }
+            }
+            (2, "secrets") => {
+                let file = value
+                    .strip_prefix("{file:")
+                    .and_then(|v| v.strip_suffix('}'))
+                    .unwrap_or_else(|| {
+                        panic!("docker-compose.yml: expected `name: {{file: path}}`: {raw:?}")
+                    });
+                compose
+                    .secret_files
+                    .insert(key.to_string(), file.trim().to_string());
+            }
+            _ => {}
+        }
+    }
+    compose
+}
+
+/// Every `/run/secrets/...` path a config file names outside its comments (`#` in TOML, `//`
+/// in JSON5), `{service}` filled in with `service`.
+fn secrets_named(path: &Path, service: &str) -> BTreeSet<String> {
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let comment = if path.extension().is_some_and(|e| e == "toml") {
+        "#"
+    } else {
+        "//"
+    };
+    let mut named = BTreeSet::new();
+    for line in text.lines() {
+        let line = line.split(comment).next().unwrap_or_default();
+        for (at, _) in line.match_indices(SECRETS) {
+            let name: String = line[at + SECRETS.len()..]
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || "._-{}".contains(*c))
+                .collect();
+            named.insert(name.replace("{service}", service));
+        }
+    }
+    named
+}
+
+/// The `[bus.tls]` files a service's loaded config names, `{service}` filled in.
+fn bus_tls_files(bus: &BusConfig, service: &str, path: &Path) -> Vec<String> {
+    let tls = bus
+        .tls
+        .as_ref()
+        .unwrap_or_else(|| panic!("{}: no [bus.tls]: the stack's bus is TLS", path.display()));
+    [&tls.root_ca, &tls.certificate, &tls.private_key]
+        .into_iter()
+        .map(|file| file.replace("{service}", service))
+        .collect()
+}
+
+#[test]
+fn each_container_gets_its_own_tls_files_and_its_config_names_only_those() {
+    let compose = read_compose();
+    assert!(
+        compose.services.len() >= 3,
+        "docker-compose.yml: services not found: {compose:?}"
+    );
+    let mut used = BTreeSet::new();
+    for (name, service) in &compose.services {
+        // A container's certificate is named as its service: router, gateway, cell-1-camera.
+        let own: BTreeSet<String> = [
+            "ca.pem".to_string(),
+            format!("{name}.pem"),
+            format!("{name}.key"),
+        ]
+        .into();
+        let given: BTreeSet<String> = service.secrets.iter().cloned().collect();
+        assert_eq!(given, own, "{name}: the secrets compose gives it");
+        used.extend(given);
+
+        // The config file its command names, and the service it runs (`{service}` in paths).
+        let config = service
+            .command
+            .iter()
+            .find_map(|arg| arg.strip_prefix(MOUNT))
+            .unwrap_or_else(|| {
+                panic!(
+                    "{name}: its command names no {MOUNT} config: {:?}",
+                    service.command
+                )
+            });
+        let path = config_dir().join(config);
+        let runs = service.command[0].as_str();
+        let mut named = secrets_named(&path, runs);
+        if config.ends_with(".toml") {
+            let bus = if runs == "gateway" {
+                GatewayConfig::load(&path)
+                    .unwrap_or_else(|e| panic!("{e:#}"))
+                    .bus
+            } else {
+                edgetrace_cell::load_common(&path)
+                    .unwrap_or_else(|e| panic!("{e}"))
+                    .bus
+            };
+            for file in bus_tls_files(&bus, runs, &path) {
+                let secret = file.strip_prefix(SECRETS).unwrap_or_else(|| {
+                    panic!("{}: [bus.tls] names {file}, which compose does not mount: not under {SECRETS}", path.display())
+                });
+                named.insert(secret.to_string());
+            }
+        }
+        assert!(
+            !named.is_empty(),
+            "{}: names no {SECRETS} file ({name} would have no certificate)",
+            path.display()
+        );
+        let missing: Vec<&String> = named.difference(&own).collect();
+        assert!(
+            missing.is_empty(),
+            "{}, as {name}'s config, names {missing:?} under {SECRETS}: compose gives {name} only {own:?}",
+            path.display()
+        );
+    }
+    for (secret, file) in &compose.secret_files {
+        assert_eq!(
+            file,
+            &format!("./deploy/certs/{secret}"),
+            "docker-compose.yml: secret {secret}'s file"
+        );
+        assert_ne!(
+            secret, "ca.key",
+            "docker-compose.yml: the CA's key is a secret"
+        );
+    }
+    let declared: BTreeSet<String> = compose.secret_files.keys().cloned().collect();
+    assert_eq!(
+        used, declared,
+        "docker-compose.yml: the secrets the services use and the ones declared"
     );
 }

@@ -38,9 +38,9 @@ pub enum ConfigError {
 pub struct TlsConfig {
     /// The CA certificate (PEM) that signed the router's and every service's certificate.
     pub root_ca: String,
-    /// This service's certificate (PEM), e.g. `/etc/edgetrace/certs/cell-1-{service}.pem`.
+    /// This service's certificate (PEM), e.g. `/run/secrets/cell-1-{service}.pem`.
     pub certificate: String,
-    /// This service's private key (PEM, PKCS#8), e.g. `/etc/edgetrace/certs/cell-1-{service}.key`.
+    /// This service's private key (PEM, PKCS#8), e.g. `/run/secrets/cell-1-{service}.key`.
     pub private_key: String,
 }
 

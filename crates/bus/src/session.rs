@@ -461,6 +461,12 @@ impl<M: Message> Publisher<M> {
     }
 }
 
+/// Whether the `n`th of a kind of bad input is logged: the 1st, 10th, 100th, ..., so that a
+/// flood (someone putting garbage at a high rate) neither fills the log nor goes unseen.
+fn worth_logging(n: u64) -> bool {
+    n > 0 && 10u64.pow(n.ilog10()) == n
+}
+
 /// What a session's subscribers and queryables count.
 #[derive(Clone)]
 struct Counters {
@@ -524,7 +530,9 @@ impl<M: Message + Default, H> Subscriber<M, H> {
             Ok(message) => Some(message),
             Err(e) => {
                 let n = self.counters.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
-                tracing::warn!(key = %sample.key_expr(), "dropped an undecodable payload ({e}); {n} so far");
+                if worth_logging(n) {
+                    tracing::warn!(key = %sample.key_expr(), "dropped an undecodable payload ({e}); {n} on this session so far (logged at 1, 10, 100, ...)");
+                }
                 None
             }
         }
@@ -671,7 +679,9 @@ impl<Q: Message + Default, R> Queryable<Q, R> {
                 }
                 Err(e) => {
                     let n = self.counters.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
-                    tracing::warn!(key = %self.key, "answered an undecodable query ({e}); {n} so far");
+                    if worth_logging(n) {
+                        tracing::warn!(key = %self.key, "answered an undecodable query ({e}); {n} on this session so far (logged at 1, 10, 100, ...)");
+                    }
                     let message = format!("could not decode the request: {e}");
                     if let Err(e) = query.reply_err(message).await {
                         tracing::warn!("replying to a bad query: {e}");
@@ -764,6 +774,12 @@ mod tests {
             .insert_json5("scouting/multicast/enabled", "false")
             .unwrap();
         (bus, zenoh::open(config).await.unwrap())
+    }
+
+    #[test]
+    fn bad_input_is_logged_at_powers_of_ten() {
+        let logged: Vec<u64> = (0..2000).filter(|&n| worth_logging(n)).collect();
+        assert_eq!(logged, vec![1, 10, 100, 1000]);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
