@@ -592,16 +592,19 @@ impl SampleChannel for RingChannelHandler<Sample> {
 }
 
 impl<M: Message + Default, H: SampleChannel> Subscriber<M, H> {
+    /// The next sample, whatever it holds.
+    async fn next_sample(&self) -> Result<Sample, BusError> {
+        self.subscriber
+            .handler()
+            .next()
+            .await
+            .ok_or_else(|| BusError::Closed(self.key.clone()))
+    }
+
     /// The next message that decodes (with a latest-only subscription: the newest).
     pub async fn recv(&self) -> Result<M, BusError> {
         loop {
-            let sample = self
-                .subscriber
-                .handler()
-                .next()
-                .await
-                .ok_or_else(|| BusError::Closed(self.key.clone()))?;
-            if let Some(message) = self.decode(&sample) {
+            if let Some(message) = self.decode(&self.next_sample().await?) {
                 return Ok(message);
             }
         }
@@ -612,12 +615,7 @@ impl<M: Message + Default, H: SampleChannel> Subscriber<M, H> {
     /// never from the message's own header.
     pub async fn recv_from_cell(&self) -> Result<(CellId, M), BusError> {
         loop {
-            let sample = self
-                .subscriber
-                .handler()
-                .next()
-                .await
-                .ok_or_else(|| BusError::Closed(self.key.clone()))?;
+            let sample = self.next_sample().await?;
             if let Some(message) = self.decode(&sample)
                 && let Some(cell) = keys::cell_of(sample.key_expr().as_str())
             {
