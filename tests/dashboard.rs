@@ -6,7 +6,10 @@
 //! the camera panel shows the cell's frame with the detected edge. The snapshot endpoint answers
 //! a PNG with the edge drawn and a JSON error for a bad or unknown cell name. Screenshots of the
 //! finished page and of the refusal are left in the target directory (`target/tmp/dashboard.png`,
-//! `target/tmp/dashboard-401.png`).
+//! `target/tmp/dashboard-401.png`). With a read token as well, the page opened without it shows
+//! the 401 of its reads; opened as `/?access_token=<read token>` it takes the token out of the
+//! address bar and reads with it: the fleet, the camera, a job it starts (with the write token)
+//! followed over its event stream, and a download link that works as it is.
 
 mod common;
 
@@ -18,6 +21,7 @@ use std::time::{Duration, Instant};
 
 const CELL: &str = "cell-1";
 const TOKEN: &str = "dashboard-token-0123456789abcdef";
+const READ_TOKEN: &str = "dashboard-read-token-0123456789";
 
 /// Starts chromedriver on a port the system picks (it prints which) and opens a headless
 /// chromium session through it.
@@ -91,6 +95,26 @@ async fn wait_for(client: &Client, css: &str, timeout: Duration) -> fantoccini::
         .for_element(Locator::Css(css))
         .await
         .unwrap_or_else(|e| panic!("the page never showed {css}: {e}"))
+}
+
+/// Waits for an element matching `css` and reads its `property`, in one step: the tables are
+/// drawn anew at each poll, so an element found first may be gone by the time it is read.
+async fn property_of(client: &Client, css: &str, property: &str, timeout: Duration) -> String {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let value = client
+            .execute(
+                "const e = document.querySelector(arguments[0]); return e ? e[arguments[1]] : null;",
+                vec![json!(css), json!(property)],
+            )
+            .await
+            .unwrap();
+        if let Some(value) = value.as_str() {
+            return value.to_string();
+        }
+        assert!(Instant::now() < deadline, "the page never showed {css}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
 }
 
 async fn type_into(client: &Client, css: &str, text: &str) {
@@ -393,27 +417,21 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     assert_eq!(fleet["plan"]["requested"], json!([CELL]), "{fleet}");
     let parts = fleet["plan"]["parts"].as_array().unwrap();
     assert_eq!(parts.len(), 1, "{fleet}");
-    let fleet_row = wait_for(
+    let fleet_row = property_of(
         &client,
         &format!("tr[data-job='{}']", fleet["id"].as_str().unwrap()),
+        "innerText",
         Duration::from_secs(5),
     )
     .await;
-    assert!(
-        fleet_row
-            .text()
-            .await
-            .unwrap()
-            .contains(&format!("fleet: {CELL}")),
-        "{fleet}"
-    );
-    let part_row = wait_for(
+    assert!(fleet_row.contains(&format!("fleet: {CELL}")), "{fleet}");
+    let part_text = property_of(
         &client,
         &format!("tr[data-job='{}']", parts[0]["job"].as_str().unwrap()),
+        "innerText",
         Duration::from_secs(5),
     )
     .await;
-    let part_text = part_row.text().await.unwrap();
     assert!(
         part_text.starts_with('↳') && part_text.contains(CELL),
         "{part_text}"
@@ -425,5 +443,160 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         png,
     )
     .unwrap();
+    client.close().await.unwrap();
+}
+
+/// Polls `path` (read with the read token in its query) until `done` holds for its JSON.
+async fn wait_for_read(base: &str, path: &str, timeout: Duration, done: impl Fn(&Value) -> bool) {
+    let deadline = Instant::now() + timeout;
+    let separator = if path.contains('?') { '&' } else { '?' };
+    let url = format!("{base}{path}{separator}access_token={READ_TOKEN}");
+    loop {
+        let last = match http().get(&url).send().await {
+            Ok(response) => response.json::<Value>().await.unwrap_or(Value::Null),
+            Err(e) => Value::String(e.to_string()),
+        };
+        if done(&last) {
+            return;
+        }
+        assert!(Instant::now() < deadline, "{path}: {last}");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("gateway.toml");
+    let file = gateway_config(
+        &dir.path().join("jobs.db"),
+        &[],
+        Some("EDGETRACE_TEST_TOKEN"),
+    ) + "read_token_env = \"EDGETRACE_TEST_READ_TOKEN\"\n";
+    std::fs::write(&config, file).unwrap();
+    let gateway = start_gateway(
+        &config,
+        &dir.path().join("gateway.log"),
+        &[
+            ("EDGETRACE_TEST_TOKEN", TOKEN),
+            ("EDGETRACE_TEST_READ_TOKEN", READ_TOKEN),
+        ],
+    );
+    let (_cell, _) = start_sim_cell(dir.path(), CELL, std::slice::from_ref(&gateway.zenoh));
+    let base = gateway.base.clone();
+    wait_for_read(&base, "/v1/cells", Duration::from_secs(180), |cells| {
+        cells["cells"]
+            .as_array()
+            .is_some_and(|c| c.iter().any(|c| c["id"] == CELL && c["ready"] == true))
+    })
+    .await;
+
+    let (_driver, client) = browser(dir.path()).await;
+    // Without the token the page loads, and says its reads are refused.
+    client.goto(&base).await.unwrap();
+    let banner = wait_for(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
+    let message = banner.text().await.unwrap();
+    assert!(message.contains("401"), "{message}");
+
+    // With it: the fleet shows, and the token is no longer in the address bar.
+    client
+        .goto(&format!("{base}/?access_token={READ_TOKEN}"))
+        .await
+        .unwrap();
+    wait_for(
+        &client,
+        &format!("#cell option[value='{CELL}']"),
+        Duration::from_secs(20),
+    )
+    .await;
+    let url = client.current_url().await.unwrap();
+    assert!(!url.as_str().contains(READ_TOKEN), "{url}");
+    let metrics = client
+        .find(Locator::Css("#metrics-link"))
+        .await
+        .unwrap()
+        .attr("href")
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(
+        metrics.ends_with(&format!("/metrics?access_token={READ_TOKEN}")),
+        "{metrics}"
+    );
+    // The camera's snapshot comes (with or without an edge in it).
+    let note = wait_for(&client, "#camera-note", Duration::from_secs(5)).await;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let shown = note.text().await.unwrap();
+        if shown.contains("edge") && !shown.contains("failed") {
+            break;
+        }
+        assert!(Instant::now() < deadline, "camera panel: {shown}");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+
+    // A job started from the page with the write token, followed over its event stream.
+    start_from_page(&client, TOKEN).await;
+    wait_for(
+        &client,
+        "#live-state.state-running",
+        Duration::from_secs(60),
+    )
+    .await;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let open = client
+            .execute(
+                "return state.source ? state.source.readyState === EventSource.OPEN : false;",
+                vec![],
+            )
+            .await
+            .unwrap();
+        if open == json!(true) {
+            break;
+        }
+        let banner = text_of(&client, "#error").await;
+        assert!(Instant::now() < deadline, "no open event stream: {banner}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    assert!(text_of(&client, "#error").await.is_empty());
+    let jobs = http()
+        .get(format!("{base}/v1/jobs"))
+        .header("authorization", format!("Bearer {READ_TOKEN}"))
+        .send()
+        .await
+        .unwrap()
+        .json::<Value>()
+        .await
+        .unwrap();
+    let id = jobs["jobs"][0]["id"].as_str().unwrap().to_string();
+    let cancelled = http()
+        .post(format!("{base}/v1/jobs/{id}/cancel"))
+        .header("authorization", format!("Bearer {TOKEN}"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(cancelled.status().as_u16(), 200);
+    wait_for(
+        &client,
+        "#live-state.state-cancelled",
+        Duration::from_secs(30),
+    )
+    .await;
+    // Its recording's link carries the token: it downloads as it is.
+    let href = property_of(
+        &client,
+        &format!("tr[data-job='{id}'] a.recording"),
+        "href",
+        Duration::from_secs(10),
+    )
+    .await;
+    assert!(
+        href.contains(&format!("access_token={READ_TOKEN}")),
+        "{href}"
+    );
+    let download = http().get(&href).send().await.unwrap();
+    assert_eq!(download.status().as_u16(), 200, "{href}");
+    assert!(download.bytes().await.unwrap().starts_with(b"\x89MCAP"));
     client.close().await.unwrap();
 }

@@ -5,15 +5,21 @@
 //! changes through progress to the result, which the CSV and PLY downloads match point for
 //! point; Prometheus metrics count the job and the detector's frames; a queued job cancels at
 //! once and a running one stops its arm; a fleet-wide e-stop stops the arm and cancels its job.
+//! With a read token as well, reads of jobs and cells need it (or the write token), in the header
+//! or the `access_token` query, while the page and the API description stay open; 200 wrong
+//! tokens from one loopback address are refused, with 429 and Retry-After from the sixth on, while
+//! the right tokens still work from another address and not from the throttled one.
 
 mod common;
 
 use common::*;
 use serde_json::Value;
+use std::net::IpAddr;
 use std::time::Duration;
 
 const CELL: &str = "cell-1";
 const TOKEN: &str = "test-token-0123456789abcdef";
+const READ_TOKEN: &str = "test-read-token-0123456789abcdef";
 
 fn authed(request: reqwest::RequestBuilder) -> reqwest::RequestBuilder {
     request.header("authorization", format!("Bearer {TOKEN}"))
@@ -336,4 +342,161 @@ async fn the_api_is_secured_live_and_stops_arms() {
     let job = wait_for_job(&base, &tracing, Duration::from_secs(30)).await;
     assert_eq!(job["state"], "cancelled", "{job}");
     assert!(job["error"].as_str().unwrap().contains("e-stop"), "{job}");
+}
+
+/// An HTTP client whose connections come from `address` (any of 127.0.0.0/8 is loopback).
+fn http_from(address: [u8; 4]) -> reqwest::Client {
+    reqwest::Client::builder()
+        .local_address(IpAddr::from(address))
+        .timeout(Duration::from_secs(10))
+        .build()
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reads_need_the_read_token_and_wrong_tokens_are_slowed_per_address() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("gateway.toml");
+    let store = dir.path().join("jobs.db");
+    let file = gateway_config(&store, &[], Some("EDGETRACE_TEST_TOKEN"))
+        + "read_token_env = \"EDGETRACE_TEST_READ_TOKEN\"\n";
+    std::fs::write(&config, file).unwrap();
+    let gateway = start_gateway(
+        &config,
+        &dir.path().join("gateway.log"),
+        &[
+            ("EDGETRACE_TEST_TOKEN", TOKEN),
+            ("EDGETRACE_TEST_READ_TOKEN", READ_TOKEN),
+        ],
+    );
+    let base = gateway.base.clone();
+    let bearer = |token: &str| format!("Bearer {token}");
+
+    // Open: the page and the API's description.
+    for path in ["/", "/dashboard.js", "/openapi.json", "/docs"] {
+        let response = http().get(format!("{base}{path}")).send().await.unwrap();
+        assert_eq!(response.status().as_u16(), 200, "{path}");
+    }
+    // Reads of jobs and cells: the read token or the write token, as a header or in the query.
+    for path in ["/v1/jobs", "/v1/cells", "/metrics"] {
+        let (status, body) = send(http().get(format!("{base}{path}"))).await;
+        assert_eq!(
+            (status, body["field"].as_str()),
+            (401, Some("Authorization"))
+        );
+        for token in [READ_TOKEN, TOKEN] {
+            let response = http()
+                .get(format!("{base}{path}"))
+                .header("authorization", bearer(token))
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(response.status().as_u16(), 200, "{path}");
+            let response = http()
+                .get(format!("{base}{path}?access_token={token}"))
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(response.status().as_u16(), 200, "{path}?access_token=");
+        }
+    }
+    // The read token starts nothing.
+    let job = serde_json::json!({ "cell": CELL });
+    let (status, body) = send(
+        http()
+            .post(format!("{base}/v1/jobs"))
+            .header("authorization", bearer(READ_TOKEN))
+            .json(&job),
+    )
+    .await;
+    assert_eq!(status, 403, "{body}");
+
+    // 200 wrong tokens from 127.0.0.2: refused, and from the sixth on without looking at the
+    // token, 429 saying when to retry.
+    let attacker = http_from([127, 0, 0, 2]);
+    let mut statuses = Vec::new();
+    for i in 0..200 {
+        let response = attacker
+            .get(format!("{base}/v1/jobs"))
+            .header(
+                "authorization",
+                bearer(&format!("guess-{i:04}-0123456789abcdef")),
+            )
+            .send()
+            .await
+            .unwrap();
+        let status = response.status().as_u16();
+        if status == 429 {
+            let retry: u64 = response.headers()["retry-after"]
+                .to_str()
+                .unwrap()
+                .parse()
+                .unwrap();
+            assert!((1..=15 * 60).contains(&retry), "Retry-After: {retry}");
+            let body: Value = response.json().await.unwrap();
+            assert!(
+                body["error"]
+                    .as_str()
+                    .unwrap()
+                    .contains("too many wrong tokens"),
+                "{body}"
+            );
+        }
+        statuses.push(status);
+    }
+    assert_eq!(statuses[..5], [401; 5], "{statuses:?}");
+    assert_eq!(statuses[5], 429, "{statuses:?}");
+    assert!(
+        statuses.iter().all(|&s| s == 401 || s == 429),
+        "{statuses:?}"
+    );
+    let throttled = statuses.iter().filter(|&&s| s == 429).count();
+    assert!(
+        throttled >= 190,
+        "{throttled} of 200 throttled: {statuses:?}"
+    );
+    // The right tokens from the throttled address, on a new connection (another port): refused
+    // too, until the block passes.
+    let response = http_from([127, 0, 0, 2])
+        .get(format!("{base}/v1/jobs"))
+        .header("authorization", bearer(READ_TOKEN))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 429);
+    // From another address they work: the job list, and a POST that gets past the token (to
+    // the 404 of a cell that is not on the bus).
+    let other = http_from([127, 0, 0, 1]);
+    let (status, jobs) = send(
+        other
+            .get(format!("{base}/v1/jobs"))
+            .header("authorization", bearer(READ_TOKEN)),
+    )
+    .await;
+    assert_eq!(
+        (status, jobs["jobs"].as_array().map(Vec::len)),
+        (200, Some(0))
+    );
+    let (status, body) = send(
+        other
+            .post(format!("{base}/v1/jobs"))
+            .header("authorization", bearer(TOKEN))
+            .json(&job),
+    )
+    .await;
+    assert_eq!(
+        (status, body["field"].as_str()),
+        (404, Some("cell")),
+        "{body}"
+    );
+    // Requests without a token are no guesses: they never throttle an address.
+    let forgetful = http_from([127, 0, 0, 3]);
+    for _ in 0..20 {
+        let response = forgetful
+            .get(format!("{base}/v1/cells"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status().as_u16(), 401);
+    }
 }

@@ -1,7 +1,8 @@
 //! Nothing lost when the gateway dies: a real gateway process and a simulated cell (separate
 //! processes, Zenoh peers on loopback). The gateway is SIGKILLed while one job traces and another
 //! waits; restarted on the same SQLite file, it re-attaches to the running job, which then
-//! succeeds with its full result, and the queued one, still queued, runs next. A job whose
+//! succeeds with its full result, and the queued one, still queued, runs next: jobs run first in,
+//! first out, even two submitted within one millisecond. A job whose
 //! cell's kinematics died with the gateway fails with the reason instead of being dropped.
 
 mod common;
@@ -81,6 +82,9 @@ async fn a_killed_gateway_loses_no_job() {
     let running = submit(&base).await;
     let queued = submit(&base).await;
     wait_until_tracing(&base, &running).await;
+    // First in, first out: the job submitted second waits, whichever of the two ids sorts first.
+    let job = get_json(&base, &format!("/v1/jobs/{queued}")).await;
+    assert_eq!(job["state"], "queued", "the second job did not wait: {job}");
     kill(&mut gateway);
 
     // Restarted on the same file: both jobs are still there, in the state they were in.

@@ -1,22 +1,49 @@
 // The dashboard's behaviour: polls the REST API for cells and jobs, follows the selected job's
 // Server-Sent Events, draws the traced edge against ground truth and the top view as inline SVG,
 // refreshes the camera snapshot, and starts jobs with the bearer token from session storage.
+// When the gateway guards reads, the page is opened as `/?access_token=<read token>`: it keeps
+// that token for the tab and sends it with every read (a header on its fetches, the query of
+// its event streams and download links, which cannot carry a header).
 // Every failed request is shown in the error banner with its status and the API's message.
 "use strict";
 
 const POLL_MS = 2000;
 const SNAPSHOT_MS = 3000;
 const TOKEN_KEY = "edgetrace.token";
+const READ_TOKEN_KEY = "edgetrace.read-token";
 const SVG_NS = "http://www.w3.org/2000/svg";
 const ANY_CELL = "any"; // a region job over every ready cell
 
 const $ = (id) => document.getElementById(id);
 const state = { cells: [], jobs: [], selectedJob: null, source: null, sourceJob: null, renderedResult: null };
 
+// The token for reads, from the page's address (then taken out of it, so it is not left in the
+// address bar and history) or from earlier in this tab; null when none was given.
+const readToken = (() => {
+  const url = new URL(location.href);
+  const given = url.searchParams.get("access_token");
+  if (given !== null) {
+    sessionStorage.setItem(READ_TOKEN_KEY, given);
+    url.searchParams.delete("access_token");
+    history.replaceState(null, "", url.pathname + url.search + url.hash);
+  }
+  return sessionStorage.getItem(READ_TOKEN_KEY) || null;
+})();
+
+// The headers of a read: the read token, if there is one.
+function readHeaders() {
+  return readToken ? { authorization: "Bearer " + readToken } : {};
+}
+
+// A path to read with the read token in its query, for an EventSource or a link.
+function withReadToken(path) {
+  return readToken ? `${path}${path.includes("?") ? "&" : "?"}access_token=${encodeURIComponent(readToken)}` : path;
+}
+
 // ---- requests and errors ----
 
 async function api(method, path, body) {
-  const headers = {};
+  const headers = method === "GET" ? readHeaders() : {};
   if (body !== undefined) headers["content-type"] = "application/json";
   const token = sessionStorage.getItem(TOKEN_KEY);
   if (method !== "GET" && token) headers["authorization"] = "Bearer " + token;
@@ -229,11 +256,11 @@ function renderJobs() {
     row.append(el("td", {}, a && typeof a.rms_mm === "number" ? `${fmt(a.rms_mm, 2)} mm / ${fmt(100 * a.coverage, 0)} %` : "–"));
     const files = el("td");
     if (job.result && job.result.points) {
-      files.append(el("a", { href: `/v1/jobs/${job.id}/result.csv` }, "csv"), " ", el("a", { href: `/v1/jobs/${job.id}/result.ply` }, "ply"));
+      files.append(el("a", { href: withReadToken(`/v1/jobs/${job.id}/result.csv`) }, "csv"), " ", el("a", { href: withReadToken(`/v1/jobs/${job.id}/result.ply`) }, "ply"));
     }
     // Every ended cell job has a recording of its cell (MCAP: Foxglove, `edgetrace replay`).
     if (job.kind !== "fleet" && ["succeeded", "failed", "cancelled"].includes(job.state)) {
-      files.append(" ", el("a", { href: `/v1/jobs/${job.id}/recording.mcap`, class: "recording" }, "recording"));
+      files.append(" ", el("a", { href: withReadToken(`/v1/jobs/${job.id}/recording.mcap`), class: "recording" }, "recording"));
     }
     row.append(files);
     row.addEventListener("click", () => selectJob(job.id));
@@ -281,7 +308,7 @@ function setProgress(p) {
 function follow(id) {
   if (state.source) state.source.close();
   state.sourceJob = id;
-  const source = new EventSource(`/v1/jobs/${id}/events`);
+  const source = new EventSource(withReadToken(`/v1/jobs/${id}/events`));
   state.source = source;
   const data = (e) => JSON.parse(e.data);
   source.addEventListener("state", (e) => { if (state.selectedJob === id) setLiveState(data(e).state, data(e).error); });
@@ -376,7 +403,7 @@ async function refreshSnapshot() {
   if (!cameraCell) setCameraCell(state.cells.length ? state.cells[0].id : null);
   if (cameraCell) {
     try {
-      const response = await fetch(`/v1/cells/${encodeURIComponent(cameraCell)}/snapshot.png`, { cache: "no-store" });
+      const response = await fetch(`/v1/cells/${encodeURIComponent(cameraCell)}/snapshot.png`, { cache: "no-store", headers: readHeaders() });
       if (!response.ok) {
         const body = await response.json().catch(() => ({}));
         throw new Error(`${response.status}: ${body.error || response.statusText}`);
@@ -467,6 +494,7 @@ function startFleetJob(event) {
 }
 
 $("token").value = sessionStorage.getItem(TOKEN_KEY) || "";
+$("metrics-link").href = withReadToken("/metrics");
 $("start").addEventListener("submit", startJob);
 $("start-fleet").addEventListener("submit", startFleetJob);
 $("cell").addEventListener("change", () => setCameraCell($("cell").value));

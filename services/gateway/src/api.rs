@@ -1,6 +1,7 @@
 //! The REST API: routes, shared state, and the job endpoints. Every error is a JSON body (see
 //! [`crate::error`]); request bodies are limited to [`MAX_BODY_BYTES`]; mutating requests need
-//! the bearer token when one is configured ([`crate::auth`]). The routes, their bodies and
+//! the write token when one is configured, and reads the read token when one is, each request's
+//! client address counting its wrong tokens ([`crate::auth`]). The routes, their bodies and
 //! errors are described by the OpenAPI document at `/openapi.json` ([`crate::docs`]).
 
 use crate::auth::{self, Auth};

@@ -1,5 +1,5 @@
-//! The gateway's config file: where it listens, where the job store lives, the bus, and where
-//! the API token comes from.
+//! The gateway's config file: where it listens (and with which certificate, for HTTPS), where
+//! the job store lives, the bus, and where the API tokens come from.
 
 use serde::Deserialize;
 use std::path::Path;
@@ -41,15 +41,21 @@ impl Default for RecordingConfig {
     }
 }
 
-/// Where the bearer token for mutating requests comes from: an environment variable or a file
-/// (not both). With neither, the gateway runs open (development mode) and says so at start-up.
+/// Where the API's bearer tokens come from, each from an environment variable or a file (not
+/// both): the write token, for mutating requests, and the read token, which reads of job and
+/// cell data then need (or the write token). With neither, the gateway runs open (development
+/// mode) and says so at start-up; with the write token only, reads are open.
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AuthConfig {
-    /// Name of the environment variable holding the token, e.g. "EDGETRACE_TOKEN".
+    /// Name of the environment variable holding the write token, e.g. "EDGETRACE_TOKEN".
     pub token_env: Option<String>,
-    /// A file whose content (surrounding whitespace trimmed) is the token.
+    /// A file whose content (surrounding whitespace trimmed) is the write token.
     pub token_file: Option<String>,
+    /// Name of the environment variable holding the read token, e.g. "EDGETRACE_READ_TOKEN".
+    pub read_token_env: Option<String>,
+    /// A file whose content (surrounding whitespace trimmed) is the read token.
+    pub read_token_file: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -57,14 +63,28 @@ pub struct AuthConfig {
 pub struct HttpConfig {
     /// Address to serve HTTP on, e.g. "127.0.0.1:8080".
     pub listen: String,
+    /// Serve HTTPS with this certificate instead of plain HTTP.
+    pub tls: Option<HttpTlsConfig>,
 }
 
 impl Default for HttpConfig {
     fn default() -> Self {
         Self {
             listen: "127.0.0.1:8080".into(),
+            tls: None,
         }
     }
+}
+
+/// `[http.tls]`: the gateway's certificate for HTTPS. Read at start-up: a missing or unreadable
+/// file stops the gateway, naming it.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HttpTlsConfig {
+    /// PEM file of the certificate chain, the gateway's own certificate first.
+    pub certificate: String,
+    /// PEM file of the certificate's private key (PKCS#8, PKCS#1 or SEC1).
+    pub private_key: String,
 }
 
 #[derive(Debug, Clone, Deserialize)]

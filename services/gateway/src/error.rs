@@ -1,7 +1,8 @@
 //! API errors. Every error the gateway answers is a JSON body `{"error": "...", "field": "..."}`
 //! saying what was wrong, with the field at fault when there is one: bad input, unknown paths
 //! (404), wrong methods (405), wrong content types (415), oversized bodies (413), missing or
-//! wrong tokens (401).
+//! wrong tokens (401), the read token where the write token is needed (403), too many wrong
+//! tokens from one address (429).
 
 use axum::Json;
 use axum::extract::rejection::{BytesRejection, PathRejection};

@@ -1,14 +1,16 @@
 //! The HTTP gateway. It takes trace jobs over REST ([`api`], described by OpenAPI in [`docs`]),
 //! keeps every job in an embedded SQLite file so a restart loses none ([`store`]), runs them on
 //! their cells over the bus and re-attaches to running ones after a restart ([`runner`]), streams
-//! their progress ([`events`]), exports their points ([`export`]), scores each traced edge
-//! against the scene's ground truth when the scene has one ([`report`]), shows the fleet's health
-//! ([`cells`], [`fleet`]) and metrics ([`metrics`]), and guards mutating requests with a bearer
-//! token ([`auth`]). A fleet job splits a region of the workpiece among cells by reach
-//! ([`fleet_plan`], [`split`]), runs the parts at once and stitches their edges into one
-//! ([`fleet_jobs`], [`stitch`]). A dashboard page for people is at `/` ([`dashboard`]). The
-//! runner watches the cells' liveliness ([`cell_watch`]) to end a job whose cell service went
-//! away, and resyncs running jobs with their cells after a lost link ([`resync`]).
+//! their progress ([`events`]), exports their points ([`export`]), scores each traced edge against
+//! the scene's ground truth when the scene has one ([`report`]), shows the fleet's health
+//! ([`cells`], [`fleet`]) and metrics ([`metrics`]), guards mutating requests with a bearer token
+//! and reads with another when configured ([`auth`]), slowing down wrong ones ([`throttle`]), and
+//! serves HTTPS when given a certificate ([`tls`]). A fleet job splits a region of the workpiece
+//! among cells by reach ([`fleet_plan`], [`split`]), runs the parts at once and stitches their
+//! edges into one ([`fleet_jobs`], [`stitch`]). A dashboard page for people is at `/`
+//! ([`dashboard`]). The runner watches the cells' liveliness ([`cell_watch`]) to end a job whose
+//! cell service went away, and resyncs running jobs with their cells after a lost link
+//! ([`resync`]).
 
 pub mod api;
 pub mod auth;
@@ -32,8 +34,11 @@ pub mod snapshot;
 pub mod split;
 pub mod stitch;
 pub mod store;
+pub mod throttle;
+pub mod tls;
 
-use std::future::IntoFuture;
+use axum::serve::ListenerExt;
+use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
@@ -43,12 +48,13 @@ const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
 /// What the gateway's session stamps in the headers it sends where a cell's would be.
 pub const GATEWAY: &str = "gateway";
 
-/// What the gateway serves with, besides its bus: its config, the API's token check and the
-/// HTTP listener, already bound.
+/// What the gateway serves with, besides its bus: its config, the API's token check, the HTTP
+/// listener, already bound, and the TLS config when it serves HTTPS.
 pub struct Setup {
     pub config: config::GatewayConfig,
     pub auth: auth::Auth,
     pub listener: tokio::net::TcpListener,
+    pub tls: Option<Arc<tokio_rustls::rustls::ServerConfig>>,
 }
 
 /// Runs the gateway until the process is stopped (SIGTERM or Ctrl-C); once it serves, `ready`
@@ -66,7 +72,19 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
             "DEVELOPMENT MODE: no API token configured ([auth] token_env or token_file in {}); anyone who can reach the gateway can submit and cancel jobs and e-stop cells",
             config_path.display()
         );
+    } else if !auth.guards_reads() {
+        tracing::info!(
+            "reads of jobs and cells are open: no read token configured ([auth] read_token_env or read_token_file in {})",
+            config_path.display()
+        );
     }
+    let tls = config
+        .http
+        .tls
+        .as_ref()
+        .map(tls::server_config)
+        .transpose()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
     let shutdown = edgetrace_bus::Shutdown::on_signals()?;
     let bus = edgetrace_bus::Bus::open(&config.bus, &GATEWAY.parse()?).await?;
     let listener = tokio::net::TcpListener::bind(&config.http.listen)
@@ -78,6 +96,7 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
             config,
             auth,
             listener,
+            tls,
         },
         shutdown,
         ready,
@@ -100,11 +119,13 @@ pub async fn serve(
         config,
         auth,
         listener,
+        tls,
     } = setup;
     let store = Arc::new(store::JobStore::open(Path::new(&config.store.path))?);
     let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
     fleet.watch(&bus).await?;
-    tracing::info!("gateway listening on http://{}", listener.local_addr()?);
+    let scheme = if tls.is_some() { "https" } else { "http" };
+    tracing::info!("gateway listening on {scheme}://{}", listener.local_addr()?);
     let runner =
         runner::Runner::new(bus.clone(), store.clone()).with_recording(config.recording_settings());
     tokio::spawn(runner.clone().watch_cells());
@@ -122,9 +143,12 @@ pub async fn serve(
     // event stream would last as long as its job, so it is cut after the grace). Jobs are in
     // the store: a restarted gateway carries on with them.
     let stopping = shutdown.clone();
-    let serve = axum::serve(listener, app)
-        .with_graceful_shutdown(async move { stopping.requested().await })
-        .into_future();
+    let serve = serve_http(
+        listener,
+        tls,
+        app,
+        async move { stopping.requested().await },
+    );
     tokio::select! {
         served = serve => served?,
         _ = async {
@@ -134,4 +158,32 @@ pub async fn serve(
     }
     tracing::info!("gateway stopped");
     Ok(())
+}
+
+/// Serves `app` on `listener`, over HTTPS when `tls` is given, until `stop` completes; then lets
+/// the requests in flight finish. Each request carries its client's address
+/// (`ConnectInfo<SocketAddr>`), which the API's token throttle counts wrong tokens by.
+async fn serve_http(
+    listener: tokio::net::TcpListener,
+    tls: Option<Arc<tokio_rustls::rustls::ServerConfig>>,
+    app: axum::Router,
+    stop: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let app = app.into_make_service_with_connect_info::<SocketAddr>();
+    match tls {
+        None => {
+            axum::serve(listener, app)
+                .with_graceful_shutdown(stop)
+                .await
+        }
+        // axum gives `ConnectInfo<SocketAddr>` for a listener of its own, or one wrapped by
+        // `tap_io` whose address is a `SocketAddr`: the TLS listener is wrapped, with nothing
+        // to do on each connection.
+        Some(config) => {
+            let listener = tls::TlsListener::new(listener, config).tap_io(|_| ());
+            axum::serve(listener, app)
+                .with_graceful_shutdown(stop)
+                .await
+        }
+    }
 }

@@ -4,6 +4,12 @@
 //! fail with the reason. Every write is also announced as a [`JobEvent`] to live subscribers
 //! (the Server-Sent Events stream).
 //!
+//! Jobs are first in, first out: each gets a sequence number from the store as it is written
+//! (`seq`, one more than the highest so far, set by a trigger in the same statement, so a row
+//! written by any other program gets one too), and every query that picks or lists jobs orders
+//! by it. Not by creation time: two jobs submitted within one millisecond have the same
+//! `created_ms`.
+//!
 //! A fleet job (kind "fleet") is one row for the whole edge and one ordinary cell job per part,
 //! each naming it as its `parent`; all are written in one transaction. Only cell jobs are
 //! dispatched to cells; the fleet job follows its parts.
@@ -170,7 +176,7 @@ fn row_to_job(row: &rusqlite::Row) -> rusqlite::Result<Job> {
 
 impl JobStore {
     pub fn open(path: &Path) -> anyhow::Result<Self> {
-        let connection = Connection::open(path)
+        let mut connection = Connection::open(path)
             .map_err(|e| anyhow::anyhow!("opening the job store {}: {e}", path.display()))?;
         connection.pragma_update(None, "journal_mode", "WAL")?;
         connection.pragma_update(None, "synchronous", "NORMAL")?;
@@ -185,8 +191,7 @@ impl JobStore {
                 progress TEXT,
                 result TEXT,
                 error TEXT
-            );
-            CREATE INDEX IF NOT EXISTS jobs_by_state ON jobs (state, created_ms);",
+            );",
         )?;
         // Stores written before fleet jobs lack their columns.
         let columns: Vec<String> = connection
@@ -202,6 +207,29 @@ impl JobStore {
                 connection.execute_batch(&format!("ALTER TABLE jobs ADD COLUMN {definition}"))?;
             }
         }
+        // Stores written before sequence numbers: their jobs are numbered in the order they were
+        // created, ties in the order they were written (rowid).
+        if !columns.iter().any(|c| c == "seq") {
+            let tx = connection.transaction()?;
+            tx.execute_batch(
+                "ALTER TABLE jobs ADD COLUMN seq INTEGER;
+                 UPDATE jobs SET seq = numbered.n
+                 FROM (SELECT rowid AS r, ROW_NUMBER() OVER (ORDER BY created_ms, rowid) AS n FROM jobs) AS numbered
+                 WHERE jobs.rowid = numbered.r;",
+            )?;
+            tx.commit()?;
+        }
+        connection.execute_batch(
+            "CREATE TRIGGER IF NOT EXISTS jobs_numbered AFTER INSERT ON jobs
+             FOR EACH ROW WHEN NEW.seq IS NULL
+             BEGIN
+               UPDATE jobs SET seq = (SELECT COALESCE(MAX(seq), 0) + 1 FROM jobs)
+               WHERE rowid = NEW.rowid;
+             END;
+             CREATE UNIQUE INDEX IF NOT EXISTS jobs_by_seq ON jobs (seq);
+             CREATE INDEX IF NOT EXISTS jobs_by_state_seq ON jobs (state, seq);
+             DROP INDEX IF EXISTS jobs_by_state;",
+        )?;
         Ok(Self {
             connection: Mutex::new(connection),
             events: broadcast::channel(EVENT_BUFFER).0,
@@ -303,7 +331,7 @@ impl JobStore {
     pub fn parts(&self, id: &str) -> anyhow::Result<Vec<Job>> {
         self.with(|c| {
             let mut statement = c.prepare(&format!(
-                "SELECT {COLUMNS} FROM jobs WHERE parent = ?1 ORDER BY rowid"
+                "SELECT {COLUMNS} FROM jobs WHERE parent = ?1 ORDER BY seq"
             ))?;
             statement.query_map([id], row_to_job)?.collect()
         })
@@ -313,7 +341,7 @@ impl JobStore {
     pub fn unfinished_fleet_jobs(&self) -> anyhow::Result<Vec<Job>> {
         self.with(|c| {
             let mut statement = c.prepare(&format!(
-                "SELECT {COLUMNS} FROM jobs WHERE kind = 'fleet' AND state IN ('queued', 'running') ORDER BY created_ms, id"
+                "SELECT {COLUMNS} FROM jobs WHERE kind = 'fleet' AND state IN ('queued', 'running') ORDER BY seq"
             ))?;
             statement.query_map([], row_to_job)?.collect()
         })
@@ -333,19 +361,18 @@ impl JobStore {
     /// All jobs, newest first.
     pub fn list(&self) -> anyhow::Result<Vec<Job>> {
         self.with(|c| {
-            let mut statement = c.prepare(&format!(
-                "SELECT {COLUMNS} FROM jobs ORDER BY created_ms DESC, id"
-            ))?;
+            let mut statement =
+                c.prepare(&format!("SELECT {COLUMNS} FROM jobs ORDER BY seq DESC"))?;
             statement.query_map([], row_to_job)?.collect()
         })
     }
 
-    /// Jobs in `state`, oldest first.
-    /// Cell jobs (those that run on one cell, parts of fleet jobs too) in `state`, oldest first.
+    /// Cell jobs (those that run on one cell, parts of fleet jobs too) in `state`, oldest first:
+    /// the order the dispatcher starts queued ones in.
     pub fn in_state(&self, state: JobState) -> anyhow::Result<Vec<Job>> {
         self.with(|c| {
             let mut statement = c.prepare(&format!(
-                "SELECT {COLUMNS} FROM jobs WHERE state = ?1 AND kind = 'cell' ORDER BY created_ms, id"
+                "SELECT {COLUMNS} FROM jobs WHERE state = ?1 AND kind = 'cell' ORDER BY seq"
             ))?;
             statement.query_map([state.as_str()], row_to_job)?.collect()
         })
@@ -488,6 +515,84 @@ mod tests {
         let old = store.get("old").unwrap().unwrap();
         assert_eq!((old.kind.as_str(), old.parent), ("cell", None));
         assert_eq!(store.in_state(JobState::Queued).unwrap().len(), 1);
+    }
+
+    /// The ids of the jobs `store` would start, in that order.
+    fn queue(store: &JobStore) -> Vec<String> {
+        let jobs = store.in_state(JobState::Queued).unwrap();
+        jobs.into_iter().map(|j| j.id).collect()
+    }
+
+    #[test]
+    fn jobs_submitted_within_one_millisecond_start_in_the_order_they_came() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("jobs.db");
+        let store = JobStore::open(&path).unwrap();
+        let first = store.create("cell-1", "acute").unwrap().id;
+        let second = store.create("cell-1", "acute").unwrap().id;
+        // Two POSTs within one millisecond, the second's random id sorting first.
+        store
+            .with(|c| {
+                c.execute("UPDATE jobs SET created_ms = 1000, updated_ms = 1000", [])?;
+                c.execute("UPDATE jobs SET id = 'b-first' WHERE id = ?1", [&first])?;
+                c.execute("UPDATE jobs SET id = 'a-second' WHERE id = ?1", [&second])
+            })
+            .unwrap();
+        // What the queue was ordered by before sequence numbers: the second job first.
+        let by_time_then_id: Vec<String> = store
+            .with(|c| {
+                c.prepare("SELECT id FROM jobs WHERE state = 'queued' ORDER BY created_ms, id")?
+                    .query_map([], |row| row.get(0))?
+                    .collect()
+            })
+            .unwrap();
+        assert_eq!(by_time_then_id, ["a-second", "b-first"]);
+        assert_eq!(queue(&store), ["b-first", "a-second"]);
+        let listed: Vec<String> = store.list().unwrap().into_iter().map(|j| j.id).collect();
+        assert_eq!(listed, ["a-second", "b-first"], "newest first");
+        drop(store);
+        let store = JobStore::open(&path).unwrap();
+        assert_eq!(queue(&store), ["b-first", "a-second"]);
+        let third = store.create("cell-1", "acute").unwrap().id;
+        assert_eq!(queue(&store), ["b-first", "a-second", third.as_str()]);
+    }
+
+    #[test]
+    fn a_store_written_before_sequence_numbers_keeps_its_jobs_in_created_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("jobs.db");
+        {
+            let c = Connection::open(&path).unwrap();
+            // Written in this order; "late" was created first (the clock was set back), "z" and
+            // "a" within one millisecond.
+            c.execute_batch(
+                "CREATE TABLE jobs (id TEXT PRIMARY KEY, cell TEXT NOT NULL, mode TEXT NOT NULL, state TEXT NOT NULL, created_ms INTEGER NOT NULL, updated_ms INTEGER NOT NULL, progress TEXT, result TEXT, error TEXT, kind TEXT NOT NULL DEFAULT 'cell', parent TEXT, plan TEXT);
+                 CREATE INDEX jobs_by_state ON jobs (state, created_ms);
+                 INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms) VALUES
+                   ('z', 'cell-1', 'acute', 'queued', 5, 5),
+                   ('a', 'cell-1', 'acute', 'queued', 5, 5),
+                   ('m', 'cell-1', 'acute', 'succeeded', 7, 7),
+                   ('late', 'cell-1', 'acute', 'queued', 3, 3);",
+            )
+            .unwrap();
+        }
+        let store = JobStore::open(&path).unwrap();
+        assert_eq!(queue(&store), ["late", "z", "a"]);
+        let new = store.create("cell-1", "acute").unwrap().id;
+        assert_eq!(queue(&store), ["late", "z", "a", new.as_str()]);
+        let listed: Vec<String> = store.list().unwrap().into_iter().map(|j| j.id).collect();
+        assert_eq!(listed, [new.as_str(), "m", "a", "z", "late"]);
+        drop(store);
+        // Opening it again numbers nothing twice; a job written by another program (an older
+        // gateway, a script) is numbered too, as the last.
+        let store = JobStore::open(&path).unwrap();
+        Connection::open(&path)
+            .unwrap()
+            .execute_batch(
+                "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms) VALUES ('other', 'cell-1', 'acute', 'queued', 1, 1)",
+            )
+            .unwrap();
+        assert_eq!(queue(&store), ["late", "z", "a", new.as_str(), "other"]);
     }
 
     #[test]

@@ -1,21 +1,36 @@
-//! The HTTP surface in process: the real router (`tower::ServiceExt::oneshot`, no socket) over a
-//! real job store in a temporary file and a real Zenoh session with no cells on it. Each request
-//! a client can get wrong is answered with the status and the JSON error naming the field.
+//! The HTTP surface in process: the real router (`tower::ServiceExt::oneshot`, no socket, the
+//! client's address given as `MockConnectInfo`) over a real job store in a temporary file and a
+//! real Zenoh session with no cells on it. Each request a client can get wrong is answered with
+//! the status and the JSON error naming the field; with a read token, every read of job and cell
+//! data needs it (or the write token) and the page and API description stay open.
 
 use axum::body::Body;
+use axum::extract::connect_info::MockConnectInfo;
 use axum::http::{Method, Request, StatusCode, header};
 use edgetrace_gateway::api::{self, AppState, MAX_BODY_BYTES};
 use edgetrace_gateway::auth::Auth;
 use edgetrace_gateway::{fleet, metrics, runner, store};
 use serde_json::Value;
+use std::net::SocketAddr;
 use std::sync::Arc;
 use tower::ServiceExt;
 
 const TOKEN: &str = "router-test-token-0123456789";
+const READ_TOKEN: &str = "router-read-token-0123456789";
 const JSON: Option<&str> = Some("application/json");
+
+/// The client address every request comes from.
+fn client() -> MockConnectInfo<SocketAddr> {
+    MockConnectInfo(SocketAddr::from(([127, 0, 0, 1], 40000)))
+}
 
 /// The gateway's router over a fresh store and a session alone on loopback.
 async fn app(dir: &tempfile::TempDir) -> axum::Router {
+    app_with(dir, Auth::with_token(TOKEN)).await
+}
+
+/// The same with these tokens.
+async fn app_with(dir: &tempfile::TempDir, auth: Auth) -> axum::Router {
     let store = Arc::new(store::JobStore::open(&dir.path().join("jobs.db")).unwrap());
     let bus = edgetrace_bus::Bus::open(
         &Default::default(),
@@ -31,8 +46,9 @@ async fn app(dir: &tempfile::TempDir) -> axum::Router {
             runner,
             fleet,
         },
-        Auth::with_token(TOKEN),
+        auth,
     )
+    .layer(client())
 }
 
 /// Sends one request; returns the status and the body as JSON (Null if it is not JSON).
@@ -186,7 +202,8 @@ async fn a_jobs_recording_downloads_once_the_job_has_ended() {
             fleet: fleet::Fleet::new(Arc::new(metrics::Metrics::new())),
         },
         Auth::with_token(TOKEN),
-    );
+    )
+    .layer(client());
     let get = |path: String| {
         let app = app.clone();
         async move {
@@ -235,4 +252,85 @@ async fn a_jobs_recording_downloads_once_the_job_has_ended() {
     assert_eq!(status, StatusCode::OK);
     assert_eq!(kind.unwrap(), "application/octet-stream");
     assert!(body.starts_with(b"\x89MCAP0\r\n"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_a_read_token_reads_need_it_and_the_page_stays_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = app_with(&dir, Auth::with_token(TOKEN).with_read_token(READ_TOKEN)).await;
+    for path in [
+        "/",
+        "/dashboard.js",
+        "/dashboard.css",
+        "/openapi.json",
+        "/docs",
+    ] {
+        let (status, _) = call(&app, Method::GET, path, None, None, "").await;
+        assert_eq!(status, StatusCode::OK, "{path}");
+    }
+    for path in [
+        "/v1/jobs",
+        "/v1/cells",
+        "/metrics",
+        "/v1/jobs/no-such-job",
+        "/v1/jobs/no-such-job/events",
+        "/v1/jobs/no-such-job/result.csv",
+        "/v1/jobs/no-such-job/recording.mcap",
+        "/v1/cells/cell-1/snapshot.png",
+    ] {
+        let (status, body) = call(&app, Method::GET, path, None, None, "").await;
+        assert_eq!(
+            status_and_field(&(status, body.clone())),
+            (StatusCode::UNAUTHORIZED, Some("Authorization")),
+            "{path}: {body}"
+        );
+        let (status, _) = call(&app, Method::HEAD, path, None, None, "").await;
+        assert_eq!(status, StatusCode::UNAUTHORIZED, "HEAD {path}");
+    }
+    // A wrong token, in the header or the query (two: fewer than would throttle the address).
+    let wrong = "not-the-read-token-0123456789";
+    let answer = call(&app, Method::GET, "/v1/jobs", Some(wrong), None, "").await;
+    assert_eq!(
+        status_and_field(&answer),
+        (StatusCode::UNAUTHORIZED, Some("Authorization"))
+    );
+    let query = format!("/v1/cells?access_token={wrong}");
+    let answer = call(&app, Method::GET, &query, None, None, "").await;
+    assert_eq!(
+        status_and_field(&answer),
+        (StatusCode::UNAUTHORIZED, Some("access_token"))
+    );
+    // The read token or the write token, in the header or the query.
+    for token in [READ_TOKEN, TOKEN] {
+        for path in ["/v1/jobs", "/v1/cells", "/metrics"] {
+            let (status, _) = call(&app, Method::GET, path, Some(token), None, "").await;
+            assert_eq!(status, StatusCode::OK, "{path}");
+            let query = format!("{path}?access_token={token}");
+            let (status, _) = call(&app, Method::GET, &query, None, None, "").await;
+            assert_eq!(status, StatusCode::OK, "{query}");
+        }
+    }
+    let (status, _) = call(
+        &app,
+        Method::GET,
+        "/v1/jobs/no-such-job",
+        Some(READ_TOKEN),
+        None,
+        "",
+    )
+    .await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    // The read token changes nothing.
+    let job = r#"{"cell": "cell-1"}"#;
+    let answer = call(&app, Method::POST, "/v1/jobs", Some(READ_TOKEN), JSON, job).await;
+    assert_eq!(answer.0, StatusCode::FORBIDDEN, "{}", answer.1);
+    let (status, _) = call(&app, Method::POST, "/v1/estop", Some(READ_TOKEN), None, "").await;
+    assert_eq!(status, StatusCode::FORBIDDEN);
+    let query = format!("/v1/estop?access_token={TOKEN}");
+    let (status, _) = call(&app, Method::POST, &query, None, None, "").await;
+    assert_eq!(
+        status,
+        StatusCode::UNAUTHORIZED,
+        "a write token in the query"
+    );
 }
