@@ -18,7 +18,7 @@ use utoipa::{Modify, OpenApi};
 #[openapi(
     info(
         title = "edgetrace gateway",
-        description = "Trace jobs on robot cells that find and follow workpiece edges. Reads are open; POST requests need `Authorization: Bearer <token>` when the deployment configures a token. Every error is a JSON body `{\"error\": ..., \"field\": ...}`."
+        description = "Trace jobs on robot cells that find and follow workpiece edges. POST requests need `Authorization: Bearer <write token>` when the deployment configures one; reads of jobs, cells, recordings, snapshots and metrics need the read token (or the write one) when the deployment configures one, as that header or as `?access_token=`; repeated wrong tokens from one address are answered 429 with Retry-After. Every error is a JSON body `{\"error\": ..., \"field\": ...}`."
     ),
     paths(
         api::create_job,
