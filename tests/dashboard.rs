@@ -467,21 +467,7 @@ async fn wait_for_read(base: &str, path: &str, timeout: Duration, done: impl Fn(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("gateway.toml");
-    let file = gateway_config(
-        &dir.path().join("jobs.db"),
-        &[],
-        Some("EDGETRACE_TEST_TOKEN"),
-    ) + "read_token_env = \"EDGETRACE_TEST_READ_TOKEN\"\n";
-    std::fs::write(&config, file).unwrap();
-    let gateway = start_gateway(
-        &config,
-        &dir.path().join("gateway.log"),
-        &[
-            ("EDGETRACE_TEST_TOKEN", TOKEN),
-            ("EDGETRACE_TEST_READ_TOKEN", READ_TOKEN),
-        ],
-    );
+    let gateway = start_gateway_with_tokens(dir.path(), TOKEN, READ_TOKEN);
     let (_cell, _) = start_sim_cell(dir.path(), CELL, std::slice::from_ref(&gateway.zenoh));
     let base = gateway.base.clone();
     wait_for_read(&base, "/v1/cells", Duration::from_secs(180), |cells| {

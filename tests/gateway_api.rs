@@ -356,19 +356,7 @@ fn http_from(address: [u8; 4]) -> reqwest::Client {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reads_need_the_read_token_and_wrong_tokens_are_slowed_per_address() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("gateway.toml");
-    let store = dir.path().join("jobs.db");
-    let file = gateway_config(&store, &[], Some("EDGETRACE_TEST_TOKEN"))
-        + "read_token_env = \"EDGETRACE_TEST_READ_TOKEN\"\n";
-    std::fs::write(&config, file).unwrap();
-    let gateway = start_gateway(
-        &config,
-        &dir.path().join("gateway.log"),
-        &[
-            ("EDGETRACE_TEST_TOKEN", TOKEN),
-            ("EDGETRACE_TEST_READ_TOKEN", READ_TOKEN),
-        ],
-    );
+    let gateway = start_gateway_with_tokens(dir.path(), TOKEN, READ_TOKEN);
     let base = gateway.base.clone();
     let bearer = |token: &str| format!("Bearer {token}");
 

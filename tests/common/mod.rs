@@ -299,6 +299,23 @@ pub fn start_local_gateway(dir: &Path) -> Gateway {
     start_gateway(&config, &dir.join("gateway.log"), &[])
 }
 
+/// Starts a gateway with its job store in `dir` that wants `write` on every POST and `read` (or
+/// `write`) on every read of jobs and cells, logging to `{dir}/gateway.log`.
+pub fn start_gateway_with_tokens(dir: &Path, write: &str, read: &str) -> Gateway {
+    let config = dir.join("gateway.toml");
+    let file = gateway_config(&dir.join("jobs.db"), &[], Some("EDGETRACE_TEST_TOKEN"))
+        + "read_token_env = \"EDGETRACE_TEST_READ_TOKEN\"\n";
+    std::fs::write(&config, file).unwrap();
+    start_gateway(
+        &config,
+        &dir.join("gateway.log"),
+        &[
+            ("EDGETRACE_TEST_TOKEN", write),
+            ("EDGETRACE_TEST_READ_TOKEN", read),
+        ],
+    )
+}
+
 /// A running gateway: its process, HTTP base URL and Zenoh endpoint.
 pub struct Gateway {
     pub process: Children,
