@@ -117,6 +117,27 @@ async fn property_of(client: &Client, css: &str, property: &str, timeout: Durati
     }
 }
 
+/// Waits until the text of the element matching `css` satisfies `done`, or fails with `what`
+/// and the text shown.
+async fn wait_for_text(
+    client: &Client,
+    css: &str,
+    what: &str,
+    timeout: Duration,
+    done: impl Fn(&str) -> bool,
+) {
+    let element = wait_for(client, css, Duration::from_secs(5)).await;
+    let deadline = Instant::now() + timeout;
+    loop {
+        let shown = element.text().await.unwrap();
+        if done(&shown) {
+            return;
+        }
+        assert!(Instant::now() < deadline, "{what}: {shown}");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+}
+
 async fn type_into(client: &Client, css: &str, text: &str) {
     let field = client.find(Locator::Css(css)).await.unwrap();
     field.clear().await.unwrap();
@@ -300,13 +321,14 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         );
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
-    let note = wait_for(&client, "#camera-note", Duration::from_secs(5)).await;
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !note.text().await.unwrap().contains("detected edge") {
-        let shown = note.text().await.unwrap();
-        assert!(Instant::now() < deadline, "camera panel: {shown}");
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+    wait_for_text(
+        &client,
+        "#camera-note",
+        "camera panel",
+        Duration::from_secs(20),
+        |shown| shown.contains("detected edge"),
+    )
+    .await;
     let width = client
         .execute(
             "return document.getElementById('snapshot').naturalWidth;",
@@ -510,16 +532,14 @@ async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
         "{metrics}"
     );
     // The camera's snapshot comes (with or without an edge in it).
-    let note = wait_for(&client, "#camera-note", Duration::from_secs(5)).await;
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let shown = note.text().await.unwrap();
-        if shown.contains("edge") && !shown.contains("failed") {
-            break;
-        }
-        assert!(Instant::now() < deadline, "camera panel: {shown}");
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+    wait_for_text(
+        &client,
+        "#camera-note",
+        "camera panel",
+        Duration::from_secs(20),
+        |shown| shown.contains("edge") && !shown.contains("failed"),
+    )
+    .await;
 
     // A job started from the page with the write token, followed over its event stream.
     start_from_page(&client, TOKEN).await;

@@ -152,7 +152,7 @@ pub fn allowed(cell: &CellId, party: Party) -> Allowed {
         if writes {
             write_list.push(grant.key.clone());
         }
-        if reads && !(party == Party::Gateway && grant.uses == Use::Topic) {
+        if reads {
             read_list.push(grant.key);
         }
     }
