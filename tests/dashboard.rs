@@ -23,6 +23,10 @@ const CELL: &str = "cell-1";
 const TOKEN: &str = "dashboard-token-0123456789abcdef";
 const READ_TOKEN: &str = "dashboard-read-token-0123456789";
 
+/// One test of this file at a time: each runs a gateway, a whole simulated cell and a browser,
+/// and two of them at once on the 2-core machine slowed a job past the tests' deadlines.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 /// Starts chromedriver on a port the system picks (it prints which) and opens a headless
 /// chromium session through it.
 async fn browser(dir: &std::path::Path) -> (Children, Client) {
@@ -95,6 +99,34 @@ async fn wait_for(client: &Client, css: &str, timeout: Duration) -> fantoccini::
         .for_element(Locator::Css(css))
         .await
         .unwrap_or_else(|e| panic!("the page never showed {css}: {e}"))
+}
+
+/// Waits until the live panel shows the job in `state`; fails at once, with the state and
+/// message shown, when it shows the job ended in another state.
+async fn wait_for_live_state(client: &Client, state: &str, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let shown = client
+            .execute(
+                "return [document.getElementById('live-state').textContent,
+                         document.getElementById('live-message').textContent,
+                         document.getElementById('error').textContent];",
+                vec![],
+            )
+            .await
+            .unwrap();
+        let [current, message, error] =
+            [0, 1, 2].map(|i| shown[i].as_str().unwrap_or("").to_string());
+        if current == state {
+            return;
+        }
+        let ended = ["succeeded", "failed", "cancelled"].contains(&current.as_str());
+        assert!(
+            !ended && Instant::now() < deadline,
+            "the job never showed {state}: it shows {current:?} ({message:?}), banner {error:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
 }
 
 /// Waits for an element matching `css` and reads its `property`, in one step: the tables are
@@ -208,6 +240,7 @@ async fn snapshot(base: &str) -> (u16, usize, Vec<u8>) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
+    let _one = ONE_AT_A_TIME.lock().await;
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("gateway.toml");
     std::fs::write(
@@ -301,12 +334,7 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     // The right token: the job starts, runs live and succeeds on the page.
     start_from_page(&client, TOKEN).await;
     wait_for(&client, "#error[hidden]", Duration::from_secs(5)).await;
-    wait_for(
-        &client,
-        "#live-state.state-running",
-        Duration::from_secs(60),
-    )
-    .await;
+    wait_for_live_state(&client, "running", Duration::from_secs(60)).await;
     // While it traces, the snapshot has the detected edge drawn, and the camera panel shows it.
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
@@ -337,12 +365,7 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         .await
         .unwrap();
     assert!(width.as_u64().unwrap() > 0, "{width}");
-    wait_for(
-        &client,
-        "#live-state.state-succeeded",
-        Duration::from_secs(240),
-    )
-    .await;
+    wait_for_live_state(&client, "succeeded", Duration::from_secs(240)).await;
     let jobs = get_json(&base, "/v1/jobs").await;
     let job = &jobs["jobs"][0];
     assert_eq!(jobs["jobs"].as_array().unwrap().len(), 1);
@@ -488,6 +511,7 @@ async fn wait_for_read(base: &str, path: &str, timeout: Duration, done: impl Fn(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
+    let _one = ONE_AT_A_TIME.lock().await;
     let dir = tempfile::tempdir().unwrap();
     let gateway = start_gateway_with_tokens(dir.path(), TOKEN, READ_TOKEN);
     let (_cell, _) = start_sim_cell(dir.path(), CELL, std::slice::from_ref(&gateway.zenoh));
@@ -543,12 +567,7 @@ async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
 
     // A job started from the page with the write token, followed over its event stream.
     start_from_page(&client, TOKEN).await;
-    wait_for(
-        &client,
-        "#live-state.state-running",
-        Duration::from_secs(60),
-    )
-    .await;
+    wait_for_live_state(&client, "running", Duration::from_secs(60)).await;
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         let open = client
@@ -583,12 +602,7 @@ async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
         .await
         .unwrap();
     assert_eq!(cancelled.status().as_u16(), 200);
-    wait_for(
-        &client,
-        "#live-state.state-cancelled",
-        Duration::from_secs(30),
-    )
-    .await;
+    wait_for_live_state(&client, "cancelled", Duration::from_secs(30)).await;
     // Its recording's link carries the token: it downloads as it is.
     let href = property_of(
         &client,
