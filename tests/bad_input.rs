@@ -90,15 +90,7 @@ async fn bad_input_is_refused_survived_and_reported() {
         keys::trace_cancel(&cell_id).to_string(),
         keys::ground_truth(&cell_id).to_string(),
     ] {
-        let replies = session
-            .get(key.clone())
-            .payload(garbage.clone())
-            .await
-            .unwrap();
-        let reply = tokio::time::timeout(Duration::from_secs(5), replies.recv_async())
-            .await
-            .unwrap_or_else(|_| panic!("no reply on {key}"))
-            .unwrap();
+        let reply = first_reply(&session, &key, garbage.clone()).await;
         assert!(
             reply.result().is_err(),
             "garbage on {key} was answered as if valid"

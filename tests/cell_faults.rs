@@ -41,17 +41,12 @@ async fn sigkill_of_the_detector_stops_the_arm_and_fails_the_job_naming_it() {
 
     // The cell keeps the result for a gateway that missed it.
     let cell: edgetrace_bus::CellId = CELL.parse().unwrap();
-    let replies = traced
-        .session
-        .get(edgetrace_bus::keys::trace_status(&cell).to_string())
-        .payload(Header::default().encode_to_vec())
-        .timeout(Duration::from_secs(5))
-        .await
-        .unwrap();
-    let reply = tokio::time::timeout(Duration::from_secs(5), replies.recv_async())
-        .await
-        .expect("no answer on trace/status")
-        .unwrap();
+    let reply = first_reply(
+        &traced.session,
+        &edgetrace_bus::keys::trace_status(&cell).to_string(),
+        Header::default().encode_to_vec(),
+    )
+    .await;
     let status = TraceStatus::decode(&*reply.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(status.cell_id, CELL);
     assert_eq!(status.running_job_id, "", "the cell is free");

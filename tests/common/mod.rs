@@ -377,6 +377,30 @@ pub async fn zenoh_session(endpoint: &str) -> zenoh::Session {
     zenoh::open(config.to_zenoh().unwrap()).await.unwrap()
 }
 
+/// The first reply to a query on `key` with `payload`, asked again until one comes (10 s at
+/// most): a session that has just connected may not know yet of the peer that answers, and
+/// then its query ends with no reply at all.
+pub async fn first_reply(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+) -> zenoh::query::Reply {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let replies = session
+            .get(key)
+            .payload(payload.clone())
+            .timeout(Duration::from_secs(5))
+            .await
+            .unwrap();
+        if let Ok(reply) = replies.recv_async().await {
+            return reply;
+        }
+        assert!(Instant::now() < deadline, "no reply on {key} within 10 s");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
 /// The key of `cell`'s arm states, for a plain Zenoh session.
 pub fn arm_state_key(cell: &str) -> String {
     let cell: edgetrace_bus::CellId = cell.parse().unwrap();
