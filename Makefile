@@ -34,7 +34,7 @@ lint: deps
 
 bench: deps
 	$(CARGO) bench -p edgetrace-robot --bench ik
-	$(CARGO) bench -p edgetrace-detector --bench detect
+	$(CARGO) bench -p edgetrace-detect --bench detect
 
 clean:
 	$(CARGO) clean

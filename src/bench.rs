@@ -17,8 +17,9 @@
 
 use anyhow::{Context, bail};
 use edgetrace_camera::replay::{Recording, load_color_png, load_depth_png};
-use edgetrace_detector::service::{self, DetectorSection, Method};
-use edgetrace_detector::{DetectorConfig, ImageView, Intrinsics, NormalCache, detect_acute};
+use edgetrace_detect::{
+    DetectorConfig, DetectorSection, ImageView, Intrinsics, Method, NormalCache, detect_acute,
+};
 use edgetrace_proto::pose_from_isometry;
 use edgetrace_proto::v1::RgbdFrame;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -191,7 +192,7 @@ enum Planes {
 const MOVING_STEP_M: f64 = 0.02 / 30.0;
 
 /// What the detector service does with `frame` once it has arrived
-/// ([`edgetrace_detector::service::observe`]): the depth unpacked, the acute edge found, its
+/// ([`edgetrace_detect::observe`]): the depth unpacked, the acute edge found, its
 /// surface normals and the base-frame points: one row of the table.
 fn time_service(frame: &Frame, iterations: usize, planes: Planes) -> anyhow::Result<Value> {
     let wire = RefCell::new(RgbdFrame {
@@ -218,7 +219,7 @@ fn time_service(frame: &Frame, iterations: usize, planes: Planes) -> anyhow::Res
             }
         };
         wire.borrow_mut().t_base_camera = Some(pose_from_isometry(&at));
-        let observation = service::observe(
+        let observation = edgetrace_detect::observe(
             &wire.borrow(),
             &frame.intrinsics,
             &config,
@@ -331,7 +332,7 @@ fn time_reference(
 }
 
 fn detector(args: DetectorArgs) -> anyhow::Result<bool> {
-    edgetrace_detector::set_opencv_threads(1)?;
+    edgetrace_detect::set_opencv_threads(1)?;
     let real = real_frame(&args.data)?;
     let mut rows = Vec::new();
     if !args.no_reference {

@@ -104,8 +104,8 @@ pub async fn record(out: &Path, tool_speed: f64) -> anyhow::Result<Recorded> {
     let intrinsics = tokio::time::timeout(Duration::from_secs(10), info.recv())
         .await
         .context("no camera info from the demo cell")??;
-    let intrinsics = edgetrace_detector::service::intrinsics_from_info(&intrinsics)
-        .map_err(anyhow::Error::msg)?;
+    let intrinsics =
+        edgetrace_detect::intrinsics_from_info(&intrinsics).map_err(anyhow::Error::msg)?;
     let http = reqwest::Client::builder()
         .timeout(Duration::from_secs(10))
         .build()?;

@@ -12,8 +12,7 @@ use edgetrace_camera::replay::{
     INTRINSICS_FILE, Recording, ReplaySource, load_color_png, load_depth_png,
 };
 use edgetrace_camera::source::{Capture, FrameSource};
-use edgetrace_detector::NormalCache;
-use edgetrace_detector::service::{DetectorSection, Method, intrinsics_from_info, observe};
+use edgetrace_detect::{DetectorSection, Method, NormalCache, intrinsics_from_info, observe};
 use edgetrace_optics::Intrinsics;
 use edgetrace_proto::v1::{EdgeObservation, Pose, RgbdFrame, Vec3};
 use nalgebra::Isometry3;

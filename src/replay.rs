@@ -4,8 +4,7 @@
 //! differ. A field recording so becomes a regression test of the detector.
 
 use anyhow::{Context, bail};
-use edgetrace_detector::NormalCache;
-use edgetrace_detector::service::{DetectorSection, Method, intrinsics_from_info, observe};
+use edgetrace_detect::{DetectorSection, Method, NormalCache, intrinsics_from_info, observe};
 use edgetrace_proto::v1::EdgeObservation;
 use edgetrace_recording::Recording;
 use serde_json::{Value, json};

@@ -7,7 +7,7 @@
 use edgetrace_arm_driver::service::ArmConfig;
 use edgetrace_bus::BusConfig;
 use edgetrace_camera::service::CameraConfig;
-use edgetrace_detector::service::DetectorSection;
+use edgetrace_detect::DetectorSection;
 use edgetrace_gateway::config::GatewayConfig;
 use edgetrace_planning::plan::TraceSettings;
 use edgetrace_robot::base::BaseSettings;

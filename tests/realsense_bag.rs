@@ -15,7 +15,7 @@ use common::{BIN, Children, arm_state_key, start_service, zenoh_of, zenoh_sessio
 use edgetrace_bus::{Endpoints, keys};
 use edgetrace_camera::replay::ReplaySource;
 use edgetrace_camera::source::FrameSource;
-use edgetrace_detector::{AcuteEdge, DetectorConfig, ImageView, detect_acute};
+use edgetrace_detect::{AcuteEdge, DetectorConfig, ImageView, detect_acute};
 use edgetrace_proto::v1::{self, ArmState, CameraInfo, RgbdFrame};
 use nalgebra::Isometry3;
 use prost::Message;
@@ -175,7 +175,7 @@ async fn the_bag_plays_through_the_camera_service_with_its_intrinsics_and_edge()
     stand_in.abort();
     assert_eq!((frame.width, frame.height), (width, height));
     let depth = edgetrace_proto::depth_values(&frame.depth_u16le);
-    let k = edgetrace_detector::service::intrinsics_from_info(&info).unwrap();
+    let k = edgetrace_detect::intrinsics_from_info(&info).unwrap();
     let config = DetectorConfig::default();
     let detect = |color_rgb: &[u8], depth: &[u16], k, depth_scale_m| {
         let view = ImageView {

@@ -139,7 +139,7 @@ pub async fn calibrate(
         &cell.name,
     )
     .await?;
-    let intrinsics = edgetrace_detector::service::intrinsics_from_info(&info)
+    let intrinsics = edgetrace_detect::intrinsics_from_info(&info)
         .map_err(|e| anyhow::anyhow!("{}: {e}", keys::camera_info(&cell.name)))?;
 
     let plan = poses::plan_views(&cell.robot, &intrinsics, &cell.believed, &target, views)?;

@@ -23,7 +23,7 @@
 use crate::rig::camera_looking;
 use crate::{EvalOptions, Row, plot};
 use edgetrace_accuracy::distance_to_polyline;
-use edgetrace_detector::{DetectorConfig, detect_acute};
+use edgetrace_detect::{DetectorConfig, detect_acute};
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{NoiseModel, render_noisy, scene_by_name};
 use nalgebra::{Isometry3, Point3, Vector3};

@@ -10,7 +10,7 @@
 use crate::fusion::{colour_noise_sigma, fuse};
 use crate::rig::camera_looking;
 use crate::{EvalOptions, Row, plot};
-use edgetrace_detector::{DetectorConfig, detect_acute};
+use edgetrace_detect::{DetectorConfig, detect_acute};
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{NoiseModel, Scene, render_noisy, scene_by_name};
 use nalgebra::{Point3, Vector3};

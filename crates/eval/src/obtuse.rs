@@ -6,7 +6,7 @@
 
 use crate::rig::camera_looking;
 use crate::{EvalOptions, Row};
-use edgetrace_detector::{ObtuseConfig, detect_obtuse};
+use edgetrace_detect::{ObtuseConfig, detect_obtuse};
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{NoiseModel, render_noisy, scene_by_name};
 use nalgebra::{Point3, Vector3};

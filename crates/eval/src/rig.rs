@@ -1,6 +1,6 @@
 //! The simulated camera rig of the experiments: where the camera stands and what it sees.
 
-use edgetrace_detector::ImageView;
+use edgetrace_detect::ImageView;
 use edgetrace_sim::RenderedFrame;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 

@@ -2,7 +2,7 @@
 
 use serde::Deserialize;
 
-use crate::DetectError;
+use crate::{DetectError, ObtuseConfig};
 
 /// Parameters of [`crate::detect_acute`]. Missing fields deserialize to the defaults.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -85,6 +85,16 @@ impl DetectorConfig {
         }
         Ok(())
     }
+}
+
+/// The cell file's `[detector]` section: the acute method's parameters, and the obtuse
+/// method's under `[detector.obtuse]`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default)]
+pub struct DetectorSection {
+    #[serde(flatten)]
+    pub acute: DetectorConfig,
+    pub obtuse: ObtuseConfig,
 }
 
 #[cfg(test)]

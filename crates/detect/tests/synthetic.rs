@@ -1,6 +1,6 @@
 //! `detect_acute` end to end (OpenCV Canny included) on synthetic RGB-D frames with known edges.
 
-use edgetrace_detector::{DetectError, DetectorConfig, ImageView, detect_acute};
+use edgetrace_detect::{DetectError, DetectorConfig, ImageView, detect_acute};
 use edgetrace_optics::Intrinsics;
 
 const W: u32 = 848;
@@ -40,7 +40,7 @@ impl Frame {
         }
     }
 
-    fn detect(&self) -> Result<edgetrace_detector::AcuteEdge, DetectError> {
+    fn detect(&self) -> Result<edgetrace_detect::AcuteEdge, DetectError> {
         detect_acute(
             &self.view(),
             &Intrinsics::d435_848x480(),

@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use edgetrace_detector::{
+use edgetrace_detect::{
     AutoCanny, DetectorConfig, ImageView, ObtuseConfig, auto_canny_thresholds, detect_acute,
     detect_obtuse,
 };

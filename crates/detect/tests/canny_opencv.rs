@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use edgetrace_detector::{AutoCanny, DetectorConfig, ImageView, auto_canny_thresholds};
+use edgetrace_detect::{AutoCanny, DetectorConfig, ImageView, auto_canny_thresholds};
 use edgetrace_optics::Intrinsics;
 use edgetrace_sim::{ColorNoise, NoiseModel};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};

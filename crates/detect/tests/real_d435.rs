@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use edgetrace_detector::{DetectorConfig, ImageView, detect_acute};
+use edgetrace_detect::{DetectorConfig, ImageView, detect_acute};
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use opencv::core::{CV_8UC3, CV_16UC1, Mat};
 use opencv::prelude::*;

@@ -3,7 +3,7 @@
 //! 0.3 m above the camera, with a floor and a far wall, optionally turned 30° about the
 //! vertical, with the D435's depth noise (RMS z² · 0.08 / (f · 0.05 m)) added.
 
-use edgetrace_detector::{DetectError, ImageView, ObtuseConfig, detect_obtuse};
+use edgetrace_detect::{DetectError, ImageView, ObtuseConfig, detect_obtuse};
 use edgetrace_optics::Intrinsics;
 use nalgebra::{Point3, Rotation3, Vector3};
 

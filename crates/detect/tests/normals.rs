@@ -3,8 +3,7 @@
 //! outward normal is world -x. So it stays for the frames after, whose planes the detector's
 //! cache mostly reuses.
 
-use edgetrace_detector::NormalCache;
-use edgetrace_detector::service::{DetectorSection, Method, observe};
+use edgetrace_detect::{DetectorSection, Method, NormalCache, observe};
 use edgetrace_optics::Intrinsics;
 use edgetrace_proto::v1::{Header, RgbdFrame};
 use edgetrace_proto::{point_from_vec3, pose_from_isometry};
