@@ -159,34 +159,62 @@ pub struct Auth {
     throttle: Arc<Mutex<Throttle>>,
 }
 
+/// Why the `[auth]` section yields no usable tokens.
+#[derive(Debug, thiserror::Error)]
+pub enum AuthConfigError {
+    #[error("[auth] set {env_key} or {file_key}, not both")]
+    Both {
+        env_key: &'static str,
+        file_key: &'static str,
+    },
+    #[error("[auth] {key}: environment variable {var} is not set")]
+    Unset { key: &'static str, var: String },
+    #[error("[auth] {key}: reading {path}: {source}")]
+    Unreadable {
+        key: &'static str,
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("[auth] {key}: the token must have at least {MIN_TOKEN_CHARS} characters")]
+    Short { key: &'static str },
+    #[error("[auth] {key}: the token must not contain spaces or control characters")]
+    BadCharacters { key: &'static str },
+    #[error(
+        "[auth] a read token (read_token_env or read_token_file) needs a write token (token_env or token_file): reads would be guarded while anyone could start jobs and e-stop cells"
+    )]
+    ReadWithoutWrite,
+    #[error("[auth] the read token must differ from the write token")]
+    SameTokens,
+}
+
 /// One token source of `[auth]`: the environment variable or file named by `env_key` or
 /// `file_key`, or `None` when neither is set.
 fn token_from(
-    (env_key, var): (&str, &Option<String>),
-    (file_key, path): (&str, &Option<String>),
+    (env_key, var): (&'static str, &Option<String>),
+    (file_key, path): (&'static str, &Option<String>),
     env: &impl Fn(&str) -> Option<String>,
     read_file: &impl Fn(&str) -> std::io::Result<String>,
-) -> Result<Option<String>, String> {
+) -> Result<Option<String>, AuthConfigError> {
     let token = match (var, path) {
         (None, None) => return Ok(None),
-        (Some(_), Some(_)) => return Err(format!("[auth] set {env_key} or {file_key}, not both")),
-        (Some(var), None) => env(var)
-            .ok_or_else(|| format!("[auth] {env_key}: environment variable {var} is not set"))?,
-        (None, Some(path)) => {
-            read_file(path).map_err(|e| format!("[auth] {file_key}: reading {path}: {e}"))?
-        }
+        (Some(_), Some(_)) => return Err(AuthConfigError::Both { env_key, file_key }),
+        (Some(var), None) => env(var).ok_or_else(|| AuthConfigError::Unset {
+            key: env_key,
+            var: var.clone(),
+        })?,
+        (None, Some(path)) => read_file(path).map_err(|source| AuthConfigError::Unreadable {
+            key: file_key,
+            path: path.clone(),
+            source,
+        })?,
     };
     let token = token.trim();
-    let source = if var.is_some() { env_key } else { file_key };
+    let key = if var.is_some() { env_key } else { file_key };
     if token.chars().count() < MIN_TOKEN_CHARS {
-        return Err(format!(
-            "[auth] {source}: the token must have at least {MIN_TOKEN_CHARS} characters"
-        ));
+        return Err(AuthConfigError::Short { key });
     }
     if token.chars().any(|c| c.is_whitespace() || c.is_control()) {
-        return Err(format!(
-            "[auth] {source}: the token must not contain spaces or control characters"
-        ));
+        return Err(AuthConfigError::BadCharacters { key });
     }
     Ok(Some(token.to_string()))
 }
@@ -229,7 +257,7 @@ impl Auth {
         config: &AuthConfig,
         env: impl Fn(&str) -> Option<String>,
         read_file: impl Fn(&str) -> std::io::Result<String>,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, AuthConfigError> {
         let write = token_from(
             ("token_env", &config.token_env),
             ("token_file", &config.token_file),
@@ -245,10 +273,8 @@ impl Auth {
         match (write, read) {
             (None, None) => Ok(Self::open()),
             (Some(write), None) => Ok(Self::with_token(&write)),
-            (None, Some(_)) => Err("[auth] a read token (read_token_env or read_token_file) needs a write token (token_env or token_file): reads would be guarded while anyone could start jobs and e-stop cells".into()),
-            (Some(write), Some(read)) if write == read => {
-                Err("[auth] the read token must differ from the write token".into())
-            }
+            (None, Some(_)) => Err(AuthConfigError::ReadWithoutWrite),
+            (Some(write), Some(read)) if write == read => Err(AuthConfigError::SameTokens),
             (Some(write), Some(read)) => Ok(Self::with_token(&write).with_read_token(&read)),
         }
     }
@@ -429,12 +455,14 @@ mod tests {
         );
         let unset = Auth::from_config(&config(Some("OTHER"), None), env, no_file)
             .err()
-            .unwrap();
+            .unwrap()
+            .to_string();
         assert!(unset.contains("OTHER"), "{unset}");
         assert!(
             Auth::from_config(&config(None, Some("/t")), env, no_file)
                 .err()
                 .unwrap()
+                .to_string()
                 .contains("/t")
         );
         assert!(
@@ -483,7 +511,10 @@ mod tests {
                 "needs a write token",
             ),
         ] {
-            let e = Auth::from_config(&config, env, no_file).err().unwrap();
+            let e = Auth::from_config(&config, env, no_file)
+                .err()
+                .unwrap()
+                .to_string();
             assert!(e.contains(names), "{config:?}: {e}");
         }
     }

@@ -3,18 +3,66 @@
 //! (robot model, base pose in world, fixed or mobile, reach), e-stops for one cell or the whole fleet,
 //! and the Prometheus metrics.
 
-use crate::api::{AppState, CELL_SERVICES, cell_path_id};
-use crate::error::{ApiError, ErrorBody};
+use crate::error::{ApiError, ErrorBody, cell_path_id};
+use crate::state::AppState;
 use crate::store::JobState;
 use axum::Json;
 use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};
-use axum::http::header;
+use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use std::collections::BTreeSet;
 use std::time::Instant;
 use utoipa::ToSchema;
+
+/// Services a cell needs alive to take a job.
+pub const CELL_SERVICES: &[&str] = &["arm-driver", "camera", "detector", "kinematics"];
+
+/// Why a cell cannot take a job.
+#[derive(Debug, thiserror::Error)]
+pub enum NotReady {
+    #[error("unknown cell {cell:?}; cells on the bus: [{known}]")]
+    Unknown { cell: String, known: String },
+    #[error("cell {cell:?} is missing services: {missing}")]
+    Missing { cell: String, missing: String },
+}
+
+impl From<NotReady> for ApiError {
+    /// 404 for a cell not on the bus, 409 for one missing services; either names `cell`.
+    fn from(e: NotReady) -> Self {
+        let status = match e {
+            NotReady::Unknown { .. } => StatusCode::NOT_FOUND,
+            NotReady::Missing { .. } => StatusCode::CONFLICT,
+        };
+        ApiError::field(status, "cell", e.to_string())
+    }
+}
+
+/// Checks `cell` is among `cells` (each with the services it has alive) with every service a
+/// job needs.
+pub fn ready_services(cells: &[(String, Vec<String>)], cell: &str) -> Result<(), NotReady> {
+    let Some((_, services)) = cells.iter().find(|(c, _)| *c == cell) else {
+        let known: Vec<&str> = cells.iter().map(|(c, _)| c.as_str()).collect();
+        return Err(NotReady::Unknown {
+            cell: cell.to_string(),
+            known: known.join(", "),
+        });
+    };
+    let missing: Vec<&str> = CELL_SERVICES
+        .iter()
+        .copied()
+        .filter(|s| !services.iter().any(|have| have == s))
+        .collect();
+    if missing.is_empty() {
+        Ok(())
+    } else {
+        Err(NotReady::Missing {
+            cell: cell.to_string(),
+            missing: missing.join(", "),
+        })
+    }
+}
 
 /// One service of a cell.
 #[derive(Serialize, ToSchema)]
@@ -122,7 +170,14 @@ pub async fn list_cells(State(state): State<AppState>) -> Result<Json<CellList>,
     let mut asks = tokio::task::JoinSet::new();
     for id in &ids {
         let (runner, id) = (state.runner.clone(), id.clone());
-        asks.spawn(async move { (id.clone(), runner.cell_info(&id).await.ok()) });
+        asks.spawn(async move {
+            // Names from liveliness and the runner: cells' own.
+            let info = match id.parse() {
+                Ok(cell) => runner.cell_info(&cell).await.ok(),
+                Err(_) => None,
+            };
+            (id, info)
+        });
     }
     let mut infos = std::collections::HashMap::new();
     while let Some(Ok((id, info))) = asks.join_next().await {
@@ -156,7 +211,10 @@ pub async fn list_cells(State(state): State<AppState>) -> Result<Json<CellList>,
                 ready: CELL_SERVICES.iter().all(|s| up.iter().any(|u| u == s)),
                 services,
                 current_job: current.get(&id).cloned(),
-                queued_jobs: queued.iter().filter(|j| j.cell == id).count() as u64,
+                queued_jobs: queued
+                    .iter()
+                    .filter(|j| j.target.cell().is_some_and(|c| id == *c))
+                    .count() as u64,
                 info: infos.remove(&id).flatten().map(CellDescription::from),
                 id,
             }

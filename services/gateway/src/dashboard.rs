@@ -6,9 +6,9 @@
 //! latest camera frame with the edge the detector found in it drawn over it
 //! ([`crate::snapshot`]).
 
-use crate::api::{AppState, cell_path_id};
-use crate::error::{ApiError, ErrorBody};
+use crate::error::{ApiError, ErrorBody, cell_path_id};
 use crate::snapshot;
+use crate::state::AppState;
 use axum::Router;
 use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};

@@ -2,12 +2,14 @@
 //! (utoipa) at `GET /openapi.json`, and a self-contained docs page at `GET /docs` that renders
 //! it (no assets from elsewhere, so it works offline).
 
-use crate::api::{self, JobList, JobRequest, Region, TraceMode};
+use crate::api::{self, JobList};
 use crate::cells::{
     self, CellDescription, CellHealth, CellList, EstopFailure, EstopReport, ServiceHealth,
 };
 use crate::error::ErrorBody;
 use crate::events;
+use crate::job::TraceModeName;
+use crate::request::{JobRequest, Region};
 use crate::store::{Job, JobState};
 use axum::Json;
 use axum::response::Html;
@@ -36,7 +38,7 @@ use utoipa::{Modify, OpenApi};
         crate::dashboard::cell_snapshot,
     ),
     components(schemas(
-        Job, JobState, JobRequest, Region, TraceMode, JobList, ErrorBody, CellList, CellHealth,
+        Job, JobState, JobRequest, Region, TraceModeName, JobList, ErrorBody, CellList, CellHealth,
         CellDescription, ServiceHealth, EstopReport, EstopFailure
     )),
     modifiers(&BearerAuth),
@@ -183,6 +185,15 @@ mod tests {
         for field in ["cell", "cells", "region", "mode"] {
             assert!(job["properties"][field].is_object(), "{field}");
         }
+        // Modes are spelled as the API has always written them.
+        assert_eq!(
+            doc["components"]["schemas"]["TraceMode"]["enum"],
+            serde_json::json!(["acute", "obtuse"])
+        );
+        assert_eq!(
+            job["properties"]["mode"]["$ref"],
+            "#/components/schemas/TraceMode"
+        );
         let region = &doc["components"]["schemas"]["Region"];
         assert_eq!(region["required"], serde_json::json!(["start", "end"]));
     }

@@ -5,11 +5,15 @@
 //! tokens from one address (429).
 
 use axum::Json;
+use axum::extract::Path;
 use axum::extract::rejection::{BytesRejection, PathRejection};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use utoipa::ToSchema;
+
+/// Largest request body accepted, bytes; a larger one is answered 413 saying so.
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
 
 /// The body of every error response.
 #[derive(Debug, Serialize, ToSchema)]
@@ -87,7 +91,7 @@ impl From<BytesRejection> for ApiError {
         let message = if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             format!(
                 "the request body is larger than the limit of {} bytes",
-                crate::api::MAX_BODY_BYTES
+                MAX_BODY_BYTES
             )
         } else {
             e.body_text()
@@ -99,6 +103,22 @@ impl From<BytesRejection> for ApiError {
 /// A path parameter that does not decode, e.g. invalid percent-encoding.
 pub fn bad_path(field: &'static str, e: PathRejection) -> ApiError {
     ApiError::field(StatusCode::BAD_REQUEST, field, e.body_text())
+}
+
+/// The id in a path (a job or cell), or a JSON error naming it.
+pub fn path_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiError> {
+    path.map(|Path(id)| id).map_err(|e| bad_path("id", e))
+}
+
+/// A cell's name in a path, or a 400 naming `id` when it is not a valid cell name.
+pub fn cell_path_id(
+    path: Result<Path<String>, PathRejection>,
+) -> Result<edgetrace_bus::CellId, ApiError> {
+    path_id(path)?
+        .parse()
+        .map_err(|e: edgetrace_bus::keys::InvalidName| {
+            ApiError::field(StatusCode::BAD_REQUEST, "id", e.to_string())
+        })
 }
 
 /// Checks the request says its body is JSON.

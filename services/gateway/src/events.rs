@@ -3,8 +3,8 @@
 //! whole job as `GET /v1/jobs/{id}` shows it, after which the stream ends. A job that already
 //! ended gets its state and result at once.
 
-use crate::api::{AppState, find_job, path_id};
-use crate::error::{ApiError, ErrorBody};
+use crate::error::{ApiError, ErrorBody, path_id};
+use crate::state::AppState;
 use crate::store::{Job, JobEvent};
 use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};
@@ -77,7 +77,7 @@ pub async fn job_events(
     let id = path_id(path)?;
     // Subscribe before reading the job, so no change between the two is missed.
     let mut changes = state.store.subscribe();
-    let job = find_job(&state, &id)?;
+    let job = state.job(&id)?;
     let (tx, rx) = mpsc::channel::<Result<Event, Infallible>>(64);
     tokio::spawn(async move {
         let store = state.store;

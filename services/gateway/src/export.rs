@@ -5,12 +5,23 @@
 use serde_json::Value;
 use std::fmt::Write;
 
+/// Why a job has no points to export.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoPoints {
+    #[error("the job has no result yet")]
+    NoResult,
+    #[error("the job's result has no traced points")]
+    NoTracedPoints,
+    #[error("traced point {index} is not [x, y, z]: {point}")]
+    BadPoint { index: usize, point: String },
+}
+
 /// The traced points of a job's `result`, or why there are none to export.
-pub fn traced_points(result: Option<&Value>) -> Result<Vec<[f64; 3]>, String> {
-    let result = result.ok_or("the job has no result yet")?;
+pub fn traced_points(result: Option<&Value>) -> Result<Vec<[f64; 3]>, NoPoints> {
+    let result = result.ok_or(NoPoints::NoResult)?;
     let points = result["traced_points_world"]
         .as_array()
-        .ok_or("the job's result has no traced points")?;
+        .ok_or(NoPoints::NoTracedPoints)?;
     points
         .iter()
         .enumerate()
@@ -20,7 +31,10 @@ pub fn traced_points(result: Option<&Value>) -> Result<Vec<[f64; 3]>, String> {
                 .map(|a| a.iter().filter_map(Value::as_f64).collect());
             match xyz.as_deref() {
                 Some(&[x, y, z]) => Ok([x, y, z]),
-                _ => Err(format!("traced point {i} is not [x, y, z]: {p}")),
+                _ => Err(NoPoints::BadPoint {
+                    index: i,
+                    point: p.to_string(),
+                }),
             }
         })
         .collect()
@@ -77,13 +91,13 @@ mod tests {
 
     #[test]
     fn a_job_without_points_says_why() {
-        assert!(traced_points(None).unwrap_err().contains("no result"));
-        assert!(
-            traced_points(Some(&json!({})))
-                .unwrap_err()
-                .contains("no traced points")
+        assert_eq!(traced_points(None), Err(NoPoints::NoResult));
+        assert_eq!(
+            traced_points(Some(&json!({}))),
+            Err(NoPoints::NoTracedPoints)
         );
         let bad = json!({ "traced_points_world": [[1.0, 2.0]] });
-        assert!(traced_points(Some(&bad)).unwrap_err().contains("point 0"));
+        let e = traced_points(Some(&bad)).unwrap_err().to_string();
+        assert!(e.contains("point 0") && e.contains("[1.0,2.0]"), "{e}");
     }
 }

@@ -93,7 +93,7 @@ pub fn progress(parts: &[Job]) -> Value {
         "message": format!("{running} of {} parts running", parts.len()),
         "parts": parts.iter().map(|p| json!({
             "job": p.id,
-            "cell": p.cell,
+            "cell": p.target.label(),
             "state": p.state,
             "fraction": fraction(p),
         })).collect::<Vec<_>>(),
@@ -169,7 +169,7 @@ pub fn result(plan: &Value, parts: &[Job]) -> Value {
             edge_world: truth.iter().map(edgetrace_proto::vec3_from_point).collect(),
             ..Default::default()
         };
-        report::accuracy(traced, &truth).unwrap_or_else(|e| json!({ "error": e }))
+        report::accuracy(traced, &truth).unwrap_or_else(|e| json!({ "error": e.to_string() }))
     };
     // The stitched edge joined as one polyline would cover its gaps with straight lines: its
     // coverage is the sum over the stretches between gaps (their tolerance bands cannot meet
@@ -219,7 +219,7 @@ pub fn result(plan: &Value, parts: &[Job]) -> Value {
                 _ => Value::Null,
             };
             json!({
-                "cell": part.cell,
+                "cell": part.target.label(),
                 "job": part.id,
                 "state": part.state,
                 "error": part.error,
@@ -247,7 +247,7 @@ pub fn result(plan: &Value, parts: &[Job]) -> Value {
     let success = parts.iter().all(|p| p.state == JobState::Succeeded);
     json!({
         "success": success,
-        "reason": parts.iter().filter_map(|p| p.error.as_ref().map(|e| format!("{}: {e}", p.cell))).collect::<Vec<_>>().join("; "),
+        "reason": parts.iter().filter_map(|p| p.error.as_ref().map(|e| format!("{}: {e}", p.target.label()))).collect::<Vec<_>>().join("; "),
         "points": stitched.points.len(),
         "traced_points_world": json_points(&stitched.points),
         "ground_truth_world": truth.as_deref().map(json_points),
@@ -283,8 +283,8 @@ mod tests {
     fn part(cell: &str, state: JobState, traced: &[[f64; 3]], truth: &[[f64; 3]]) -> Job {
         Job {
             id: format!("job-{cell}"),
-            cell: cell.into(),
-            mode: "acute".into(),
+            target: crate::job::Target::Cell(cell.parse().unwrap()),
+            mode: crate::job::TraceMode::Acute,
             state,
             created_ms: 0,
             updated_ms: 0,
@@ -296,7 +296,6 @@ mod tests {
                 "timing": {"total_time_s": 10.0},
             })),
             error: None,
-            kind: "cell".into(),
             parent: Some("fleet".into()),
             plan: None,
         }
@@ -420,7 +419,7 @@ mod tests {
             Some(JobState::Cancelled)
         );
         let all = [queued, running, cancelled, done];
-        let stop: Vec<&str> = to_cancel(&all).iter().map(|p| p.cell.as_str()).collect();
+        let stop: Vec<String> = to_cancel(&all).iter().map(|p| p.target.label()).collect();
         assert_eq!(stop, ["a", "b"]);
         assert!(to_cancel(&all[..2]).is_empty());
         let p = progress(&all);

@@ -25,13 +25,17 @@ pub mod export;
 pub mod fleet;
 pub mod fleet_jobs;
 pub mod fleet_plan;
+pub mod job;
 pub mod metrics;
 pub mod recorder;
 pub mod report;
+pub mod request;
 pub mod resync;
+pub mod routes;
 pub mod runner;
 pub mod snapshot;
 pub mod split;
+pub mod state;
 pub mod stitch;
 pub mod store;
 pub mod throttle;
@@ -131,8 +135,8 @@ pub async fn serve(
     tokio::spawn(runner.clone().watch_cells());
     tokio::spawn(runner.clone().dispatch_forever());
     ready.report(&bus, Some(listener.local_addr()?)).await?;
-    let app = api::router(
-        api::AppState {
+    let app = routes::router(
+        state::AppState {
             store,
             runner,
             fleet,

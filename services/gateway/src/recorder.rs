@@ -71,11 +71,33 @@ fn stamp(header: Option<&edgetrace_proto::v1::Header>, fallback: u64) -> u64 {
     header.map_or(fallback, |h| h.stamp_ns)
 }
 
+/// Why a recording could not start or be completed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    #[error("{}: {source}", dir.display())]
+    Dir {
+        dir: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    File(#[from] edgetrace_recording::RecordingError),
+    #[error(transparent)]
+    Bus(#[from] edgetrace_bus::BusError),
+    #[error("starting the recording thread: {0}")]
+    Thread(#[source] std::io::Error),
+    #[error("the recording thread panicked")]
+    ThreadPanicked,
+    #[error("waiting for the recording thread: {0}")]
+    Join(#[from] tokio::task::JoinError),
+    #[error("{}: not completed within 30 s", .0.display())]
+    Unfinished(PathBuf),
+}
+
 /// A recording in progress.
 pub struct Recorder {
     path: PathBuf,
     stop: oneshot::Sender<()>,
-    task: tokio::task::JoinHandle<Result<u64, String>>,
+    task: tokio::task::JoinHandle<Result<u64, RecorderError>>,
 }
 
 impl Recorder {
@@ -88,61 +110,49 @@ impl Recorder {
         path: PathBuf,
         frame_interval_s: f64,
         t_world_base: Option<Pose>,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, RecorderError> {
         if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            std::fs::create_dir_all(dir).map_err(|source| RecorderError::Dir {
+                dir: dir.to_path_buf(),
+                source,
+            })?;
         }
         let mut about = BTreeMap::new();
         about.insert("cell".to_string(), cell.to_string());
         about.insert("job_id".to_string(), job_id.to_string());
         about.insert("started_ns".to_string(), now_ns().to_string());
-        let mut writer = RecordingWriter::create(&path, &about).map_err(|e| e.to_string())?;
+        let mut writer = RecordingWriter::create(&path, &about)?;
         if let Some(pose) = &t_world_base {
             let t = now_ns();
-            writer
-                .transform(frames::WORLD, frames::BASE, pose, t, t)
-                .map_err(|e| e.to_string())?;
+            writer.transform(frames::WORLD, frames::BASE, pose, t, t)?;
         }
-        let e = |e: edgetrace_bus::BusError| e.to_string();
-        let info = bus
-            .subscribe::<CameraInfo>(keys::camera_info(cell))
-            .await
-            .map_err(e)?;
+        let info = bus.subscribe::<CameraInfo>(keys::camera_info(cell)).await?;
         let frames = bus
             .subscribe_latest::<RgbdFrame>(keys::camera_frame(cell))
-            .await
-            .map_err(e)?;
+            .await?;
         let edge = bus
             .subscribe::<EdgeObservation>(keys::detector_edge(cell))
-            .await
-            .map_err(e)?;
+            .await?;
         let arm = bus
             .subscribe_latest::<ArmState>(keys::arm_state(cell))
-            .await
-            .map_err(e)?;
-        let command = bus
-            .subscribe::<ArmCommand>(keys::arm_command(cell))
-            .await
-            .map_err(e)?;
+            .await?;
+        let command = bus.subscribe::<ArmCommand>(keys::arm_command(cell)).await?;
         let base = bus
             .subscribe_latest::<BaseState>(keys::base_state(cell))
-            .await
-            .map_err(e)?;
+            .await?;
         let progress = bus
             .subscribe::<TraceProgress>(keys::trace_progress(cell))
-            .await
-            .map_err(e)?;
+            .await?;
         let result = bus
             .subscribe::<TraceResult>(keys::trace_result(cell))
-            .await
-            .map_err(e)?;
+            .await?;
         let (send, receive) = mpsc::channel::<(u64, Entry)>();
         let interval_ns = (frame_interval_s.max(0.0) * 1e9) as u64;
         let cell = cell.clone();
         let thread = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || write_all(writer, &cell, receive))
-            .map_err(|e| e.to_string())?;
+            .map_err(RecorderError::Thread)?;
         let (stop, mut stopped) = oneshot::channel();
         let task = tokio::spawn(async move {
             let mut matcher = FrameMatcher::new(FRAMES_REMEMBERED, interval_ns);
@@ -195,26 +205,20 @@ impl Recorder {
             }
             drop(send);
             tokio::task::spawn_blocking(move || {
-                thread
-                    .join()
-                    .unwrap_or_else(|_| Err("the recording thread panicked".into()))
+                thread.join().unwrap_or(Err(RecorderError::ThreadPanicked))
             })
-            .await
-            .unwrap_or_else(|e| Err(e.to_string()))
+            .await?
         });
         Ok(Self { path, stop, task })
     }
 
     /// Stops recording and completes the file; its size in bytes.
-    pub async fn finish(self) -> Result<u64, String> {
+    pub async fn finish(self) -> Result<u64, RecorderError> {
         let _ = self.stop.send(());
         match tokio::time::timeout(Duration::from_secs(30), self.task).await {
             Ok(Ok(done)) => done,
-            Ok(Err(e)) => Err(e.to_string()),
-            Err(_) => Err(format!(
-                "{}: not completed within 30 s",
-                self.path.display()
-            )),
+            Ok(Err(e)) => Err(e.into()),
+            Err(_) => Err(RecorderError::Unfinished(self.path)),
         }
     }
 
@@ -228,7 +232,7 @@ fn write_all(
     mut w: RecordingWriter,
     cell: &CellId,
     entries: mpsc::Receiver<(u64, Entry)>,
-) -> Result<u64, String> {
+) -> Result<u64, RecorderError> {
     let mut t_base_flange: Option<Pose> = None;
     let mut world_base_sent = false;
     for (log, entry) in entries {
@@ -310,9 +314,9 @@ fn write_all(
                 w.result(keys::trace_result(cell).as_str(), &result, log)
             }
         };
-        written.map_err(|e| e.to_string())?;
+        written?;
     }
-    w.finish().map_err(|e| e.to_string())
+    Ok(w.finish()?)
 }
 
 /// T_flange_camera from the arm's latest T_base_flange and a frame's T_base_camera.

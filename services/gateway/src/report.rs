@@ -12,10 +12,12 @@ use serde_json::{Value, json};
 pub const COVERAGE_TOLERANCE_M: f64 = 0.005;
 
 /// Accuracy of a trace against the truth, or why it cannot be scored (e.g. nothing traced).
-pub fn accuracy(traced: &[Point3<f64>], truth: &GroundTruth) -> Result<Value, String> {
+pub fn accuracy(
+    traced: &[Point3<f64>],
+    truth: &GroundTruth,
+) -> Result<Value, edgetrace_accuracy::AccuracyError> {
     let truth: Vec<Point3<f64>> = truth.edge_world.iter().map(point_from_vec3).collect();
-    let a = edgetrace_accuracy::accuracy(traced, &truth, COVERAGE_TOLERANCE_M)
-        .map_err(|e| e.to_string())?;
+    let a = edgetrace_accuracy::accuracy(traced, &truth, COVERAGE_TOLERANCE_M)?;
     Ok(json!({
         "rms_mm": a.rms_mm,
         "max_mm": a.max_mm,
@@ -30,7 +32,9 @@ pub fn result_json(result: &TraceResult, truth: Option<&GroundTruth>) -> Value {
     let traced: Vec<Point3<f64>> = result.traced_world.iter().map(point_from_vec3).collect();
     let accuracy = match truth {
         None => Value::Null,
-        Some(truth) => accuracy(&traced, truth).unwrap_or_else(|e| json!({ "error": e })),
+        Some(truth) => {
+            accuracy(&traced, truth).unwrap_or_else(|e| json!({ "error": e.to_string() }))
+        }
     };
     json!({
         "success": result.success,

@@ -23,17 +23,21 @@
 //! their cell is to trace; each dispatcher round also brings every fleet job up to date with its
 //! parts ([`crate::fleet_jobs`]).
 
+mod drive;
+
 use crate::cell_watch::{self, CellEvent, CellWatch, KINEMATICS, Lookup};
 use crate::fleet_jobs::{self, point_of};
+use crate::job::TraceMode;
 use crate::recorder::{Recorder, RecordingSettings};
 use crate::report;
-use crate::resync::{self, Reconciled};
 use crate::store::{Job, JobState, JobStore};
+use drive::Drive;
 use edgetrace_bus::{Bus, CellId, keys};
 use edgetrace_proto::v1::{
     CellInfo, EmergencyStop, Header, TraceCancel, TraceProgress, TraceResult, TraceStart,
     TraceStatus,
 };
+use nalgebra::Point3;
 use serde_json::{Value, json};
 use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Mutex};
@@ -82,8 +86,6 @@ pub enum RunnerError {
     Bus(#[from] edgetrace_bus::BusError),
     #[error(transparent)]
     Name(#[from] keys::InvalidName),
-    #[error(transparent)]
-    Mode(#[from] edgetrace_proto::UnknownName),
     #[error("cell {cell} did not say where it stands: {source}")]
     NoInfo {
         cell: String,
@@ -107,6 +109,31 @@ pub enum RunnerError {
     },
     #[error("cell {cell}'s kinematics service is not on the bus")]
     KinematicsGone { cell: String },
+}
+
+/// A cell job as the runner drives it, read once from its stored [`Job`]: its id, its cell, its
+/// mode, and for a part of a fleet job the stretch of the edge it traces (world frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellJob {
+    pub id: String,
+    pub cell: CellId,
+    pub mode: TraceMode,
+    pub region_start: Option<Point3<f64>>,
+    pub region_end: Option<Point3<f64>>,
+}
+
+impl CellJob {
+    /// The cell job `job` is; `None` for a fleet job, which runs through its parts.
+    pub fn of(job: &Job) -> Option<Self> {
+        let corner = |end: &str| job.plan.as_ref().and_then(|p| point_of(&p[end]));
+        Some(Self {
+            id: job.id.clone(),
+            cell: job.target.cell()?.clone(),
+            mode: job.mode,
+            region_start: corner("start"),
+            region_end: corner("end"),
+        })
+    }
 }
 
 /// How a job's run begins: started now, or picked up again after a gateway restart.
@@ -135,7 +162,7 @@ impl Ended {
 
 /// A job being driven: its cell, and the switch that asks it to cancel (with the reason).
 struct Active {
-    cell: String,
+    cell: CellId,
     cancel: watch::Sender<Option<String>>,
 }
 
@@ -143,12 +170,31 @@ struct Active {
 pub struct Runner {
     bus: Bus,
     store: Arc<JobStore>,
-    busy_cells: Arc<Mutex<HashSet<String>>>,
+    busy_cells: Arc<Mutex<HashSet<CellId>>>,
     active: Arc<Mutex<HashMap<String, Active>>>,
     wake: Arc<Notify>,
     recording: Option<RecordingSettings>,
     /// What [`Runner::watch_cells`] makes of liveliness, for every job being driven.
     events: broadcast::Sender<CellEvent>,
+}
+
+/// What `mutex` guards, even if a task panicked while it held it: every change to the runner's
+/// maps and sets is one insert or remove, so none is left half done.
+fn locked<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// What a panic said, when it said it with a string.
+fn panic_message(panic: Box<dyn std::any::Any + Send>) -> String {
+    match panic.downcast::<String>() {
+        Ok(message) => *message,
+        Err(panic) => match panic.downcast::<&'static str>() {
+            Ok(message) => message.to_string(),
+            Err(_) => "no message".to_string(),
+        },
+    }
 }
 
 /// Waits until `deadline`, or forever without one.
@@ -246,9 +292,8 @@ impl Runner {
 
     /// Starts recording `job`'s cell, if recordings are on. A recording that cannot start is
     /// logged and the job runs without one.
-    async fn start_recording(&self, job: &Job) -> Option<Recorder> {
+    async fn start_recording(&self, job: &CellJob) -> Option<Recorder> {
         let settings = self.recording.as_ref()?;
-        let cell: CellId = job.cell.parse().ok()?;
         let t_world_base = self
             .cell_info(&job.cell)
             .await
@@ -256,7 +301,7 @@ impl Runner {
             .and_then(|i| i.t_world_base);
         match Recorder::start(
             &self.bus,
-            &cell,
+            &job.cell,
             &job.id,
             settings.path_of(&job.id),
             settings.frame_interval_s,
@@ -310,7 +355,7 @@ impl Runner {
             .lock()
             .unwrap()
             .iter()
-            .map(|(job, a)| (a.cell.clone(), job.clone()))
+            .map(|(job, a)| (a.cell.to_string(), job.clone()))
             .collect()
     }
 
@@ -319,11 +364,10 @@ impl Runner {
     pub async fn dispatch_forever(self) {
         match self.store.in_state(JobState::Running) {
             Ok(jobs) => {
-                for job in jobs {
+                for job in jobs.iter().filter_map(CellJob::of) {
                     tracing::warn!(job = %job.id, cell = %job.cell, "job was running when the gateway stopped; re-attaching");
-                    self.busy_cells.lock().unwrap().insert(job.cell.clone());
-                    let runner = self.clone();
-                    tokio::spawn(async move { runner.run_job(job, Start::Resume).await });
+                    locked(&self.busy_cells).insert(job.cell.clone());
+                    self.launch(job, Start::Resume);
                 }
             }
             Err(e) => tracing::error!("reading running jobs: {e}"),
@@ -331,11 +375,10 @@ impl Runner {
         loop {
             match self.store.in_state(JobState::Queued) {
                 Ok(jobs) => {
-                    for job in jobs {
-                        let free = self.busy_cells.lock().unwrap().insert(job.cell.clone());
+                    for job in jobs.iter().filter_map(CellJob::of) {
+                        let free = locked(&self.busy_cells).insert(job.cell.clone());
                         if free {
-                            let runner = self.clone();
-                            tokio::spawn(async move { runner.run_job(job, Start::Fresh).await });
+                            self.launch(job, Start::Fresh);
                         }
                     }
                 }
@@ -349,10 +392,9 @@ impl Runner {
     }
 
     /// What `cell` says it is and where it stands.
-    pub async fn cell_info(&self, cell: &str) -> Result<CellInfo, RunnerError> {
-        let id: CellId = cell.parse()?;
+    pub async fn cell_info(&self, cell: &CellId) -> Result<CellInfo, RunnerError> {
         self.bus
-            .query(&keys::cell_info(&id), &Header::default(), INFO_TIMEOUT)
+            .query(&keys::cell_info(cell), &Header::default(), INFO_TIMEOUT)
             .await
             .map_err(|source| RunnerError::NoInfo {
                 cell: cell.to_string(),
@@ -420,7 +462,7 @@ impl Runner {
 
     /// Asks a running job to cancel; false if the gateway is not driving it.
     pub fn cancel(&self, job_id: &str, reason: &str) -> bool {
-        let active = self.active.lock().unwrap();
+        let active = locked(&self.active);
         match active.get(job_id) {
             Some(a) => {
                 a.cancel.send_if_modified(|r| {
@@ -437,9 +479,8 @@ impl Runner {
     }
 
     /// Publishes an e-stop on `cell`'s e-stop key (the only arm key the gateway may put).
-    pub async fn stop_arm(&self, cell: &str, reason: &str) -> Result<(), RunnerError> {
-        let cell: CellId = cell.parse()?;
-        let publisher = self.bus.publisher_commands(keys::arm_estop(&cell)).await?;
+    pub async fn stop_arm(&self, cell: &CellId, reason: &str) -> Result<(), RunnerError> {
+        let publisher = self.bus.publisher_commands(keys::arm_estop(cell)).await?;
         let stop = EmergencyStop {
             header: Some(edgetrace_bus::Header::new(self.bus.cell()).now()),
             reason: reason.to_string(),
@@ -459,7 +500,11 @@ impl Runner {
         for cell in cells {
             let (runner, cell, reason) = (self.clone(), cell.clone(), reason.to_string());
             sends.spawn(async move {
-                let sent = runner.stop_arm(&cell, &reason).await;
+                // The names come from liveliness and the messages heard: cells' own.
+                let sent = match cell.parse::<CellId>() {
+                    Ok(id) => runner.stop_arm(&id, &reason).await,
+                    Err(e) => Err(RunnerError::Name(e)),
+                };
                 (cell, sent)
             });
         }
@@ -484,9 +529,56 @@ impl Runner {
         (failed, cancelled)
     }
 
-    async fn run_job(&self, job: Job, start: Start) {
+    /// Drives `job` on a task of its own, watched by [`Runner::supervise`].
+    fn launch(&self, job: CellJob, start: Start) {
+        let task = tokio::spawn({
+            let (runner, job) = (self.clone(), job.clone());
+            async move { runner.run_job(job, start).await }
+        });
+        let runner = self.clone();
+        tokio::spawn(async move { runner.supervise(job, task).await });
+    }
+
+    /// Waits for the task driving `job` to end. One that panicked (a bug in the gateway) did
+    /// not end the job: the job fails saying it was an internal error, the cell is asked to
+    /// cancel its trace, and the cell is freed for the next job.
+    async fn supervise(&self, job: CellJob, task: tokio::task::JoinHandle<()>) {
+        let Err(e) = task.await else { return };
+        let what = if e.is_panic() {
+            format!("panicked: {}", panic_message(e.into_panic()))
+        } else {
+            "was cancelled".to_string()
+        };
+        let reason = format!(
+            "internal error in the gateway: the task driving this job {what}; the job's trace on cell {} was cancelled",
+            job.cell
+        );
+        tracing::error!(job = %job.id, "{reason}");
+        let mut was_running = false;
+        for from in [JobState::Running, JobState::Queued] {
+            match self
+                .store
+                .transition(&job.id, from, JobState::Failed, Some(&reason))
+            {
+                Ok(true) => {
+                    was_running = from == JobState::Running;
+                    break;
+                }
+                Ok(false) => {}
+                Err(e) => tracing::error!(job = %job.id, "storing the job's failure: {e}"),
+            }
+        }
+        locked(&self.active).remove(&job.id);
+        locked(&self.busy_cells).remove(&job.cell);
+        self.wake();
+        if was_running && let Err(e) = self.cancel_trace(&job).await {
+            tracing::warn!(job = %job.id, "cancelling the trace of a job whose task panicked: {e}");
+        }
+    }
+
+    async fn run_job(&self, job: CellJob, start: Start) {
         let (cancel, cancelled) = watch::channel(None);
-        self.active.lock().unwrap().insert(
+        locked(&self.active).insert(
             job.id.clone(),
             Active {
                 cell: job.cell.clone(),
@@ -515,17 +607,17 @@ impl Runner {
                 tracing::error!(job = %job.id, "storing the job's end: {e}");
             }
         }
-        self.active.lock().unwrap().remove(&job.id);
-        self.busy_cells.lock().unwrap().remove(&job.cell);
+        locked(&self.active).remove(&job.id);
+        locked(&self.busy_cells).remove(&job.cell);
         self.wake();
     }
 
     /// Runs (or resumes) one job to its end; `None` if it was cancelled before it started.
     async fn drive(
         &self,
-        job: &Job,
+        job: &CellJob,
         start: Start,
-        mut cancelled: watch::Receiver<Option<String>>,
+        cancelled: watch::Receiver<Option<String>>,
     ) -> Option<Ended> {
         if start == Start::Fresh {
             match self
@@ -537,204 +629,18 @@ impl Runner {
                 Err(e) => return Some(Ended::failed(format!("job store: {e}"))),
             }
         }
-        let bus_error = |e: edgetrace_bus::BusError| Ended::failed(e.to_string());
-        let cell: CellId = match job.cell.parse() {
-            Ok(cell) => cell,
-            Err(e) => return Some(Ended::failed(format!("{e}"))),
+        let drive = match Drive::begin(self, job, start, cancelled).await {
+            Ok(drive) => drive,
+            Err(ended) => return Some(ended),
         };
-        // Subscribe before starting, so no report (and no liveliness verdict) is missed.
-        let mut events = self.events.subscribe();
-        let progress = match self.bus.subscribe(keys::trace_progress(&cell)).await {
-            Ok(s) => s,
-            Err(e) => return Some(bus_error(e)),
-        };
-        let results = match self.bus.subscribe(keys::trace_result(&cell)).await {
-            Ok(s) => s,
-            Err(e) => return Some(bus_error(e)),
-        };
-        // Answers to `trace/status` queries, asked after a restart or a lost link.
-        let (status_sender, mut statuses) = mpsc::channel(4);
-        let mut evidence: Option<(Instant, &str)> = None;
-        match start {
-            Start::Fresh => {
-                if let Err(e) = self.start_trace(job).await {
-                    return Some(Ended::failed(e.to_string()));
-                }
-            }
-            Start::Resume => {
-                if let Err(reason) = self.kinematics_alive(&job.cell).await {
-                    return Some(Ended::failed(format!(
-                        "the gateway restarted while this job was running and could not re-attach: {reason}"
-                    )));
-                }
-                self.ask_status(&cell, status_sender.clone());
-                evidence = Some((
-                    Instant::now() + REATTACH_WINDOW,
-                    "the gateway restarted while this job was running",
-                ));
-            }
-        }
-        let trace_deadline = Instant::now() + TRACE_TIMEOUT;
-        let mut quiet_deadline = Instant::now() + QUIET_AFTER;
-        // Whether the gateway's session reaches the bus, as the cell watch last said.
-        let mut link_up = true;
-        let mut cancel_deadline = None;
-        let mut cancel_reason: Option<String> = None;
-        // A cell service other than the kinematics that went away, and until when the cell
-        // has to end the job itself.
-        let mut service_gone: Option<(String, Instant)> = None;
-        let result = loop {
-            tokio::select! {
-                report = progress.recv() => {
-                    let report = match report { Ok(r) => r, Err(e) => return Some(bus_error(e)) };
-                    if report.job_id == job.id {
-                        evidence = None;
-                        quiet_deadline = Instant::now() + QUIET_AFTER;
-                        self.store_progress(job, &report);
-                    }
-                }
-                result = results.recv() => {
-                    let result = match result { Ok(r) => r, Err(e) => return Some(bus_error(e)) };
-                    if result.job_id == job.id {
-                        break result;
-                    }
-                }
-                event = events.recv() => match event {
-                    Ok(CellEvent::Gone { cell, service }) if cell == job.cell && service == KINEMATICS => {
-                        return Some(self.service_went_away(job, &service).await);
-                    }
-                    Ok(CellEvent::Gone { cell, service }) if cell == job.cell && JOB_SERVICES.contains(&service.as_str()) => {
-                        if service_gone.is_none() {
-                            service_gone = Some((service, Instant::now() + CELL_GRACE));
-                        }
-                    }
-                    // Back before the grace ran out: a link that blinks (the TLS drops in
-                    // docs/deployment.md) is not a loss, and a later loss gets a grace of its own.
-                    Ok(CellEvent::Back { cell, service }) if cell == job.cell
-                        && service_gone.as_ref().is_some_and(|(gone, _)| *gone == service) => {
-                        tracing::warn!(job = %job.id, "cell {}'s {service} is back: the job carries on", job.cell);
-                        service_gone = None;
-                    }
-                    Ok(CellEvent::Resync { cell: resynced }) if resynced == job.cell => {
-                        tracing::info!(job = %job.id, %cell, "asking the cell how the job stands");
-                        self.ask_status(&cell, status_sender.clone());
-                        evidence = Some((
-                            Instant::now() + REATTACH_WINDOW,
-                            "the gateway lost the bus while this job was running",
-                        ));
-                    }
-                    // The link, not the service: what went with it is not judged, and
-                    // silence says nothing until it is back (and a resync asks the cell).
-                    Ok(CellEvent::LinkLost { .. }) => {
-                        service_gone = None;
-                        evidence = None;
-                        link_up = false;
-                    }
-                    Ok(CellEvent::LinkBack) => {
-                        link_up = true;
-                        quiet_deadline = Instant::now() + QUIET_AFTER;
-                    }
-                    Ok(_) => {}
-                    Err(broadcast::error::RecvError::Lagged(n)) => {
-                        tracing::warn!(job = %job.id, "missed {n} liveliness events: asking the cell how the job stands");
-                        self.ask_status(&cell, status_sender.clone());
-                    }
-                    // The runner holds the sender: it does not close while a job is driven.
-                    Err(broadcast::error::RecvError::Closed) => {}
-                },
-                status = statuses.recv() => {
-                    // The runner holds a sender too: `None` cannot come.
-                    let Some(status) = status else { continue };
-                    match status {
-                        Ok(status) => match resync::reconcile(&job.id, &status) {
-                            Reconciled::Ended(result) => {
-                                tracing::info!(job = %job.id, "the cell had ended the job: applying its result");
-                                break result;
-                            }
-                            Reconciled::Running(report) => {
-                                evidence = None;
-                                quiet_deadline = Instant::now() + QUIET_AFTER;
-                                if let Some(report) = report {
-                                    self.store_progress(job, &report);
-                                }
-                            }
-                            Reconciled::Unknown { running, recent } => {
-                                return Some(Ended::failed(resync::unknown_reason(
-                                    &job.cell,
-                                    &job.id,
-                                    running.as_deref(),
-                                    recent,
-                                )));
-                            }
-                        },
-                        // No answer: the evidence window decides.
-                        Err(e) => tracing::warn!(job = %job.id, "no trace status from cell {}: {e}", job.cell),
-                    }
-                }
-                changed = cancelled.changed(), if cancel_reason.is_none() => {
-                    let reason = match changed {
-                        Ok(()) => cancelled.borrow().clone(),
-                        Err(_) => None,
-                    };
-                    let Some(reason) = reason else { continue };
-                    match self.cancel_trace(job).await {
-                        Ok(()) => {}
-                        Err(why) => {
-                            // The cell is not tracing it (or did not answer): nothing more will come.
-                            return Some(Ended {
-                                state: JobState::Cancelled,
-                                result: None,
-                                error: Some(format!("{reason} ({why})")),
-                            });
-                        }
-                    }
-                    cancel_reason = Some(reason);
-                    cancel_deadline = Some(Instant::now() + CANCEL_GRACE);
-                }
-                _ = until(service_gone.as_ref().map(|(_, at)| *at)) => {
-                    let service = service_gone.take().map(|(s, _)| s).unwrap_or_default();
-                    if self.service_alive(&job.cell, &service).await {
-                        tracing::warn!(job = %job.id, "cell {}'s {service} is back within {CELL_GRACE:?}: the job carries on", job.cell);
-                        continue;
-                    }
-                    return Some(self.service_went_away(job, &service).await);
-                }
-                _ = until(evidence.map(|(at, _)| at)) => {
-                    let what = evidence.map(|(_, what)| what).unwrap_or_default();
-                    return Some(Ended::failed(format!(
-                        "{what}, and cell {} reported nothing of it within {} s (no trace status, no progress): it may have finished or stopped unobserved",
-                        job.cell,
-                        REATTACH_WINDOW.as_secs()
-                    )));
-                }
-                _ = until(cancel_deadline) => {
-                    return Some(Ended {
-                        state: JobState::Cancelled,
-                        result: None,
-                        error: Some(format!("{} (the cell sent no result within {} s)", cancel_reason.clone().unwrap_or_default(), CANCEL_GRACE.as_secs())),
-                    });
-                }
-                _ = tokio::time::sleep_until(quiet_deadline) => {
-                    quiet_deadline = Instant::now() + QUIET_AFTER;
-                    if evidence.is_none() && link_up {
-                        tracing::info!(job = %job.id, "cell {} sent nothing for {} s: asking how the job stands", job.cell, QUIET_AFTER.as_secs());
-                        self.ask_status(&cell, status_sender.clone());
-                        evidence = Some((
-                            Instant::now() + REATTACH_WINDOW,
-                            "the cell went quiet while this job was running",
-                        ));
-                    }
-                }
-                _ = tokio::time::sleep_until(trace_deadline) => {
-                    return Some(Ended::failed(format!("no result from cell {} within {} s", job.cell, TRACE_TIMEOUT.as_secs())));
-                }
-            }
-        };
-        Some(self.conclude(job, result, cancel_reason).await)
+        Some(match drive.until_ended().await {
+            (Ok(result), cancel_reason) => self.conclude(job, result, cancel_reason).await,
+            (Err(ended), _) => ended,
+        })
     }
 
     /// Stores a progress report of `job`.
-    fn store_progress(&self, job: &Job, report: &TraceProgress) {
+    fn store_progress(&self, job: &CellJob, report: &TraceProgress) {
         let value = json!({
             "phase": report.phase().name(),
             "fraction": report.fraction,
@@ -775,7 +681,7 @@ impl Runner {
     /// Ends `job` because its cell's `service` went away while the gateway reached the bus: the
     /// arm is stopped (and, if the kinematics is still there, the trace cancelled) without
     /// waiting for either.
-    async fn service_went_away(&self, job: &Job, service: &str) -> Ended {
+    async fn service_went_away(&self, job: &CellJob, service: &str) -> Ended {
         let cell = job.cell.clone();
         let reason = if service == KINEMATICS {
             format!(
@@ -802,37 +708,33 @@ impl Runner {
         Ended::failed(reason)
     }
 
-    async fn start_trace(&self, job: &Job) -> Result<(), RunnerError> {
-        let region = |end: &str| {
-            job.plan
-                .as_ref()
-                .and_then(|p| point_of(&p[end]))
-                .map(|p| edgetrace_proto::vec3_from_point(&p))
-        };
+    async fn start_trace(&self, job: &CellJob) -> Result<(), RunnerError> {
         let request = TraceStart {
             header: None,
             job_id: job.id.clone(),
-            mode: edgetrace_proto::v1::TraceMode::parse(&job.mode)? as i32,
-            region_start_world: region("start"),
-            region_end_world: region("end"),
+            mode: job.mode as i32,
+            region_start_world: job
+                .region_start
+                .as_ref()
+                .map(edgetrace_proto::vec3_from_point),
+            region_end_world: job
+                .region_end
+                .as_ref()
+                .map(edgetrace_proto::vec3_from_point),
         };
         let reply = self
             .bus
-            .query(
-                &keys::trace_start(&job.cell.parse::<CellId>()?),
-                &request,
-                REQUEST_TIMEOUT,
-            )
+            .query(&keys::trace_start(&job.cell), &request, REQUEST_TIMEOUT)
             .await
             .map_err(|source| RunnerError::NotTaken {
-                cell: job.cell.clone(),
+                cell: job.cell.to_string(),
                 source,
             })?;
         if reply.accepted {
             Ok(())
         } else {
             Err(RunnerError::Refused {
-                cell: job.cell.clone(),
+                cell: job.cell.to_string(),
                 reason: reply.reason,
             })
         }
@@ -840,28 +742,24 @@ impl Runner {
 
     /// Asks the cell to cancel the job's trace; the kinematics service stops the arm. If the cell
     /// does not answer, the arm is stopped directly.
-    async fn cancel_trace(&self, job: &Job) -> Result<(), RunnerError> {
+    async fn cancel_trace(&self, job: &CellJob) -> Result<(), RunnerError> {
         let request = TraceCancel {
             job_id: job.id.clone(),
         };
         let reply = self
             .bus
-            .query(
-                &keys::trace_cancel(&job.cell.parse::<CellId>()?),
-                &request,
-                REQUEST_TIMEOUT,
-            )
+            .query(&keys::trace_cancel(&job.cell), &request, REQUEST_TIMEOUT)
             .await;
         match reply {
             Ok(ack) if ack.accepted => Ok(()),
             Ok(ack) => Err(RunnerError::CancelRefused {
-                cell: job.cell.clone(),
+                cell: job.cell.to_string(),
                 reason: ack.reason,
             }),
             Err(source) => {
                 let stopped = self.stop_arm(&job.cell, "job cancelled").await;
                 Err(RunnerError::CancelUnanswered {
-                    cell: job.cell.clone(),
+                    cell: job.cell.to_string(),
                     source,
                     stop: match stopped {
                         Ok(()) => "sent".to_string(),
@@ -906,7 +804,7 @@ impl Runner {
     /// Scores a result that arrived and decides the job's end.
     async fn conclude(
         &self,
-        job: &Job,
+        job: &CellJob,
         result: TraceResult,
         cancel_reason: Option<String>,
     ) -> Ended {
@@ -932,17 +830,17 @@ impl Runner {
         if let Err(e) = self.store.set_progress(&job.id, &done) {
             tracing::error!(job = %job.id, "storing progress: {e}");
         }
-        let truth = match job.cell.parse::<CellId>() {
-            Ok(cell) if self.camera_alive(&cell).await => self
-                .bus
+        let truth = if self.camera_alive(&job.cell).await {
+            self.bus
                 .query(
-                    &keys::ground_truth(&cell),
+                    &keys::ground_truth(&job.cell),
                     &Header::default(),
                     Duration::from_secs(2),
                 )
                 .await
-                .ok(),
-            _ => None,
+                .ok()
+        } else {
+            None
         };
         let value = report::result_json(&result, truth.as_ref());
         let (state, error) = end_state(cancel_reason, result.success, result.reason);
@@ -971,6 +869,73 @@ fn end_state(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::store::JobEvent;
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_job_task_that_panics_fails_its_job_and_frees_its_cell() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Arc::new(JobStore::open(&dir.path().join("jobs.db")).unwrap());
+        let bus = Bus::open(&Default::default(), &crate::GATEWAY.parse().unwrap())
+            .await
+            .unwrap();
+        let runner = Runner::new(bus, store.clone());
+        // A job as the dispatcher leaves it while its task drives it.
+        let stored = store
+            .create(&"cell-1".parse().unwrap(), TraceMode::Acute)
+            .unwrap();
+        let job = CellJob::of(&stored).unwrap();
+        assert!(
+            store
+                .transition(&job.id, JobState::Queued, JobState::Running, None)
+                .unwrap()
+        );
+        locked(&runner.busy_cells).insert(job.cell.clone());
+        let (cancel, _) = watch::channel(None);
+        locked(&runner.active).insert(
+            job.id.clone(),
+            Active {
+                cell: job.cell.clone(),
+                cancel,
+            },
+        );
+        let mut events = store.subscribe();
+        let task = tokio::spawn(async { panic!("a bug while driving the job") });
+        tokio::spawn({
+            let (runner, job) = (runner.clone(), job.clone());
+            async move { runner.supervise(job, task).await }
+        });
+        // The job's failure is stored before the cell is freed: wait for it, then look.
+        let failed = tokio::time::timeout(Duration::from_secs(10), async {
+            loop {
+                match events.recv().await.unwrap() {
+                    JobEvent::State {
+                        job_id,
+                        state,
+                        error,
+                    } if job_id == job.id => {
+                        break (state, error);
+                    }
+                    _ => {}
+                }
+            }
+        })
+        .await
+        .expect("the job did not end within 10 s of its task's panic");
+        assert_eq!(failed.0, JobState::Failed);
+        let error = failed.1.unwrap();
+        assert!(error.contains("internal error"), "{error}");
+        assert!(error.contains("a bug while driving the job"), "{error}");
+        let stored = store.get(&job.id).unwrap().unwrap();
+        assert_eq!(stored.state, JobState::Failed);
+        let freed = tokio::time::timeout(Duration::from_secs(10), async {
+            while locked(&runner.busy_cells).contains(&job.cell) {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        })
+        .await;
+        assert!(freed.is_ok(), "cell-1 is still busy");
+        assert!(runner.current_jobs().is_empty());
+    }
 
     #[test]
     fn a_requested_cancel_decides_the_end_over_the_cells_outcome() {

@@ -14,6 +14,8 @@
 //! each naming it as its `parent`; all are written in one transaction. Only cell jobs are
 //! dispatched to cells; the fleet job follows its parts.
 
+use crate::job::{JobKind, Target, TraceMode};
+use edgetrace_bus::CellId;
 use rusqlite::{Connection, OptionalExtension, params};
 use serde::Serialize;
 use std::path::Path;
@@ -55,21 +57,9 @@ impl JobState {
         }
     }
 
-    fn parse(s: &str) -> rusqlite::Result<Self> {
-        Ok(match s {
-            "queued" => Self::Queued,
-            "running" => Self::Running,
-            "succeeded" => Self::Succeeded,
-            "failed" => Self::Failed,
-            "cancelled" => Self::Cancelled,
-            other => {
-                return Err(rusqlite::Error::InvalidColumnType(
-                    3,
-                    format!("job state {other:?}"),
-                    rusqlite::types::Type::Text,
-                ));
-            }
-        })
+    /// The state of that name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.as_str() == name)
     }
 
     pub fn is_terminal(self) -> bool {
@@ -77,9 +67,38 @@ impl JobState {
     }
 }
 
-/// A job as the API shows it.
-#[derive(Debug, Clone, Serialize, ToSchema)]
+/// A job as the gateway keeps it.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Job {
+    pub id: String,
+    /// Where it runs: its cell, or a fleet job's cells (one part each).
+    pub target: Target,
+    pub mode: TraceMode,
+    pub state: JobState,
+    /// Milliseconds since the Unix epoch.
+    pub created_ms: i64,
+    pub updated_ms: i64,
+    /// The latest progress report (see [`JobView`]).
+    pub progress: Option<serde_json::Value>,
+    /// The result, once the job ended (see [`JobView`]).
+    pub result: Option<serde_json::Value>,
+    /// Why the job failed or was cancelled.
+    pub error: Option<String>,
+    /// For a part of a fleet job: the fleet job's id.
+    pub parent: Option<String>,
+    /// A fleet job's plan, or a part's region (see [`JobView`]).
+    pub plan: Option<serde_json::Value>,
+}
+
+impl Job {
+    pub fn kind(&self) -> JobKind {
+        self.target.kind()
+    }
+}
+
+/// A job as the API shows it.
+#[derive(Serialize, ToSchema)]
+pub struct JobView {
     pub id: String,
     /// The cell the job runs on.
     pub cell: String,
@@ -109,9 +128,55 @@ pub struct Job {
     pub plan: Option<serde_json::Value>,
 }
 
+impl From<&Job> for JobView {
+    fn from(job: &Job) -> Self {
+        Self {
+            id: job.id.clone(),
+            cell: job.target.label(),
+            mode: job.mode.name().to_string(),
+            state: job.state,
+            created_ms: job.created_ms,
+            updated_ms: job.updated_ms,
+            progress: job.progress.clone(),
+            result: job.result.clone(),
+            error: job.error.clone(),
+            kind: job.kind().as_str().to_string(),
+            parent: job.parent.clone(),
+            plan: job.plan.clone(),
+        }
+    }
+}
+
+impl Serialize for Job {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        JobView::from(self).serialize(serializer)
+    }
+}
+
+impl utoipa::PartialSchema for Job {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        JobView::schema()
+    }
+}
+
+impl ToSchema for Job {
+    fn name() -> std::borrow::Cow<'static, str> {
+        "Job".into()
+    }
+
+    fn schemas(
+        schemas: &mut Vec<(
+            String,
+            utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>,
+        )>,
+    ) {
+        JobView::schemas(schemas)
+    }
+}
+
 /// A part of a fleet job to create: its cell and its plan.
 pub struct NewPart {
-    pub cell: String,
+    pub cell: CellId,
     pub plan: serde_json::Value,
 }
 
@@ -153,24 +218,81 @@ fn now_ms() -> i64 {
 const COLUMNS: &str =
     "id, cell, mode, state, created_ms, updated_ms, progress, result, error, kind, parent, plan";
 
+/// A stored value that does not parse: the job, the column, what it holds and why.
+#[derive(Debug, thiserror::Error)]
+#[error("job {job:?} in the store: column {column} holds {value:?}: {reason}")]
+pub struct BadColumn {
+    pub job: String,
+    pub column: &'static str,
+    pub value: String,
+    pub reason: String,
+}
+
+/// The error for column `i` (`column`) of job `job` holding `value`, which does not parse.
+fn bad_column(
+    job: &str,
+    i: usize,
+    column: &'static str,
+    value: &str,
+    reason: String,
+) -> rusqlite::Error {
+    rusqlite::Error::FromSqlConversionFailure(
+        i,
+        rusqlite::types::Type::Text,
+        Box::new(BadColumn {
+            job: job.to_string(),
+            column,
+            value: value.to_string(),
+            reason,
+        }),
+    )
+}
+
 fn row_to_job(row: &rusqlite::Row) -> rusqlite::Result<Job> {
+    let id: String = row.get(0)?;
     let json = |i: usize| -> rusqlite::Result<Option<serde_json::Value>> {
         let text: Option<String> = row.get(i)?;
         Ok(text.and_then(|t| serde_json::from_str(&t).ok()))
     };
+    let kind: String = row.get(9)?;
+    let kind = JobKind::parse(&kind).ok_or_else(|| {
+        bad_column(
+            &id,
+            9,
+            "kind",
+            &kind,
+            "a job's kind is \"cell\" or \"fleet\"".into(),
+        )
+    })?;
+    let cell: String = row.get(1)?;
+    let target = Target::from_label(kind, &cell)
+        .map_err(|e| bad_column(&id, 1, "cell", &cell, e.to_string()))?;
+    let mode: String = row.get(2)?;
+    let mode =
+        TraceMode::parse(&mode).map_err(|e| bad_column(&id, 2, "mode", &mode, e.to_string()))?;
+    let state: String = row.get(3)?;
+    let state = JobState::parse(&state).ok_or_else(|| {
+        let valid: Vec<&str> = JobState::ALL.iter().map(|s| s.as_str()).collect();
+        bad_column(
+            &id,
+            3,
+            "state",
+            &state,
+            format!("a job's state is one of {}", valid.join(", ")),
+        )
+    })?;
     Ok(Job {
-        id: row.get(0)?,
-        cell: row.get(1)?,
-        mode: row.get(2)?,
-        state: JobState::parse(&row.get::<_, String>(3)?)?,
+        target,
+        mode,
+        state,
         created_ms: row.get(4)?,
         updated_ms: row.get(5)?,
         progress: json(6)?,
         result: json(7)?,
         error: row.get(8)?,
-        kind: row.get(9)?,
         parent: row.get(10)?,
         plan: json(11)?,
+        id,
     })
 }
 
@@ -258,14 +380,14 @@ impl JobStore {
         Ok(f(&connection)?)
     }
 
-    /// A new queued job.
-    pub fn create(&self, cell: &str, mode: &str) -> anyhow::Result<Job> {
+    /// A new queued job on `cell`.
+    pub fn create(&self, cell: &CellId, mode: TraceMode) -> anyhow::Result<Job> {
         let id = uuid::Uuid::new_v4().to_string();
         let now = now_ms();
         self.with(|c| {
             c.execute(
                 "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms) VALUES (?1, ?2, ?3, 'queued', ?4, ?4)",
-                params![id, cell, mode, now],
+                params![id, cell.as_str(), mode.name(), now],
             )
         })?;
         self.announce_state(&id, JobState::Queued, None);
@@ -273,12 +395,11 @@ impl JobStore {
             .ok_or_else(|| anyhow::anyhow!("job {id} vanished after insert"))
     }
 
-    /// Creates a fleet job over `cells` (a label: the cells' names) with its `plan`, and one
-    /// queued cell job per part, atomically. Returns the fleet job.
+    /// Creates a fleet job with its `plan`, and one queued cell job per part, atomically.
+    /// Returns the fleet job.
     pub fn create_fleet(
         &self,
-        cells: &str,
-        mode: &str,
+        mode: TraceMode,
         plan: &serde_json::Value,
         parts: &[NewPart],
     ) -> anyhow::Result<Job> {
@@ -288,6 +409,7 @@ impl JobStore {
             .iter()
             .map(|_| uuid::Uuid::new_v4().to_string())
             .collect();
+        let label = Target::Fleet(parts.iter().map(|p| p.cell.clone()).collect()).label();
         let mut plan = plan.clone();
         plan["parts"] = serde_json::Value::Array(
             parts
@@ -295,7 +417,7 @@ impl JobStore {
                 .zip(&part_ids)
                 .map(|(part, job)| {
                     let mut p = part.plan.clone();
-                    p["cell"] = part.cell.clone().into();
+                    p["cell"] = part.cell.as_str().into();
                     p["job"] = job.clone().into();
                     p
                 })
@@ -309,12 +431,12 @@ impl JobStore {
             let tx = connection.transaction()?;
             tx.execute(
                 "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms, kind, plan) VALUES (?1, ?2, ?3, 'queued', ?4, ?4, 'fleet', ?5)",
-                params![id, cells, mode, now, plan.to_string()],
+                params![id, label, mode.name(), now, plan.to_string()],
             )?;
             for (part, part_id) in parts.iter().zip(&part_ids) {
                 tx.execute(
                     "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms, kind, parent, plan) VALUES (?1, ?2, ?3, 'queued', ?4, ?4, 'cell', ?5, ?6)",
-                    params![part_id, part.cell, mode, now, id, part.plan.to_string()],
+                    params![part_id, part.cell.as_str(), mode.name(), now, id, part.plan.to_string()],
                 )?;
             }
             tx.commit()?;
@@ -388,7 +510,14 @@ impl JobStore {
         })?;
         counts
             .into_iter()
-            .map(|(state, n)| Ok((JobState::parse(&state)?, n.max(0) as u64)))
+            .map(|(state, n)| {
+                let parsed = JobState::parse(&state).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "the job store holds a job in state {state:?}, which is no job state"
+                    )
+                })?;
+                Ok((parsed, n.max(0) as u64))
+            })
             .collect()
     }
 
@@ -456,30 +585,39 @@ impl JobStore {
 mod tests {
     use super::*;
 
+    fn cell(name: &str) -> CellId {
+        name.parse().unwrap()
+    }
+
     #[test]
     fn a_fleet_job_and_its_parts_survive_reopening_and_only_parts_are_dispatched() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("jobs.db");
         let fleet = {
             let store = JobStore::open(&path).unwrap();
-            let parts = ["cell-1", "cell-2"].map(|cell| NewPart {
-                cell: cell.into(),
+            let parts = ["cell-1", "cell-2"].map(|name| NewPart {
+                cell: cell(name),
                 plan: serde_json::json!({"start": [0.0, 0.0, 0.0], "end": [1.0, 0.0, 0.0]}),
             });
             store
-                .create_fleet(
-                    "cell-1,cell-2",
-                    "acute",
-                    &serde_json::json!({"region": {}}),
-                    &parts,
-                )
+                .create_fleet(TraceMode::Acute, &serde_json::json!({"region": {}}), &parts)
                 .unwrap()
         };
         let store = JobStore::open(&path).unwrap();
-        assert_eq!(fleet.kind, "fleet");
+        assert_eq!(
+            fleet.target,
+            Target::Fleet(vec![cell("cell-1"), cell("cell-2")])
+        );
+        assert_eq!(
+            serde_json::to_value(&fleet).unwrap()["cell"],
+            "cell-1,cell-2"
+        );
         let parts = store.parts(&fleet.id).unwrap();
-        let cells: Vec<&str> = parts.iter().map(|p| p.cell.as_str()).collect();
-        assert_eq!(cells, ["cell-1", "cell-2"]);
+        let cells: Vec<Target> = parts.iter().map(|p| p.target.clone()).collect();
+        assert_eq!(
+            cells,
+            [Target::Cell(cell("cell-1")), Target::Cell(cell("cell-2"))]
+        );
         assert!(
             parts
                 .iter()
@@ -513,7 +651,7 @@ mod tests {
         }
         let store = JobStore::open(&path).unwrap();
         let old = store.get("old").unwrap().unwrap();
-        assert_eq!((old.kind.as_str(), old.parent), ("cell", None));
+        assert_eq!((old.kind(), old.parent), (JobKind::Cell, None));
         assert_eq!(store.in_state(JobState::Queued).unwrap().len(), 1);
     }
 
@@ -528,8 +666,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("jobs.db");
         let store = JobStore::open(&path).unwrap();
-        let first = store.create("cell-1", "acute").unwrap().id;
-        let second = store.create("cell-1", "acute").unwrap().id;
+        let first = store.create(&cell("cell-1"), TraceMode::Acute).unwrap().id;
+        let second = store.create(&cell("cell-1"), TraceMode::Acute).unwrap().id;
         // Two POSTs within one millisecond, the second's random id sorting first.
         store
             .with(|c| {
@@ -553,7 +691,7 @@ mod tests {
         drop(store);
         let store = JobStore::open(&path).unwrap();
         assert_eq!(queue(&store), ["b-first", "a-second"]);
-        let third = store.create("cell-1", "acute").unwrap().id;
+        let third = store.create(&cell("cell-1"), TraceMode::Acute).unwrap().id;
         assert_eq!(queue(&store), ["b-first", "a-second", third.as_str()]);
     }
 
@@ -578,7 +716,7 @@ mod tests {
         }
         let store = JobStore::open(&path).unwrap();
         assert_eq!(queue(&store), ["late", "z", "a"]);
-        let new = store.create("cell-1", "acute").unwrap().id;
+        let new = store.create(&cell("cell-1"), TraceMode::Acute).unwrap().id;
         assert_eq!(queue(&store), ["late", "z", "a", new.as_str()]);
         let listed: Vec<String> = store.list().unwrap().into_iter().map(|j| j.id).collect();
         assert_eq!(listed, [new.as_str(), "m", "a", "z", "late"]);
@@ -601,9 +739,9 @@ mod tests {
         let path = dir.path().join("jobs.db");
         let (queued, running, done) = {
             let store = JobStore::open(&path).unwrap();
-            let queued = store.create("cell-1", "acute").unwrap();
-            let running = store.create("cell-1", "acute").unwrap();
-            let done = store.create("cell-2", "acute").unwrap();
+            let queued = store.create(&cell("cell-1"), TraceMode::Acute).unwrap();
+            let running = store.create(&cell("cell-1"), TraceMode::Acute).unwrap();
+            let done = store.create(&cell("cell-2"), TraceMode::Acute).unwrap();
             assert!(
                 store
                     .transition(&running.id, JobState::Queued, JobState::Running, None)
@@ -651,7 +789,7 @@ mod tests {
     fn a_transition_happens_only_from_the_expected_state_and_is_announced() {
         let dir = tempfile::tempdir().unwrap();
         let store = JobStore::open(&dir.path().join("jobs.db")).unwrap();
-        let job = store.create("cell-1", "acute").unwrap();
+        let job = store.create(&cell("cell-1"), TraceMode::Acute).unwrap();
         let mut events = store.subscribe();
         let cancelled = Some("cancelled before it started");
         assert!(
@@ -681,5 +819,48 @@ mod tests {
             events.try_recv().is_err(),
             "a failed transition was announced"
         );
+    }
+
+    #[test]
+    fn a_job_is_shown_as_before_and_a_stored_value_that_does_not_parse_names_its_row_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("jobs.db");
+        let store = JobStore::open(&path).unwrap();
+        let job = store.create(&cell("cell-1"), TraceMode::Obtuse).unwrap();
+        let shown = serde_json::to_value(&job).unwrap();
+        assert_eq!(
+            (
+                &shown["cell"],
+                &shown["mode"],
+                &shown["kind"],
+                &shown["state"]
+            ),
+            (
+                &serde_json::json!("cell-1"),
+                &serde_json::json!("obtuse"),
+                &serde_json::json!("cell"),
+                &serde_json::json!("queued")
+            )
+        );
+        Connection::open(&path)
+            .unwrap()
+            .execute_batch(
+                "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms) VALUES ('odd', 'cell-1', 'sideways', 'queued', 1, 1)",
+            )
+            .unwrap();
+        let e = store.get("odd").unwrap_err().to_string();
+        assert!(
+            e.contains("\"odd\"") && e.contains("column mode") && e.contains("sideways"),
+            "{e}"
+        );
+        let e = store.list().unwrap_err().to_string();
+        assert!(e.contains("column mode"), "{e}");
+        Connection::open(&path)
+            .unwrap()
+            .execute_batch("UPDATE jobs SET mode = 'acute', cell = 'cell/1' WHERE id = 'odd'")
+            .unwrap();
+        let e = store.get("odd").unwrap_err().to_string();
+        assert!(e.contains("column cell") && e.contains("cell/1"), "{e}");
+        assert_eq!(store.get(&job.id).unwrap().unwrap(), job);
     }
 }

@@ -249,7 +249,9 @@ async fn running_job(
             "the gateway never saw the cell's services"
         );
     }
-    let job = store.create(CELL, "acute").unwrap();
+    let job = store
+        .create(&cell_id(), edgetrace_proto::v1::TraceMode::Acute)
+        .unwrap();
     runner.wake();
     // Running, with the cell's first progress stored: the gateway has its ack of the start.
     wait_for("the job running with the cell's progress", DEADLINE, || {

@@ -7,8 +7,10 @@
 use axum::body::Body;
 use axum::extract::connect_info::MockConnectInfo;
 use axum::http::{Method, Request, StatusCode, header};
-use edgetrace_gateway::api::{self, AppState, MAX_BODY_BYTES};
 use edgetrace_gateway::auth::Auth;
+use edgetrace_gateway::error::MAX_BODY_BYTES;
+use edgetrace_gateway::routes;
+use edgetrace_gateway::state::AppState;
 use edgetrace_gateway::{fleet, metrics, runner, store};
 use serde_json::Value;
 use std::net::SocketAddr;
@@ -40,7 +42,7 @@ async fn app_with(dir: &tempfile::TempDir, auth: Auth) -> axum::Router {
     .unwrap();
     let fleet = fleet::Fleet::new(Arc::new(metrics::Metrics::new()));
     let runner = runner::Runner::new(bus, store.clone());
-    api::router(
+    routes::router(
         AppState {
             store,
             runner,
@@ -195,7 +197,7 @@ async fn a_jobs_recording_downloads_once_the_job_has_ended() {
         frame_interval_s: 1.0,
     };
     let runner = runner::Runner::new(bus, store.clone()).with_recording(Some(settings.clone()));
-    let app = api::router(
+    let app = routes::router(
         AppState {
             store: store.clone(),
             runner,
@@ -222,7 +224,12 @@ async fn a_jobs_recording_downloads_once_the_job_has_ended() {
     let (status, _, body) = get("/v1/jobs/no-such-job/recording.mcap".into()).await;
     assert_eq!(status, StatusCode::NOT_FOUND, "{body:?}");
 
-    let job = store.create("cell-1", "acute").unwrap();
+    let job = store
+        .create(
+            &"cell-1".parse().unwrap(),
+            edgetrace_proto::v1::TraceMode::Acute,
+        )
+        .unwrap();
     let path = format!("/v1/jobs/{}/recording.mcap", job.id);
     let (status, _, body) = get(path.clone()).await;
     assert_eq!(status, StatusCode::CONFLICT);
