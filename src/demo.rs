@@ -57,6 +57,24 @@ pub struct DemoArgs {
     /// slower where its joint limits require.
     #[arg(long, default_value_t = 0.02)]
     tool_speed: f64,
+    /// A realistic cell: the simulated world differs from what the cell believes by errors
+    /// drawn from --seed ([sim.errors]: hand-eye, intrinsics, depth scale and field, joint
+    /// zeros and link lengths, a camera lag of 30–90 ms, the arm's states stamped late). The
+    /// camera's believed lag ([camera] time_offset_s) is the drawn mean lag, as if measured on
+    /// the cell, unless --time-offset says otherwise. The JSON gives the drawn errors.
+    #[arg(long)]
+    realistic: bool,
+    /// The seed the realistic cell's errors are drawn from.
+    #[arg(long, default_value_t = 1, requires = "realistic")]
+    seed: u64,
+    /// The sources of error a realistic cell has, e.g. "lag,stamping" (default: all of
+    /// hand_eye, intrinsics, depth, kinematics, lag, stamping).
+    #[arg(long, value_delimiter = ',', requires = "realistic")]
+    error_sources: Vec<String>,
+    /// The camera's believed latency from exposure to arrival, s ([camera] time_offset_s); with
+    /// --realistic, the drawn mean lag by default (0: the lag left uncorrected).
+    #[arg(long)]
+    time_offset: Option<f64>,
 }
 
 /// What a named scenario sets.
@@ -130,8 +148,10 @@ impl Processes {
 }
 
 /// The cell file of the demo's simulated Mover6 cell: the base placement line (empty: at the
-/// world origin) and what follows the [trace] section's fixed lines (the tool speed, and any
-/// further sections, e.g. a scenario's mobile base) are the caller's.
+/// world origin), further lines of the [camera] section, and what follows the [trace]
+/// section's fixed lines (the tool speed, and any further sections, e.g. a scenario's mobile
+/// base) are the caller's.
+#[allow(clippy::too_many_arguments)]
 fn cell_config(
     cell: &str,
     gateway_zenoh: &str,
@@ -139,6 +159,7 @@ fn cell_config(
     camera_rate_hz: f64,
     noise: &str,
     robot_placement: &str,
+    camera_lines: &str,
     extra_sections: &str,
 ) -> String {
     format!(
@@ -160,7 +181,7 @@ source = "sim"
 scene = "{scene}"
 rate_hz = {camera_rate_hz}
 noise = "{noise}"
-
+{camera_lines}
 [trace]
 standoff_m = 0.10
 segment_length_m = 0.20
@@ -463,6 +484,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         Some(_) => args.camera_rate_hz.min(FLEET_CAMERA_RATE_HZ),
         None => args.camera_rate_hz,
     };
+    let realism = Realism::from_args(&args)?;
     std::fs::write(&gateway_file, gateway_config(&store))?;
     let mut processes = Processes::new(&logs)?;
     let gateway = processes.spawn_gateway(&gateway_file, STARTUP_TIMEOUT)?;
@@ -489,15 +511,24 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             camera_rate_hz,
             noise,
             placement,
+            &realism.camera_lines(),
             &format!(
                 "tool_speed_m_s = {}\n{}",
                 args.tool_speed,
                 chosen.as_ref().map_or("", |s| s.extra_sections)
             ),
         );
-        std::fs::write(&cell_file, text + &arm_section)?;
+        std::fs::write(&cell_file, text + &arm_section + &realism.sim_section)?;
         configure_robot(&args.robot, &cell_file)?;
         cell_files.push(cell_file);
+    }
+    let sim_errors = realism.drawn(&cell_files[0])?;
+    if let Some(drawn) = &sim_errors {
+        say(format!(
+            "realistic cell (seed {}): the camera lags {:.1} ms (± {:.1} ms); [camera] \
+             time_offset_s = {} ({})",
+            drawn.seed, drawn.lag_ms, drawn.lag_jitter_ms, realism.time_offset_s, realism.note
+        ));
     }
 
     for ((cell, _), cell_file) in cells.iter().zip(&cell_files) {
@@ -600,6 +631,9 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             }),
             "scenario": args.scenario,
             "driver": args.driver.name(),
+            "sim_errors": sim_errors,
+            "time_offset_s": realism.time_offset_s,
+            "time_offset_note": realism.note,
             "plot": drawn.is_ok().then(|| png.display().to_string()),
             "recording": recording.as_ref().ok().map(|p| p.display().to_string()),
         });
@@ -621,6 +655,77 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     }
     drop(processes);
     Ok(succeeded)
+}
+
+/// What `--realistic` (or `--time-offset`) puts in the cell file: `[sim.errors]` and the
+/// camera's believed lag.
+struct Realism {
+    /// `[sim.errors]` as the services will read it, and its text in the cell file.
+    errors: Option<edgetrace_sim::errors::ErrorSettings>,
+    sim_section: String,
+    /// `[camera] time_offset_s` and where it came from.
+    time_offset_s: f64,
+    note: &'static str,
+}
+
+impl Realism {
+    fn from_args(args: &DemoArgs) -> anyhow::Result<Self> {
+        let mut body = format!("seed = {}\n", args.seed);
+        if !args.error_sources.is_empty() {
+            let sources: Vec<String> = args
+                .error_sources
+                .iter()
+                .map(|s| format!("{s:?}"))
+                .collect();
+            body += &format!("sources = [{}]\n", sources.join(", "));
+        }
+        let errors: Option<edgetrace_sim::errors::ErrorSettings> = args
+            .realistic
+            .then(|| toml::from_str(&body))
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("--error-sources: {}", e.message()))?;
+        let sim_section = match &errors {
+            Some(_) => format!("\n[sim.errors]\n{body}"),
+            None => String::new(),
+        };
+        let (time_offset_s, note) = match (args.time_offset, &errors) {
+            (Some(s), _) => (s, "given by --time-offset"),
+            // The lag does not depend on the arm: any number of joints draws the same.
+            (None, Some(e)) => (
+                e.draw(0)?.lag_s,
+                "the drawn truth's mean lag, standing in for one measured on the cell",
+            ),
+            (None, None) => (0.0, "the default: frames stamped at their arrival"),
+        };
+        Ok(Self {
+            errors,
+            sim_section,
+            time_offset_s,
+            note,
+        })
+    }
+
+    /// The lines the `[camera]` section gets.
+    fn camera_lines(&self) -> String {
+        if self.time_offset_s == 0.0 {
+            String::new()
+        } else {
+            format!("time_offset_s = {}\n", self.time_offset_s)
+        }
+    }
+
+    /// The true world the services draw from `cell_file`, drawn here alike for the report.
+    fn drawn(
+        &self,
+        cell_file: &Path,
+    ) -> anyhow::Result<Option<edgetrace_sim::errors::ErrorSummary>> {
+        let Some(settings) = &self.errors else {
+            return Ok(None);
+        };
+        let common = edgetrace_cell::load_common(cell_file)?;
+        let robot = edgetrace_robot::RobotModel::load(common.robot.source())?;
+        Ok(Some(settings.draw(robot.dof())?.summary()))
+    }
 }
 
 async fn wait_for_cell(

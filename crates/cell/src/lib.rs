@@ -22,6 +22,9 @@ pub const SECTIONS: &[&str] = &[
     "arm",
     "base",
     "calibration",
+    // `[sim.errors]`: the simulated cell's true world (`edgetrace_sim::errors::SimSection`),
+    // read by the simulated camera and arm.
+    "sim",
 ];
 
 #[derive(Debug, Error)]

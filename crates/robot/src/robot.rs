@@ -406,6 +406,44 @@ impl RobotModel {
             .map(|j| 0.5 * (j.lower + j.upper))
             .collect()
     }
+
+    /// The model of an arm that differs from this one: joint `i` reads `zero_offsets[i]` (rad)
+    /// less than its true angle, and its origin offset from the previous joint is
+    /// `length_errors[i]` (m) longer along itself (a joint at its parent's origin keeps it).
+    /// So `perturbed.forward(q)` is where this arm's flange truly is when it reports `q`.
+    pub fn perturbed(
+        &self,
+        zero_offsets: &[f64],
+        length_errors: &[f64],
+    ) -> Result<Self, KinematicsError> {
+        self.check_len(zero_offsets)?;
+        self.check_len(length_errors)?;
+        let joints = self
+            .joints
+            .iter()
+            .zip(zero_offsets.iter().zip(length_errors))
+            .map(|(j, (&offset, &error))| {
+                let t = j.origin.translation.vector;
+                let length = t.norm();
+                let translation = if length > 0.0 {
+                    t * ((length + error) / length)
+                } else {
+                    t
+                };
+                JointSpec {
+                    origin: Isometry3::from_parts(
+                        translation.into(),
+                        j.origin.rotation * UnitQuaternion::from_axis_angle(&j.axis, offset),
+                    ),
+                    ..j.clone()
+                }
+            })
+            .collect();
+        Ok(Self {
+            joints,
+            ..self.clone()
+        })
+    }
 }
 
 #[cfg(test)]
@@ -585,6 +623,34 @@ mod tests {
         let mut clamped = vec![10.0; 6];
         robot.clamp_to_limits(&mut clamped);
         assert_eq!(robot.limit_violation(&clamped), None);
+    }
+
+    #[test]
+    fn a_perturbed_model_shifts_the_zeros_and_stretches_the_links() {
+        let nominal = RobotModel::mover6();
+        let q = [0.3, -0.2, 0.5, 0.1, -0.4, 0.7];
+        let offsets = [0.001, -0.002, 0.003, 0.0, 0.001, -0.001];
+        let zeros = nominal.perturbed(&offsets, &[0.0; 6]).unwrap();
+        let shifted: Vec<f64> = q.iter().zip(&offsets).map(|(a, b)| a + b).collect();
+        let (a, b) = (
+            zeros.forward(&q).unwrap(),
+            nominal.forward(&shifted).unwrap(),
+        );
+        assert!((a.translation.vector - b.translation.vector).norm() < 1e-12);
+        assert!(a.rotation.angle_to(&b.rotation) < 1e-12);
+        // Stretching the upper arm (joint 3's origin, 190 mm up) at q = 0 moves the flange by
+        // as much, along the upper arm.
+        let mut lengths = [0.0; 6];
+        lengths[2] = 0.0005;
+        let longer = nominal.perturbed(&[0.0; 6], &lengths).unwrap();
+        let zero = [0.0; 6];
+        let moved = longer.forward(&zero).unwrap().translation.vector
+            - nominal.forward(&zero).unwrap().translation.vector;
+        assert!(
+            (moved - Vector3::new(0.0, 0.0, 0.0005)).norm() < 1e-12,
+            "{moved}"
+        );
+        assert!(nominal.perturbed(&[0.0; 5], &[0.0; 6]).is_err());
     }
 
     #[test]

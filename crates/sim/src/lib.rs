@@ -6,14 +6,18 @@
 
 mod catalog;
 mod checkerboard;
+pub mod depth_stats;
 mod error;
+pub mod errors;
 mod noise;
+pub mod office;
 mod profile;
 mod ray;
 mod render;
 mod scene;
 mod shading;
 mod shapes;
+pub mod stereo;
 
 pub use catalog::{scene_by_name, scene_names, target_scene};
 pub use checkerboard::{Checkerboard, render_checkerboard};

@@ -17,6 +17,7 @@ use rand::{RngCore, SeedableRng};
 use crate::checkerboard::{Checkerboard, paint_board};
 use crate::render::{PixelGeometry, RenderedFrame, render, render_with_geometry};
 use crate::scene::Scene;
+use crate::stereo::{StereoFrame, StereoNoise, stereo_depth};
 
 /// Rows per independently seeded noise block.
 const NOISE_BLOCK_ROWS: usize = 16;
@@ -43,6 +44,10 @@ const DISCONTINUITY_MIN_M: f64 = 0.01;
 /// * Grazing dropout: no depth where the viewing ray is more than `grazing_limit_deg` from
 ///   the surface normal.
 /// * Quantisation: the millimetre output rounds the noisy depth.
+///
+/// With `stereo` set, the [`StereoNoise`] model replaces the Gaussian error, the dropout band
+/// and the quantisation (`subpixel` and `discontinuity_gap_px` are then not used); the
+/// baseline and the grazing dropout still apply.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthNoise {
     /// Stereo matching subpixel accuracy (pixels RMS).
@@ -53,6 +58,8 @@ pub struct DepthNoise {
     pub grazing_limit_deg: f64,
     /// Width of the dropout band on the far side of an occluding edge (pixels).
     pub discontinuity_gap_px: u32,
+    /// The stereo depth model instead of the simple one (see above); None: the simple one.
+    pub stereo: Option<StereoNoise>,
 }
 
 impl Default for DepthNoise {
@@ -63,6 +70,7 @@ impl Default for DepthNoise {
             baseline_m: 0.050,
             grazing_limit_deg: 80.0,
             discontinuity_gap_px: 3,
+            stereo: None,
         }
     }
 }
@@ -111,6 +119,20 @@ impl NoiseModel {
     pub fn d435() -> Self {
         Self {
             depth: Some(DepthNoise::default()),
+            color: None,
+        }
+    }
+
+    /// The D435's depth as its stereo matcher makes it ([`StereoNoise::d435`]: correlated
+    /// disparity noise, 1/32-pixel disparity levels, shadow bands, mixed pixels, an invalid
+    /// left border and holes), baseline 50 mm and grazing limit 80° as in [`Self::d435`]; no
+    /// colour noise.
+    pub fn d435_stereo() -> Self {
+        Self {
+            depth: Some(DepthNoise {
+                stereo: Some(StereoNoise::d435()),
+                ..DepthNoise::default()
+            }),
             color: None,
         }
     }
@@ -221,7 +243,20 @@ fn add_noise(
     if width == 0 || (noise.depth.is_none() && noise.color.is_none()) {
         return;
     }
-    let depth = noise.depth.as_ref().map(|d| DepthParams {
+    if let Some(d) = &noise.depth
+        && let Some(stereo) = &d.stereo
+    {
+        let input = StereoFrame {
+            geometry,
+            depth_mm: &frame.depth_mm,
+            width,
+            fx_baseline: fx * d.baseline_m,
+            min_cos: d.grazing_limit_deg.to_radians().cos(),
+        };
+        frame.depth_mm = stereo_depth(stereo, &input, seed);
+    }
+    let simple_depth = noise.depth.as_ref().filter(|d| d.stereo.is_none());
+    let depth = simple_depth.map(|d| DepthParams {
         sigma_per_z2: d.subpixel / (fx * d.baseline_m),
         min_cos: d.grazing_limit_deg.to_radians().cos(),
         band: discontinuity_band(
@@ -273,7 +308,7 @@ fn add_noise(
 
 /// The RNG seed of noise block `index` (a SplitMix64 step, so nearby seeds and blocks give
 /// unrelated streams).
-fn block_seed(seed: u64, index: usize) -> u64 {
+pub(crate) fn block_seed(seed: u64, index: usize) -> u64 {
     let mut z = seed.wrapping_add(
         (index as u64)
             .wrapping_add(1)
@@ -285,7 +320,7 @@ fn block_seed(seed: u64, index: usize) -> u64 {
 }
 
 /// Standard normal draws from a seeded RNG through the quantile table.
-struct Gaussian {
+pub(crate) struct Gaussian {
     rng: SmallRng,
     table: &'static [f64],
     bits: u64,
@@ -293,7 +328,7 @@ struct Gaussian {
 }
 
 impl Gaussian {
-    fn new(seed: u64) -> Self {
+    pub(crate) fn new(seed: u64) -> Self {
         Self {
             rng: SmallRng::seed_from_u64(seed),
             table: normal_quantiles(),
@@ -302,7 +337,7 @@ impl Gaussian {
         }
     }
 
-    fn draw(&mut self) -> f64 {
+    pub(crate) fn draw(&mut self) -> f64 {
         if self.left == 0 {
             self.bits = self.rng.next_u64();
             self.left = u64::BITS / NORMAL_BITS;
@@ -316,7 +351,7 @@ impl Gaussian {
 
 /// Standard normal quantiles at the probability midpoints of 2^NORMAL_BITS equally likely
 /// bins, from a trapezoid-rule CDF on a fine grid; built once.
-fn normal_quantiles() -> &'static [f64] {
+pub(crate) fn normal_quantiles() -> &'static [f64] {
     static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
     TABLE.get_or_init(|| {
         const LIMIT: f64 = 6.0;
@@ -373,7 +408,7 @@ impl DepthParams<'_> {
 
 /// Whether `far` lies beyond `near` by more than the discontinuity threshold (never for an
 /// infinite `far`, a ray that hit nothing).
-fn is_behind(near: f64, far: f64) -> bool {
+pub(crate) fn is_behind(near: f64, far: f64) -> bool {
     far - near > (DISCONTINUITY_REL * far).max(DISCONTINUITY_MIN_M)
 }
 
@@ -668,6 +703,33 @@ mod tests {
         });
         println!(
             "render {plain:.2} ms, with geometry {with_geometry:.2} ms, adding noise {noise:.2} ms"
+        );
+    }
+
+    /// Prints how long the stereo depth model takes against the simple one on a 640x480 frame
+    /// of the office scene (`cargo test --release -p edgetrace-sim stereo_noise_overhead --
+    /// --ignored --nocapture`): the best of 20 runs of adding each model's depth noise.
+    #[test]
+    #[ignore = "timing, run by hand"]
+    fn stereo_noise_overhead() {
+        let scene = crate::office::office_scene();
+        let k = Intrinsics::d435_at(640, 480);
+        let pose = crate::office::office_camera();
+        let (frame, geometry) = render_with_geometry(&scene, &k, &pose);
+        let cost = |model: &NoiseModel| {
+            (0..20)
+                .map(|_| {
+                    let mut f = frame.clone();
+                    let t = std::time::Instant::now();
+                    add_noise(&mut f, &geometry, k.fx, model, 1);
+                    t.elapsed().as_secs_f64() * 1000.0
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let (simple, stereo) = (cost(&NoiseModel::d435()), cost(&NoiseModel::d435_stereo()));
+        println!(
+            "d435 {simple:.2} ms, d435_stereo {stereo:.2} ms ({:.2}x)",
+            stereo / simple
         );
     }
 }

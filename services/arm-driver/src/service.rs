@@ -5,7 +5,7 @@
 //! Ctrl-C it stops the arm, publishes a last state, closes the session and returns.
 
 use crate::command_gaps::CommandGaps;
-use crate::config::Backend;
+use crate::config::{Backend, Driver};
 use crate::plant::{Plant, SimPlant};
 use crate::sim_base::SimBase;
 use crate::supervisor::{Motion, Supervisor};
@@ -19,6 +19,7 @@ use edgetrace_proto::v1::{
 };
 use edgetrace_robot::base::{BaseSettings, Pose2};
 use edgetrace_robot::robot::RobotModel;
+use edgetrace_sim::errors::{ErrorSource, SimSection, TrueWorld};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -32,6 +33,9 @@ pub struct ArmDriver {
     /// A simulated mobile base, for a cell with a `[base]` section.
     pub base: Option<BaseSettings>,
     pub t_world_base: nalgebra::Isometry3<f64>,
+    /// The simulated arm in a true world (`[sim.errors]` with the "stamping" source): its
+    /// states are stamped when a driver would receive them, after they were sampled.
+    pub stamping: Option<TrueWorld>,
 }
 
 impl ArmDriver {
@@ -41,11 +45,26 @@ impl ArmDriver {
         if let Some(s) = &base {
             s.validate().map_err(anyhow::Error::msg)?;
         }
+        let robot = RobotModel::load(common.robot.source())?;
+        let sim: SimSection = edgetrace_cell::section(config_path, "sim")?;
+        let stamping = match sim.errors {
+            Some(errors) if errors.includes(ErrorSource::Stamping) => {
+                anyhow::ensure!(
+                    arm.driver == Driver::Sim,
+                    "[sim.errors] source \"stamping\" applies to the simulated arm (driver = \"sim\") \
+                     only, not \"{}\": a real arm's driver stamps its states itself",
+                    format!("{:?}", arm.driver).to_lowercase()
+                );
+                Some(errors.draw(robot.dof())?)
+            }
+            _ => None,
+        };
         Ok(Self {
-            robot: RobotModel::load(common.robot.source())?,
+            robot,
             arm,
             base,
             t_world_base: common.robot.t_world_base.isometry(),
+            stamping,
         })
     }
 }
@@ -73,6 +92,7 @@ pub async fn serve(
         arm: config,
         base: base_settings,
         t_world_base,
+        stamping,
     } = driver;
     let backend = config.backend(&robot).map_err(anyhow::Error::msg)?;
     let base_height = t_world_base.translation.z;
@@ -201,7 +221,7 @@ pub async fn serve(
                     }
                 }
                 let truth = base.as_ref().map(|b| b.truth().isometry(base_height));
-                if let Err(e) = state_out.put(&state_message(&arm, &plant, truth, now, &header)?).await {
+                if let Err(e) = state_out.put(&state_message(&arm, &plant, truth, now, &header, stamping.as_ref())?).await {
                     tracing::warn!("publishing the arm state: {e}");
                 }
             }
@@ -217,7 +237,14 @@ pub async fn serve(
     arm.observe(plant.feedback());
     let truth = base.as_ref().map(|b| b.truth().isometry(base_height));
     state_out
-        .put(&state_message(&arm, &plant, truth, now, &header)?)
+        .put(&state_message(
+            &arm,
+            &plant,
+            truth,
+            now,
+            &header,
+            stamping.as_ref(),
+        )?)
         .await?;
     drop(alive);
     bus.close().await;
@@ -359,6 +386,7 @@ fn state_message(
     t_world_base: Option<nalgebra::Isometry3<f64>>,
     now: f64,
     header: &Header,
+    stamping: Option<&TrueWorld>,
 ) -> anyhow::Result<ArmState> {
     let measured = plant.feedback();
     let flange = arm.robot().forward(&measured.positions)?;
@@ -371,8 +399,12 @@ fn state_message(
         Motion::Refused | Motion::Fault => ArmStatus::Fault,
     };
     let refusals = arm.refusals();
+    let header = match stamping {
+        None => header.now(),
+        Some(world) => crate::sim_stamping::at_reception(header.now(), world),
+    };
     Ok(ArmState {
-        header: Some(header.now()),
+        header: Some(header),
         positions: measured.positions.clone(),
         velocities: measured.velocities.clone(),
         t_base_flange: Some(pose_from_isometry(&flange)),
@@ -386,4 +418,52 @@ fn state_message(
         trajectory_time_s: arm.trajectory_time(now),
         sim_t_world_base: t_world_base.as_ref().map(pose_from_isometry),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(sections: &str) -> anyhow::Result<ArmDriver> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cell.toml");
+        let text = format!(
+            "cell = \"c\"\n[robot]\nt_flange_camera = {{ xyz = [0.0, 0.0, 0.0] }}\n\
+             t_flange_tool = {{ xyz = [0.0, 0.0, 0.1] }}\n{sections}"
+        );
+        std::fs::write(&path, text).unwrap();
+        let common = edgetrace_cell::load_common(&path)?;
+        ArmDriver::load(&path, &common)
+    }
+
+    #[test]
+    fn a_simulated_arm_stamps_late_only_in_a_cell_with_sim_errors_that_say_so() {
+        assert!(load("").unwrap().stamping.is_none());
+        let driver = load("[sim.errors]\nseed = 7\n").unwrap();
+        let world = driver.stamping.expect("stamping drawn");
+        assert!(world.stamp_delay_s > 0.0);
+        let lag_only = load("[sim.errors]\nseed = 7\nsources = [\"lag\"]\n").unwrap();
+        assert!(lag_only.stamping.is_none());
+
+        let cri = "[arm]\ndriver = \"cri\"\n[arm.cri]\nhost = \"10.0.0.5\"\n";
+        let err = load(&format!("{cri}[sim.errors]\nseed = 7\n"))
+            .err()
+            .expect("accepted")
+            .to_string();
+        assert!(
+            err.contains("[sim.errors]") && err.contains("\"cri\"") && err.contains("stamping"),
+            "{err}"
+        );
+        assert!(
+            load(&format!(
+                "{cri}[sim.errors]\nseed = 7\nsources = [\"lag\"]\n"
+            ))
+            .is_ok()
+        );
+        let err = load("[sim.errors]\nseed = 7\nsourcs = []\n")
+            .err()
+            .expect("accepted")
+            .to_string();
+        assert!(err.contains("[sim]") && err.contains("sourcs"), "{err}");
+    }
 }

@@ -3,13 +3,17 @@
 //! simulator, [`replay`] plays a recorded RealSense folder (aligning its depth to colour with
 //! [`align`]), `realsense` (cargo feature `realsense`, on by default) streams a live D435 or
 //! plays a recorded `.bag` through librealsense2 (with `rs2`, the few librealsense objects
-//! realsense-rust does not expose); [`service`] is the bus loop.
+//! realsense-rust does not expose); [`service`] is the bus loop, stamping each frame with the
+//! arm's pose at its exposure from [`pose_history`]; [`sim_truth`] is where a simulated camera
+//! in a cell with `[sim.errors]` truly is at each exposure.
 
 pub mod align;
+pub mod pose_history;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 pub mod replay;
 #[cfg(feature = "realsense")]
 mod rs2;
 pub mod service;
+pub mod sim_truth;
 pub mod source;

@@ -1,15 +1,22 @@
 //! The camera service's bus loop. It follows the arm (`arm/state`) to know where the
 //! eye-in-hand camera is, captures at the configured rate, and publishes `camera/frame`
-//! stamped with T_base_camera at capture, `camera/info` every second, and serves the scene's
-//! ground truth on `camera/ground_truth` when the source knows it.
+//! stamped with its exposure instant (its arrival less `[camera] time_offset_s`) and with
+//! T_base_camera there (the arm's flange poses interpolated at it, [`crate::pose_history`]),
+//! `camera/info` every second, and serves the scene's ground truth on `camera/ground_truth`
+//! when the source knows it. A simulated camera in a cell with `[sim.errors]` renders the true
+//! world at each frame's true exposure ([`crate::sim_truth`]).
 
+use crate::pose_history::{Coverage, PoseHistory};
 use crate::replay::ReplaySource;
+use crate::sim_truth::TrueCamera;
 use crate::source::{FrameSource, SimSource};
 use anyhow::Context;
 use edgetrace_bus::{Bus, Header, Shutdown, keys};
 use edgetrace_optics::{DistortionModel, Intrinsics};
-use edgetrace_proto::v1::{self, CameraInfo, GroundTruth, RgbdFrame};
+use edgetrace_proto::v1::{self, ArmState, CameraInfo, GroundTruth, RgbdFrame};
 use edgetrace_proto::{isometry_from_pose, pose_from_isometry, vec3_from_point};
+use edgetrace_robot::RobotModel;
+use edgetrace_sim::errors::{ErrorSource, SimSection, TrueWorld};
 use edgetrace_sim::{Checkerboard, ColorNoise, NoiseModel};
 use nalgebra::Isometry3;
 use serde::Deserialize;
@@ -55,6 +62,12 @@ pub struct CameraConfig {
     pub bag: PathBuf,
     /// `[camera.sim]`: simulation-only truths the cell itself does not know.
     pub sim: SimTruth,
+    /// The camera's latency from a frame's exposure to its arrival here, s (0..1; measured on
+    /// the cell, e.g. 0.06–0.07 for a D435's depth). Each frame is stamped with its exposure
+    /// instant, its arrival less this, and T_base_camera is the arm's pose interpolated at that
+    /// instant from the arm's states. 0 (the default): the frame is stamped at its arrival with
+    /// the arm's latest pose.
+    pub time_offset_s: f64,
 }
 
 /// The `[camera.sim]` section: what the simulated camera really is where it may differ from what
@@ -129,6 +142,7 @@ impl Default for CameraConfig {
             serial: String::new(),
             bag: PathBuf::new(),
             sim: SimTruth::default(),
+            time_offset_s: 0.0,
         }
     }
 }
@@ -165,12 +179,22 @@ const SOURCES: &str = if cfg!(feature = "realsense") {
     "\"sim\", \"replay\""
 };
 
-/// Opens the configured source; relative paths are taken from `config_dir`.
-fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<dyn FrameSource>> {
+/// Opens the configured source; relative paths are taken from `config_dir`. A simulated source
+/// in a `truth` that differs from the believed world renders that truth.
+fn open_source(
+    config: &CameraConfig,
+    config_dir: &Path,
+    truth: Option<&TrueWorld>,
+) -> anyhow::Result<Box<dyn FrameSource>> {
     anyhow::ensure!(
         config.rate_hz > 0.0 && config.rate_hz <= 90.0,
         "[camera] rate_hz must be within (0, 90], got {}",
         config.rate_hz
+    );
+    anyhow::ensure!(
+        truth.is_none() || config.source == "sim",
+        "[sim.errors] applies to the simulated camera (source = \"sim\") only, not {:?}",
+        config.source
     );
     match config.source.as_str() {
         "sim" => {
@@ -202,13 +226,17 @@ fn open_source(config: &CameraConfig, config_dir: &Path) -> anyhow::Result<Box<d
                     Some((board, b.t_world_board.isometry()))
                 }
             };
-            Ok(Box::new(SimSource::new(
+            let source = SimSource::new(
                 scene,
                 board,
                 intrinsics,
                 config.t_world_scene.isometry(),
                 noise,
-            )))
+            );
+            Ok(Box::new(match truth {
+                Some(world) => source.with_truth(world.clone()),
+                None => source,
+            }))
         }
         "replay" => {
             anyhow::ensure!(
@@ -261,20 +289,54 @@ pub struct Camera {
     pub t_flange_camera: Isometry3<f64>,
     /// Where a simulated camera really is on the flange: frames are rendered from it.
     pub t_flange_camera_rendered: Isometry3<f64>,
+    /// `[camera] time_offset_s`: the believed latency from exposure to arrival, s.
+    pub time_offset_s: f64,
+    /// A simulated camera in a true world that differs from the believed one
+    /// (`[sim.errors]`): where it truly is at each exposure.
+    pub truth: Option<TrueCamera>,
 }
 
 impl Camera {
     /// The camera a cell file describes, its source opened.
     pub fn load(config_path: &Path, common: &edgetrace_cell::CellCommon) -> anyhow::Result<Self> {
         let config: CameraConfig = edgetrace_cell::section(config_path, "camera")?;
+        let sim: SimSection = edgetrace_cell::section(config_path, "sim")?;
         let config_dir = config_path.parent().unwrap_or(Path::new("."));
+        anyhow::ensure!(
+            config.time_offset_s.is_finite() && (0.0..=1.0).contains(&config.time_offset_s),
+            "[camera] time_offset_s must be within [0, 1] s, got {}",
+            config.time_offset_s
+        );
+        let t_flange_camera_rendered =
+            config.rendered_t_flange_camera(&common.robot.t_flange_camera)?;
+        let Some(errors) = sim.errors else {
+            return Ok(Self {
+                source: open_source(&config, config_dir, None)?,
+                rate_hz: config.rate_hz,
+                t_world_base: common.robot.t_world_base.isometry(),
+                t_flange_camera: common.robot.t_flange_camera.isometry(),
+                t_flange_camera_rendered,
+                time_offset_s: config.time_offset_s,
+                truth: None,
+            });
+        };
+        let robot = RobotModel::load(common.robot.source())?;
+        let world = errors.draw(robot.dof())?;
+        let true_arm = if errors.includes(ErrorSource::Kinematics) {
+            Some(robot.perturbed(&world.joint_zero_offsets_rad, &world.link_length_errors_m)?)
+        } else {
+            None
+        };
+        let t_flange_camera_rendered = world.true_t_flange_camera(&t_flange_camera_rendered);
+        tracing::info!(errors = ?world.summary(), "the simulated camera renders a true world drawn from [sim.errors]");
         Ok(Self {
-            source: open_source(&config, config_dir)?,
+            source: open_source(&config, config_dir, Some(&world))?,
             rate_hz: config.rate_hz,
             t_world_base: common.robot.t_world_base.isometry(),
             t_flange_camera: common.robot.t_flange_camera.isometry(),
-            t_flange_camera_rendered: config
-                .rendered_t_flange_camera(&common.robot.t_flange_camera)?,
+            t_flange_camera_rendered,
+            time_offset_s: config.time_offset_s,
+            truth: Some(TrueCamera::new(world, true_arm, t_flange_camera_rendered)),
         })
     }
 }
@@ -289,16 +351,116 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
     serve(bus, camera, shutdown).await
 }
 
+/// What the camera knows of the arm from its states: where the base is, the latest flange
+/// pose, the flange poses by their stamps, and a simulated camera's true world.
+struct ArmView {
+    t_world_base: Isometry3<f64>,
+    flange: Option<Isometry3<f64>>,
+    /// Kept only when frames are stamped at their exposure (`time_offset_s` > 0).
+    history: Option<PoseHistory>,
+    truth: Option<TrueCamera>,
+}
+
+impl ArmView {
+    fn receive(&mut self, state: &ArmState) {
+        if let Some(pose) = state.sim_t_world_base.as_ref().and_then(isometry_from_pose) {
+            self.t_world_base = pose;
+        }
+        match state.t_base_flange.as_ref().and_then(isometry_from_pose) {
+            Some(pose) => {
+                self.flange = Some(pose);
+                if let (Some(history), Some(header)) = (&mut self.history, &state.header) {
+                    history.push(header.stamp_ns, pose);
+                }
+            }
+            None => tracing::warn!("arm state without a valid flange pose ignored"),
+        }
+        if let Some(truth) = &mut self.truth {
+            truth.receive(state);
+        }
+    }
+}
+
+/// Where the camera loop takes the arm's states from. Only the newest matters when frames are
+/// stamped at their arrival with the latest pose (the default): the latest-only subscription
+/// itself, read between frames. Interpolating at past exposures, or following a simulated true
+/// world, needs every state: a task of its own takes them while a frame renders.
+enum StateFeed {
+    Newest(edgetrace_bus::Latest<ArmState>),
+    Every {
+        states: tokio::sync::mpsc::UnboundedReceiver<anyhow::Result<ArmState>>,
+        follow: tokio::task::AbortHandle,
+    },
+}
+
+impl StateFeed {
+    fn new(subscription: edgetrace_bus::Latest<ArmState>, every: bool) -> Self {
+        if !every {
+            return Self::Newest(subscription);
+        }
+        let (sender, states) = tokio::sync::mpsc::unbounded_channel();
+        let follow = tokio::spawn(async move {
+            loop {
+                let state = subscription.recv().await.context("arm state subscription");
+                let failed = state.is_err();
+                if sender.send(state).is_err() || failed {
+                    return;
+                }
+            }
+        })
+        .abort_handle();
+        Self::Every { states, follow }
+    }
+
+    /// The next state.
+    async fn next(&mut self) -> anyhow::Result<ArmState> {
+        match self {
+            Self::Newest(subscription) => {
+                subscription.recv().await.context("arm state subscription")
+            }
+            Self::Every { states, .. } => states
+                .recv()
+                .await
+                .unwrap_or_else(|| Err(anyhow::anyhow!("the arm state subscription ended"))),
+        }
+    }
+
+    /// Gives `arm` the states that came in while a frame rendered (none are kept by the newest
+    /// feed: its next state is the newest).
+    fn drain(&mut self, arm: &mut ArmView) -> anyhow::Result<()> {
+        if let Self::Every { states, .. } = self {
+            while let Ok(state) = states.try_recv() {
+                arm.receive(&state?);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for StateFeed {
+    fn drop(&mut self) {
+        if let Self::Every { follow, .. } = self {
+            follow.abort();
+        }
+    }
+}
+
+/// How much arm-state history the camera keeps beyond its time offset, ns.
+const HISTORY_MARGIN_NS: u64 = 2_000_000_000;
+
 /// Publishes the cell's frames and camera info on `bus` until `shutdown` fires, then closes the
 /// session.
 pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Result<()> {
     let Camera {
         source,
         rate_hz,
-        mut t_world_base,
+        t_world_base,
         t_flange_camera,
         t_flange_camera_rendered,
+        time_offset_s,
+        truth,
     } = camera;
+    let time_offset_ns = (time_offset_s * 1e9).round() as u64;
     let alive = bus.announce("camera").await?;
     let cell = bus.cell().clone();
     let arm_state = bus.subscribe_latest(keys::arm_state(&cell)).await?;
@@ -309,23 +471,27 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
     let source = Arc::new(Mutex::new(source));
 
     serve_ground_truth(&bus, source.clone(), t_world_base).await?;
-    tracing::info!(%cell, source = %source.lock().unwrap().describe(), "camera running");
+    tracing::info!(%cell, source = %source.lock().unwrap().describe(), time_offset_s, "camera running");
+
+    let mut arm = ArmView {
+        t_world_base,
+        flange: None,
+        history: (time_offset_ns > 0).then(|| PoseHistory::new(time_offset_ns + HISTORY_MARGIN_NS)),
+        truth,
+    };
+    let mut states = StateFeed::new(arm_state, arm.history.is_some() || arm.truth.is_some());
+    let mut uncovered: u64 = 0;
 
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut info_tick = tokio::time::interval(Duration::from_secs(1));
-    let mut flange: Option<Isometry3<f64>> = None;
-    loop {
+    let result = loop {
         tokio::select! {
-            _ = shutdown.requested() => break,
-            state = arm_state.recv() => {
-                let state = state.context("arm state subscription")?;
-                if let Some(pose) = state.sim_t_world_base.as_ref().and_then(isometry_from_pose) {
-                    t_world_base = pose;
-                }
-                match state.t_base_flange.as_ref().and_then(isometry_from_pose) {
-                    Some(pose) => flange = Some(pose),
-                    None => tracing::warn!("arm state without a valid flange pose ignored"),
+            _ = shutdown.requested() => break Ok(()),
+            state = states.next() => {
+                match state {
+                    Ok(state) => arm.receive(&state),
+                    Err(e) => break Err(e),
                 }
             }
             _ = info_tick.tick() => {
@@ -335,14 +501,44 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 }
             }
             _ = tick.tick() => {
+                // The states that came in meanwhile first, so the latest pose is the latest.
+                if let Err(e) = states.drain(&mut arm) {
+                    break Err(e);
+                }
                 // No frame until the arm says where the camera is: a frame with a wrong pose
                 // would map every pixel to the wrong place.
-                let Some(t_base_flange) = flange else { continue };
+                let Some(latest_flange) = arm.flange else { continue };
+                let arrival = edgetrace_bus::clock::now_ns();
+                // Stamped with its exposure and the arm's pose then.
+                let (stamp, t_base_flange) = match &arm.history {
+                    None => (arrival, latest_flange),
+                    Some(history) => {
+                        let exposure = arrival.saturating_sub(time_offset_ns);
+                        let (pose, coverage) =
+                            history.at(exposure).unwrap_or((latest_flange, Coverage::AfterNewest));
+                        if coverage != Coverage::Within {
+                            uncovered += 1;
+                            if uncovered == 1 {
+                                tracing::warn!(
+                                    ?coverage,
+                                    "the arm's states do not cover a frame's exposure \
+                                     ({time_offset_s} s before its arrival): stamped with the \
+                                     nearest state's pose (counted; reported at shutdown)"
+                                );
+                            }
+                        }
+                        (exposure, pose)
+                    }
+                };
                 let t_base_camera = t_base_flange * t_flange_camera;
                 // Rendered from where the camera really is, stamped with where the cell believes.
-                let t_world_camera_rendered =
-                    t_world_base * t_base_flange * t_flange_camera_rendered;
-                let stamp = edgetrace_bus::clock::now_ns();
+                let t_world_camera_rendered = match &mut arm.truth {
+                    None => arm.t_world_base * latest_flange * t_flange_camera_rendered,
+                    Some(truth) => match truth.exposure_pose(arrival, &arm.t_world_base) {
+                        Some((pose, _)) => pose,
+                        None => continue,
+                    },
+                };
                 let source = source.clone();
                 let rendering = tokio::task::spawn_blocking(move || {
                     let mut source = source.lock().unwrap();
@@ -353,8 +549,12 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 // A frame takes a while to render or arrive; a shutdown meanwhile drops the
                 // token at once, rather than a frame later, so the cell stops its arm sooner.
                 let capture = tokio::select! {
-                    _ = shutdown.requested() => break,
-                    capture = rendering => capture?,
+                    _ = shutdown.requested() => break Ok(()),
+                    capture = rendering => capture,
+                };
+                let capture = match capture {
+                    Ok(capture) => capture,
+                    Err(e) => break Err(e.into()),
                 };
                 // A recording with poses says where its frame was really taken.
                 let ((capture, taken_at), width, height, depth_scale_m) = match capture {
@@ -378,10 +578,16 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 }
             }
         }
+    };
+    if uncovered > 0 {
+        tracing::warn!(
+            "{uncovered} frames were stamped with the nearest arm state's pose: the states did not cover their exposure"
+        );
     }
+    drop(states);
     drop(alive);
     bus.close().await;
-    Ok(())
+    result
 }
 
 /// Answers ground-truth queries (simulated sources only).
@@ -433,7 +639,7 @@ mod tests {
     }
 
     fn open_err(config: &CameraConfig) -> String {
-        let err = open_source(config, Path::new("."))
+        let err = open_source(config, Path::new("."), None)
             .err()
             .expect("bad config accepted");
         format!("{err:#}")
@@ -445,7 +651,7 @@ mod tests {
             replay_dir: "../../../shared/data/realsense-d435-office".into(),
             ..config("replay")
         };
-        let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR")), None).unwrap();
         assert!(source.describe().starts_with("replay:"));
         let info = camera_info(source.as_ref(), &Header::new("test"));
         assert_eq!((info.width, info.height), (640, 480));
@@ -465,7 +671,8 @@ mod tests {
                             .into(),
                     ..config("realsense")
                 };
-                let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR"))).unwrap();
+                let source =
+                    open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR")), None).unwrap();
                 assert!(source.describe().starts_with("realsense-bag:"));
                 let info = camera_info(source.as_ref(), &Header::new("test"));
                 assert_eq!((info.width, info.height), (640, 480));
@@ -535,7 +742,7 @@ mod tests {
             },
             ..config("sim")
         };
-        let mut source = open_source(&with(board.clone(), "d435"), Path::new(".")).unwrap();
+        let mut source = open_source(&with(board.clone(), "d435"), Path::new("."), None).unwrap();
         let frame = source.capture(&Isometry3::identity()).unwrap();
         let middle = 3 * (120 * 424 + 212);
         // The board's middle lies on a line between squares: the two either side of it differ.
@@ -572,5 +779,96 @@ mod tests {
         assert!(e.contains("\"kinect\"") && e.contains("\"replay\""), "{e}");
         #[cfg(not(feature = "realsense"))]
         assert!(open_err(&config("realsense")).contains("`realsense` cargo feature"));
+    }
+
+    /// Loads the camera of a cell file with these `[camera]` lines and further sections.
+    fn load(camera: &str, sections: &str) -> anyhow::Result<Camera> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cell.toml");
+        let text = format!(
+            "cell = \"c\"\n[robot]\nt_flange_camera = {{ xyz = [0.05, 0.0, 0.0] }}\n\
+             t_flange_tool = {{ xyz = [0.0, 0.0, 0.1] }}\n[camera]\nwidth = 424\nheight = 240\n\
+             {camera}\n{sections}"
+        );
+        std::fs::write(&path, text).unwrap();
+        let common = edgetrace_cell::load_common(&path)?;
+        Camera::load(&path, &common)
+    }
+
+    #[test]
+    fn sim_errors_make_the_simulated_camera_render_a_true_world_it_does_not_report() {
+        // A board 0.3 m ahead of a camera at the world origin.
+        let board = "[camera.sim]\nboard = { cols = 9, rows = 6, square_m = 0.02, \
+                     t_world_board = { xyz = [-0.08, -0.05, 0.3] } }\n";
+        let plain = load("", board).unwrap();
+        assert!(plain.truth.is_none());
+        assert_eq!(plain.time_offset_s, 0.0);
+        assert_eq!(plain.t_flange_camera_rendered, plain.t_flange_camera);
+
+        let mut real = load(
+            "time_offset_s = 0.06",
+            &format!("{board}[sim.errors]\nseed = 3\n"),
+        )
+        .unwrap();
+        assert!(real.truth.is_some());
+        assert_eq!(real.time_offset_s, 0.06);
+        let shift = (real.t_flange_camera_rendered.translation.vector
+            - real.t_flange_camera.translation.vector)
+            .norm();
+        assert!(shift > 0.0 && shift <= 0.002, "{shift}");
+        // The cell is told the believed intrinsics and depth scale ...
+        let believed = Intrinsics::d435_at(424, 240);
+        assert_eq!(real.source.intrinsics(), &believed);
+        assert_eq!(real.source.depth_scale_m(), 0.001);
+        // ... while the frames are rendered through the true ones and measured with the true
+        // depth scale.
+        let mut plain = plain;
+        let pose = Isometry3::identity();
+        let (a, b) = (
+            plain.source.capture(&pose).unwrap().depth(),
+            real.source.capture(&pose).unwrap().depth(),
+        );
+        let middle = 120 * 424 + 212;
+        assert!((299..=301).contains(&a[middle]), "{}", a[middle]);
+        let scale = real
+            .truth
+            .as_ref()
+            .map(|t| t.world().depth_factor(212.0, 120.0, 424, 240));
+        let expected = 300.0 * scale.unwrap();
+        assert!(
+            (f64::from(b[middle]) - expected).abs() <= 1.5,
+            "{} vs {expected}",
+            b[middle]
+        );
+        // The image moved too: the true principal point and focal lengths differ.
+        assert_ne!(
+            plain.source.capture(&pose).unwrap().color_rgb,
+            real.source.capture(&pose).unwrap().color_rgb
+        );
+    }
+
+    #[test]
+    fn sim_errors_or_a_bad_time_offset_are_refused_with_the_reason() {
+        let replay = "source = \"replay\"\nreplay_dir = \"/nonexistent\"";
+        let e = load(replay, "[sim.errors]\nseed = 3\n")
+            .err()
+            .expect("accepted")
+            .to_string();
+        assert!(
+            e.contains("[sim.errors]") && e.contains("\"replay\""),
+            "{e}"
+        );
+        let e = load("time_offset_s = -0.1", "")
+            .err()
+            .expect("accepted")
+            .to_string();
+        assert!(e.contains("time_offset_s"), "{e}");
+        let e = format!(
+            "{:#}",
+            load("", "[sim.errors]\nseed = 3\nsources = [\"wind\"]\n")
+                .err()
+                .expect("accepted")
+        );
+        assert!(e.contains("[sim]") && e.contains("wind"), "{e}");
     }
 }

@@ -5,6 +5,7 @@
 
 use edgetrace_optics::Intrinsics;
 use edgetrace_proto::Bytes;
+use edgetrace_sim::errors::TrueWorld;
 use edgetrace_sim::{Checkerboard, NoiseModel, RenderedFrame, Scene};
 use nalgebra::{Isometry3, Point3};
 
@@ -59,11 +60,15 @@ pub trait FrameSource: Send {
 /// A simulated D435 looking at a scene with known ground truth, placed in the world at
 /// `t_world_scene` (scenes are modelled in their own frame), and at a checkerboard target
 /// standing in the world (when there is one, at its T_world_board), with sensor noise drawn
-/// afresh for every frame.
+/// afresh for every frame. In a true world that differs from the believed one
+/// ([`SimSource::with_truth`]) it renders through the true intrinsics and measures depth with
+/// the true depth scale and field, while reporting the believed intrinsics and scale.
 pub struct SimSource {
     scene: Scene,
     board: Option<(Checkerboard, Isometry3<f64>)>,
     intrinsics: Intrinsics,
+    /// The true intrinsics rendered through and the true world's depth errors, when set.
+    truth: Option<(Intrinsics, TrueWorld)>,
     t_world_scene: Isometry3<f64>,
     truth_world: Option<Vec<Point3<f64>>>,
     noise: NoiseModel,
@@ -85,10 +90,20 @@ impl SimSource {
             scene,
             board,
             intrinsics,
+            truth: None,
             t_world_scene,
             truth_world,
             noise,
             frames: 0,
+        }
+    }
+
+    /// This camera in the true world `world`: rendered through its true intrinsics, its depth
+    /// measured with its true scale and field; the believed intrinsics are still reported.
+    pub fn with_truth(self, world: TrueWorld) -> Self {
+        Self {
+            truth: Some((world.true_intrinsics(&self.intrinsics), world)),
+            ..self
         }
     }
 }
@@ -113,20 +128,25 @@ impl FrameSource for SimSource {
             .board
             .as_ref()
             .map(|(board, t_world_board)| (board, t_scene_world * t_world_board));
+        let intrinsics = self.truth.as_ref().map_or(&self.intrinsics, |(k, _)| k);
         let RenderedFrame {
             color_rgb,
-            depth_mm,
-            ..
+            mut depth_mm,
+            width,
+            height,
         } = edgetrace_sim::render_noisy_with_board(
             &self.scene,
             board
                 .as_ref()
                 .map(|(board, t_scene_board)| (*board, t_scene_board)),
-            &self.intrinsics,
+            intrinsics,
             &(t_scene_world * t_world_camera),
             &self.noise,
             self.frames,
         );
+        if let Some((_, world)) = &self.truth {
+            world.measure_depth(&mut depth_mm, width, height);
+        }
         self.frames += 1;
         Ok(Capture::new(color_rgb, &depth_mm))
     }
