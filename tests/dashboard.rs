@@ -16,8 +16,9 @@ mod common;
 use common::*;
 use fantoccini::{Client, ClientBuilder, Locator};
 use serde_json::{Value, json};
+use std::ops::ControlFlow;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const CELL: &str = "cell-1";
 const TOKEN: &str = "dashboard-token-0123456789abcdef";
@@ -65,19 +66,25 @@ async fn browser(dir: &std::path::Path) -> (Children, Client) {
     }))
     .unwrap();
     let url = format!("http://127.0.0.1:{port}");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
-        match ClientBuilder::new(connector)
-            .capabilities(capabilities.clone())
-            .connect(&url)
-            .await
-        {
-            Ok(client) => return (driver, client),
-            Err(e) if Instant::now() > deadline => panic!("no WebDriver session: {e}"),
-            Err(_) => tokio::time::sleep(Duration::from_millis(250)).await,
-        }
-    }
+    let every = Duration::from_millis(250);
+    let client = wait_for(
+        "a WebDriver session",
+        Duration::from_secs(30),
+        every,
+        async || {
+            let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+            match ClientBuilder::new(connector)
+                .capabilities(capabilities.clone())
+                .connect(&url)
+                .await
+            {
+                Ok(client) => ControlFlow::Break(client),
+                Err(e) => ControlFlow::Continue(e.to_string()),
+            }
+        },
+    )
+    .await;
+    (driver, client)
 }
 
 async fn text_of(client: &Client, css: &str) -> String {
@@ -91,7 +98,11 @@ async fn text_of(client: &Client, css: &str) -> String {
 }
 
 /// Waits for an element matching `css` and returns it, or fails naming what was awaited.
-async fn wait_for(client: &Client, css: &str, timeout: Duration) -> fantoccini::elements::Element {
+async fn wait_for_element(
+    client: &Client,
+    css: &str,
+    timeout: Duration,
+) -> fantoccini::elements::Element {
     client
         .wait()
         .at_most(timeout)
@@ -104,8 +115,8 @@ async fn wait_for(client: &Client, css: &str, timeout: Duration) -> fantoccini::
 /// Waits until the live panel shows the job in `state`; fails at once, with the state and
 /// message shown, when it shows the job ended in another state.
 async fn wait_for_live_state(client: &Client, state: &str, timeout: Duration) {
-    let deadline = Instant::now() + timeout;
-    loop {
+    let what = format!("the job shown {state}");
+    wait_for(&what, timeout, Duration::from_millis(200), async || {
         let shown = client
             .execute(
                 "return [document.getElementById('live-state').textContent,
@@ -117,23 +128,22 @@ async fn wait_for_live_state(client: &Client, state: &str, timeout: Duration) {
             .unwrap();
         let [current, message, error] =
             [0, 1, 2].map(|i| shown[i].as_str().unwrap_or("").to_string());
+        let seen = format!("it shows {current:?} ({message:?}), banner {error:?}");
         if current == state {
-            return;
+            return ControlFlow::Break(());
         }
         let ended = ["succeeded", "failed", "cancelled"].contains(&current.as_str());
-        assert!(
-            !ended && Instant::now() < deadline,
-            "the job never showed {state}: it shows {current:?} ({message:?}), banner {error:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+        assert!(!ended, "the job never showed {state}: {seen}");
+        ControlFlow::Continue(seen)
+    })
+    .await
 }
 
 /// Waits for an element matching `css` and reads its `property`, in one step: the tables are
 /// drawn anew at each poll, so an element found first may be gone by the time it is read.
 async fn property_of(client: &Client, css: &str, property: &str, timeout: Duration) -> String {
-    let deadline = Instant::now() + timeout;
-    loop {
+    let what = format!("the page showing {css}");
+    wait_for(&what, timeout, Duration::from_millis(200), async || {
         let value = client
             .execute(
                 "const e = document.querySelector(arguments[0]); return e ? e[arguments[1]] : null;",
@@ -141,12 +151,12 @@ async fn property_of(client: &Client, css: &str, property: &str, timeout: Durati
             )
             .await
             .unwrap();
-        if let Some(value) = value.as_str() {
-            return value.to_string();
+        match value.as_str() {
+            Some(value) => ControlFlow::Break(value.to_string()),
+            None => ControlFlow::Continue(value.to_string()),
         }
-        assert!(Instant::now() < deadline, "the page never showed {css}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    })
+    .await
 }
 
 /// Waits until the text of the element matching `css` satisfies `done`, or fails with `what`
@@ -158,16 +168,16 @@ async fn wait_for_text(
     timeout: Duration,
     done: impl Fn(&str) -> bool,
 ) {
-    let element = wait_for(client, css, Duration::from_secs(5)).await;
-    let deadline = Instant::now() + timeout;
-    loop {
+    let element = wait_for_element(client, css, Duration::from_secs(5)).await;
+    wait_for(what, timeout, Duration::from_millis(300), async || {
         let shown = element.text().await.unwrap();
         if done(&shown) {
-            return;
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(shown)
         }
-        assert!(Instant::now() < deadline, "{what}: {shown}");
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+    })
+    .await
 }
 
 async fn type_into(client: &Client, css: &str, text: &str) {
@@ -288,7 +298,7 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
 
     let (_driver, client) = browser(dir.path()).await;
     client.goto(&base).await.unwrap();
-    wait_for(
+    wait_for_element(
         &client,
         &format!("#cell option[value='{CELL}']"),
         Duration::from_secs(20),
@@ -298,7 +308,7 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
 
     // A wrong token: the gateway's 401 is on the page and no job was made.
     start_from_page(&client, "not-the-token-0123456789").await;
-    let banner = wait_for(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
+    let banner = wait_for_element(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
     let message = banner.text().await.unwrap();
     assert!(message.contains("401"), "{message}");
     assert!(message.contains("bearer token is wrong"), "{message}");
@@ -317,7 +327,7 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         &["any"],
     )
     .await;
-    let banner = wait_for(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
+    let banner = wait_for_element(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
     let message = banner.text().await.unwrap();
     assert!(message.contains("400"), "{message}");
     assert!(message.contains("(region)"), "{message}");
@@ -328,27 +338,30 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     assert_eq!(get_json(&base, "/v1/jobs").await["jobs"], json!([]));
     // With no job yet the page still draws the fleet: the empty job list and the cell's base.
     assert!(text_of(&client, "#jobs").await.contains("no jobs yet"));
-    wait_for(&client, "#topview circle", Duration::from_secs(5)).await;
+    wait_for_element(&client, "#topview circle", Duration::from_secs(5)).await;
     assert!(text_of(&client, "#topview").await.contains(CELL));
 
     // The right token: the job starts, runs live and succeeds on the page.
     start_from_page(&client, TOKEN).await;
-    wait_for(&client, "#error[hidden]", Duration::from_secs(5)).await;
+    wait_for_element(&client, "#error[hidden]", Duration::from_secs(5)).await;
     wait_for_live_state(&client, "running", Duration::from_secs(60)).await;
     // While it traces, the snapshot has the detected edge drawn, and the camera panel shows it.
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let (status, drawn, _) = snapshot(&base).await;
-        assert_eq!(status, 200);
-        if drawn > 20 {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no edge in the snapshots while tracing"
-        );
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+    let every = Duration::from_millis(300);
+    wait_for(
+        "an edge in the snapshots while tracing",
+        Duration::from_secs(60),
+        every,
+        async || {
+            let (status, drawn, _) = snapshot(&base).await;
+            assert_eq!(status, 200);
+            if drawn > 20 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(format!("{drawn} edge pixels drawn"))
+            }
+        },
+    )
+    .await;
     wait_for_text(
         &client,
         "#camera-note",
@@ -376,7 +389,7 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
     // figures, and its own point-to-truth distances agree with the API's max.
     let accuracy = &job["result"]["accuracy"];
     let rms = accuracy["rms_mm"].as_f64().unwrap();
-    let shown = wait_for(&client, "#accuracy:not(.muted)", Duration::from_secs(10))
+    let shown = wait_for_element(&client, "#accuracy:not(.muted)", Duration::from_secs(10))
         .await
         .text()
         .await
@@ -445,13 +458,21 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         &[CELL],
     )
     .await;
-    let shown = wait_for(&client, "#start-result", Duration::from_secs(5)).await;
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while !shown.text().await.unwrap().contains("fleet job") {
-        let banner = text_of(&client, "#error").await;
-        assert!(Instant::now() < deadline, "no fleet job started: {banner}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    let shown = wait_for_element(&client, "#start-result", Duration::from_secs(5)).await;
+    let every = Duration::from_millis(200);
+    wait_for(
+        "a fleet job started",
+        Duration::from_secs(10),
+        every,
+        async || {
+            if shown.text().await.unwrap().contains("fleet job") {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(format!("banner {}", text_of(&client, "#error").await))
+            }
+        },
+    )
+    .await;
     let jobs = get_json(&base, "/v1/jobs").await;
     let fleet = jobs["jobs"]
         .as_array()
@@ -493,20 +514,17 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
 
 /// Polls `path` (read with the read token in its query) until `done` holds for its JSON.
 async fn wait_for_read(base: &str, path: &str, timeout: Duration, done: impl Fn(&Value) -> bool) {
-    let deadline = Instant::now() + timeout;
     let separator = if path.contains('?') { '&' } else { '?' };
     let url = format!("{base}{path}{separator}access_token={READ_TOKEN}");
-    loop {
+    wait_for(path, timeout, Duration::from_millis(300), async || {
         let last = match http().get(&url).send().await {
             Ok(response) => response.json::<Value>().await.unwrap_or(Value::Null),
             Err(e) => Value::String(e.to_string()),
         };
-        if done(&last) {
-            return;
-        }
-        assert!(Instant::now() < deadline, "{path}: {last}");
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+        let done = done(&last);
+        done_if(last, done)
+    })
+    .await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -526,7 +544,7 @@ async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
     let (_driver, client) = browser(dir.path()).await;
     // Without the token the page loads, and says its reads are refused.
     client.goto(&base).await.unwrap();
-    let banner = wait_for(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
+    let banner = wait_for_element(&client, "#error:not([hidden])", Duration::from_secs(10)).await;
     let message = banner.text().await.unwrap();
     assert!(message.contains("401"), "{message}");
 
@@ -535,7 +553,7 @@ async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
         .goto(&format!("{base}/?access_token={READ_TOKEN}"))
         .await
         .unwrap();
-    wait_for(
+    wait_for_element(
         &client,
         &format!("#cell option[value='{CELL}']"),
         Duration::from_secs(20),
@@ -568,22 +586,27 @@ async fn with_a_read_token_the_page_reads_with_the_token_it_was_opened_with() {
     // A job started from the page with the write token, followed over its event stream.
     start_from_page(&client, TOKEN).await;
     wait_for_live_state(&client, "running", Duration::from_secs(60)).await;
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        let open = client
-            .execute(
-                "return state.source ? state.source.readyState === EventSource.OPEN : false;",
-                vec![],
-            )
-            .await
-            .unwrap();
-        if open == json!(true) {
-            break;
-        }
-        let banner = text_of(&client, "#error").await;
-        assert!(Instant::now() < deadline, "no open event stream: {banner}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    let every = Duration::from_millis(200);
+    wait_for(
+        "an open event stream",
+        Duration::from_secs(10),
+        every,
+        async || {
+            let open = client
+                .execute(
+                    "return state.source ? state.source.readyState === EventSource.OPEN : false;",
+                    vec![],
+                )
+                .await
+                .unwrap();
+            if open == json!(true) {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(format!("banner {}", text_of(&client, "#error").await))
+            }
+        },
+    )
+    .await;
     assert!(text_of(&client, "#error").await.is_empty());
     let jobs = http()
         .get(format!("{base}/v1/jobs"))

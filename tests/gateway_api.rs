@@ -155,22 +155,21 @@ async fn the_api_is_secured_live_and_stops_arms() {
             .find(|s| s["name"] == service)?;
         Some((health["up"] == true, health["last_message_age_s"].as_f64()))
     };
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    let cell = loop {
-        let cells = get_json(&base, "/v1/cells").await;
-        let cell = cells["cells"][0].clone();
-        let all_heard = ["arm-driver", "camera", "detector"]
-            .iter()
-            .all(|s| heard(&cell, s).is_some_and(|(_, age)| age.is_some()));
-        if all_heard {
-            break cell;
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "services not heard from: {cell}"
-        );
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    };
+    let every = Duration::from_millis(300);
+    let cell = wait_for(
+        "every service heard from",
+        Duration::from_secs(30),
+        every,
+        async || {
+            let cells = get_json(&base, "/v1/cells").await;
+            let cell = cells["cells"][0].clone();
+            let all_heard = ["arm-driver", "camera", "detector"]
+                .iter()
+                .all(|s| heard(&cell, s).is_some_and(|(_, age)| age.is_some()));
+            done_if(cell, all_heard)
+        },
+    )
+    .await;
     assert_eq!(
         (cell["id"].as_str(), cell["ready"].as_bool()),
         (Some(CELL), Some(true)),

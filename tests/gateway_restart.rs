@@ -36,20 +36,19 @@ async fn wait_until_gone(endpoint: &str, service: &str) {
     let bus = edgetrace_bus::Bus::open(&config, &"observer".parse().unwrap())
         .await
         .unwrap();
-    let deadline = std::time::Instant::now() + Duration::from_secs(10);
-    loop {
+    let what = format!("{service} gone after it was killed");
+    wait_for(&what, Duration::from_secs(10), Duration::ZERO, async || {
         let alive = bus
             .alive_services(Duration::from_millis(500))
             .await
             .unwrap();
-        if !alive.iter().any(|(c, s)| c == CELL && s == service) {
-            break;
+        if alive.iter().any(|(c, s)| c == CELL && s == service) {
+            std::ops::ControlFlow::Continue(format!("{alive:?}"))
+        } else {
+            std::ops::ControlFlow::Break(())
         }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "{service} still alive 10 s after it was killed: {alive:?}"
-        );
-    }
+    })
+    .await;
     bus.close().await;
 }
 

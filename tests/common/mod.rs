@@ -5,15 +5,18 @@
 
 mod cell_file;
 mod mid_trace;
+mod wait;
 
 pub use cell_file::{CellFile, pose};
 use edgetrace_bus::Endpoints;
 pub use mid_trace::MidTrace;
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+pub use wait::{done_if, wait_for};
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_edgetrace");
 
@@ -117,40 +120,43 @@ pub async fn get_json(base: &str, path: &str) -> Value {
         .unwrap()
 }
 
+/// Whether a job's JSON says it ended.
+pub fn ended(job: &Value) -> bool {
+    matches!(
+        job["state"].as_str(),
+        Some("succeeded" | "failed" | "cancelled")
+    )
+}
+
 /// Polls a job until it ends.
 pub async fn wait_for_job(base: &str, id: &str, timeout: Duration) -> Value {
-    let deadline = Instant::now() + timeout;
-    loop {
+    let what = format!("job {id} to end");
+    wait_for(&what, timeout, Duration::from_millis(300), async || {
         let job = get_json(base, &format!("/v1/jobs/{id}")).await;
-        if matches!(
-            job["state"].as_str(),
-            Some("succeeded" | "failed" | "cancelled")
-        ) {
-            return job;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "job {id} did not end in time: {job}"
-        );
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+        let end = ended(&job);
+        done_if(job, end)
+    })
+    .await
 }
 
 /// Waits until the gateway lists `cell` with all its services.
 pub async fn wait_for_cell(base: &str, cell: &str, timeout: Duration) {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Ok(response) = http().get(format!("{base}/v1/cells")).send().await
-            && let Ok(cells) = response.json::<Value>().await
-            && cells["cells"]
-                .as_array()
-                .is_some_and(|c| c.iter().any(|c| c["id"] == cell && c["ready"] == true))
-        {
-            return;
+    let what = format!("cell {cell} ready");
+    wait_for(&what, timeout, Duration::from_millis(250), async || {
+        let cells = match http().get(format!("{base}/v1/cells")).send().await {
+            Ok(response) => response.json::<Value>().await.unwrap_or_default(),
+            Err(e) => return ControlFlow::Continue(e.to_string()),
+        };
+        let ready = cells["cells"]
+            .as_array()
+            .is_some_and(|c| c.iter().any(|c| c["id"] == cell && c["ready"] == true));
+        if ready {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(cells.to_string())
         }
-        assert!(Instant::now() < deadline, "cell {cell} not ready in time");
-        tokio::time::sleep(Duration::from_millis(250)).await;
-    }
+    })
+    .await
 }
 
 /// Starts `edgetrace <service> --config <config>` with `env`, logging to `log` (appended, so a
@@ -188,7 +194,8 @@ pub fn start_service_with_env(
             Some(status) => Err(format!(
                 "{service} exited ({status}): {}",
                 std::fs::read_to_string(log).unwrap_or_default()
-            )),
+            )
+            .into()),
             None => Ok(()),
         }
     })
@@ -342,30 +349,19 @@ pub async fn wait_for_job_state(
     timeout: Duration,
     done: impl Fn(&Value) -> bool,
 ) -> Value {
-    let deadline = Instant::now() + timeout;
-    let mut last = Value::Null;
-    loop {
-        if let Ok(response) = http().get(format!("{base}/v1/jobs/{id}")).send().await
-            && let Ok(job) = response.json::<Value>().await
-        {
-            if done(&job) {
-                return job;
-            }
-            assert!(
-                !matches!(
-                    job["state"].as_str(),
-                    Some("succeeded" | "failed" | "cancelled")
-                ),
-                "job {id} ended before it got there: {job}"
-            );
-            last = job;
+    let what = format!("job {id} to get there");
+    wait_for(&what, timeout, Duration::from_millis(200), async || {
+        let job = match http().get(format!("{base}/v1/jobs/{id}")).send().await {
+            Ok(response) => response.json::<Value>().await.unwrap_or_default(),
+            Err(e) => return ControlFlow::Continue(Value::String(e.to_string())),
+        };
+        if done(&job) {
+            return ControlFlow::Break(job);
         }
-        assert!(
-            Instant::now() < deadline,
-            "job {id} did not get there in time; the last seen of it: {last}"
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+        assert!(!ended(&job), "job {id} ended before it got there: {job}");
+        ControlFlow::Continue(job)
+    })
+    .await
 }
 
 /// A Zenoh session connected to `endpoint` (e.g. `tcp/127.0.0.1:7447`).
@@ -385,20 +381,21 @@ pub async fn first_reply(
     key: &str,
     payload: Vec<u8>,
 ) -> zenoh::query::Reply {
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
+    let what = format!("a reply on {key}");
+    let every = Duration::from_millis(100);
+    wait_for(&what, Duration::from_secs(10), every, async || {
         let replies = session
             .get(key)
             .payload(payload.clone())
             .timeout(Duration::from_secs(5))
             .await
             .unwrap();
-        if let Ok(reply) = replies.recv_async().await {
-            return reply;
+        match replies.recv_async().await {
+            Ok(reply) => ControlFlow::Break(reply),
+            Err(e) => ControlFlow::Continue(e.to_string()),
         }
-        assert!(Instant::now() < deadline, "no reply on {key} within 10 s");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    })
+    .await
 }
 
 /// The key of `cell`'s arm states, for a plain Zenoh session.
@@ -453,8 +450,8 @@ pub async fn arm_states(
 /// Waits (5 s at most) until the cell's arm is still: 20 arm states in a row (0.2 s at the
 /// driver's 100 Hz) none of them moving and the joints the same from first to last.
 pub async fn assert_arm_still(session: &zenoh::Session, cell: &str) {
-    let deadline = Instant::now() + Duration::from_secs(5);
-    loop {
+    let what = format!("the arm of {cell} still after the stop");
+    wait_for(&what, Duration::from_secs(5), Duration::ZERO, async || {
         let states = arm_states(session, cell, 20).await;
         let (first, last) = (&states[0], &states[states.len() - 1]);
         let not_moving = states
@@ -466,16 +463,15 @@ pub async fn assert_arm_still(session: &zenoh::Session, cell: &str) {
             .zip(&last.positions)
             .all(|(a, b)| (a - b).abs() < 1e-6);
         if not_moving && joints_still {
-            return;
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(format!(
+                "{:?}, joints {:?} -> {:?}",
+                last.status, first.positions, last.positions
+            ))
         }
-        assert!(
-            Instant::now() < deadline,
-            "the arm of {cell} still moves 5 s after the stop: {:?}, joints {:?} -> {:?}",
-            last.status,
-            first.positions,
-            last.positions
-        );
-    }
+    })
+    .await
 }
 
 /// Waits until `holds` is true of an arm state of the cell, 10 s at most; returns that state.
@@ -485,17 +481,21 @@ pub async fn wait_for_arm_state(
     what: &str,
     holds: impl Fn(&edgetrace_proto::v1::ArmState) -> bool,
 ) -> edgetrace_proto::v1::ArmState {
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        let state = latest_arm_state(session, cell).await;
-        if holds(&state) {
-            return state;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no arm state of {cell} with {what} within 10 s; the last: {state:?}"
-        );
-    }
+    let awaited = format!("an arm state of {cell} with {what}");
+    wait_for(
+        &awaited,
+        Duration::from_secs(10),
+        Duration::ZERO,
+        async || {
+            let state = latest_arm_state(session, cell).await;
+            if holds(&state) {
+                ControlFlow::Break(state)
+            } else {
+                ControlFlow::Continue(format!("{state:?}"))
+            }
+        },
+    )
+    .await
 }
 
 /// Submits a job on `cell` and waits until it has traced `at_least_m` of the edge; its id.
