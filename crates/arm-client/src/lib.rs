@@ -26,7 +26,7 @@ use tokio::sync::{mpsc, watch};
 pub const KEEP_ALIVE_PERIOD: Duration = Duration::from_millis(50);
 
 /// A future a [`CommandSink`] returns.
-pub type SinkFuture<'a> = Pin<Box<dyn Future<Output = Result<(), String>> + Send + 'a>>;
+pub type SinkFuture<'a> = Pin<Box<dyn Future<Output = Result<(), SinkError>> + Send + 'a>>;
 
 /// Where arm commands go.
 pub trait CommandSink: Send + Sync + 'static {
@@ -34,12 +34,23 @@ pub trait CommandSink: Send + Sync + 'static {
     fn put(&self, command: ArmCommand) -> SinkFuture<'_>;
 }
 
+/// Why a [`CommandSink`] could not send a command.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum SinkError {
+    /// The bus did not publish it on the arm's command key: the bus's error.
+    #[error("publishing on the bus: {0}")]
+    Publish(#[source] Arc<BusError>),
+    /// A test's command channel has lost its receiver.
+    #[error("the arm's command channel is closed")]
+    ChannelClosed,
+}
+
 impl CommandSink for Publisher<ArmCommand> {
     fn put(&self, command: ArmCommand) -> SinkFuture<'_> {
         Box::pin(async move {
             Publisher::put(self, &command)
                 .await
-                .map_err(|e| e.to_string())
+                .map_err(|e| SinkError::Publish(Arc::new(e)))
         })
     }
 }
@@ -47,18 +58,16 @@ impl CommandSink for Publisher<ArmCommand> {
 /// A test's arm: commands arrive on the channel's receiver.
 impl CommandSink for mpsc::UnboundedSender<ArmCommand> {
     fn put(&self, command: ArmCommand) -> SinkFuture<'_> {
-        let sent = self
-            .send(command)
-            .map_err(|_| "the arm's command channel is closed".to_string());
+        let sent = self.send(command).map_err(|_| SinkError::ChannelClosed);
         Box::pin(std::future::ready(sent))
     }
 }
 
 /// What went wrong talking to the arm-driver.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum ArmError {
     #[error("sending the arm command: {0}")]
-    Send(String),
+    Send(#[source] SinkError),
     #[error("no arm state from the arm driver within {} s", .0.as_secs())]
     NoState(Duration),
     #[error("the arm state feed closed")]

@@ -3,7 +3,7 @@
 //! ahead, and re-acquiring the edge after a move by registering the fresh observation to the
 //! traced end, which corrects the odometry.
 
-use crate::error::TraceError;
+use crate::error::{BaseError, Stuck, TraceError};
 use crate::motion;
 use crate::observe::HaltSwitch;
 use crate::progress::{self, Progress};
@@ -33,7 +33,7 @@ fn base(
 ) -> Result<(&BaseSettings, &watch::Receiver<Option<BaseState>>), TraceError> {
     match (&tracer.base, &tracer.link.base_state) {
         (Some(settings), Some(state)) => Ok((settings, state)),
-        _ => Err(TraceError::Base("this cell has no mobile base".into())),
+        _ => Err(TraceError::Base(BaseError::NoBase)),
     }
 }
 
@@ -42,7 +42,7 @@ fn odometry(state: &BaseState) -> Result<Pose2, TraceError> {
     let o = state
         .odometry
         .as_ref()
-        .ok_or_else(|| TraceError::Base("base state without odometry".into()))?;
+        .ok_or(TraceError::Base(BaseError::NoOdometry))?;
     Ok(Pose2 {
         x: o.x,
         y: o.y,
@@ -59,11 +59,15 @@ pub async fn estimate(
     let mut state = state.clone();
     let found = tokio::time::timeout(BASE_STATE_TIMEOUT, state.wait_for(|s| s.is_some()))
         .await
-        .map_err(|_| TraceError::Base("no base state from the base driver within 5 s".into()))?
-        .map_err(|_| TraceError::Base("base state channel closed".into()))?;
+        .map_err(|_| {
+            TraceError::Base(BaseError::NoStateWithin {
+                timeout: BASE_STATE_TIMEOUT,
+            })
+        })?
+        .map_err(|_| TraceError::Base(BaseError::StateClosed))?;
     let pose = match found.as_ref() {
         Some(s) => odometry(s)?,
-        None => return Err(TraceError::Base("no base state".into())),
+        None => return Err(TraceError::Base(BaseError::NoState)),
     };
     Ok(correction * pose.isometry(tracer.t_world_base.translation.z))
 }
@@ -81,10 +85,10 @@ pub async fn move_base(
 ) -> Result<Vec<f64>, TraceError> {
     let (settings, states) = base(tracer)?;
     if progress.base_moves >= settings.max_moves {
-        return Err(TraceError::Stuck(format!(
-            "the edge is still out of reach after {} base moves: {why}",
-            progress.base_moves
-        )));
+        return Err(TraceError::Stuck(Stuck::StillOutOfReach {
+            base_moves: progress.base_moves,
+            source: why.clone(),
+        }));
     }
     progress.last_edge_end = None;
     let traced = progress.traced_m();
@@ -125,7 +129,7 @@ pub async fn move_base(
     let state = states
         .borrow()
         .clone()
-        .ok_or_else(|| TraceError::Base("no base state".into()))?;
+        .ok_or(TraceError::Base(BaseError::NoState))?;
     let from = odometry(&state)?;
     let goal = mobile::base_goal(&from, left_off, settings.reacquire_at_xy);
     let id = tracer.next_base_move.fetch_add(1, Ordering::Relaxed);
@@ -143,7 +147,12 @@ pub async fn move_base(
             }),
         })
         .await
-        .map_err(TraceError::Base)?;
+        .map_err(|source| {
+            TraceError::Base(BaseError::Send {
+                move_id: id,
+                source,
+            })
+        })?;
     let limit = Duration::from_secs_f64(
         10.0 + 2.0 * distance / settings.max_speed_m_s
             + 2.0 * settings.max_speed_m_s / settings.max_acceleration_m_s2,
@@ -159,17 +168,15 @@ pub async fn move_base(
         }),
     )
     .await
-    .map_err(|_| {
-        TraceError::Base(format!(
-            "move {id} did not finish within {:.0} s",
-            limit.as_secs_f64()
-        ))
-    })?
-    .map_err(|_| TraceError::Base("base state channel closed".into()))?
+    .map_err(|_| TraceError::Base(BaseError::Unfinished { move_id: id, limit }))?
+    .map_err(|_| TraceError::Base(BaseError::StateClosed))?
     .clone()
-    .ok_or_else(|| TraceError::Base("no base state".into()))?;
+    .ok_or(TraceError::Base(BaseError::NoState))?;
     if arrived.rejected_move_id == id {
-        return Err(TraceError::Base(arrived.message));
+        return Err(TraceError::Base(BaseError::Refused {
+            move_id: id,
+            message: arrived.message,
+        }));
     }
     if let Some(h) = halt.borrow().clone() {
         return Err(h.error());

@@ -12,7 +12,8 @@ use edgetrace_bus::Publisher;
 use edgetrace_planning::region::Region;
 use edgetrace_proto::point_from_vec3;
 use edgetrace_proto::v1::{Ack, TraceMode, TraceResult, TraceStart};
-use std::sync::{Arc, Mutex};
+use parking_lot::Mutex;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
 
@@ -70,7 +71,7 @@ impl Jobs {
 
     /// This cell's session was found without a router at `at` (the liveliness watch looks).
     pub fn unlinked(&self, at: Instant) {
-        *self.unlinked_at.lock().unwrap_or_else(|e| e.into_inner()) = Some(at);
+        *self.unlinked_at.lock() = Some(at);
     }
 
     /// The job running now, if one is.
@@ -78,8 +79,8 @@ impl Jobs {
         self.lock().as_ref().map(|(job, _)| job.clone())
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, Running> {
-        self.running.lock().unwrap_or_else(|e| e.into_inner())
+    fn lock(&self) -> parking_lot::MutexGuard<'_, Running> {
+        self.running.lock()
     }
 
     /// Accepts `request` and starts its trace, or says why not.
@@ -99,10 +100,7 @@ impl Jobs {
             }
             *running = Some((request.job_id.clone(), switch));
         }
-        self.book
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .started(&request.job_id);
+        self.book.lock().started(&request.job_id);
         let region = match (&request.region_start_world, &request.region_end_world) {
             (Some(start), Some(end)) => Some(Region {
                 start: point_from_vec3(start),
@@ -137,7 +135,7 @@ impl Jobs {
                 }
             };
             if !result.success {
-                let unlinked_at = *jobs.unlinked_at.lock().unwrap_or_else(|e| e.into_inner());
+                let unlinked_at = *jobs.unlinked_at.lock();
                 result.reason = with_link_loss(&result.reason, unlinked_at, started);
             }
             jobs.ended(result).await;
@@ -149,10 +147,7 @@ impl Jobs {
         if !result.success {
             tracing::warn!(job = %result.job_id, "trace failed: {}", result.reason);
         }
-        self.book
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .ended(&result);
+        self.book.lock().ended(&result);
         if let Err(e) = self.results.put(&result).await {
             tracing::error!("publishing the trace result: {e}");
         }

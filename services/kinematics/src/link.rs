@@ -4,6 +4,7 @@
 //! go through [`Outputs`].
 
 use edgetrace_arm_client::ArmClient;
+use edgetrace_bus::BusError;
 use edgetrace_proto::v1::{Ack, BaseCommand, BaseState, EdgeObservation, TraceMode, TraceProgress};
 use std::future::Future;
 use std::pin::Pin;
@@ -11,7 +12,21 @@ use std::sync::Arc;
 use tokio::sync::watch;
 
 /// A future an [`Outputs`] method returns.
-pub type OutputFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, String>> + Send + 'a>>;
+pub type OutputFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, OutputError>> + Send + 'a>>;
+
+/// Why an [`Outputs`] method could not send what it was given.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum OutputError {
+    /// Publishing on `key` failed: the bus's error.
+    #[error("publishing on {key}: {source}")]
+    Publish { key: String, source: Arc<BusError> },
+    /// The query on `key` failed or went unanswered: the bus's error.
+    #[error("querying {key}: {source}")]
+    Query { key: String, source: Arc<BusError> },
+    /// A base command on a cell without a mobile base.
+    #[error("this cell has no mobile base")]
+    NoBase,
+}
 
 /// What a trace sends besides arm commands.
 pub trait Outputs: Send + Sync + 'static {

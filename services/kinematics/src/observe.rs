@@ -1,7 +1,7 @@
 //! Observation: waiting for the detector's edge in a frame captured after a given moment, by the
 //! job's method, tolerating a few "no edge" reports; and reading its surface normals.
 
-use crate::error::{Halt, TraceError};
+use crate::error::{Halt, Stuck, TraceError};
 use crate::tracer::Tracer;
 use edgetrace_planning::edge_map::SurfaceNormals;
 use edgetrace_proto::point_from_vec3;
@@ -35,16 +35,13 @@ pub async fn observe(
         }
         let timed_out = || TraceError::NoObservation {
             timeout_s: OBSERVATION_TIMEOUT.as_secs(),
-            last: errors
-                .last()
-                .map(|e| format!(" (last: {e})"))
-                .unwrap_or_default(),
+            last: errors.last().cloned(),
         };
         tokio::select! {
             changed = tokio::time::timeout_at(deadline.into(), edges.changed()) => {
-                changed.map_err(|_| timed_out())?.map_err(|_| {
-                    TraceError::Stuck("the detector's observations stopped coming".into())
-                })?;
+                changed
+                    .map_err(|_| timed_out())?
+                    .map_err(|_| TraceError::Stuck(Stuck::ObservationsStopped))?;
             }
             // Checked again at the top of the loop.
             Ok(()) = halt.changed() => continue,
@@ -61,7 +58,9 @@ pub async fn observe(
         }
         errors.push(observation.error.clone());
         if errors.len() >= OBSERVATION_RETRIES {
-            return Err(TraceError::NoEdgeInView(observation.error));
+            return Err(TraceError::NoEdgeInView {
+                reason: observation.error,
+            });
         }
     }
 }

@@ -3,7 +3,7 @@
 //! straight edge from wherever the tool points, and outputs collected in memory. No bus.
 
 use crate::error::Halt;
-use crate::link::{CellLink, OutputFuture, Outputs};
+use crate::link::{CellLink, OutputError, OutputFuture, Outputs};
 use crate::tracer::{self, Tracer};
 use edgetrace_arm_client::ArmClient;
 use edgetrace_bus::Header;
@@ -16,8 +16,9 @@ use edgetrace_proto::{point_from_vec3, timed_points, vec3_from_point};
 use edgetrace_robot::robot::RobotModel;
 use edgetrace_robot::trajectory::{Timed, state_at};
 use nalgebra::{Isometry3, Point3};
+use parking_lot::Mutex;
+use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
 
@@ -61,7 +62,7 @@ struct Collect(Arc<Mutex<Seen>>);
 
 impl Outputs for Collect {
     fn progress(&self, progress: TraceProgress) -> OutputFuture<'_, ()> {
-        self.0.lock().unwrap().progress.push(progress);
+        self.0.lock().progress.push(progress);
         Box::pin(std::future::ready(Ok(())))
     }
 
@@ -73,7 +74,7 @@ impl Outputs for Collect {
     }
 
     fn base_command(&self, _: BaseCommand) -> OutputFuture<'_, ()> {
-        Box::pin(std::future::ready(Err("no base in this cell".into())))
+        Box::pin(std::future::ready(Err(OutputError::NoBase)))
     }
 }
 
@@ -110,7 +111,7 @@ async fn arm(
     loop {
         tick.tick().await;
         while let Ok(command) = commands.try_recv() {
-            seen.lock().unwrap().commands.push(command.clone());
+            seen.lock().commands.push(command.clone());
             match command.command {
                 Some(Command::Trajectory(t)) if t.continues_trajectory_id == 0 => {
                     run = Some(Run {
@@ -284,7 +285,6 @@ async fn traced_at_least(seen: &Mutex<Seen>, metres: f64) {
     let deadline = Instant::now() + Duration::from_secs(30);
     while !seen
         .lock()
-        .unwrap()
         .progress
         .iter()
         .any(|p| p.traced_length_m >= metres)
@@ -320,7 +320,7 @@ async fn a_trace_follows_a_scripted_straight_edge_to_its_end() {
     );
     assert!(result.observations >= 2);
     // Kept alive at 20 Hz or more while it moved: count the keep-alives against the time moving.
-    let seen = seen.lock().unwrap();
+    let seen = seen.lock();
     let keep_alives = seen
         .commands
         .iter()
@@ -391,7 +391,6 @@ async fn halted_mid_trace(halt_with: Halt, reason: &str) {
     }
     let stops = seen
         .lock()
-        .unwrap()
         .commands
         .iter()
         .filter(|c| matches!(c.command, Some(Command::Stop(_))))

@@ -6,7 +6,7 @@
 use crate::base_moves;
 use crate::error::Halt;
 use crate::job::Jobs;
-use crate::link::{CellLink, OutputFuture, Outputs};
+use crate::link::{CellLink, OutputError, OutputFuture, Outputs};
 use crate::liveness;
 use crate::status::StatusBook;
 use crate::tracer::Tracer;
@@ -24,9 +24,10 @@ use edgetrace_proto::{pose_from_isometry, vec3_from_point};
 use edgetrace_robot::base::BaseSettings;
 use edgetrace_robot::robot::RobotModel;
 use nalgebra::{Isometry3, Vector3};
+use parking_lot::Mutex;
 use std::path::Path;
+use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::watch;
 
@@ -122,7 +123,7 @@ pub async fn serve(bus: Bus, config: KinematicsConfig, shutdown: Shutdown) -> an
             }
             query = status.recv() => {
                 let query = query.context("trace/status queryable")?;
-                let reply = book.lock().unwrap_or_else(|e| e.into_inner()).status(&cell);
+                let reply = book.lock().status(&cell);
                 if let Err(e) = query.reply(&reply).await {
                     tracing::error!("replying on trace/status: {e}");
                 }
@@ -202,39 +203,46 @@ struct BusOutputs {
 impl Outputs for BusOutputs {
     fn progress(&self, progress: TraceProgress) -> OutputFuture<'_, ()> {
         Box::pin(async move {
-            self.book
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .progressed(&progress);
+            self.book.lock().progressed(&progress);
             self.progress
                 .put(&progress)
                 .await
-                .map_err(|e| e.to_string())
+                .map_err(|e| OutputError::Publish {
+                    key: keys::trace_progress(self.bus.cell()).to_string(),
+                    source: Arc::new(e),
+                })
         })
     }
 
     fn detector_method(&self, mode: TraceMode) -> OutputFuture<'_, Ack> {
         Box::pin(async move {
+            let service = keys::detector_method(self.bus.cell());
             self.bus
                 .query(
-                    &keys::detector_method(self.bus.cell()),
+                    &service,
                     &DetectorMethod {
                         method: mode as i32,
                     },
                     METHOD_TIMEOUT,
                 )
                 .await
-                .map_err(|e| e.to_string())
+                .map_err(|e| OutputError::Query {
+                    key: service.to_string(),
+                    source: Arc::new(e),
+                })
         })
     }
 
     fn base_command(&self, command: BaseCommand) -> OutputFuture<'_, ()> {
         Box::pin(async move {
-            let commands = self
-                .base_commands
-                .as_ref()
-                .ok_or("this cell has no mobile base")?;
-            commands.put(&command).await.map_err(|e| e.to_string())
+            let commands = self.base_commands.as_ref().ok_or(OutputError::NoBase)?;
+            commands
+                .put(&command)
+                .await
+                .map_err(|e| OutputError::Publish {
+                    key: keys::base_command(self.bus.cell()).to_string(),
+                    source: Arc::new(e),
+                })
         })
     }
 }

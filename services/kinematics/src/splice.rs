@@ -3,7 +3,7 @@
 //! continuation of the running trajectory (`continues_trajectory_id`, `splice_at_s`), so the
 //! tool does not stop between stretches.
 
-use crate::error::TraceError;
+use crate::error::{Stuck, TraceError};
 use crate::motion::{Along, InMotion};
 use crate::observe::{self, HaltSwitch};
 use crate::tracer::Tracer;
@@ -93,7 +93,7 @@ pub async fn extend(
     let (q_at, v_at, interval_s) = trajectory::state_at(&running.start, &running.points, at);
     let here = geometry
         .edge_point_at(&q_at)
-        .ok_or_else(|| TraceError::Stuck("no forward kinematics at the splice".into()))?;
+        .ok_or(TraceError::Stuck(Stuck::NoSpliceKinematics { at_s: at }))?;
     let Some((ahead, off)) = path::ahead_of(&seen, &here) else {
         return Ok(None);
     };

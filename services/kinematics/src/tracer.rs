@@ -7,7 +7,7 @@
 //! where the region does. All I/O goes through the [`CellLink`].
 
 use crate::base_moves;
-use crate::error::TraceError;
+use crate::error::{Stuck, TraceError};
 use crate::link::CellLink;
 use crate::motion::{self, Along};
 use crate::observe::{self, HaltSwitch};
@@ -106,14 +106,14 @@ async fn run(
         .outputs
         .detector_method(mode)
         .await
-        .map_err(|reason| TraceError::DetectorMethod {
+        .map_err(|source| TraceError::DetectorMethod {
             method: mode.name(),
-            reason,
+            source,
         })?;
     if !method.accepted {
-        return Err(TraceError::DetectorMethod {
+        return Err(TraceError::MethodRefused {
             method: mode.name(),
-            reason: format!("refused: {}", method.reason),
+            reason: method.reason,
         });
     }
     let mut correction = Correction::identity();
@@ -125,9 +125,9 @@ async fn run(
     let t_base_tool = settings.observation_tool_pose.isometry();
     let look = t_base_tool * tracer.t_flange_tool.inverse();
     edgetrace_robot::reach::check_reach(&tracer.robot, &Point3::from(look.translation.vector))
-        .map_err(|e| TraceError::Stuck(format!("observation pose is out of reach (eq. 1): {e}")))?;
+        .map_err(|e| TraceError::Stuck(Stuck::ObservationOutOfReach(e)))?;
     let q_look = edgetrace_robot::ik::solve(&tracer.robot, &look, &q, &Default::default())
-        .map_err(|e| TraceError::Stuck(format!("observation pose: {e}")))?;
+        .map_err(|e| TraceError::Stuck(Stuck::ObservationPose(e)))?;
     progress::publish(
         tracer,
         TracePhase::Approaching,
@@ -164,9 +164,9 @@ async fn run(
             settings.waypoint_spacing_m,
         );
         if seen.len() < 2 {
-            return Err(TraceError::Stuck(
-                "the detector's edge has fewer than two points".into(),
-            ));
+            return Err(TraceError::Stuck(Stuck::TooFewPoints {
+                points: seen.len(),
+            }));
         }
         if reacquire {
             reacquire = false;
@@ -206,20 +206,15 @@ async fn run(
                 .await;
                 return Ok(());
             }
-            return Err(TraceError::Stuck(
-                "none of the region's edge is in view".into(),
-            ));
+            return Err(TraceError::Stuck(Stuck::RegionNotInView));
         }
         let ahead = match &here {
             None => seen,
             Some(point) => {
-                let (ahead, off) = path::ahead_of(&seen, point)
-                    .ok_or_else(|| TraceError::Stuck("empty edge".into()))?;
+                let (ahead, off) =
+                    path::ahead_of(&seen, point).ok_or(TraceError::Stuck(Stuck::EmptyEdge))?;
                 if off > settings.max_relocation_m {
-                    return Err(TraceError::Stuck(format!(
-                        "lost the edge: the nearest edge seen is {:.1} mm from where the tool is",
-                        off * 1e3
-                    )));
+                    return Err(TraceError::Stuck(Stuck::LostEdge { off_m: off }));
                 }
                 ahead
             }
@@ -268,10 +263,7 @@ async fn run(
                 continue;
             }
             Err(e) if progress.traced_world.is_empty() => {
-                return Err(TraceError::Stuck(format!(
-                    "the edge was found out of reach before any motion along it (eq. 1 and IK \
-                     checked from the observation pose; this cell has no mobile base): {e}"
-                )));
+                return Err(TraceError::Stuck(Stuck::OutOfReachAtStart(e)));
             }
             Err(e) => return Err(e.into()),
         };
@@ -336,16 +328,15 @@ async fn run(
                     reacquire = true;
                 }
                 _ => {
-                    return Err(TraceError::Stuck(format!(
-                        "stopped after {:.0} mm: {reason}",
-                        progress.traced_m() * 1e3
-                    )));
+                    return Err(TraceError::Stuck(Stuck::CutShort {
+                        traced_m: progress.traced_m(),
+                        source: reason,
+                    }));
                 }
             }
         }
     }
-    Err(TraceError::Stuck(format!(
-        "the edge did not end within {} segments",
-        settings.max_segments
-    )))
+    Err(TraceError::Stuck(Stuck::EdgeNeverEnded {
+        segments: settings.max_segments,
+    }))
 }
