@@ -45,9 +45,8 @@ impl Processes {
                 ready.as_os_str(),
             ],
         )?;
-        let endpoints = Endpoints::wait_for(&ready, startup, || {
-            self.check_alive().map_err(|e| format!("{e:#}"))
-        })?;
+        let endpoints =
+            Endpoints::wait_for(&ready, startup, || self.check_alive().map_err(Into::into))?;
         anyhow::ensure!(
             endpoints.http.is_some() && endpoints.zenoh_endpoint().is_some(),
             "the gateway's ready file {} lacks its HTTP address or Zenoh locator",

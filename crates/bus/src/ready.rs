@@ -21,6 +21,7 @@ pub struct Endpoints {
     pub http: Option<SocketAddr>,
 }
 
+/// Why a ready file could not be written or read.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadyError {
     #[error("writing the ready file {path}: {source}")]
@@ -32,6 +33,12 @@ pub enum ReadyError {
     Timeout { path: PathBuf, timeout: Duration },
     #[error("the ready file {path} is not valid: {message}")]
     Invalid { path: PathBuf, message: String },
+    /// The wait's `alive` check failed (e.g. the process that was to write the file exited).
+    #[error("the ready file {path} is not valid: {reason}")]
+    Abandoned {
+        path: PathBuf,
+        reason: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 impl Endpoints {
@@ -66,7 +73,7 @@ impl Endpoints {
     pub fn wait_for(
         path: &Path,
         timeout: Duration,
-        mut alive: impl FnMut() -> Result<(), String>,
+        mut alive: impl FnMut() -> Result<(), Box<dyn std::error::Error + Send + Sync>>,
     ) -> Result<Self, ReadyError> {
         let deadline = Instant::now() + timeout;
         loop {
@@ -85,9 +92,9 @@ impl Endpoints {
                     });
                 }
             }
-            alive().map_err(|message| ReadyError::Invalid {
+            alive().map_err(|reason| ReadyError::Abandoned {
                 path: path.to_path_buf(),
-                message,
+                reason,
             })?;
             if Instant::now() >= deadline {
                 return Err(ReadyError::Timeout {

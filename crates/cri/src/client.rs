@@ -11,10 +11,11 @@
 
 use crate::control::{self, JOINTS, Trajectory, TrajectoryError};
 use crate::protocol::{self, Command, Counter, ErrorState, FrameSplitter, KinState, Message, Mode};
+use parking_lot::Mutex;
 use std::collections::HashMap;
 use std::net::SocketAddr;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use thiserror::Error;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -265,7 +266,12 @@ struct Writer {
     stop_epoch: u64,
 }
 
-type Pending = HashMap<u16, oneshot::Sender<Result<(), String>>>;
+/// A CMDERROR: the robot refused a command, for this reason.
+#[derive(Debug, Error)]
+#[error("{0}")]
+struct Refusal(String);
+
+type Pending = HashMap<u16, oneshot::Sender<Result<(), Refusal>>>;
 
 struct Shared {
     writer: tokio::sync::Mutex<Writer>,
@@ -438,9 +444,9 @@ impl CriClient {
         let n = {
             let mut w = self.shared.writer.lock().await;
             let n = w.counter.next_value();
-            self.shared.pending.lock().unwrap().insert(n, tx);
+            self.shared.pending.lock().insert(n, tx);
             if let Err(e) = self.shared.write_locked(&mut w, &[(n, body.clone())]).await {
-                self.shared.pending.lock().unwrap().remove(&n);
+                self.shared.pending.lock().remove(&n);
                 return Err(e);
             }
             n
@@ -448,7 +454,7 @@ impl CriClient {
         debug!(counter = n, command = %body, "sent");
         match timeout(self.config.ack_timeout, rx).await {
             Ok(Ok(Ok(()))) => Ok(()),
-            Ok(Ok(Err(reason))) => Err(CriError::CommandRefused {
+            Ok(Ok(Err(Refusal(reason)))) => Err(CriError::CommandRefused {
                 command: body,
                 reason,
             }),
@@ -458,7 +464,7 @@ impl CriClient {
                     .unwrap_or_else(|| "the reader stopped".into()),
             )),
             Err(_) => {
-                self.shared.pending.lock().unwrap().remove(&n);
+                self.shared.pending.lock().remove(&n);
                 Err(CriError::AckTimeout {
                     command: body,
                     timeout: self.config.ack_timeout,
@@ -755,7 +761,7 @@ async fn read_loop(
     let reason = shared.lose(reason);
     debug!("reader ends: {reason}");
     // Waiting commands see their sender dropped and report the lost link.
-    shared.pending.lock().unwrap().clear();
+    shared.pending.lock().clear();
 }
 
 fn handle(
@@ -781,7 +787,7 @@ fn handle(
         Message::CmdError {
             counter: Some(counter),
             reason,
-        } => answer(shared, counter, Err(reason)),
+        } => answer(shared, counter, Err(Refusal(reason))),
         Message::CmdError {
             counter: None,
             reason,
@@ -792,8 +798,8 @@ fn handle(
     }
 }
 
-fn answer(shared: &Shared, counter: u16, result: Result<(), String>) {
-    if let Some(tx) = shared.pending.lock().unwrap().remove(&counter) {
+fn answer(shared: &Shared, counter: u16, result: Result<(), Refusal>) {
+    if let Some(tx) = shared.pending.lock().remove(&counter) {
         // The command may have timed out and gone.
         let _ = tx.send(result);
     }

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use edgetrace_detect::{
-    AutoCanny, DetectorConfig, ImageView, ObtuseConfig, auto_canny_thresholds, detect_acute,
-    detect_obtuse,
+    AutoCanny, DetectError, DetectorConfig, ImageView, ObtuseConfig, auto_canny_thresholds,
+    detect_acute, detect_obtuse,
 };
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -156,25 +156,15 @@ fn bench(c: &mut Criterion) {
     for frame in &frames {
         let view = frame.view();
         let k = &frame.intrinsics;
-        let outcome = |r: Result<usize, String>| r.map_or_else(|e| e, |n| format!("{n} points"));
+        let outcome = |r: Result<usize, DetectError>| {
+            r.map_or_else(|e| e.to_string(), |n| format!("{n} points"))
+        };
         println!(
             "{}: acute {}, silhouette {}, obtuse {}",
             frame.name,
-            outcome(
-                detect_acute(&view, k, &acute)
-                    .map(|e| e.pixels.len())
-                    .map_err(|e| e.to_string())
-            ),
-            outcome(
-                detect_acute(&view, k, &silhouette)
-                    .map(|e| e.pixels.len())
-                    .map_err(|e| e.to_string())
-            ),
-            outcome(
-                detect_obtuse(&view, k, &obtuse)
-                    .map(|e| e.pixels.len())
-                    .map_err(|e| e.to_string())
-            ),
+            outcome(detect_acute(&view, k, &acute).map(|e| e.pixels.len())),
+            outcome(detect_acute(&view, k, &silhouette).map(|e| e.pixels.len())),
+            outcome(detect_obtuse(&view, k, &obtuse).map(|e| e.pixels.len())),
         );
         group.bench_function(format!("acute/{}", frame.name), |b| {
             b.iter(|| detect_acute(&view, k, &acute))

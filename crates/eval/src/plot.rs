@@ -1,28 +1,51 @@
 //! The evaluation's pictures (PNG).
 
 use crate::deprojection::GridCell;
-use anyhow::Context;
 use plotters::prelude::*;
 use std::path::Path;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 /// The font every edgetrace plot draws its text with (Debian's fonts-dejavu-core).
 pub const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 
+/// Why [`FONT`] could not be registered; cached, so every later call gets the same error.
+#[derive(Debug, Clone)]
+pub enum FontError {
+    /// The font file could not be read.
+    Read(Arc<std::io::Error>),
+    /// The file is not a font plotters can use.
+    Unusable,
+}
+
+impl std::fmt::Display for FontError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Read(_) => write!(f, "reading the font {FONT} (apt package fonts-dejavu-core)"),
+            Self::Unusable => write!(f, "{FONT} is not a usable font"),
+        }
+    }
+}
+
+impl std::error::Error for FontError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Read(e) => Some(&**e),
+            Self::Unusable => None,
+        }
+    }
+}
+
 /// Registers [`FONT`] as plotters' "sans-serif", once per process.
-pub fn ensure_font() -> anyhow::Result<()> {
-    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
+pub fn ensure_font() -> Result<(), FontError> {
+    static REGISTERED: OnceLock<Result<(), FontError>> = OnceLock::new();
     REGISTERED
         .get_or_init(|| {
-            let bytes = std::fs::read(FONT)
-                .with_context(|| format!("reading the font {FONT} (apt package fonts-dejavu-core)"))
-                .map_err(|e| format!("{e:#}"))?;
+            let bytes = std::fs::read(FONT).map_err(|e| FontError::Read(Arc::new(e)))?;
             let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
             plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-                .map_err(|_| format!("{FONT} is not a usable font"))
+                .map_err(|_| FontError::Unusable)
         })
         .clone()
-        .map_err(anyhow::Error::msg)
 }
 
 /// A grid of errors as coloured cells with their values; cells out of view are grey.

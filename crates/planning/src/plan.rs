@@ -119,7 +119,7 @@ impl TraceSettings {
     }
 
     /// Checks every field is usable, naming the first that is not.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TraceSettingsError> {
         let positive = [
             ("standoff_m", self.standoff_m),
             ("tool_speed_m_s", self.tool_speed_m_s),
@@ -128,9 +128,9 @@ impl TraceSettings {
             ("max_relocation_m", self.max_relocation_m),
             ("max_turn_deg_per_m", self.max_turn_deg_per_m),
         ];
-        for (name, value) in positive {
+        for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(format!("[trace] {name} must be > 0, got {value}"));
+                return Err(TraceSettingsError::NotPositive { field, value });
             }
         }
         let non_negative = [
@@ -138,25 +138,42 @@ impl TraceSettings {
             ("normal_window_m", self.normal_window_m),
             ("service_lost_after_s", self.service_lost_after_s),
         ];
-        for (name, value) in non_negative {
+        for (field, value) in non_negative {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(format!("[trace] {name} must be >= 0, got {value}"));
+                return Err(TraceSettingsError::Negative { field, value });
             }
         }
         if !(self.max_tilt_deg >= 0.0 && self.max_tilt_deg < 90.0) {
-            return Err(format!(
-                "[trace] max_tilt_deg must be in [0, 90), got {}",
-                self.max_tilt_deg
-            ));
+            return Err(TraceSettingsError::OutOfRange {
+                field: "max_tilt_deg",
+                range: "[0, 90)",
+                value: self.max_tilt_deg,
+            });
         }
         if !(self.joint_speed_fraction > 0.0 && self.joint_speed_fraction <= 1.0) {
-            return Err(format!(
-                "[trace] joint_speed_fraction must be in (0, 1], got {}",
-                self.joint_speed_fraction
-            ));
+            return Err(TraceSettingsError::OutOfRange {
+                field: "joint_speed_fraction",
+                range: "(0, 1]",
+                value: self.joint_speed_fraction,
+            });
         }
         Ok(())
     }
+}
+
+/// A `[trace]` field out of its range, named with the value it has.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum TraceSettingsError {
+    #[error("[trace] {field} must be > 0, got {value}")]
+    NotPositive { field: &'static str, value: f64 },
+    #[error("[trace] {field} must be >= 0, got {value}")]
+    Negative { field: &'static str, value: f64 },
+    #[error("[trace] {field} must be in {range}, got {value}")]
+    OutOfRange {
+        field: &'static str,
+        range: &'static str,
+        value: f64,
+    },
 }
 
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -174,6 +191,17 @@ pub enum PlanError {
     NoSolution { point: Point3<f64>, reason: String },
     #[error("the segment to plan has no points")]
     EmptyPath,
+}
+
+/// A surface normal the tool cannot be turned to: it faces away from the tool.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error(
+    "the surface normal ({:.3}, {:.3}, {:.3}) faces away from the tool",
+    normal.x, normal.y, normal.z
+)]
+pub struct NormalFacesAway {
+    /// The normal (unit, base frame).
+    pub normal: Vector3<f64>,
 }
 
 /// What one cell needs to turn edge points into joint motion.
@@ -199,7 +227,7 @@ impl ToolGeometry<'_> {
     pub fn tool_rotation_for(
         &self,
         normal: Option<&Vector3<f64>>,
-    ) -> Result<UnitQuaternion<f64>, String> {
+    ) -> Result<UnitQuaternion<f64>, NormalFacesAway> {
         let Some(n) = normal
             .filter(|n| n.iter().all(|v| v.is_finite()))
             .and_then(|n| n.try_normalize(1e-9))
@@ -209,10 +237,7 @@ impl ToolGeometry<'_> {
         let fixed_axis = self.tool_rotation * Vector3::z();
         let axis = -n;
         if axis.dot(&fixed_axis) <= 0.0 {
-            return Err(format!(
-                "the surface normal ({:.3}, {:.3}, {:.3}) faces away from the tool",
-                n.x, n.y, n.z
-            ));
+            return Err(NormalFacesAway { normal: n });
         }
         let turn = UnitQuaternion::rotation_between(&fixed_axis, &axis)
             .unwrap_or_else(UnitQuaternion::identity);
@@ -262,9 +287,9 @@ impl ToolGeometry<'_> {
     ) -> Result<Vec<f64>, PlanError> {
         let rotation = self
             .tool_rotation_for(normal)
-            .map_err(|reason| PlanError::NoSolution {
+            .map_err(|e| PlanError::NoSolution {
                 point: *edge_point,
-                reason,
+                reason: e.to_string(),
             })?;
         let target = self.flange_target_along(edge_point, rotation);
         check_reach(self.robot, &Point3::from(target.translation.vector)).map_err(|e| match e {
@@ -412,7 +437,7 @@ mod tests {
             "{err}"
         );
         let wide = parse("max_tilt_deg = 90").unwrap().validate().unwrap_err();
-        assert!(wide.contains("max_tilt_deg"), "{wide}");
+        assert!(wide.to_string().contains("max_tilt_deg"), "{wide}");
         let turning = parse("normal_window_m = 0.08\nmax_turn_deg_per_m = 45")
             .unwrap()
             .turning();
@@ -423,7 +448,7 @@ mod tests {
             ("max_turn_deg_per_m = -5", "max_turn_deg_per_m"),
             ("normal_window_m = -0.01", "normal_window_m"),
         ] {
-            let err = parse(line).unwrap().validate().unwrap_err();
+            let err = parse(line).unwrap().validate().unwrap_err().to_string();
             assert!(
                 err.contains(name) && err.contains("must be"),
                 "{line}: {err}"

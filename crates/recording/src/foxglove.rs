@@ -22,16 +22,31 @@ fn stamp_of(header: Option<&v1::Header>) -> u64 {
     header.map_or(0, |h| h.stamp_ns)
 }
 
+/// Why a frame's colour does not become a PNG.
+#[derive(Debug, thiserror::Error)]
+pub enum ColorImageError {
+    /// The colour buffer does not hold `width` x `height` RGB8 pixels.
+    #[error("colour has {actual} bytes, {width}x{height} RGB8 needs {expected}")]
+    WrongSize {
+        actual: usize,
+        width: u32,
+        height: u32,
+        expected: usize,
+    },
+    #[error(transparent)]
+    Encode(#[from] png::EncodingError),
+}
+
 /// The colour image of `frame` as a PNG `CompressedImage` in the camera frame.
-pub fn color_image(frame: &RgbdFrame) -> Result<CompressedImage, String> {
+pub fn color_image(frame: &RgbdFrame) -> Result<CompressedImage, ColorImageError> {
     let expected = frame.width as usize * frame.height as usize * 3;
     if frame.color_rgb8.len() != expected {
-        return Err(format!(
-            "colour has {} bytes, {}x{} RGB8 needs {expected}",
-            frame.color_rgb8.len(),
-            frame.width,
-            frame.height
-        ));
+        return Err(ColorImageError::WrongSize {
+            actual: frame.color_rgb8.len(),
+            width: frame.width,
+            height: frame.height,
+            expected,
+        });
     }
     let mut data = Vec::new();
     {
@@ -39,10 +54,8 @@ pub fn color_image(frame: &RgbdFrame) -> Result<CompressedImage, String> {
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         encoder.set_compression(png::Compression::Fast);
-        let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
-        writer
-            .write_image_data(&frame.color_rgb8)
-            .map_err(|e| e.to_string())?;
+        let mut writer = encoder.write_header()?;
+        writer.write_image_data(&frame.color_rgb8)?;
     }
     Ok(CompressedImage {
         timestamp: Some(timestamp(stamp_of(frame.header.as_ref()))),
@@ -222,7 +235,8 @@ mod tests {
             color_rgb8: vec![0; 3].into(),
             ..frame
         };
-        assert!(color_image(&short).unwrap_err().contains("needs 6"));
+        let e = color_image(&short).unwrap_err().to_string();
+        assert!(e.contains("needs 6"), "{e}");
     }
 
     #[test]

@@ -22,9 +22,41 @@ pub struct ChannelSummary {
 /// cannot make the reader allocate without bound.
 const MAX_CHUNK_BYTES: u64 = 256 << 20;
 
+/// What is wrong with the data section's records.
+#[derive(Debug, thiserror::Error)]
+enum RecordsError {
+    #[error("record at byte {at} is cut short")]
+    RecordCutShort { at: usize },
+    #[error("record at byte {at} (opcode {op:#04x}) claims {len} bytes, past the end of the file")]
+    PastTheEnd { at: usize, op: u8, len: u64 },
+    #[error("chunk at byte {at} is cut short")]
+    ChunkCutShort { at: usize },
+    #[error("chunk at byte {at} claims {uncompressed} bytes uncompressed: damaged")]
+    ChunkTooLarge { at: usize, uncompressed: u64 },
+    #[error("chunk at byte {at}: {problem}")]
+    Chunk { at: usize, problem: ChunkError },
+    #[error("the data section has no end record")]
+    NoDataEnd,
+}
+
+/// What is wrong with one chunk's body.
+#[derive(Debug, thiserror::Error)]
+enum ChunkError {
+    #[error("cut short")]
+    CutShort,
+    #[error("does not decompress: {0}")]
+    Decompress(std::io::Error),
+    #[error("compression {0:?} is not one edgetrace writes")]
+    Compression(String),
+    #[error("decompresses to {actual} bytes, not the {stated} it states")]
+    WrongSize { actual: usize, stated: u64 },
+    #[error("CRC mismatch: damaged")]
+    Crc,
+}
+
 /// Walks the data section's records (opcode, length) and checks each lies within the file and
 /// each chunk's uncompressed size is plausible, before anything is decompressed.
-fn check_records(bytes: &[u8]) -> Result<(), String> {
+fn check_records(bytes: &[u8]) -> Result<(), RecordsError> {
     const CHUNK: u8 = 0x06;
     const DATA_END: u8 = 0x0F;
     let mut at = mcap::MAGIC.len();
@@ -34,13 +66,11 @@ fn check_records(bytes: &[u8]) -> Result<(), String> {
         let len_bytes: [u8; 8] = bytes
             .get(at + 1..at + 9)
             .and_then(|b| b.try_into().ok())
-            .ok_or_else(|| format!("record at byte {at} is cut short"))?;
+            .ok_or(RecordsError::RecordCutShort { at })?;
         let len = u64::from_le_bytes(len_bytes);
         let body = at as u64 + 9;
         if body.checked_add(len).is_none_or(|e| e > end as u64) {
-            return Err(format!(
-                "record at byte {at} (opcode {op:#04x}) claims {len} bytes, past the end of the file"
-            ));
+            return Err(RecordsError::PastTheEnd { at, op, len });
         }
         if op == CHUNK {
             // message_start_time, message_end_time, uncompressed_size: u64 each.
@@ -49,56 +79,55 @@ fn check_records(bytes: &[u8]) -> Result<(), String> {
                 .get(size_at..size_at + 8)
                 .and_then(|b| b.try_into().ok())
                 .map(u64::from_le_bytes)
-                .ok_or_else(|| format!("chunk at byte {at} is cut short"))?;
+                .ok_or(RecordsError::ChunkCutShort { at })?;
             if uncompressed > MAX_CHUNK_BYTES {
-                return Err(format!(
-                    "chunk at byte {at} claims {uncompressed} bytes uncompressed: damaged"
-                ));
+                return Err(RecordsError::ChunkTooLarge { at, uncompressed });
             }
             check_chunk(&bytes[body as usize..(body + len) as usize], uncompressed)
-                .map_err(|e| format!("chunk at byte {at}: {e}"))?;
+                .map_err(|problem| RecordsError::Chunk { at, problem })?;
         }
         if op == DATA_END {
             return Ok(());
         }
         at = (body + len) as usize;
     }
-    Err("the data section has no end record".into())
+    Err(RecordsError::NoDataEnd)
 }
 
 /// Decompresses one chunk's records into a buffer bounded by its stated size and checks its
 /// CRC, so damage shows up as an error here rather than as garbage lengths further on.
-fn check_chunk(body: &[u8], uncompressed: u64) -> Result<(), String> {
-    let short = || "cut short".to_string();
-    let u32_at = |i: usize| -> Result<u32, String> {
+fn check_chunk(body: &[u8], uncompressed: u64) -> Result<(), ChunkError> {
+    let u32_at = |i: usize| -> Result<u32, ChunkError> {
         Ok(u32::from_le_bytes(
-            body.get(i..i + 4).ok_or_else(short)?.try_into().unwrap(),
+            body.get(i..i + 4)
+                .ok_or(ChunkError::CutShort)?
+                .try_into()
+                .unwrap(),
         ))
     };
     let crc = u32_at(24)?;
     let name_len = u32_at(28)? as usize;
-    let name = body.get(32..32 + name_len).ok_or_else(short)?;
+    let name = body.get(32..32 + name_len).ok_or(ChunkError::CutShort)?;
     let records_at = 32 + name_len + 8;
-    let records = body.get(records_at..).ok_or_else(short)?;
+    let records = body.get(records_at..).ok_or(ChunkError::CutShort)?;
     let data = match name {
         b"" => records.to_vec(),
         b"zstd" => zstd::bulk::decompress(records, uncompressed as usize)
-            .map_err(|e| format!("does not decompress: {e}"))?,
+            .map_err(ChunkError::Decompress)?,
         other => {
-            return Err(format!(
-                "compression {:?} is not one edgetrace writes",
-                String::from_utf8_lossy(other)
+            return Err(ChunkError::Compression(
+                String::from_utf8_lossy(other).into_owned(),
             ));
         }
     };
     if data.len() as u64 != uncompressed {
-        return Err(format!(
-            "decompresses to {} bytes, not the {uncompressed} it states",
-            data.len()
-        ));
+        return Err(ChunkError::WrongSize {
+            actual: data.len(),
+            stated: uncompressed,
+        });
     }
     if crc != 0 && crc32fast::hash(&data) != crc {
-        return Err("CRC mismatch: damaged".into());
+        return Err(ChunkError::Crc);
     }
     Ok(())
 }
@@ -158,7 +187,7 @@ impl Recording {
                 recording.about = metadata.metadata;
             }
         }
-        check_records(bytes).map_err(not_mcap)?;
+        check_records(bytes).map_err(|e| not_mcap(e.to_string()))?;
         let mut counts: BTreeMap<(String, String), usize> = BTreeMap::new();
         let options = mcap::read::Options::ValidateChunkCrcs.into();
         let stream = mcap::MessageStream::new_with_options(bytes, options)

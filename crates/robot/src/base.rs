@@ -4,6 +4,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
+use thiserror::Error;
 
 /// The `[base]` section of the cell file; a cell without one has a fixed base.
 #[derive(Debug, Clone, Deserialize)]
@@ -54,7 +55,7 @@ impl Default for BaseSettings {
 
 impl BaseSettings {
     /// Checks every field is usable, naming the first that is not.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), BaseSettingsError> {
         let positive = [
             ("max_speed_m_s", self.max_speed_m_s),
             ("max_acceleration_m_s2", self.max_acceleration_m_s2),
@@ -65,9 +66,9 @@ impl BaseSettings {
             ),
             ("max_move_m", self.max_move_m),
         ];
-        for (name, value) in positive {
+        for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
-                return Err(format!("[base] {name} must be > 0, got {value}"));
+                return Err(BaseSettingsError::NotPositive { field, value });
             }
         }
         let noise = [
@@ -78,16 +79,29 @@ impl BaseSettings {
                 self.odometry_heading_sigma_rad_per_m,
             ),
         ];
-        for (name, value) in noise {
+        for (field, value) in noise {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(format!("[base] {name} must be >= 0, got {value}"));
+                return Err(BaseSettingsError::Negative { field, value });
             }
         }
         if self.reacquire_at_xy.iter().any(|v| !v.is_finite()) {
-            return Err("[base] reacquire_at_xy must be finite".into());
+            return Err(BaseSettingsError::NotFinite {
+                field: "reacquire_at_xy",
+            });
         }
         Ok(())
     }
+}
+
+/// A `[base]` field out of its range, named with the value it has.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum BaseSettingsError {
+    #[error("[base] {field} must be > 0, got {value}")]
+    NotPositive { field: &'static str, value: f64 },
+    #[error("[base] {field} must be >= 0, got {value}")]
+    Negative { field: &'static str, value: f64 },
+    #[error("[base] {field} must be finite")]
+    NotFinite { field: &'static str },
 }
 
 /// A planar pose: position (m) and heading (rad about +z).
@@ -128,12 +142,14 @@ mod tests {
             max_speed_m_s: 0.0,
             ..Default::default()
         };
-        assert!(bad.validate().unwrap_err().contains("max_speed_m_s"));
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("max_speed_m_s"), "{e}");
         let bad = BaseSettings {
             odometry_scale_sigma: -0.1,
             ..Default::default()
         };
-        assert!(bad.validate().unwrap_err().contains("odometry_scale_sigma"));
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("odometry_scale_sigma"), "{e}");
         assert!(BaseSettings::default().validate().is_ok());
     }
 }

@@ -153,22 +153,79 @@ pub enum Backend {
     },
 }
 
+/// Why an `[arm]` section cannot drive the cell's robot, naming the field at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum BackendError {
+    #[error("[arm] rate_hz must be within 50..1000, got {0}")]
+    RateHz(f64),
+    /// A field that must be a positive number (named with its section).
+    #[error("{field} must be > 0, got {value}")]
+    NotPositive { field: &'static str, value: f64 },
+    /// `[arm.<section>]` given for a cell whose driver is another.
+    #[error(
+        "[arm.{section}] is only for driver = \"{section}\"; this cell's driver is \"{driver}\""
+    )]
+    SectionForOtherDriver {
+        section: &'static str,
+        driver: &'static str,
+    },
+    #[error(
+        "[arm] initial_joints_deg is only for driver = \"sim\": a real arm ({driver}) starts where it is"
+    )]
+    InitialJointsForRealArm { driver: &'static str },
+    #[error("[arm] initial_joints_deg needs {dof} values")]
+    InitialJointsCount { dof: usize },
+    #[error("[arm] initial_joints_deg: {0}")]
+    InitialJointsOutsideLimits(edgetrace_robot::robot::LimitViolation),
+    /// The driver's own section is missing.
+    #[error("[arm] driver = \"{driver}\" needs an [arm.{driver}] section with {needs}")]
+    MissingSection {
+        driver: &'static str,
+        needs: &'static str,
+    },
+    #[error("[arm.cri] host must not be empty")]
+    EmptyHost,
+    #[error("[arm.cri] port must be > 0")]
+    ZeroPort,
+    #[error("[arm] driver = \"cri\" drives six joints; the {robot} has {dof}")]
+    CriJoints { robot: String, dof: usize },
+    #[error("[arm.cri] joint_offsets_deg: value {index} is not finite")]
+    JointOffsetNotFinite {
+        /// 1-based.
+        index: usize,
+    },
+    #[error("[arm.ros2] joint_names has {names} names; the {robot} has {dof} joints")]
+    JointNames {
+        names: usize,
+        robot: String,
+        dof: usize,
+    },
+    #[error(
+        "[arm.ros2] connect must list the Zenoh endpoint of the arm's rmw_zenohd, e.g. \"tcp/10.0.0.2:7447\""
+    )]
+    NoConnect,
+    #[error("[arm.ros2] connect: {0:?} is not of the form proto/address, e.g. tcp/10.0.0.2:7447")]
+    BadConnect(String),
+    /// The ROS 2 arm's own check refused the settings.
+    #[error("[arm.ros2] {0}")]
+    Ros2(edgetrace_ros2::ArmError),
+}
+
 impl ArmConfig {
     /// Checks the section for `robot` and returns the plant's settings; an error names the
     /// field at fault.
-    pub fn backend(&self, robot: &RobotModel) -> Result<Backend, String> {
+    pub fn backend(&self, robot: &RobotModel) -> Result<Backend, BackendError> {
         if !(50.0..=1000.0).contains(&self.rate_hz) {
-            return Err(format!(
-                "[arm] rate_hz must be within 50..1000, got {}",
-                self.rate_hz
-            ));
+            return Err(BackendError::RateHz(self.rate_hz));
         }
-        if !positive(self.watchdog_s) {
-            return Err(format!(
-                "[arm] watchdog_s must be > 0, got {}",
-                self.watchdog_s
-            ));
-        }
+        let positive_or = |field: &'static str, value: f64| {
+            if positive(value) {
+                Ok(())
+            } else {
+                Err(BackendError::NotPositive { field, value })
+            }
+        };
+        positive_or("[arm] watchdog_s", self.watchdog_s)?;
         let name = |d: Driver| match d {
             Driver::Sim => "sim",
             Driver::Cri => "cri",
@@ -180,15 +237,11 @@ impl ArmConfig {
             ("ros2", self.ros2.is_some(), Driver::Ros2),
         ] {
             if given && self.driver != wanted {
-                return Err(format!(
-                    "[arm.{section}] is only for driver = \"{section}\"; this cell's driver is \"{driver}\""
-                ));
+                return Err(BackendError::SectionForOtherDriver { section, driver });
             }
         }
         if self.driver != Driver::Sim && self.initial_joints_deg.is_some() {
-            return Err(format!(
-                "[arm] initial_joints_deg is only for driver = \"sim\": a real arm ({driver}) starts where it is"
-            ));
+            return Err(BackendError::InitialJointsForRealArm { driver });
         }
         match self.driver {
             Driver::Sim => {
@@ -197,44 +250,33 @@ impl ArmConfig {
                     None => robot.home(),
                 };
                 if initial.len() != robot.dof() {
-                    return Err(format!(
-                        "[arm] initial_joints_deg needs {} values",
-                        robot.dof()
-                    ));
+                    return Err(BackendError::InitialJointsCount { dof: robot.dof() });
                 }
                 if let Some(v) = robot.limit_violation(&initial) {
-                    return Err(format!("[arm] initial_joints_deg: {v}"));
+                    return Err(BackendError::InitialJointsOutsideLimits(v));
                 }
                 Ok(Backend::Sim { initial })
             }
             Driver::Cri => {
-                let cri = self.cri.as_ref().ok_or(
-                    "[arm] driver = \"cri\" needs an [arm.cri] section with the robot's host (and port)",
-                )?;
+                let cri = self.cri.as_ref().ok_or(BackendError::MissingSection {
+                    driver,
+                    needs: "the robot's host (and port)",
+                })?;
                 if cri.host.trim().is_empty() {
-                    return Err("[arm.cri] host must not be empty".into());
+                    return Err(BackendError::EmptyHost);
                 }
                 if cri.port == 0 {
-                    return Err("[arm.cri] port must be > 0".into());
+                    return Err(BackendError::ZeroPort);
                 }
                 if robot.dof() != edgetrace_cri::control::JOINTS {
-                    return Err(format!(
-                        "[arm] driver = \"cri\" drives six joints; the {} has {}",
-                        robot.name,
-                        robot.dof()
-                    ));
+                    return Err(BackendError::CriJoints {
+                        robot: robot.name.clone(),
+                        dof: robot.dof(),
+                    });
                 }
-                if !positive(cri.settle_tolerance_deg) {
-                    return Err(format!(
-                        "[arm.cri] settle_tolerance_deg must be > 0, got {}",
-                        cri.settle_tolerance_deg
-                    ));
-                }
+                positive_or("[arm.cri] settle_tolerance_deg", cri.settle_tolerance_deg)?;
                 if let Some(j) = cri.joint_offsets_deg.iter().position(|o| !o.is_finite()) {
-                    return Err(format!(
-                        "[arm.cri] joint_offsets_deg: value {} is not finite",
-                        j + 1
-                    ));
+                    return Err(BackendError::JointOffsetNotFinite { index: j + 1 });
                 }
                 Ok(Backend::Cri {
                     host: cri.host.clone(),
@@ -248,43 +290,28 @@ impl ArmConfig {
                 })
             }
             Driver::Ros2 => {
-                let ros2 = self.ros2.as_ref().ok_or(
-                    "[arm] driver = \"ros2\" needs an [arm.ros2] section with controller, joint_names and connect",
-                )?;
+                let ros2 = self.ros2.as_ref().ok_or(BackendError::MissingSection {
+                    driver,
+                    needs: "controller, joint_names and connect",
+                })?;
                 if ros2.joint_names.len() != robot.dof() {
-                    return Err(format!(
-                        "[arm.ros2] joint_names has {} names; the {} has {} joints",
-                        ros2.joint_names.len(),
-                        robot.name,
-                        robot.dof()
-                    ));
+                    return Err(BackendError::JointNames {
+                        names: ros2.joint_names.len(),
+                        robot: robot.name.clone(),
+                        dof: robot.dof(),
+                    });
                 }
                 if ros2.connect.is_empty() {
-                    return Err(
-                        "[arm.ros2] connect must list the Zenoh endpoint of the arm's rmw_zenohd, e.g. \"tcp/10.0.0.2:7447\""
-                            .into(),
-                    );
+                    return Err(BackendError::NoConnect);
                 }
                 if let Some(bad) = ros2.connect.iter().find(|e| {
                     !e.split_once('/')
                         .is_some_and(|(proto, addr)| !proto.is_empty() && !addr.is_empty())
                 }) {
-                    return Err(format!(
-                        "[arm.ros2] connect: {bad:?} is not of the form proto/address, e.g. tcp/10.0.0.2:7447"
-                    ));
+                    return Err(BackendError::BadConnect(bad.clone()));
                 }
-                if !positive(ros2.state_timeout_s) {
-                    return Err(format!(
-                        "[arm.ros2] state_timeout_s must be > 0, got {}",
-                        ros2.state_timeout_s
-                    ));
-                }
-                if !positive(ros2.goal_tolerance_deg) {
-                    return Err(format!(
-                        "[arm.ros2] goal_tolerance_deg must be > 0, got {}",
-                        ros2.goal_tolerance_deg
-                    ));
-                }
+                positive_or("[arm.ros2] state_timeout_s", ros2.state_timeout_s)?;
+                positive_or("[arm.ros2] goal_tolerance_deg", ros2.goal_tolerance_deg)?;
                 let names: Vec<&str> = ros2.joint_names.iter().map(String::as_str).collect();
                 let mut arm = edgetrace_ros2::ArmConfig::new(&ros2.controller, &names);
                 arm.node_name = "edgetrace_arm_driver".into();
@@ -294,7 +321,7 @@ impl ArmConfig {
                     Distro::Jazzy => edgetrace_ros2::Distro::Jazzy,
                 };
                 arm.state_timeout = Duration::from_secs_f64(ros2.state_timeout_s);
-                arm.validate().map_err(|e| format!("[arm.ros2] {e}"))?;
+                arm.validate().map_err(BackendError::Ros2)?;
                 Ok(Backend::Ros2 {
                     arm,
                     connect: ros2.connect.clone(),
@@ -322,7 +349,9 @@ t_flange_tool = { xyz = [0.0, 0.0, 0.1] }
         write!(f, "{COMMON}{arm}").unwrap();
         let config: ArmConfig =
             edgetrace_cell::section(f.path(), "arm").map_err(|e| e.to_string())?;
-        config.backend(&RobotModel::mover6())
+        config
+            .backend(&RobotModel::mover6())
+            .map_err(|e| e.to_string())
     }
 
     fn error(arm: &str) -> String {

@@ -43,7 +43,7 @@ impl ArmDriver {
         let arm: ArmConfig = edgetrace_cell::section(config_path, "arm")?;
         let base: Option<BaseSettings> = edgetrace_cell::section(config_path, "base")?;
         if let Some(s) = &base {
-            s.validate().map_err(anyhow::Error::msg)?;
+            s.validate()?;
         }
         let robot = RobotModel::load(common.robot.source())?;
         let sim: SimSection = edgetrace_cell::section(config_path, "sim")?;
@@ -94,7 +94,7 @@ pub async fn serve(
         t_world_base,
         stamping,
     } = driver;
-    let backend = config.backend(&robot).map_err(anyhow::Error::msg)?;
+    let backend = config.backend(&robot)?;
     let base_height = t_world_base.translation.z;
     let mut base = base_settings.map(|s| SimBase::new(s, Pose2::from_isometry(&t_world_base)));
 
