@@ -5,18 +5,18 @@
 
 #![allow(dead_code)] // each test binary uses part of this
 
+use parking_lot::{Mutex, MutexGuard};
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
-use std::sync::Mutex;
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 /// One test at a time: each runs a whole cell, and the machine has two cores.
-pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+pub fn serial() -> MutexGuard<'static, ()> {
     static SERIAL: Mutex<()> = Mutex::new(());
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+    SERIAL.lock()
 }
 
 pub fn runtime() -> tokio::runtime::Runtime {

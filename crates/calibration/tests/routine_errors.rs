@@ -7,9 +7,10 @@ use edgetrace_bus::{Bus, BusConfig, Header, keys};
 use edgetrace_calibration::routine;
 use edgetrace_proto::v1::{ArmState, ArmStatus, CameraInfo, DistortionModel, arm_command::Command};
 use edgetrace_robot::robot::RobotModel;
+use parking_lot::Mutex;
 use std::net::TcpListener;
 use std::path::Path;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// What the scripted driver answers a trajectory with.
@@ -75,7 +76,7 @@ async fn scripted_cell(cell: &str, port: u16, driver: Driver, camera: bool) -> B
     tokio::spawn(async move {
         while let Ok(command) = commands.recv().await {
             if let Some(Command::Trajectory(t)) = command.command {
-                let mut seen = seen.lock().unwrap();
+                let mut seen = seen.lock();
                 let count = seen.map_or(0, |(_, n)| n) + 1;
                 *seen = Some((t.trajectory_id, count));
             }
@@ -87,7 +88,7 @@ async fn scripted_cell(cell: &str, port: u16, driver: Driver, camera: bool) -> B
         let mut tick = tokio::time::interval(Duration::from_millis(20));
         loop {
             tick.tick().await;
-            let (status, id, message) = match (*last.lock().unwrap(), driver) {
+            let (status, id, message) = match (*last.lock(), driver) {
                 (None, _) => (ArmStatus::Idle, 0, String::new()),
                 (Some((id, _)), Driver::Refuses) => (
                     ArmStatus::Fault,

@@ -21,9 +21,10 @@ use crate::keys::{
     self, Attachment, Distro, Endpoint, EntityKind, InvalidName, JOINT_STATE, JOINT_TRAJECTORY,
     NodeIdentity, Qos,
 };
+use parking_lot::Mutex;
 use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use thiserror::Error;
 use tokio::sync::watch;
@@ -335,7 +336,7 @@ impl Ros2Arm {
             ))
             .history(true)
             .callback(move |sample| {
-                let mut live = live.lock().unwrap_or_else(|e| e.into_inner());
+                let mut live = live.lock();
                 let key = sample.key_expr().as_str().to_string();
                 match sample.kind() {
                     SampleKind::Put => live.insert(key),

@@ -280,13 +280,13 @@ fn add_noise(
         .chunks_mut(block * 3)
         .zip(frame.depth_mm.chunks_mut(block))
         .enumerate();
-    let next = std::sync::Mutex::new(blocks);
+    let next = parking_lot::Mutex::new(blocks);
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| {
                 loop {
-                    let job = next.lock().map(|mut it| it.next()).ok().flatten();
+                    let job = next.lock().next();
                     let Some((i, (rgb, mm))) = job else {
                         break;
                     };

@@ -101,12 +101,12 @@ fn render_frame(
                     .chain(std::iter::repeat_with(|| None)),
             )
             .enumerate();
-        let next = std::sync::Mutex::new(chunks);
+        let next = parking_lot::Mutex::new(chunks);
         std::thread::scope(|s| {
             for _ in 0..threads {
                 s.spawn(|| {
                     loop {
-                        let job = next.lock().map(|mut it| it.next()).ok().flatten();
+                        let job = next.lock().next();
                         let Some((i, ((color, depth), geometry))) = job else {
                             break;
                         };

@@ -457,7 +457,7 @@ impl FrameSource for RealSenseSource {
 #[cfg(test)]
 pub(crate) fn in_own_process(module: &str, name: &str, body: impl FnOnce()) {
     const ALONE: &str = "EDGETRACE_CAMERA_TEST_ALONE";
-    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    static ONE_AT_A_TIME: parking_lot::Mutex<()> = parking_lot::Mutex::new(());
     // The harness names tests without the crate.
     let module = module.split_once("::").map_or(module, |(_, path)| path);
     let test = format!("{module}::{name}");
@@ -465,9 +465,7 @@ pub(crate) fn in_own_process(module: &str, name: &str, body: impl FnOnce()) {
         body();
         return;
     }
-    let _turn = ONE_AT_A_TIME
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let _turn = ONE_AT_A_TIME.lock();
     let run = std::process::Command::new(std::env::current_exe().unwrap())
         .args([test.as_str(), "--exact", "--nocapture", "--test-threads=1"])
         .env(ALONE, &test)

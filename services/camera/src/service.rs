@@ -19,9 +19,10 @@ use edgetrace_robot::RobotModel;
 use edgetrace_sim::errors::{ErrorSource, SimSection, TrueWorld};
 use edgetrace_sim::{Checkerboard, ColorNoise, NoiseModel};
 use nalgebra::Isometry3;
+use parking_lot::Mutex;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// The `[camera]` section of the cell file.
@@ -445,6 +446,9 @@ impl Drop for StateFeed {
     }
 }
 
+/// How many frames in a row may panic while they are captured before the service gives up.
+const MAX_PANICS_IN_A_ROW: u32 = 10;
+
 /// How much arm-state history the camera keeps beyond its time offset, ns.
 const HISTORY_MARGIN_NS: u64 = 2_000_000_000;
 
@@ -471,7 +475,7 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
     let source = Arc::new(Mutex::new(source));
 
     serve_ground_truth(&bus, source.clone(), t_world_base).await?;
-    tracing::info!(%cell, source = %source.lock().unwrap().describe(), time_offset_s, "camera running");
+    tracing::info!(%cell, source = %source.lock().describe(), time_offset_s, "camera running");
 
     let mut arm = ArmView {
         t_world_base,
@@ -481,6 +485,7 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
     };
     let mut states = StateFeed::new(arm_state, arm.history.is_some() || arm.truth.is_some());
     let mut uncovered: u64 = 0;
+    let mut panics_in_a_row: u32 = 0;
 
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -495,7 +500,7 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 }
             }
             _ = info_tick.tick() => {
-                let message = camera_info(source.lock().unwrap().as_ref(), &info_header);
+                let message = camera_info(source.lock().as_ref(), &info_header);
                 if let Err(e) = info.put(&message).await {
                     tracing::warn!("publishing the camera info: {e}");
                 }
@@ -541,7 +546,7 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 };
                 let source = source.clone();
                 let rendering = tokio::task::spawn_blocking(move || {
-                    let mut source = source.lock().unwrap();
+                    let mut source = source.lock();
                     let capture = source.capture_at(&t_world_camera_rendered, &t_base_camera);
                     let k = source.intrinsics();
                     capture.map(|c| (c, k.width, k.height, source.depth_scale_m()))
@@ -552,9 +557,23 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                     _ = shutdown.requested() => break Ok(()),
                     capture = rendering => capture,
                 };
+                // A frame whose rendering or read panicked is skipped (the source's lock does
+                // not poison); the service ends only when frames keep panicking.
                 let capture = match capture {
-                    Ok(capture) => capture,
-                    Err(e) => break Err(e.into()),
+                    Ok(capture) => {
+                        panics_in_a_row = 0;
+                        capture
+                    }
+                    Err(e) if e.is_panic() && panics_in_a_row + 1 < MAX_PANICS_IN_A_ROW => {
+                        panics_in_a_row += 1;
+                        tracing::error!("capturing a frame failed ({e}): frame skipped");
+                        continue;
+                    }
+                    Err(e) => {
+                        break Err(anyhow::anyhow!(
+                            "capturing a frame failed {MAX_PANICS_IN_A_ROW} times in a row, the last: {e}"
+                        ));
+                    }
                 };
                 // A recording with poses says where its frame was really taken.
                 let ((capture, taken_at), width, height, depth_scale_m) = match capture {
@@ -597,7 +616,7 @@ async fn serve_ground_truth(
     t_world_base: Isometry3<f64>,
 ) -> anyhow::Result<()> {
     let reply = {
-        let source = source.lock().unwrap();
+        let source = source.lock();
         let Some((scene, edge)) = source.ground_truth() else {
             return Ok(());
         };
@@ -870,5 +889,99 @@ mod tests {
                 .expect("accepted")
         );
         assert!(e.contains("[sim]") && e.contains("wind"), "{e}");
+    }
+
+    /// A source whose first `panics` captures panic, as a bug in a renderer or a device's
+    /// wrapper would; then a flat grey frame.
+    struct PanickingSource {
+        intrinsics: Intrinsics,
+        panics: usize,
+    }
+
+    impl FrameSource for PanickingSource {
+        fn intrinsics(&self) -> &Intrinsics {
+            &self.intrinsics
+        }
+
+        fn depth_scale_m(&self) -> f64 {
+            0.001
+        }
+
+        fn describe(&self) -> String {
+            "panicking".into()
+        }
+
+        fn ground_truth(&self) -> Option<(&str, &[nalgebra::Point3<f64>])> {
+            None
+        }
+
+        fn capture(&mut self, _: &Isometry3<f64>) -> anyhow::Result<crate::source::Capture> {
+            if self.panics > 0 {
+                self.panics -= 1;
+                panic!("a bug in the source");
+            }
+            let pixels = (self.intrinsics.width * self.intrinsics.height) as usize;
+            Ok(crate::source::Capture::new(
+                vec![128; pixels * 3],
+                &vec![500; pixels],
+            ))
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_capture_that_panics_skips_its_frame_and_the_camera_goes_on() {
+        let cell: edgetrace_bus::CellId = "cell-1".parse().unwrap();
+        let camera_bus = Bus::open(&edgetrace_bus::BusConfig::default(), &cell)
+            .await
+            .unwrap();
+        let arm_config = edgetrace_bus::BusConfig {
+            connect: camera_bus.listening().await,
+            ..Default::default()
+        };
+        let arm_bus = Bus::open(&arm_config, &cell).await.unwrap();
+        let frames = arm_bus
+            .subscribe_latest::<RgbdFrame>(keys::camera_frame(&cell))
+            .await
+            .unwrap();
+        let states = arm_bus
+            .publisher_latest(keys::arm_state(&cell))
+            .await
+            .unwrap();
+        let camera = Camera {
+            source: Box::new(PanickingSource {
+                intrinsics: Intrinsics::d435_at(64, 48),
+                panics: 3,
+            }),
+            rate_hz: 30.0,
+            t_world_base: Isometry3::identity(),
+            t_flange_camera: Isometry3::identity(),
+            t_flange_camera_rendered: Isometry3::identity(),
+            time_offset_s: 0.0,
+            truth: None,
+        };
+        let shutdown = Shutdown::new();
+        let serving = tokio::spawn(serve(camera_bus, camera, shutdown.clone()));
+        // The camera captures once it knows where the arm is: tell it until a frame comes.
+        let state = ArmState {
+            t_base_flange: Some(pose_from_isometry(&Isometry3::identity())),
+            ..Default::default()
+        };
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+        let frame = loop {
+            assert!(
+                tokio::time::Instant::now() < deadline && !serving.is_finished(),
+                "no frame after the panicking captures; the camera ended: {}",
+                serving.is_finished()
+            );
+            states.put(&state).await.unwrap();
+            if let Ok(frame) = tokio::time::timeout(Duration::from_millis(200), frames.recv()).await
+            {
+                break frame.unwrap();
+            }
+        };
+        assert_eq!((frame.width, frame.height), (64, 48));
+        shutdown.request();
+        serving.await.unwrap().unwrap();
+        arm_bus.close().await;
     }
 }

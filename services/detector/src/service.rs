@@ -3,7 +3,7 @@
 //! EdgeObservation ([`edgetrace_detect::observe`]) with camera-frame and base-frame points and
 //! base-frame surface normals. A frame that cannot be used (wrong sizes, no intrinsics yet, a
 //! malformed pose) is reported on the same key with `error` set, so the cell's trace loop learns
-//! why nothing was seen.
+//! why nothing was seen; a frame the detection panicked on is skipped and logged.
 
 use anyhow::Context;
 use edgetrace_bus::{Bus, Shutdown, clock, keys};
@@ -53,6 +53,9 @@ impl SkippedFrames {
 /// are both detected, while a detector slower than the camera works on the newest but one.
 const FRAMES_HELD: usize = 2;
 
+/// How many frames in a row the detector may panic on before the service gives up.
+const MAX_PANICS_IN_A_ROW: u32 = 10;
+
 /// Detects edges in the cell's frames on `bus` until `shutdown` fires, then closes the session.
 pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> anyhow::Result<()> {
     let _alive = bus.announce("detector").await?;
@@ -69,6 +72,7 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
     let mut intrinsics: Option<Intrinsics> = None;
     let mut normals = NormalCache::default();
     let mut skipped = SkippedFrames::default();
+    let mut panics_in_a_row: u32 = 0;
     loop {
         tokio::select! {
             _ = shutdown.requested() => break,
@@ -102,12 +106,28 @@ pub async fn serve(bus: Bus, config: DetectorSection, shutdown: Shutdown) -> any
                 };
                 let config = config.clone();
                 let mut cache = std::mem::take(&mut normals);
-                let (mut observation, cache) = tokio::task::spawn_blocking(move || {
+                let observed = tokio::task::spawn_blocking(move || {
                     let observation = observe(&frame, &k, &config, method, &mut cache);
                     (observation, cache)
                 })
-                .await?;
-                normals = cache;
+                .await;
+                // A frame the detector panicked on is skipped (its normal cache went with it);
+                // the service ends only when frames keep panicking.
+                let mut observation = match observed {
+                    Ok((observation, cache)) => {
+                        normals = cache;
+                        panics_in_a_row = 0;
+                        observation
+                    }
+                    Err(e) if e.is_panic() && panics_in_a_row + 1 < MAX_PANICS_IN_A_ROW => {
+                        panics_in_a_row += 1;
+                        tracing::error!("detecting on a frame failed ({e}): frame skipped");
+                        continue;
+                    }
+                    Err(e) => anyhow::bail!(
+                        "detecting on a frame failed {MAX_PANICS_IN_A_ROW} times in a row, the last: {e}"
+                    ),
+                };
                 observation.published_ns = clock::now_ns();
                 observation.frames_skipped = frames_skipped;
                 if !observation.error.is_empty() {

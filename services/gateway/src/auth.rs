@@ -18,9 +18,10 @@ use axum::extract::{ConnectInfo, Query, Request, State};
 use axum::http::{HeaderValue, Method, StatusCode, Uri, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
+use parking_lot::Mutex;
 use serde::Deserialize;
 use std::net::SocketAddr;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Shortest token accepted: a short one is guessable.
@@ -340,7 +341,7 @@ impl Auth {
         query_token: Option<&str>,
         now: Instant,
     ) -> Result<(), Refusal> {
-        let mut throttle = self.throttle.lock().unwrap_or_else(|e| e.into_inner());
+        let mut throttle = self.throttle.lock();
         throttle
             .check(client.ip(), now)
             .map_err(Refusal::Throttled)?;

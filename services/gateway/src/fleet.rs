@@ -9,8 +9,9 @@ use edgetrace_bus::{AnyCell, Bus, CellId, keys};
 use edgetrace_proto::v1::{
     ArmState, CameraInfo, EdgeObservationSummary, TraceProgress, TraceResult,
 };
+use parking_lot::Mutex;
 use std::collections::{HashMap, VecDeque};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// The frame rate is measured over this much recent time.
@@ -132,7 +133,7 @@ impl Fleet {
     }
 
     fn heard(&self, cell: &CellId, service: &str, now: Instant) {
-        let mut seen = self.seen.lock().unwrap();
+        let mut seen = self.seen.lock();
         seen.last_message
             .insert((cell.to_string(), service.to_string()), now);
     }
@@ -145,7 +146,6 @@ impl Fleet {
         let skipped = self
             .seen
             .lock()
-            .unwrap()
             .meters
             .entry(cell.to_string())
             .or_default()
@@ -161,7 +161,7 @@ impl Fleet {
     /// How long ago `service` of `cell` last sent a message; `None` if it has not since the
     /// gateway started.
     pub fn last_message_age(&self, cell: &str, service: &str, now: Instant) -> Option<Duration> {
-        let seen = self.seen.lock().unwrap();
+        let seen = self.seen.lock();
         seen.last_message
             .get(&(cell.to_string(), service.to_string()))
             .map(|t| now.duration_since(*t))
@@ -170,7 +170,7 @@ impl Fleet {
     /// Every cell heard from, sorted: a cell whose services put messages on its keys. Which
     /// cells exist is liveliness's to say (their tokens); this only says who spoke.
     pub fn cells(&self) -> Vec<String> {
-        let seen = self.seen.lock().unwrap();
+        let seen = self.seen.lock();
         let mut cells: Vec<String> = seen.last_message.keys().map(|(c, _)| c.clone()).collect();
         cells.sort();
         cells.dedup();
@@ -179,7 +179,7 @@ impl Fleet {
 
     /// Each cell's detector frame rate now.
     pub fn frame_rates(&self, now: Instant) -> Vec<(String, f64)> {
-        let seen = self.seen.lock().unwrap();
+        let seen = self.seen.lock();
         let mut rates: Vec<(String, f64)> = seen
             .meters
             .iter()

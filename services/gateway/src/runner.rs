@@ -38,9 +38,10 @@ use edgetrace_proto::v1::{
     TraceStatus,
 };
 use nalgebra::Point3;
+use parking_lot::Mutex;
 use serde_json::{Value, json};
 use std::collections::{HashMap, HashSet};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{Notify, broadcast, mpsc, watch};
 use tokio::time::Instant;
@@ -176,14 +177,6 @@ pub struct Runner {
     recording: Option<RecordingSettings>,
     /// What [`Runner::watch_cells`] makes of liveliness, for every job being driven.
     events: broadcast::Sender<CellEvent>,
-}
-
-/// What `mutex` guards, even if a task panicked while it held it: every change to the runner's
-/// maps and sets is one insert or remove, so none is left half done.
-fn locked<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    mutex
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// What a panic said, when it said it with a string.
@@ -353,7 +346,6 @@ impl Runner {
     pub fn current_jobs(&self) -> HashMap<String, String> {
         self.active
             .lock()
-            .unwrap()
             .iter()
             .map(|(job, a)| (a.cell.to_string(), job.clone()))
             .collect()
@@ -366,7 +358,7 @@ impl Runner {
             Ok(jobs) => {
                 for job in jobs.iter().filter_map(CellJob::of) {
                     tracing::warn!(job = %job.id, cell = %job.cell, "job was running when the gateway stopped; re-attaching");
-                    locked(&self.busy_cells).insert(job.cell.clone());
+                    self.busy_cells.lock().insert(job.cell.clone());
                     self.launch(job, Start::Resume);
                 }
             }
@@ -376,7 +368,7 @@ impl Runner {
             match self.store.in_state(JobState::Queued) {
                 Ok(jobs) => {
                     for job in jobs.iter().filter_map(CellJob::of) {
-                        let free = locked(&self.busy_cells).insert(job.cell.clone());
+                        let free = self.busy_cells.lock().insert(job.cell.clone());
                         if free {
                             self.launch(job, Start::Fresh);
                         }
@@ -462,7 +454,7 @@ impl Runner {
 
     /// Asks a running job to cancel; false if the gateway is not driving it.
     pub fn cancel(&self, job_id: &str, reason: &str) -> bool {
-        let active = locked(&self.active);
+        let active = self.active.lock();
         match active.get(job_id) {
             Some(a) => {
                 a.cancel.send_if_modified(|r| {
@@ -568,8 +560,8 @@ impl Runner {
                 Err(e) => tracing::error!(job = %job.id, "storing the job's failure: {e}"),
             }
         }
-        locked(&self.active).remove(&job.id);
-        locked(&self.busy_cells).remove(&job.cell);
+        self.active.lock().remove(&job.id);
+        self.busy_cells.lock().remove(&job.cell);
         self.wake();
         if was_running && let Err(e) = self.cancel_trace(&job).await {
             tracing::warn!(job = %job.id, "cancelling the trace of a job whose task panicked: {e}");
@@ -578,7 +570,7 @@ impl Runner {
 
     async fn run_job(&self, job: CellJob, start: Start) {
         let (cancel, cancelled) = watch::channel(None);
-        locked(&self.active).insert(
+        self.active.lock().insert(
             job.id.clone(),
             Active {
                 cell: job.cell.clone(),
@@ -607,8 +599,8 @@ impl Runner {
                 tracing::error!(job = %job.id, "storing the job's end: {e}");
             }
         }
-        locked(&self.active).remove(&job.id);
-        locked(&self.busy_cells).remove(&job.cell);
+        self.active.lock().remove(&job.id);
+        self.busy_cells.lock().remove(&job.cell);
         self.wake();
     }
 
@@ -889,9 +881,9 @@ mod tests {
                 .transition(&job.id, JobState::Queued, JobState::Running, None)
                 .unwrap()
         );
-        locked(&runner.busy_cells).insert(job.cell.clone());
+        runner.busy_cells.lock().insert(job.cell.clone());
         let (cancel, _) = watch::channel(None);
-        locked(&runner.active).insert(
+        runner.active.lock().insert(
             job.id.clone(),
             Active {
                 cell: job.cell.clone(),
@@ -928,7 +920,7 @@ mod tests {
         let stored = store.get(&job.id).unwrap().unwrap();
         assert_eq!(stored.state, JobState::Failed);
         let freed = tokio::time::timeout(Duration::from_secs(10), async {
-            while locked(&runner.busy_cells).contains(&job.cell) {
+            while runner.busy_cells.lock().contains(&job.cell) {
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
         })

@@ -16,10 +16,10 @@
 
 use crate::job::{JobKind, Target, TraceMode};
 use edgetrace_bus::CellId;
+use parking_lot::Mutex;
 use rusqlite::{Connection, OptionalExtension, params};
 use serde::Serialize;
 use std::path::Path;
-use std::sync::Mutex;
 use std::time::{SystemTime, UNIX_EPOCH};
 use tokio::sync::broadcast;
 use utoipa::ToSchema;
@@ -373,10 +373,7 @@ impl JobStore {
     }
 
     fn with<T>(&self, f: impl FnOnce(&Connection) -> rusqlite::Result<T>) -> anyhow::Result<T> {
-        let connection = self
-            .connection
-            .lock()
-            .map_err(|_| anyhow::anyhow!("job store lock poisoned"))?;
+        let connection = self.connection.lock();
         Ok(f(&connection)?)
     }
 
@@ -424,10 +421,7 @@ impl JobStore {
                 .collect(),
         );
         {
-            let mut connection = self
-                .connection
-                .lock()
-                .map_err(|_| anyhow::anyhow!("job store lock poisoned"))?;
+            let mut connection = self.connection.lock();
             let tx = connection.transaction()?;
             tx.execute(
                 "INSERT INTO jobs (id, cell, mode, state, created_ms, updated_ms, kind, plan) VALUES (?1, ?2, ?3, 'queued', ?4, ?4, 'fleet', ?5)",

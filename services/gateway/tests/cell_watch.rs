@@ -13,8 +13,9 @@ use edgetrace_proto::v1::{
     Ack, EmergencyStop, GroundTruth, TracePhase, TraceProgress, TraceResult, TraceStart,
     TraceStatus, Vec3,
 };
+use parking_lot::Mutex;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const CELL: &str = "cell-1";
@@ -126,7 +127,7 @@ impl StandIn {
         let answered = asked.clone();
         tokio::spawn(async move {
             while let Ok(query) = statuses.recv().await {
-                let now = status.lock().unwrap().clone();
+                let now = status.lock().clone();
                 query.reply(&now).await.unwrap();
                 answered.fetch_add(1, Ordering::SeqCst);
             }
@@ -419,7 +420,7 @@ async fn a_result_lost_on_the_way_is_fetched_once_the_cell_goes_quiet() {
     assert!(job_in(&store, &job.id, &[JobState::Running]).is_some());
     // Then the cell ended the job, and its result never reached the gateway (published while
     // the router restarted); the link itself never went.
-    *status.lock().unwrap() = TraceStatus {
+    *status.lock() = TraceStatus {
         cell_id: CELL.into(),
         running_job_id: String::new(),
         progress: None,
