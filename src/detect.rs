@@ -36,9 +36,9 @@ pub struct DetectArgs {
     /// The intrinsics JSON of both streams (as in data/realsense-d435-office).
     #[arg(long, requires_all = ["color", "depth"])]
     intrinsics: Option<PathBuf>,
-    /// Which edge to look for.
-    #[arg(long, default_value = "acute", value_parser = ["acute", "obtuse"])]
-    mode: String,
+    /// Which edge to look for: a trace mode's name ("acute", "obtuse").
+    #[arg(long, default_value = "acute", value_parser = Method::parse)]
+    mode: Method,
     /// A cell file whose `[detector]` section to use (default: the detector's defaults).
     #[arg(long)]
     cell: Option<PathBuf>,
@@ -275,7 +275,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<bool> {
     };
     config.acute.validate()?;
     config.obtuse.validate()?;
-    let method = Method::parse(&args.mode).map_err(|e| anyhow::anyhow!("--mode: {e}"))?;
+    let method = args.mode;
     let inputs = load_inputs(&args)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

@@ -89,4 +89,15 @@ mod tests {
         assert!(TraceMode::of_wire(0).is_err());
         assert!(TraceMode::of_wire(99).is_err());
     }
+
+    /// A mode added to the proto and left out of `ALL` would be refused by every parser and
+    /// missing from the dashboard: every mode the wire knows is in `ALL`.
+    #[test]
+    fn every_mode_the_wire_knows_is_in_all() {
+        for value in 1..256 {
+            if let Ok(mode) = TraceMode::try_from(value) {
+                assert!(TraceMode::ALL.contains(&mode), "{mode:?} is not in ALL");
+            }
+        }
+    }
 }

@@ -16,7 +16,7 @@ use axum::http::{StatusCode, header};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::get;
 use edgetrace_bus::keys;
-use edgetrace_proto::v1::{EdgeObservation, RgbdFrame};
+use edgetrace_proto::v1::{EdgeObservation, RgbdFrame, TraceMode};
 use std::collections::VecDeque;
 use std::time::Duration;
 
@@ -38,8 +38,22 @@ pub fn routes() -> Router<AppState> {
         .route("/v1/cells/{id}/snapshot.png", get(cell_snapshot))
 }
 
+/// Where the page lists the trace modes: filled from [`TraceMode::ALL`], so a new mode is on
+/// the page once the proto has it.
+const MODES_MARK: &str = "<!--trace modes-->";
+
+/// The page with its mode options, the first (acute) selected.
+fn page_html() -> String {
+    let options: String = TraceMode::ALL
+        .iter()
+        .map(|mode| format!("<option>{}</option>", mode.name()))
+        .collect();
+    PAGE.replace(MODES_MARK, &options)
+}
+
 async fn page() -> Html<&'static str> {
-    Html(PAGE)
+    static HTML: std::sync::LazyLock<String> = std::sync::LazyLock::new(page_html);
+    Html(HTML.as_str())
 }
 
 async fn script() -> Response {
@@ -154,5 +168,19 @@ async fn frame_and_edge(
                 ),
             )
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_page_offers_every_trace_mode_and_keeps_no_mark() {
+        let html = page_html();
+        for mode in TraceMode::ALL {
+            assert!(html.contains(&format!("<option>{}</option>", mode.name())));
+        }
+        assert!(!html.contains(MODES_MARK));
     }
 }
