@@ -467,7 +467,6 @@ mod tests {
     use super::*;
     use crate::scene::Surface;
     use crate::scene_by_name;
-    use crate::shading::Lighting;
     use crate::shapes::Shape;
     use nalgebra::{Matrix3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
 
@@ -482,16 +481,7 @@ mod tests {
 
     /// Surfaces lit by ambient light only, so each shows exactly its albedo.
     fn flat_lit_scene(surfaces: Vec<Surface>) -> Scene {
-        Scene {
-            name: "test".to_owned(),
-            surfaces,
-            lighting: Lighting {
-                to_light: Vector3::z_axis(),
-                ambient: 1.0,
-                diffuse: 0.0,
-            },
-            ground_truth: None,
-        }
+        Scene::flat_lit("test", surfaces)
     }
 
     /// A plane through (x, 0, 0) whose normal is -x turned by `angle_deg` about z.

@@ -9,7 +9,6 @@
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use crate::scene::{Scene, Surface};
-use crate::shading::Lighting;
 use crate::shapes::Shape;
 
 /// World axes of the camera's optical axes: x right = world −y, y down = world −z, z forward
@@ -67,14 +66,5 @@ pub fn office_scene() -> Scene {
         // A box on the floor in front of the back wall.
         camera_box([-0.175, 1.0, 1.5], [0.155, 0.5, 0.1], 0.0, 120.0),
     ];
-    Scene {
-        name: "office-corner".to_owned(),
-        surfaces,
-        lighting: Lighting {
-            to_light: Vector3::z_axis(),
-            ambient: 1.0,
-            diffuse: 0.0,
-        },
-        ground_truth: None,
-    }
+    Scene::flat_lit("office-corner", surfaces)
 }

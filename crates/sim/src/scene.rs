@@ -23,6 +23,21 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// A scene of `surfaces` under flat light (ambient only: every surface shows its albedo),
+    /// with no true edge.
+    pub(crate) fn flat_lit(name: &str, surfaces: Vec<Surface>) -> Self {
+        Self {
+            name: name.to_owned(),
+            surfaces,
+            lighting: Lighting {
+                to_light: nalgebra::Vector3::z_axis(),
+                ambient: 1.0,
+                diffuse: 0.0,
+            },
+            ground_truth: None,
+        }
+    }
+
     pub fn name(&self) -> &str {
         &self.name
     }
