@@ -5,8 +5,9 @@
 //! every arm, stopped at once (e-stop).
 //!
 //! The runner watches liveliness ([`Runner::watch_cells`], judged by [`crate::cell_watch`]): when
-//! a running job's kinematics goes away while the gateway still reaches the bus, the job fails
-//! at once naming it and the cell's arm gets a Stop; when another of the cell's services goes
+//! a running job's kinematics goes away while the gateway still reaches the bus, the cell's arm
+//! gets a Stop at once and the job fails naming it (unless the result the kinematics sent before
+//! it went arrives within [`RESULT_AFTER_KINEMATICS`]); when another of the cell's services goes
 //! (the camera, detector or arm-driver), the cell has [`CELL_GRACE`] to end the job itself, then
 //! the gateway fails it naming that service, cancels the trace and stops the arm. When the
 //! gateway's own link is lost, jobs run on; once it is back, each running job's cell is asked
@@ -63,6 +64,11 @@ const CANCEL_GRACE: Duration = Duration::from_secs(10);
 /// After a cell's camera, detector or arm-driver went away mid-job, how long the cell (its
 /// kinematics) has to end the job itself before the gateway does.
 pub const CELL_GRACE: Duration = Duration::from_secs(1);
+/// After a cell's kinematics went away mid-job, how long the gateway still takes the result it
+/// sent before it went: the result and the token's removal travel apart through a router, and
+/// the removal has been seen first (a SIGTERM'd kinematics publishes its "shut down" result,
+/// then closes its session). The arm stop is sent at once regardless.
+const RESULT_AFTER_KINEMATICS: Duration = Duration::from_millis(500);
 /// How many times a liveliness look-up nothing answered is asked again, and how soon.
 const LOOKUP_TRIES: u32 = 5;
 const LOOKUP_RETRY: Duration = Duration::from_millis(100);

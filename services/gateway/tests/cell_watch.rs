@@ -281,6 +281,42 @@ async fn a_vanished_kinematics_fails_the_job_and_stops_the_arm() {
     assert_eq!(cancels.load(Ordering::SeqCst), 0);
 }
 
+/// Through a router, a kinematics that shuts down has had its token's removal arrive before the
+/// result it published first: the result, arriving after the gateway stopped the arm, still
+/// ends the job with the cell's own reason.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_result_just_behind_the_kinematics_going_is_the_jobs_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let (runner, store, endpoint, gateway_bus) = gateway(&dir).await;
+    let mut cell = StandIn::connect(&endpoint).await;
+    let (stops, _) = cell.watch_stops().await;
+    let results = cell
+        .bus
+        .publisher::<TraceResult>(keys::trace_result(&cell_id()))
+        .await
+        .unwrap();
+    let job = running_job(&runner, &store, &cell, &gateway_bus, Reports::Forever).await;
+    cell.kill("kinematics");
+    // The gateway has taken the kinematics for gone: it stopped the arm.
+    wait_for("an arm Stop reaches the cell", DEADLINE, || {
+        (stops.load(Ordering::SeqCst) > 0).then_some(())
+    })
+    .await;
+    let reason =
+        "the kinematics service shut down (SIGTERM or Ctrl-C) mid-trace; the arm was stopped";
+    let result = TraceResult {
+        job_id: job.id.clone(),
+        success: false,
+        reason: reason.into(),
+        ..Default::default()
+    };
+    results.put(&result).await.unwrap();
+    let ended = wait_for("the job ends", DEADLINE, || job_in(&store, &job.id, &ENDED)).await;
+    assert_eq!(ended.state, JobState::Failed);
+    let error = ended.error.unwrap_or_default();
+    assert!(error.contains("shut down"), "{error}");
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_vanished_detector_fails_the_job_after_the_cells_grace_cancelling_the_trace() {
     let dir = tempfile::tempdir().unwrap();

@@ -4,8 +4,8 @@
 //! verdict, a status answer, a cancel, a deadline — and [`Drive::handle`] decides what it means.
 
 use super::{
-    CANCEL_GRACE, CELL_GRACE, CellJob, Ended, JOB_SERVICES, QUIET_AFTER, REATTACH_WINDOW, Runner,
-    RunnerError, Start, TRACE_TIMEOUT, until,
+    CANCEL_GRACE, CELL_GRACE, CellJob, Ended, JOB_SERVICES, QUIET_AFTER, REATTACH_WINDOW,
+    RESULT_AFTER_KINEMATICS, Runner, RunnerError, Start, TRACE_TIMEOUT, until,
 };
 use crate::cell_watch::{CellEvent, KINEMATICS};
 use crate::resync::{self, Reconciled};
@@ -33,6 +33,8 @@ enum Heard {
 enum Deadline {
     /// The grace of a cell whose camera, detector or arm-driver went away.
     ServiceGrace,
+    /// The time a result the cell's kinematics sent before it went away has to arrive.
+    KinematicsResult,
     /// The window in which the cell has to show it still traces the job.
     Evidence,
     /// The time the cell has to send its result after a cancel.
@@ -65,6 +67,9 @@ pub(super) struct Drive<'a> {
     /// A cell service other than the kinematics that went away, and until when the cell has to
     /// end the job itself.
     service_gone: Option<(String, Instant)>,
+    /// The cell's kinematics went away (the arm stop is sent): how the job ends unless the
+    /// result it sent before it went arrives by then.
+    kinematics_gone: Option<(Ended, Instant)>,
 }
 
 impl<'a> Drive<'a> {
@@ -104,6 +109,7 @@ impl<'a> Drive<'a> {
             link_up: true,
             cancel: None,
             service_gone: None,
+            kinematics_gone: None,
         };
         match start {
             Start::Fresh => runner
@@ -147,6 +153,7 @@ impl<'a> Drive<'a> {
                 Err(_) => None,
             }),
             _ = until(self.service_gone.as_ref().map(|(_, at)| *at)) => Heard::Deadline(Deadline::ServiceGrace),
+            _ = until(self.kinematics_gone.as_ref().map(|(_, at)| *at)) => Heard::Deadline(Deadline::KinematicsResult),
             _ = until(self.evidence.map(|(at, _)| at)) => Heard::Deadline(Deadline::Evidence),
             _ = until(self.cancel.as_ref().map(|(_, at)| *at)) => Heard::Deadline(Deadline::CancelGrace),
             _ = tokio::time::sleep_until(self.quiet_deadline) => Heard::Deadline(Deadline::Quiet),
@@ -198,8 +205,13 @@ impl<'a> Drive<'a> {
     ) -> Option<Outcome> {
         let job = self.job;
         match event {
+            // The arm is stopped at once; the job's end waits a moment for the result the
+            // kinematics may have sent just before it went (a SIGTERM's "shut down").
             Ok(CellEvent::Gone { cell, service }) if cell == job.cell && service == KINEMATICS => {
-                return Some(Err(self.runner.service_went_away(job, &service).await));
+                if self.kinematics_gone.is_none() {
+                    let ended = self.runner.service_went_away(job, &service).await;
+                    self.kinematics_gone = Some((ended, Instant::now() + RESULT_AFTER_KINEMATICS));
+                }
             }
             Ok(CellEvent::Gone { cell, service })
                 if cell == job.cell && JOB_SERVICES.contains(&service.as_str()) =>
@@ -297,6 +309,10 @@ impl<'a> Drive<'a> {
     async fn on_deadline(&mut self, deadline: Deadline) -> Option<Outcome> {
         let job = self.job;
         match deadline {
+            Deadline::KinematicsResult => {
+                let (ended, _) = self.kinematics_gone.take()?;
+                Some(Err(ended))
+            }
             Deadline::ServiceGrace => {
                 let service = self.service_gone.take().map(|(s, _)| s).unwrap_or_default();
                 if self.runner.service_alive(&job.cell, &service).await {
