@@ -185,17 +185,6 @@ pub struct Runner {
     events: broadcast::Sender<CellEvent>,
 }
 
-/// What a panic said, when it said it with a string.
-fn panic_message(panic: Box<dyn std::any::Any + Send>) -> String {
-    match panic.downcast::<String>() {
-        Ok(message) => *message,
-        Err(panic) => match panic.downcast::<&'static str>() {
-            Ok(message) => message.to_string(),
-            Err(_) => "no message".to_string(),
-        },
-    }
-}
-
 /// Waits until `deadline`, or forever without one.
 async fn until(deadline: Option<Instant>) {
     match deadline {
@@ -541,14 +530,10 @@ impl Runner {
     /// not end the job: the job fails saying it was an internal error, the cell is asked to
     /// cancel its trace, and the cell is freed for the next job.
     async fn supervise(&self, job: CellJob, task: tokio::task::JoinHandle<()>) {
+        // tokio's error says whether the task panicked (with its message) or was cancelled.
         let Err(e) = task.await else { return };
-        let what = if e.is_panic() {
-            format!("panicked: {}", panic_message(e.into_panic()))
-        } else {
-            "was cancelled".to_string()
-        };
         let reason = format!(
-            "internal error in the gateway: the task driving this job {what}; the job's trace on cell {} was cancelled",
+            "internal error in the gateway: the task driving this job ended ({e}); the job's trace on cell {} was cancelled",
             job.cell
         );
         tracing::error!(job = %job.id, "{reason}");
