@@ -389,14 +389,3 @@ fn detector(args: DetectorArgs) -> anyhow::Result<bool> {
     }
     Ok(true)
 }
-
-/// The `p`-th percentile (nearest rank) of `values`, NaN when empty.
-pub fn percentile(values: &[f64], p: f64) -> f64 {
-    let mut sorted = values.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
-}

@@ -12,9 +12,9 @@
 //! did not reach the bench is counted apart (`observations_missed`), not as the detector's.
 //! `cells` is the largest N at which every cell kept up.
 
-use crate::bench::percentile;
 use crate::bench_cell::{self, CellSettings, Cells, Processes};
 use crate::cpu_time::process_cpu_ms;
+use crate::stats::percentile;
 use edgetrace_bus::{Bus, BusConfig};
 use serde_json::{Value, json};
 use std::path::PathBuf;

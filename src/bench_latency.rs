@@ -9,8 +9,8 @@
 //! observation's detection time splits the first stage into the detector's work and the rest
 //! (the camera's encoding, the Zenoh hand-off, decoding and waiting for the detector).
 
-use crate::bench::percentile;
 use crate::bench_cell::{self, CELL, CellSettings, Cells};
+use crate::stats::percentile;
 use anyhow::bail;
 use edgetrace_bus::{Bus, BusConfig};
 use serde_json::{Value, json};

@@ -21,6 +21,7 @@ mod evaluate;
 mod plot;
 mod processes;
 mod replay;
+mod stats;
 mod summary;
 mod venv;
 

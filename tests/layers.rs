@@ -1,6 +1,7 @@
 //! The crate layers of ARCHITECTURE.md, kept: every workspace package has its layer in
 //! [`LAYERS`] (the table of ARCHITECTURE.md, top first), and no package depends on one of a
-//! lower layer. Packages of one layer may depend on each other.
+//! lower layer. Packages of one layer may depend on each other. Inside each package, no module
+//! names (`crate::…`) a module that names it back, directly or round a longer circle.
 //!
 //! Normal and build dependencies count. Dev-dependencies do not: they build only a package's
 //! own tests and benches, never what depends on the package, so a library's end-to-end test
@@ -8,7 +9,8 @@
 //! --no-deps`; a dependency is a workspace package's when it has a path and a workspace
 //! package's name.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::Value;
@@ -131,8 +133,8 @@ fn violations(packages: &[Package], layers: &[(&str, &[&str])]) -> Vec<String> {
     found
 }
 
-#[test]
-fn every_workspace_crate_depends_only_on_its_own_layer_or_the_layers_above() {
+/// The workspace's `cargo metadata --no-deps`.
+fn metadata() -> Value {
     let output = Command::new(env!("CARGO"))
         .args(["metadata", "--format-version", "1", "--no-deps"])
         .arg("--manifest-path")
@@ -144,7 +146,180 @@ fn every_workspace_crate_depends_only_on_its_own_layer_or_the_layers_above() {
         "cargo metadata failed: {}",
         String::from_utf8_lossy(&output.stderr)
     );
-    let metadata: Value = serde_json::from_slice(&output.stdout).expect("cargo metadata's JSON");
+    serde_json::from_slice(&output.stdout).expect("cargo metadata's JSON")
+}
+
+/// The modules of a crate's code that `text` (one file's code) names: each `crate::x`, and each
+/// first name of a `crate::{x, y::z}` group. Its tests (from the first `#[cfg(test)]` on) and
+/// comments are left out: they may name what they like.
+fn named_modules(text: &str) -> BTreeSet<String> {
+    let code = text.split("#[cfg(test)]").next().unwrap_or_default();
+    let code: String = code
+        .lines()
+        .map(|line| line.split("//").next().unwrap_or_default())
+        .collect::<Vec<_>>()
+        .join("\n");
+    let ident = |s: &str| -> String {
+        s.trim_start()
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect()
+    };
+    let mut named = BTreeSet::new();
+    for (at, _) in code.match_indices("crate::") {
+        let rest = &code[at + "crate::".len()..];
+        if let Some(group) = rest.strip_prefix('{') {
+            // The first name of each path at the group's own depth.
+            let (mut depth, mut start) = (0usize, true);
+            for (i, c) in group.char_indices() {
+                match c {
+                    '{' => depth += 1,
+                    '}' if depth == 0 => break,
+                    '}' => depth -= 1,
+                    ',' if depth == 0 => start = true,
+                    c if start && !c.is_whitespace() => {
+                        start = false;
+                        named.insert(ident(&group[i..]));
+                    }
+                    _ => {}
+                }
+            }
+        } else {
+            named.insert(ident(rest));
+        }
+    }
+    named.retain(|m| !m.is_empty() && m != "self");
+    named
+}
+
+/// Every top-level module of the crate whose root is in `src`, and the modules it names.
+fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
+    let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    let mut dirs = vec![src.to_path_buf()];
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).expect("reading a source directory") {
+            let path = entry.expect("a directory entry").path();
+            if path.is_dir() {
+                dirs.push(path);
+                continue;
+            }
+            if path.extension().is_none_or(|e| e != "rs") {
+                continue;
+            }
+            let relative = path.strip_prefix(src).expect("under the source root");
+            let first = relative.components().next().expect("a file name");
+            let module = Path::new(first.as_os_str())
+                .file_stem()
+                .expect("a file stem")
+                .to_string_lossy()
+                .into_owned();
+            if module == "lib" || module == "main" {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).expect("reading a source file");
+            let named = graph.entry(module.clone()).or_default();
+            named.extend(named_modules(&text).into_iter().filter(|m| *m != module));
+        }
+    }
+    graph
+}
+
+/// The module circles of `graph`, each as the path round it (`a → b → a`), each circle once.
+fn circles(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
+    let mut found: BTreeMap<BTreeSet<String>, String> = BTreeMap::new();
+    for start in graph.keys() {
+        // Depth-first from `start`, keeping the path, until it comes back.
+        let mut stack = vec![(start.clone(), vec![start.clone()])];
+        let mut visited = BTreeSet::new();
+        while let Some((module, path)) = stack.pop() {
+            for next in graph.get(&module).into_iter().flatten() {
+                if next == start {
+                    let members: BTreeSet<String> = path.iter().cloned().collect();
+                    found
+                        .entry(members)
+                        .or_insert_with(|| format!("{} → {start}", path.join(" → ")));
+                } else if graph.contains_key(next) && visited.insert(next.clone()) {
+                    let mut longer = path.clone();
+                    longer.push(next.clone());
+                    stack.push((next.clone(), longer));
+                }
+            }
+        }
+    }
+    found.into_values().collect()
+}
+
+/// The directory of each workspace package's library or binary root.
+fn source_roots(metadata: &Value) -> Vec<(String, PathBuf)> {
+    let mut roots = Vec::new();
+    for package in metadata["packages"].as_array().expect("packages") {
+        for target in package["targets"].as_array().expect("targets") {
+            let kinds = target["kind"].as_array().expect("target kinds");
+            if !kinds.iter().any(|k| k == "lib" || k == "bin") {
+                continue;
+            }
+            let root = Path::new(target["src_path"].as_str().expect("a source path"));
+            let dir = root
+                .parent()
+                .expect("a root file's directory")
+                .to_path_buf();
+            let name = package["name"].as_str().unwrap_or_default().to_string();
+            if !roots.iter().any(|(_, d)| *d == dir) {
+                roots.push((name, dir));
+            }
+        }
+    }
+    roots
+}
+
+#[test]
+fn no_module_of_a_crate_names_a_module_that_names_it_back() {
+    let roots = source_roots(&metadata());
+    assert!(roots.len() > 10, "only {} crate roots", roots.len());
+    let mut found = Vec::new();
+    for (package, src) in &roots {
+        for circle in circles(&module_graph(src)) {
+            found.push(format!("{package}: {circle}"));
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "module circles (each module names the next, `crate::…`, outside its tests):\n  {}",
+        found.join("\n  ")
+    );
+}
+
+#[test]
+fn the_circle_check_follows_groups_and_longer_circles_and_skips_tests_and_comments() {
+    let named = named_modules(
+        "use crate::a::X;\nuse crate::{b::{self, Y}, c};\n// crate::d\nlet _ = crate::e::f();\n\
+         #[cfg(test)]\nmod tests { use crate::g; }",
+    );
+    assert_eq!(
+        named,
+        BTreeSet::from(["a", "b", "c", "e"].map(String::from))
+    );
+    let graph = |edges: &[(&str, &[&str])]| -> BTreeMap<String, BTreeSet<String>> {
+        edges
+            .iter()
+            .map(|(m, to)| (m.to_string(), to.iter().map(|t| t.to_string()).collect()))
+            .collect()
+    };
+    assert_eq!(
+        circles(&graph(&[
+            ("tracer", &["motion", "error"]),
+            ("motion", &["splice"]),
+            ("splice", &["tracer"]),
+            ("error", &[]),
+        ])),
+        ["motion → splice → tracer → motion"]
+    );
+    assert!(circles(&graph(&[("tracer", &["motion"]), ("motion", &["error"])])).is_empty());
+}
+
+#[test]
+fn every_workspace_crate_depends_only_on_its_own_layer_or_the_layers_above() {
+    let metadata = metadata();
     let packages = packages(&metadata);
     assert!(
         packages.len() > 10,

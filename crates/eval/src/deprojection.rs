@@ -4,8 +4,9 @@
 //! centre deprojected (brightness-weighted centroid, trimmed-mean depth) into the world, and compared
 //! with the true centre. The paper found errors up to 50 mm, most under 20 mm.
 
+use crate::plot::{self, GridCell};
 use crate::rig::camera_looking;
-use crate::{EvalOptions, Row, plot};
+use crate::{EvalOptions, Row};
 use edgetrace_optics::{DistortionModel, Intrinsics};
 use edgetrace_sim::{NoiseModel, RenderedFrame, render_noisy, target_scene};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -20,14 +21,6 @@ const MIN_PIXELS: usize = 20;
 const RIM_PX: usize = 2;
 /// Camera height above the world origin, metres.
 const CAMERA_HEIGHT_M: f64 = 0.6;
-
-/// The error at one grid position; `None` when the target is not (wholly) in view.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GridCell {
-    pub lateral_mm: i32,
-    pub vertical_mm: i32,
-    pub error_mm: Option<f64>,
-}
 
 /// A D435-like colour camera with realistic lens distortion, so deprojection is exercised
 /// through the inverse of a non-trivial model.

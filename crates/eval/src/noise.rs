@@ -109,7 +109,11 @@ pub fn run(options: &EvalOptions, progress: &dyn Fn(&str)) -> anyhow::Result<Vec
         result.experiment = n;
         results.push(result);
     }
-    plot::noise_bars(&results, &options.out.join("noise.png"))?;
+    let bars: Vec<(usize, Option<f64>)> = results
+        .iter()
+        .map(|r| (r.experiment, r.accuracy.map(|a| a.rms_mm)))
+        .collect();
+    plot::noise_bars(&bars, &options.out.join("noise.png"))?;
     let ok = |r: &LevelResult| {
         r.accuracy
             .is_some_and(|a| a.rms_mm <= TARGET_RMS_MM && a.coverage >= TARGET_COVERAGE)

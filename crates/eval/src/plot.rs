@@ -1,6 +1,5 @@
 //! The evaluation's pictures (PNG).
 
-use crate::deprojection::GridCell;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
@@ -33,6 +32,14 @@ impl std::error::Error for FontError {
             Self::Unusable => None,
         }
     }
+}
+
+/// The error at one grid position of a heat map; `None` when the target is not (wholly) in view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GridCell {
+    pub lateral_mm: i32,
+    pub vertical_mm: i32,
+    pub error_mm: Option<f64>,
 }
 
 /// Registers [`FONT`] as plotters' "sans-serif", once per process.
@@ -110,12 +117,12 @@ pub fn heatmap(cells: &[GridCell], title: &str, png: &Path) -> anyhow::Result<()
     Ok(())
 }
 
-/// RMS error per noise experiment as bars; failed detections marked.
-pub fn noise_bars(results: &[crate::noise::LevelResult], png: &Path) -> anyhow::Result<()> {
+/// RMS error (mm) per noise experiment as bars; `None`, a failed detection, is marked.
+pub fn noise_bars(rms_mm: &[(usize, Option<f64>)], png: &Path) -> anyhow::Result<()> {
     ensure_font()?;
-    let top = results
+    let top = rms_mm
         .iter()
-        .filter_map(|r| r.accuracy.map(|a| a.rms_mm))
+        .filter_map(|(_, rms)| *rms)
         .fold(1.0f64, f64::max)
         * 1.2;
     let root = BitMapBackend::new(png, (1000, 600)).into_drawing_area();
@@ -134,12 +141,12 @@ pub fn noise_bars(results: &[crate::noise::LevelResult], png: &Path) -> anyhow::
         .x_desc("experiment")
         .y_desc("RMS (mm)")
         .draw()?;
-    for r in results {
-        let x = r.experiment as i32;
-        match r.accuracy {
-            Some(a) => {
+    for &(experiment, rms) in rms_mm {
+        let x = experiment as i32;
+        match rms {
+            Some(rms) => {
                 chart.draw_series(std::iter::once(Rectangle::new(
-                    [(x, 0.0), (x + 1, a.rms_mm)],
+                    [(x, 0.0), (x + 1, rms)],
                     BLUE.mix(0.7).filled(),
                 )))?;
             }

@@ -1,5 +1,5 @@
-//! The arm as geometry and motion: serial-chain models ([`robot`], built in or loaded from a
-//! URDF by [`urdf`]), damped-least-squares inverse kinematics ([`ik`]), the paper's
+//! The arm as geometry and motion: serial-chain models ([`robot`]; built in or loaded from a
+//! URDF by [`urdf`], as a cell names it: [`source`]), damped-least-squares inverse kinematics ([`ik`]), the paper's
 //! reachability check ([`reach`]), time-parameterised joint trajectories and their limit check
 //! ([`trajectory`]), and a mobile base's settings and planar poses ([`base`]). Pure logic, shared
 //! by the tracer, the arm-driver and calibration.
@@ -10,7 +10,9 @@ pub mod base;
 pub mod ik;
 pub mod reach;
 pub mod robot;
+pub mod source;
 pub mod trajectory;
 pub mod urdf;
 
-pub use robot::{RobotModel, RobotSource};
+pub use robot::RobotModel;
+pub use source::RobotSource;

@@ -1,7 +1,6 @@
 //! Serial robot models as a URDF describes them: revolute joints with origins, axes,
 //! limits and speed limits; forward kinematics, joint frames and limit checks; the
-//! built-in CPR Mover6, and the model a cell file names (built in, or a URDF loaded by
-//! [`crate::urdf`]).
+//! built-in CPR Mover6 (the model a cell file names comes from [`crate::source`]).
 //!
 //! # CPR Mover6
 //!
@@ -58,17 +57,6 @@ pub enum KinematicsError {
     },
 }
 
-/// Why a cell's robot model cannot be had.
-#[derive(Debug, Error)]
-pub enum RobotError {
-    /// A model name that is not built in.
-    #[error("unknown robot model {0:?}; built in: \"mover6\" (or give `urdf = \"<file>\"`)")]
-    Unknown(String),
-    /// A URDF that cannot be loaded.
-    #[error(transparent)]
-    Urdf(#[from] crate::urdf::UrdfError),
-}
-
 /// The first joint limit a configuration violates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LimitViolation {
@@ -123,15 +111,6 @@ impl JointSpec {
     pub fn within_limits(&self, q: f64) -> bool {
         (self.lower..=self.upper).contains(&q)
     }
-}
-
-/// Where a robot model comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RobotSource<'a> {
-    /// A model built into edgetrace, by name.
-    Builtin(&'a str),
-    /// A URDF file.
-    Urdf(&'a std::path::Path),
 }
 
 /// A serial chain of revolute joints from the robot base to its flange.
@@ -373,22 +352,6 @@ impl RobotModel {
             rot *= next.rotation;
         }
         total + link.norm()
-    }
-
-    /// A built-in model by name (the `model` field of a cell's `[robot]` section).
-    pub fn by_name(name: &str) -> Result<Self, RobotError> {
-        match name {
-            "mover6" => Ok(Self::mover6()),
-            other => Err(RobotError::Unknown(other.to_string())),
-        }
-    }
-
-    /// The model a cell's `[robot]` section names: its URDF, or a built-in model.
-    pub fn load(source: RobotSource) -> Result<Self, RobotError> {
-        match source {
-            RobotSource::Builtin(name) => Self::by_name(name),
-            RobotSource::Urdf(path) => Ok(crate::urdf::load(path)?),
-        }
     }
 
     /// A configuration drawn uniformly within every joint's limits.

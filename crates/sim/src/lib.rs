@@ -9,6 +9,7 @@ mod checkerboard;
 pub mod depth_stats;
 mod error;
 pub mod errors;
+mod gaussian;
 mod noise;
 pub mod office;
 mod profile;

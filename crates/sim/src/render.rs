@@ -256,6 +256,18 @@ impl Camera<'_> {
     }
 }
 
+/// Depth discontinuity threshold: neighbouring depths differ by more than this fraction of
+/// the farther depth ...
+const DISCONTINUITY_REL: f64 = 0.05;
+/// ... and by at least this much (m).
+const DISCONTINUITY_MIN_M: f64 = 0.01;
+
+/// Whether `far` lies beyond `near` by more than the discontinuity threshold (never for an
+/// infinite `far`, a ray that hit nothing).
+pub(crate) fn is_behind(near: f64, far: f64) -> bool {
+    far - near > (DISCONTINUITY_REL * far).max(DISCONTINUITY_MIN_M)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,8 +13,8 @@
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
-use crate::noise::{Gaussian, block_seed, is_behind, normal_quantiles};
-use crate::render::PixelGeometry;
+use crate::gaussian::{Gaussian, block_seed, normal_quantiles};
+use crate::render::{PixelGeometry, is_behind};
 
 /// Rows of white noise drawn from one seeded RNG.
 const BLOCK_ROWS: usize = 16;

@@ -3,11 +3,12 @@
 //! ahead, and re-acquiring the edge after a move by registering the fresh observation to the
 //! traced end, which corrects the odometry.
 
+use crate::context::TraceContext;
 use crate::error::{BaseError, Stuck, TraceError};
+use crate::link::CellLink;
 use crate::motion;
 use crate::observe::HaltSwitch;
 use crate::progress::{self, Progress};
-use crate::tracer::Tracer;
 use edgetrace_planning::mobile::{self, Correction};
 use edgetrace_planning::path;
 use edgetrace_planning::plan::PlanError;
@@ -15,7 +16,6 @@ use edgetrace_proto::v1::{BaseCommand, BaseState, BaseStatus, PlanarPose, TraceP
 use edgetrace_robot::base::{BaseSettings, Pose2};
 use edgetrace_robot::trajectory;
 use nalgebra::{Isometry3, Point3};
-use std::sync::atomic::Ordering;
 use std::time::Duration;
 use tokio::sync::watch;
 
@@ -28,10 +28,11 @@ const REACQUIRE_BEHIND_M: f64 = 0.08;
 const BASE_STATE_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// The cell's base: its settings and its state feed.
-fn base(
-    tracer: &Tracer,
-) -> Result<(&BaseSettings, &watch::Receiver<Option<BaseState>>), TraceError> {
-    match (&tracer.base, &tracer.link.base_state) {
+fn base<'a>(
+    cx: &'a TraceContext,
+    link: &'a CellLink,
+) -> Result<(&'a BaseSettings, &'a watch::Receiver<Option<BaseState>>), TraceError> {
+    match (&cx.base, &link.base_state) {
         (Some(settings), Some(state)) => Ok((settings, state)),
         _ => Err(TraceError::Base(BaseError::NoBase)),
     }
@@ -52,10 +53,11 @@ fn odometry(state: &BaseState) -> Result<Pose2, TraceError> {
 
 /// T_world_base from the base's odometry and the corrections so far.
 pub async fn estimate(
-    tracer: &Tracer,
+    cx: &TraceContext,
+    link: &CellLink,
     correction: &Correction,
 ) -> Result<Isometry3<f64>, TraceError> {
-    let (_, state) = base(tracer)?;
+    let (_, state) = base(cx, link)?;
     let mut state = state.clone();
     let found = tokio::time::timeout(BASE_STATE_TIMEOUT, state.wait_for(|s| s.is_some()))
         .await
@@ -69,21 +71,30 @@ pub async fn estimate(
         Some(s) => odometry(s)?,
         None => return Err(TraceError::Base(BaseError::NoState)),
     };
-    Ok(correction * pose.isometry(tracer.t_world_base.translation.z))
+    Ok(correction * pose.isometry(cx.t_world_base.translation.z))
 }
 
-/// Drives the base so that `left_off` (base frame) lands where the arm has most of its reach
-/// ahead, with the tool pointing at where it will be, and waits for the base to arrive.
+/// Where the trace left the edge for a base move (base frame), and why.
+pub struct LeftOff<'a> {
+    pub at: Point3<f64>,
+    pub why: &'a PlanError,
+}
+
+/// Drives the base so that where the trace left off lands where the arm has most of its reach
+/// ahead, with the tool pointing at where it will be (`q_look` if it cannot), and waits for the
+/// base to arrive; the arm's joints after.
 pub async fn move_base(
-    tracer: &Tracer,
+    cx: &TraceContext,
+    link: &CellLink,
     q: &[f64],
     q_look: &[f64],
-    left_off: &Point3<f64>,
-    why: &PlanError,
+    left_off: LeftOff<'_>,
     halt: &HaltSwitch,
     progress: &mut Progress,
 ) -> Result<Vec<f64>, TraceError> {
-    let (settings, states) = base(tracer)?;
+    let LeftOff { at: left_off, why } = left_off;
+    let left_off = &left_off;
+    let (settings, states) = base(cx, link)?;
     if progress.base_moves >= settings.max_moves {
         return Err(TraceError::Stuck(Stuck::StillOutOfReach {
             base_moves: progress.base_moves,
@@ -93,16 +104,17 @@ pub async fn move_base(
     progress.last_edge_end = None;
     let traced = progress.traced_m();
     tracing::info!(%why, "moving the base along the workpiece");
-    let known = traced + tracer.settings.segment_length_m;
+    let known = traced + cx.settings.segment_length_m;
     progress::publish(
-        tracer,
+        cx,
+        link,
         TracePhase::MovingBase,
         progress,
         known,
         "moving the base",
     )
     .await;
-    let geometry = tracer.geometry();
+    let geometry = cx.geometry();
     // Point the tool at where the traced edge a little before the left-off point will be after
     // the move: the camera then sees the traced end near the middle of its view, as it saw the
     // edge just ahead of the tool while tracing it (the detector's depth bias varies across the
@@ -119,26 +131,19 @@ pub async fn move_base(
         .map_or(*left_off, |p| progress.t_world_base.inverse() * p);
     let aim = Point3::new(x, y, left_off.z) + (behind - left_off);
     let target = geometry.solve(&aim, q).unwrap_or_else(|_| q_look.to_vec());
-    let to_target = trajectory::joint_move(
-        &tracer.robot,
-        q,
-        &target,
-        tracer.settings.joint_speed_fraction,
-    );
-    let q = motion::execute(tracer, &to_target, halt, progress, &geometry).await?;
+    let to_target = trajectory::joint_move(&cx.robot, q, &target, cx.settings.joint_speed_fraction);
+    let q = motion::execute(cx, link, &to_target, halt, progress).await?;
     let state = states
         .borrow()
         .clone()
         .ok_or(TraceError::Base(BaseError::NoState))?;
     let from = odometry(&state)?;
     let goal = mobile::base_goal(&from, left_off, settings.reacquire_at_xy);
-    let id = tracer.next_base_move.fetch_add(1, Ordering::Relaxed);
+    let id = link.next_base_move_id();
     let distance = (goal.x - from.x).hypot(goal.y - from.y);
-    tracer
-        .link
-        .outputs
+    link.outputs
         .base_command(BaseCommand {
-            header: Some(tracer.header.now()),
+            header: Some(cx.header.now()),
             move_id: id,
             goal: Some(PlanarPose {
                 x: goal.x,
@@ -195,12 +200,13 @@ pub async fn move_base(
 /// base pose estimate with the match, and returns where the trace left off in the new base frame
 /// (None when nothing was traced before the move).
 pub async fn reacquire_edge(
-    tracer: &Tracer,
+    cx: &TraceContext,
+    link: &CellLink,
     seen: &[Point3<f64>],
     correction: &mut Correction,
     progress: &mut Progress,
 ) -> Result<Option<Point3<f64>>, TraceError> {
-    let estimate = estimate(tracer, correction).await?;
+    let estimate = estimate(cx, link, correction).await?;
     progress.t_world_base = estimate;
     let traced = &progress.traced_world;
     let Some(end) = traced.last() else {
@@ -227,6 +233,70 @@ pub async fn reacquire_edge(
         }
     }
     let end = *end;
-    progress.t_world_base = self::estimate(tracer, correction).await?;
+    progress.t_world_base = self::estimate(cx, link, correction).await?;
     Ok(Some(progress.t_world_base.inverse() * end))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scripted::{self, Script};
+
+    #[test]
+    fn a_base_state_without_odometry_says_so() {
+        let state = BaseState::default();
+        assert!(matches!(
+            odometry(&state),
+            Err(TraceError::Base(BaseError::NoOdometry))
+        ));
+        let state = BaseState {
+            odometry: Some(PlanarPose {
+                x: 1.0,
+                y: 2.0,
+                theta: 0.5,
+            }),
+            ..Default::default()
+        };
+        let pose = odometry(&state).unwrap();
+        assert_eq!((pose.x, pose.y, pose.theta), (1.0, 2.0, 0.5));
+    }
+
+    #[tokio::test]
+    async fn a_cell_without_a_base_cannot_move_one() {
+        let cell = scripted::cell(Script::default());
+        let error = estimate(&cell.context, &cell.link, &Correction::identity())
+            .await
+            .unwrap_err();
+        assert!(
+            matches!(error, TraceError::Base(BaseError::NoBase)),
+            "{error}"
+        );
+        let (_switch, halt) = watch::channel(None);
+        let mut progress = Progress::start("job-1", None, Isometry3::identity());
+        let why = PlanError::NoSolution {
+            point: Point3::new(0.9, 0.0, 0.2),
+            reason: "out of reach".into(),
+        };
+        let q = cell.context.robot.home();
+        let left_off = LeftOff {
+            at: Point3::new(0.5, 0.0, 0.2),
+            why: &why,
+        };
+        let error = move_base(
+            &cell.context,
+            &cell.link,
+            &q,
+            &q,
+            left_off,
+            &halt,
+            &mut progress,
+        )
+        .await
+        .unwrap_err();
+        assert!(
+            matches!(error, TraceError::Base(BaseError::NoBase)),
+            "{error}"
+        );
+        assert_eq!(cell.seen.lock().trajectories(), 0, "the arm did not move");
+    }
 }

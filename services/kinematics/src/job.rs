@@ -111,7 +111,9 @@ impl Jobs {
         let job = request.job_id;
         let traced = {
             let (tracer, job) = (self.tracer.clone(), job.clone());
-            tokio::spawn(async move { tracer::trace(&tracer, &job, mode, region, halt).await })
+            tokio::spawn(async move {
+                tracer::trace(&tracer.context, &tracer.link, &job, mode, region, halt).await
+            })
         };
         let jobs = self.clone();
         let started = Instant::now();
@@ -126,7 +128,7 @@ impl Jobs {
                         tracing::error!("stopping the arm: {e}");
                     }
                     TraceResult {
-                        header: Some(jobs.tracer.header.now()),
+                        header: Some(jobs.tracer.context.header.now()),
                         job_id: job.clone(),
                         success: false,
                         reason: error.to_string(),

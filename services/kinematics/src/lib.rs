@@ -5,15 +5,18 @@
 //! - [`service`]: the wiring: the cell file read once, the link on the bus, the queryables,
 //!   shutdown; [`job`]: accepting, supervising, cancelling and ending jobs; [`status`]: what
 //!   `trace/status` answers; [`liveness`]: the cell's services watched while a job runs.
-//! - [`tracer`]: the trace loop; [`motion`]: the arm link (a trajectory followed to its end);
-//!   [`splice`]: continuations spliced on while the tool moves; [`base_moves`]: a mobile base's
-//!   moves and re-acquiring the edge; [`observe`]: waiting for the detector's edge;
-//!   [`progress`]: what a trace accumulates and reports; [`error`]: why a trace fails.
+//! - [`tracer`]: a trace as its phases; [`motion`]: the arm link (a trajectory followed to its
+//!   end); [`splice`]: continuations spliced on while the tool moves; [`base_moves`]: a mobile
+//!   base's moves and re-acquiring the edge; [`observe`]: waiting for the detector's edge;
+//!   [`progress`]: what a trace accumulates and reports; [`error`]: why a trace fails;
+//!   [`context`]: what a trace knows of its cell. They import downwards only: tracer → base
+//!   moves → motion → splice → observe, progress → context, link, error.
 //! - [`latency`]: the frame-to-command latency, recorded from outside.
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
 pub mod base_moves;
+pub mod context;
 pub mod error;
 pub mod job;
 pub mod latency;

@@ -9,6 +9,7 @@ use edgetrace_proto::v1::{Ack, BaseCommand, BaseState, EdgeObservation, TraceMod
 use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use tokio::sync::watch;
 
 /// A future an [`Outputs`] method returns.
@@ -47,4 +48,31 @@ pub struct CellLink {
     /// The mobile base's latest state, on a cell with one.
     pub base_state: Option<watch::Receiver<Option<BaseState>>>,
     pub outputs: Arc<dyn Outputs>,
+    /// The id the next base move gets.
+    next_base_move: Arc<AtomicU64>,
+}
+
+impl CellLink {
+    /// A link to a cell's arm, detector and outputs, and to its mobile base's state if it has one.
+    pub fn new(
+        arm: ArmClient,
+        edges: watch::Receiver<Option<EdgeObservation>>,
+        base_state: Option<watch::Receiver<Option<BaseState>>>,
+        outputs: Arc<dyn Outputs>,
+    ) -> Self {
+        CellLink {
+            arm,
+            edges,
+            base_state,
+            outputs,
+            // Unique across runs of the service: a restarted kinematics must not send a move id
+            // the base already reports as done.
+            next_base_move: Arc::new(AtomicU64::new(edgetrace_bus::clock::now_ns() / 1000)),
+        }
+    }
+
+    /// A fresh base move id.
+    pub fn next_base_move_id(&self) -> u64 {
+        self.next_base_move.fetch_add(1, Ordering::Relaxed)
+    }
 }

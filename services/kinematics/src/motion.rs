@@ -4,18 +4,18 @@
 //! planned from a fresh observation and spliced on ([`crate::splice`]), so the tool keeps its
 //! speed from one stretch to the next.
 
+use crate::context::TraceContext;
 use crate::error::TraceError;
+use crate::link::CellLink;
 use crate::observe::HaltSwitch;
 use crate::progress::{self, Progress};
-use crate::splice::{self, Extension};
-use crate::tracer::Tracer;
+use crate::splice::{self, Along, Extension, InMotion};
 use edgetrace_arm_client::ArmError;
 use edgetrace_bus::clock;
 use edgetrace_planning::edge_map::EdgeMap;
 use edgetrace_planning::edge_trajectory;
-use edgetrace_planning::plan::{PlanError, ToolGeometry};
-use edgetrace_planning::region::Region;
-use edgetrace_proto::v1::{ArmStatus, JointTrajectory, TraceMode, TracePhase};
+use edgetrace_planning::plan::PlanError;
+use edgetrace_proto::v1::{ArmStatus, JointTrajectory, TracePhase};
 use edgetrace_robot::trajectory::Timed;
 use nalgebra::Vector3;
 use std::future::Future;
@@ -24,37 +24,8 @@ use std::time::{Duration, Instant};
 
 /// A motion that has not ended this long after its planned end is stopped, seconds.
 const OVERRUN_GRACE_S: f64 = 5.0;
-
-/// A trajectory the arm runs, as the commander knows it.
-#[derive(Clone)]
-pub struct InMotion {
-    pub id: u64,
-    /// Joints at time 0 of its clock, and its points on that clock.
-    pub start: Vec<f64>,
-    pub points: Timed,
-}
-
-impl InMotion {
-    /// When it ends on its own clock, seconds.
-    pub fn end_s(&self) -> f64 {
-        self.points.last().map_or(0.0, |p| p.0)
-    }
-}
-
-/// What a motion along the edge needs beyond its trajectory, to record the trace and to extend
-/// the motion while it runs.
-#[derive(Clone)]
-pub struct Along {
-    pub mode: TraceMode,
-    /// The tool speed held along the edge, m/s.
-    pub cruise_m_s: f64,
-    /// Why the latest plan stops before the edge does (reach), if it does: it is not extended.
-    pub cut_short: Option<PlanError>,
-    /// The edge seen so far from this base pose; each observation while moving is fused in.
-    pub map: EdgeMap,
-    /// The region the trace is limited to, base frame, if it is.
-    pub region: Option<Region>,
-}
+/// How long to wait for the arm's first state.
+const ARM_STATE_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// How a motion along the edge ended: the joints, why it stopped short, if it did, and the edge
 /// map with the observations made on the way.
@@ -68,41 +39,47 @@ pub struct AlongEnd {
 type Planning<'a> =
     Pin<Box<dyn Future<Output = Result<Option<Extension>, TraceError>> + Send + 'a>>;
 
+/// The arm's joints now, checked against the robot model.
+pub async fn current_joints(cx: &TraceContext, link: &CellLink) -> Result<Vec<f64>, TraceError> {
+    let state = link.arm.current(ARM_STATE_TIMEOUT).await?;
+    if state.positions.len() != cx.robot.dof() {
+        return Err(TraceError::JointCount {
+            reported: state.positions.len(),
+            robot: cx.robot.name.clone(),
+            dof: cx.robot.dof(),
+        });
+    }
+    Ok(state.positions)
+}
+
 /// Sends a joint move from where the arm is and follows it to its end.
 pub async fn execute(
-    tracer: &Tracer,
+    cx: &TraceContext,
+    link: &CellLink,
     points: &Timed,
     halt: &HaltSwitch,
     progress: &mut Progress,
-    geometry: &ToolGeometry<'_>,
 ) -> Result<Vec<f64>, TraceError> {
-    let start = tracer.current_joints().await?;
-    follow(
-        tracer,
-        start,
-        points.clone(),
-        None,
-        halt,
-        progress,
-        geometry,
-    )
-    .await
-    .map(|end| end.joints)
+    let start = current_joints(cx, link).await?;
+    follow(cx, link, start, points.clone(), None, halt, progress)
+        .await
+        .map(|end| end.joints)
 }
 
 /// Sends a trajectory and follows it to its end. Along the edge (`along`), it records the edge
 /// points the tool passes and, before the running trajectory ends, observes ahead and splices
 /// the continuation onto it.
 pub async fn follow(
-    tracer: &Tracer,
+    cx: &TraceContext,
+    link: &CellLink,
     start: Vec<f64>,
     points: Timed,
     mut along: Option<Along>,
     halt: &HaltSwitch,
     progress: &mut Progress,
-    geometry: &ToolGeometry<'_>,
 ) -> Result<AlongEnd, TraceError> {
-    let arm = &tracer.link.arm;
+    let arm = &link.arm;
+    let geometry = cx.geometry();
     if let Some(h) = halt.borrow().clone() {
         return Err(h.error());
     }
@@ -145,14 +122,14 @@ pub async fn follow(
                 let status = ArmStatus::try_from(state.status).unwrap_or(ArmStatus::Unspecified);
                 if let Some(a) = &along
                     && matches!(status, ArmStatus::Moving | ArmStatus::Idle)
-                    && let Some((axis, p)) = edge_trajectory::tool_axis_at(geometry, &state.positions)
+                    && let Some((axis, p)) = edge_trajectory::tool_axis_at(&geometry, &state.positions)
                 {
                     let fixed = geometry.tool_rotation * Vector3::z();
                     progress.tool_axis.record(&axis, &fixed, a.map.normal_at(&p).as_ref());
                     progress.record(progress.t_world_base * p);
                     if progress.report_due() {
                         let known = progress.known_length_m;
-                        progress::publish(tracer, TracePhase::Tracing, progress, known, "tracing").await;
+                        progress::publish(cx, link, TracePhase::Tracing, progress, known, "tracing").await;
                     }
                 }
                 match edgetrace_arm_client::ended(&state) {
@@ -184,8 +161,8 @@ pub async fn follow(
                     tried = running.id;
                     extending = true;
                     extension = Box::pin(splice::extend(
-                        tracer,
-                        geometry,
+                        cx,
+                        link,
                         running.clone(),
                         a.clone(),
                         halt.clone(),
@@ -221,5 +198,92 @@ pub async fn follow(
                 return Err(ArmError::Overran(running.id).into());
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::Halt;
+    use crate::scripted::{self, Script};
+    use edgetrace_robot::trajectory;
+    use tokio::sync::watch;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_joint_move_is_followed_to_its_end() {
+        let cell = scripted::cell(Script::default());
+        let (cx, link) = (&cell.context, &cell.link);
+        let (_switch, halt) = watch::channel(None);
+        let mut progress = Progress::start("job-1", None, cx.t_world_base);
+        let from = current_joints(cx, link).await.unwrap();
+        let mut to = from.clone();
+        to[0] += 0.2;
+        let points = trajectory::joint_move(&cx.robot, &from, &to, 1.0);
+        let end = execute(cx, link, &points, &halt, &mut progress)
+            .await
+            .unwrap();
+        let off = end
+            .iter()
+            .zip(&to)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(off < 1e-9, "ended {off} rad off the target");
+        assert!(progress.first_motion.is_some());
+        assert!(
+            progress.traced_world.is_empty(),
+            "a joint move traces nothing"
+        );
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_halted_motion_stops_the_arm_and_says_why() {
+        let cell = scripted::cell(Script::default());
+        let (cx, link) = (&cell.context, &cell.link);
+        let (_switch, halt) = watch::channel(Some(Halt::Cancelled));
+        let mut progress = Progress::start("job-1", None, cx.t_world_base);
+        let from = current_joints(cx, link).await.unwrap();
+        let mut to = from.clone();
+        to[0] += 0.2;
+        let points = trajectory::joint_move(&cx.robot, &from, &to, 1.0);
+        let error = execute(cx, link, &points, &halt, &mut progress)
+            .await
+            .unwrap_err();
+        assert!(matches!(error, TraceError::Cancelled), "{error}");
+        assert_eq!(
+            cell.seen.lock().trajectories(),
+            0,
+            "halted before it was sent"
+        );
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_arm_fault_ends_the_motion_with_the_arms_message() {
+        let cell = scripted::cell(Script {
+            fault_on_edge_after_s: Some((0.1, "joint 2: encoder lost")),
+            ..Script::default()
+        });
+        let (cx, link) = (&cell.context, &cell.link);
+        let (_switch, halt) = watch::channel(None);
+        let mut progress = Progress::start("job-1", None, cx.t_world_base);
+        // The scripted arm faults on the edge: put the tool on it first.
+        let from = current_joints(cx, link).await.unwrap();
+        let geometry = cx.geometry();
+        let on_edge = geometry
+            .solve(&nalgebra::Point3::from(scripted::EDGE_START), &from)
+            .unwrap();
+        let to_edge = trajectory::joint_move(&cx.robot, &from, &on_edge, 1.0);
+        execute(cx, link, &to_edge, &halt, &mut progress)
+            .await
+            .unwrap();
+        let mut away = on_edge.clone();
+        away[0] += 0.2;
+        let points = trajectory::joint_move(&cx.robot, &on_edge, &away, 0.2);
+        let error = execute(cx, link, &points, &halt, &mut progress)
+            .await
+            .unwrap_err();
+        assert!(
+            error.to_string().contains("joint 2: encoder lost"),
+            "{error}"
+        );
     }
 }

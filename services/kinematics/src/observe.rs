@@ -2,7 +2,7 @@
 //! job's method, tolerating a few "no edge" reports; and reading its surface normals.
 
 use crate::error::{Halt, Stuck, TraceError};
-use crate::tracer::Tracer;
+use crate::link::CellLink;
 use edgetrace_planning::edge_map::SurfaceNormals;
 use edgetrace_proto::point_from_vec3;
 use edgetrace_proto::v1::{EdgeObservation, TraceMode};
@@ -20,14 +20,14 @@ pub type HaltSwitch = watch::Receiver<Option<Halt>>;
 
 /// The first edge observation by `method` of a frame captured after `after_ns`.
 pub async fn observe(
-    tracer: &Tracer,
+    link: &CellLink,
     method: TraceMode,
     after_ns: u64,
     halt: &HaltSwitch,
 ) -> Result<EdgeObservation, TraceError> {
     let deadline = Instant::now() + OBSERVATION_TIMEOUT;
     let mut errors: Vec<String> = Vec::new();
-    let mut edges = tracer.link.edges.clone();
+    let mut edges = link.edges.clone();
     let mut halt = halt.clone();
     loop {
         if let Some(h) = halt.borrow_and_update().clone() {
@@ -87,4 +87,67 @@ pub fn normals(observation: &EdgeObservation, seen: &[Point3<f64>]) -> SurfaceNo
         .map(|n| point_from_vec3(n).coords)
         .collect();
     SurfaceNormals::new(seen, &normals)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scripted::{self, Script};
+    use edgetrace_proto::v1::Header as MessageHeader;
+    use edgetrace_proto::vec3_from_point;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_observation_is_of_a_frame_captured_after_the_moment_asked() {
+        let cell = scripted::cell(Script::default());
+        let (_switch, halt) = watch::channel(None);
+        let after = edgetrace_bus::clock::now_ns();
+        let observation = observe(&cell.link, TraceMode::Acute, after, &halt)
+            .await
+            .unwrap();
+        assert!(captured_ns(&observation) > after);
+        assert!(observation.points_base.len() >= 2);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_halt_ends_the_wait_with_its_reason() {
+        let cell = scripted::cell(Script {
+            silent_detector: true,
+            ..Script::default()
+        });
+        let (switch, halt) = watch::channel(None);
+        let waiting = {
+            let link = cell.link.clone();
+            tokio::spawn(async move { observe(&link, TraceMode::Acute, 0, &halt).await })
+        };
+        switch.send_replace(Some(Halt::Cancelled));
+        let error = tokio::time::timeout(Duration::from_secs(2), waiting)
+            .await
+            .expect("the halt ended the wait at once")
+            .unwrap()
+            .unwrap_err();
+        assert!(matches!(error, TraceError::Cancelled), "{error}");
+    }
+
+    #[test]
+    fn normals_are_read_only_when_there_is_one_per_point() {
+        let seen = [Point3::new(0.5, 0.0, 0.2), Point3::new(0.5, 0.01, 0.2)];
+        let observation = EdgeObservation {
+            header: Some(MessageHeader {
+                stamp_ns: 42,
+                ..Default::default()
+            }),
+            points_base: seen.iter().map(vec3_from_point).collect(),
+            normals_base: vec![vec3_from_point(&Point3::new(-1.0, 0.0, 0.0)); 2],
+            ..Default::default()
+        };
+        assert_eq!(captured_ns(&observation), 42);
+        assert_eq!(points(&observation), seen);
+        let normal = normals(&observation, &seen).near(&seen[0]).unwrap();
+        assert!((normal - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
+        let one_short = EdgeObservation {
+            normals_base: observation.normals_base[..1].to_vec(),
+            ..observation
+        };
+        assert!(normals(&one_short, &seen).near(&seen[0]).is_none());
+    }
 }

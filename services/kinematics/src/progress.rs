@@ -2,8 +2,9 @@
 //! is reported: `trace/progress` at least every [`PROGRESS_PERIOD`] while the tool moves along
 //! the edge, and the job's [`TraceResult`] at its end.
 
+use crate::context::TraceContext;
 use crate::error::TraceError;
-use crate::tracer::Tracer;
+use crate::link::CellLink;
 use edgetrace_planning::path;
 use edgetrace_planning::tool_axis::AxisAngles;
 use edgetrace_proto::v1::{ArmState, TracePhase, TraceProgress, TraceResult};
@@ -91,7 +92,7 @@ impl Progress {
     /// counted during it (`arm`: its state at the end).
     pub fn result(
         &self,
-        tracer: &Tracer,
+        cx: &TraceContext,
         outcome: Result<(), TraceError>,
         arm: Option<&ArmState>,
     ) -> TraceResult {
@@ -102,7 +103,7 @@ impl Progress {
         let edge_time = self.edge_time.as_secs_f64();
         let since_start = |t: Option<Instant>| t.map_or(0.0, |t| (t - self.started).as_secs_f64());
         TraceResult {
-            header: Some(tracer.header.now()),
+            header: Some(cx.header.now()),
             job_id: self.job.clone(),
             success: outcome.is_ok(),
             reason: outcome.err().map(|e| e.to_string()).unwrap_or_default(),
@@ -133,7 +134,8 @@ fn limit_refusals(state: &ArmState) -> u64 {
 
 /// Publishes the trace's progress: what is traced of the `known_length` (metres) so far.
 pub async fn publish(
-    tracer: &Tracer,
+    cx: &TraceContext,
+    link: &CellLink,
     phase: TracePhase,
     progress: &mut Progress,
     known_length: f64,
@@ -146,7 +148,7 @@ pub async fn publish(
         0.0
     };
     let report = TraceProgress {
-        header: Some(tracer.header.now()),
+        header: Some(cx.header.now()),
         job_id: progress.job.clone(),
         phase: phase as i32,
         traced_length_m: traced,
@@ -159,7 +161,105 @@ pub async fn publish(
         message: message.to_string(),
     };
     progress.last_report = Instant::now();
-    if let Err(e) = tracer.link.outputs.progress(report).await {
+    if let Err(e) = link.outputs.progress(report).await {
         tracing::warn!("publishing progress: {e}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scripted::{self, Script};
+
+    #[test]
+    fn points_closer_than_the_spacing_are_not_recorded_and_the_length_adds_up() {
+        let mut progress = Progress::start("job-1", None, Isometry3::identity());
+        for i in 0..=100 {
+            // 0.12 mm apart: only every fifth is 0.5 mm or more from the last recorded.
+            progress.record(Point3::new(0.0, f64::from(i) * 1.2e-4, 0.0));
+        }
+        assert_eq!(progress.traced_world.len(), 21);
+        assert!((progress.traced_m() - 0.012).abs() < 1e-12);
+    }
+
+    #[tokio::test]
+    async fn progress_is_a_fraction_of_the_known_length_and_all_of_it_when_finishing() {
+        let cell = scripted::cell(Script::default());
+        let (cx, link) = (&cell.context, &cell.link);
+        let mut progress = Progress::start("job-1", None, Isometry3::identity());
+        progress.record(Point3::origin());
+        progress.record(Point3::new(0.0, 0.1, 0.0));
+        publish(cx, link, TracePhase::Tracing, &mut progress, 0.4, "tracing").await;
+        publish(
+            cx,
+            link,
+            TracePhase::Tracing,
+            &mut progress,
+            0.05,
+            "seen less than traced",
+        )
+        .await;
+        publish(
+            cx,
+            link,
+            TracePhase::Tracing,
+            &mut progress,
+            0.0,
+            "nothing known",
+        )
+        .await;
+        publish(
+            cx,
+            link,
+            TracePhase::Finishing,
+            &mut progress,
+            0.4,
+            "edge ended",
+        )
+        .await;
+        let fractions: Vec<f64> = cell
+            .seen
+            .lock()
+            .progress
+            .iter()
+            .map(|p| p.fraction)
+            .collect();
+        assert_eq!(fractions, [0.25, 1.0, 0.0, 1.0]);
+        assert!(
+            cell.seen
+                .lock()
+                .progress
+                .iter()
+                .all(|p| p.job_id == "job-1")
+        );
+    }
+
+    #[test]
+    fn the_result_counts_only_the_limit_refusals_made_during_the_trace() {
+        let cx = scripted::context();
+        let before = ArmState {
+            rejected_velocity: 2,
+            rejected_commands: 3,
+            ..Default::default()
+        };
+        let mut progress = Progress::start("job-1", Some(&before), Isometry3::identity());
+        progress.record(Point3::origin());
+        progress.record(Point3::new(0.05, 0.0, 0.0));
+        progress.edge_time = Duration::from_secs(2);
+        let after = ArmState {
+            rejected_velocity: 3,
+            rejected_acceleration: 1,
+            rejected_commands: 5,
+            ..Default::default()
+        };
+        let failed = progress.result(&cx, Err(TraceError::Cancelled), Some(&after));
+        assert!(!failed.success);
+        assert_eq!(failed.reason, TraceError::Cancelled.to_string());
+        assert_eq!(failed.limit_violations, 2);
+        assert_eq!(failed.rejected_commands, 5);
+        assert!((failed.tool_speed_m_s - 0.025).abs() < 1e-12);
+        assert_eq!(failed.traced_world.len(), 2);
+        let done = progress.result(&cx, Ok(()), None);
+        assert!(done.success && done.reason.is_empty());
     }
 }

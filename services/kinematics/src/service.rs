@@ -4,6 +4,7 @@
 //! and on shutdown stops the arm, ends the running job and closes the session.
 
 use crate::base_moves;
+use crate::context::TraceContext;
 use crate::error::Halt;
 use crate::job::Jobs;
 use crate::link::{CellLink, OutputError, OutputFuture, Outputs};
@@ -27,7 +28,6 @@ use nalgebra::{Isometry3, Vector3};
 use parking_lot::Mutex;
 use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::AtomicU64;
 use std::time::Duration;
 use tokio::sync::watch;
 
@@ -83,13 +83,14 @@ pub async fn serve(bus: Bus, config: KinematicsConfig, shutdown: Shutdown) -> an
     let book = Arc::new(Mutex::new(StatusBook::default()));
     let tracer = Arc::new(Tracer {
         link: link_on_bus(&bus, config.base.is_some(), book.clone()).await?,
-        robot: config.robot,
-        settings: config.settings,
-        base: config.base,
-        t_world_base: config.t_world_base,
-        t_flange_tool: config.t_flange_tool,
-        header: Header::new(&cell),
-        next_base_move: AtomicU64::new(1),
+        context: TraceContext {
+            robot: config.robot,
+            settings: config.settings,
+            base: config.base,
+            t_world_base: config.t_world_base,
+            t_flange_tool: config.t_flange_tool,
+            header: Header::new(&cell),
+        },
     });
     let jobs = Jobs::new(
         tracer.clone(),
@@ -100,9 +101,9 @@ pub async fn serve(bus: Bus, config: KinematicsConfig, shutdown: Shutdown) -> an
     let cancel = bus.queryable(keys::trace_cancel(&cell)).await?;
     let status = bus.queryable(keys::trace_status(&cell)).await?;
     let info = bus.queryable(keys::cell_info(&cell)).await?;
-    let lost_after = Duration::from_secs_f64(tracer.settings.service_lost_after_s);
+    let lost_after = Duration::from_secs_f64(tracer.context.settings.service_lost_after_s);
     let watching = tokio::spawn(liveness::watch(bus.clone(), jobs.clone(), lost_after));
-    tracing::info!(%cell, robot = %tracer.robot.name, "kinematics running");
+    tracing::info!(%cell, robot = %tracer.context.robot.name, "kinematics running");
 
     loop {
         tokio::select! {
@@ -179,17 +180,17 @@ async fn link_on_bus(
             tx.send_replace(Some(o));
         }
     });
-    Ok(CellLink {
-        arm: ArmClient::on_bus(bus).await?,
+    Ok(CellLink::new(
+        ArmClient::on_bus(bus).await?,
         edges,
         base_state,
-        outputs: Arc::new(BusOutputs {
+        Arc::new(BusOutputs {
             bus: bus.clone(),
             progress: bus.publisher_latest(keys::trace_progress(&cell)).await?,
             base_commands,
             book,
         }),
-    })
+    ))
 }
 
 /// The tracer's outputs on the bus; progress is also kept for `trace/status`.
@@ -251,27 +252,28 @@ impl Outputs for BusOutputs {
 /// base), the sphere edge points must lie in (world frame; the tool pointing as at the
 /// observation pose), and how far a mobile base travels.
 async fn cell_info(tracer: &Tracer, cell: &str) -> CellInfo {
-    let t_world_base = match &tracer.base {
-        Some(_) => base_moves::estimate(tracer, &Correction::identity())
+    let cx = &tracer.context;
+    let t_world_base = match &cx.base {
+        Some(_) => base_moves::estimate(cx, &tracer.link, &Correction::identity())
             .await
-            .unwrap_or(tracer.t_world_base),
-        None => tracer.t_world_base,
+            .unwrap_or(cx.t_world_base),
+        None => cx.t_world_base,
     };
-    let tool_axis = tracer.settings.observation_tool_pose.isometry().rotation * Vector3::z();
+    let tool_axis = cx.settings.observation_tool_pose.isometry().rotation * Vector3::z();
     let (centre, reach) = region::edge_reach(
-        &tracer.robot,
-        &tracer.t_flange_tool,
-        tracer.settings.standoff_m,
+        &cx.robot,
+        &cx.t_flange_tool,
+        cx.settings.standoff_m,
         &tool_axis,
     );
     CellInfo {
         cell_id: cell.to_string(),
-        robot_model: tracer.robot.name.clone(),
+        robot_model: cx.robot.name.clone(),
         t_world_base: Some(pose_from_isometry(&t_world_base)),
         shoulder_world: Some(vec3_from_point(&(t_world_base * centre))),
         edge_reach_m: reach,
-        mobile: tracer.base.is_some(),
-        travel_m: tracer
+        mobile: cx.base.is_some(),
+        travel_m: cx
             .base
             .as_ref()
             .map_or(0.0, |b| b.max_move_m * f64::from(b.max_moves)),

@@ -3,15 +3,17 @@
 //! continuation of the running trajectory (`continues_trajectory_id`, `splice_at_s`), so the
 //! tool does not stop between stretches.
 
+use crate::context::TraceContext;
 use crate::error::{Stuck, TraceError};
-use crate::motion::{Along, InMotion};
+use crate::link::CellLink;
 use crate::observe::{self, HaltSwitch};
-use crate::tracer::Tracer;
 use edgetrace_bus::clock;
-use edgetrace_planning::plan::ToolGeometry;
+use edgetrace_planning::edge_map::EdgeMap;
+use edgetrace_planning::plan::PlanError;
+use edgetrace_planning::region::Region;
 use edgetrace_planning::{edge_trajectory, path};
-use edgetrace_proto::v1::JointTrajectory;
-use edgetrace_robot::trajectory::{self, StartState};
+use edgetrace_proto::v1::{JointTrajectory, TraceMode};
+use edgetrace_robot::trajectory::{self, StartState, Timed};
 use nalgebra::{Point3, Vector3};
 use std::time::Instant;
 
@@ -35,6 +37,37 @@ const JOIN_BLEND_M: f64 = 0.03;
 /// Smoothing of the pixel staircase: neighbours averaged each side.
 pub const SMOOTHING_HALF_WINDOW: usize = 4;
 
+/// A trajectory the arm runs, as the commander knows it.
+#[derive(Clone)]
+pub struct InMotion {
+    pub id: u64,
+    /// Joints at time 0 of its clock, and its points on that clock.
+    pub start: Vec<f64>,
+    pub points: Timed,
+}
+
+impl InMotion {
+    /// When it ends on its own clock, seconds.
+    pub fn end_s(&self) -> f64 {
+        self.points.last().map_or(0.0, |p| p.0)
+    }
+}
+
+/// What a motion along the edge needs beyond its trajectory, to record the trace and to extend
+/// the motion while it runs.
+#[derive(Clone)]
+pub struct Along {
+    pub mode: TraceMode,
+    /// The tool speed held along the edge, m/s.
+    pub cruise_m_s: f64,
+    /// Why the latest plan stops before the edge does (reach), if it does: it is not extended.
+    pub cut_short: Option<PlanError>,
+    /// The edge seen so far from this base pose; each observation while moving is fused in.
+    pub map: EdgeMap,
+    /// The region the trace is limited to, base frame, if it is.
+    pub region: Option<Region>,
+}
+
 /// A continuation spliced onto the running trajectory.
 pub struct Extension {
     pub running: InMotion,
@@ -52,15 +85,16 @@ pub fn lead_s(speed: f64) -> f64 {
 /// [`lead_s`] ahead of the arm; `None` when there is nothing to continue with (the edge ends,
 /// the view is lost, the continuation would break a limit), so the running stretch ends.
 pub async fn extend(
-    tracer: &Tracer,
-    geometry: &ToolGeometry<'_>,
+    cx: &TraceContext,
+    link: &CellLink,
     running: InMotion,
     along: Along,
     halt: HaltSwitch,
 ) -> Result<Option<Extension>, TraceError> {
-    let settings = &tracer.settings;
+    let settings = &cx.settings;
+    let geometry = cx.geometry();
     let started = Instant::now();
-    let observation = observe::observe(tracer, along.mode, clock::now_ns(), &halt).await?;
+    let observation = observe::observe(link, along.mode, clock::now_ns(), &halt).await?;
     let seen = observe::points(&observation);
     let normals = observe::normals(&observation, &seen);
     let mut map = along.map.clone();
@@ -73,8 +107,7 @@ pub async fn extend(
         None => (map.points().to_vec(), false),
     };
     let ends_at_border = observation.ends_at_border && !ends_here;
-    let t_now = tracer
-        .link
+    let t_now = link
         .arm
         .latest()
         .filter(|s| s.trajectory_id == running.id)
@@ -136,7 +169,7 @@ pub async fn extend(
     // arm state) to another thread meanwhile.
     let planned = tokio::task::block_in_place(|| {
         edge_trajectory::continue_along_edge_or_fixed(
-            geometry,
+            &geometry,
             start,
             &stretch,
             &normal_at,
@@ -151,7 +184,7 @@ pub async fn extend(
             return Ok(None);
         }
     };
-    let arm = &tracer.link.arm;
+    let arm = &link.arm;
     let id = arm.next_id();
     arm.send_trajectory(
         JointTrajectory {
@@ -184,4 +217,34 @@ pub async fn extend(
         },
         seen_ahead_m: remaining,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_splice_lead_is_the_distance_seen_ahead_within_its_bounds() {
+        // Slow: the longest lead, 0.5 s.
+        assert_eq!(lead_s(0.01), MAX_SPLICE_LEAD_S);
+        // 30 mm at 0.075 m/s: 0.4 s.
+        assert!((lead_s(0.075) - 0.4).abs() < 1e-12);
+        // Fast: never under the time a loaded host takes to plan.
+        assert_eq!(lead_s(0.5), MIN_SPLICE_LEAD_S);
+    }
+
+    #[test]
+    fn a_motion_ends_at_its_last_point() {
+        let motion = InMotion {
+            id: 7,
+            start: vec![0.0; 6],
+            points: vec![(0.5, vec![0.1; 6]), (1.25, vec![0.2; 6])],
+        };
+        assert_eq!(motion.end_s(), 1.25);
+        let empty = InMotion {
+            points: Vec::new(),
+            ..motion
+        };
+        assert_eq!(empty.end_s(), 0.0);
+    }
 }
