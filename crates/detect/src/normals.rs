@@ -4,10 +4,14 @@
 //! then the normals are averaged along the edge. The robot's tool axis follows them.
 //!
 //! Most of a frame's edge was in the frame before (the camera moves a millimetre or so a
-//! frame), and a surface's normal does not depend on where it is seen from: a [`NormalCache`]
-//! keeps the planes found in the last [`REUSE_FRAMES`] frames by where they lie in the arm's
-//! base frame, one per [`CACHE_CELL_M`] cube, and a sample that falls in a cube with a plane
-//! takes it instead of fitting its own. That is also one plane per cube within a frame.
+//! frame while it traces), and a surface's normal does not depend on where it is seen from: a
+//! [`NormalCache`] keeps the planes found in the last [`REUSE_FRAMES`] frames by where they lie
+//! in the arm's base frame, one per [`CACHE_CELL_M`] cube, and a sample that falls in a cube
+//! with a plane takes it instead of fitting its own. That is also one plane per cube within a
+//! frame. Which plane is dominant beside an edge does depend on the view, though (from above,
+//! the top face of a plate; from the front, its front face): a plane found from a camera pose
+//! more than [`REUSE_CAMERA_M`] or [`REUSE_CAMERA_RAD`] from the current one is not reused, so
+//! the frames of a fast move (the approach to the observation pose) leave nothing behind.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use std::collections::HashMap;
@@ -37,11 +41,26 @@ pub const CACHE_CELL_M: f64 = 0.004;
 /// planes wrong until they age out, while the tracer waits for the move to end anyway.
 pub const REUSE_FRAMES: u64 = 15;
 
-/// The planes of the last [`REUSE_FRAMES`] frames, by the base-frame cube they lie in.
+/// A plane is reused only while the camera is within this distance of where it was found (m)...
+pub const REUSE_CAMERA_M: f64 = 0.05;
+/// ...and its optical axis within this angle of the one it was found with (rad, 3°).
+pub const REUSE_CAMERA_RAD: f64 = 3.0 * std::f64::consts::PI / 180.0;
+
+/// A plane found beside an edge: its base-frame normal, the frame it was found in and the
+/// camera it was found from (base frame).
+#[derive(Debug, Clone, Copy)]
+struct Found {
+    normal: Vector3<f64>,
+    frame: u64,
+    camera: Point3<f64>,
+    axis: Vector3<f64>,
+}
+
+/// The planes of the last [`REUSE_FRAMES`] frames found from near the current camera pose, by
+/// the base-frame cube they lie in.
 #[derive(Debug, Default)]
 pub struct NormalCache {
-    /// Per cube: the base-frame normal and the frame it was found in.
-    planes: HashMap<[i64; 3], (Vector3<f64>, u64)>,
+    planes: HashMap<[i64; 3], Found>,
     frame: u64,
     /// Samples that reused a plane, and samples in all, since the cache was made.
     pub reused: u64,
@@ -49,11 +68,25 @@ pub struct NormalCache {
 }
 
 impl NormalCache {
-    /// Starts the next frame: planes older than [`REUSE_FRAMES`] are dropped.
-    fn next_frame(&mut self) {
+    /// Starts the next frame, taken from `t_base_camera`: planes older than [`REUSE_FRAMES`]
+    /// or found from a camera pose too far from this one are dropped.
+    fn next_frame(&mut self, t_base_camera: &Isometry3<f64>) {
         self.frame += 1;
         let oldest = self.frame.saturating_sub(REUSE_FRAMES);
-        self.planes.retain(|_, (_, found)| *found > oldest);
+        let (camera, axis) = Self::camera(t_base_camera);
+        self.planes.retain(|_, found| {
+            found.frame > oldest
+                && (found.camera - camera).norm() <= REUSE_CAMERA_M
+                && found.axis.angle(&axis) <= REUSE_CAMERA_RAD
+        });
+    }
+
+    /// The camera's position and optical axis, base frame.
+    fn camera(t_base_camera: &Isometry3<f64>) -> (Point3<f64>, Vector3<f64>) {
+        (
+            Point3::from(t_base_camera.translation.vector),
+            t_base_camera.rotation * Vector3::z(),
+        )
     }
 
     fn cube(p: &Point3<f64>) -> [i64; 3] {
@@ -81,20 +114,27 @@ pub(crate) fn surface_normals(
     cache: &mut NormalCache,
 ) -> Option<Vec<Vector3<f64>>> {
     let mut rng = SplitMix64::new(0x006e_6f72_6d61_6c73);
-    cache.next_frame();
+    cache.next_frame(t_base_camera);
     let rotation = t_base_camera.rotation;
+    let (camera, axis) = NormalCache::camera(t_base_camera);
     let sampled: Vec<(usize, Option<Vector3<f64>>)> = (0..pixels.len())
         .step_by(SAMPLE_STRIDE)
         .map(|i| {
             cache.sampled += 1;
             let cube = NormalCache::cube(&(t_base_camera * points[i]));
-            if let Some((normal_base, _)) = cache.planes.get(&cube) {
+            if let Some(found) = cache.planes.get(&cube) {
                 cache.reused += 1;
-                return (i, Some(rotation.inverse_transform_vector(normal_base)));
+                return (i, Some(rotation.inverse_transform_vector(&found.normal)));
             }
             let normal = normal_at(pixels[i], &points[i], depth, scale, &deproject, &mut rng);
             if let Some(n) = normal {
-                cache.planes.insert(cube, (rotation * n, cache.frame));
+                let found = Found {
+                    normal: rotation * n,
+                    frame: cache.frame,
+                    camera,
+                    axis,
+                };
+                cache.planes.insert(cube, found);
             }
             (i, normal)
         })
@@ -278,6 +318,36 @@ mod tests {
         }
         normals(&mut cache);
         assert_eq!(cache.sampled - cache.reused, 2 * fitted, "fitted afresh");
+    }
+
+    #[test]
+    fn planes_found_from_a_camera_far_from_this_one_are_fitted_afresh() {
+        let tilt = 25f64.to_radians();
+        let data = tilted_face(0.6, tilt, 50);
+        let depth = DepthMap {
+            width: W,
+            height: H,
+            data: &data,
+        };
+        let (pixels, points) = edge_along_row_50(&data);
+        let pose = Isometry3::new(Vector3::new(0.3, -0.1, 0.5), Vector3::z() * 0.7);
+        // The same base-frame edge seen from the camera moved by `moved` (its own frame).
+        let fitted_from = |moved: Isometry3<f64>| {
+            let mut cache = NormalCache::default();
+            surface_normals(&pixels, &points, &depth, 0.001, pinhole, &pose, &mut cache);
+            let fitted = cache.sampled - cache.reused;
+            let seen: Vec<Point3<f64>> = points.iter().map(|p| moved.inverse() * p).collect();
+            let there = pose * moved;
+            surface_normals(&pixels, &seen, &depth, 0.001, pinhole, &there, &mut cache);
+            (cache.sampled - cache.reused - fitted, fitted)
+        };
+        let (near, _) = fitted_from(Isometry3::translation(0.01, 0.0, 0.0));
+        assert_eq!(near, 0, "1 cm along: every plane is reused");
+        let (far, fitted) = fitted_from(Isometry3::translation(0.06, 0.0, 0.0));
+        assert_eq!(far, fitted, "6 cm along: every plane is fitted afresh");
+        let turned = Isometry3::rotation(Vector3::x() * 4f64.to_radians());
+        let (turned, fitted) = fitted_from(turned);
+        assert_eq!(turned, fitted, "turned 4°: every plane is fitted afresh");
     }
 
     #[test]
