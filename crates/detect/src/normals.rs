@@ -256,20 +256,44 @@ mod tests {
         (pixels, points)
     }
 
+    /// A face tilted 25° above image row 50 at 0.6 m, the far wall below, and its edge.
+    struct Face {
+        tilt: f64,
+        data: Vec<u16>,
+        pixels: Vec<[u32; 2]>,
+        points: Vec<Point3<f64>>,
+    }
+
+    impl Face {
+        fn new() -> Self {
+            let tilt = 25f64.to_radians();
+            let data = tilted_face(0.6, tilt, 50);
+            let (pixels, points) = edge_along_row_50(&data);
+            Self {
+                tilt,
+                data,
+                pixels,
+                points,
+            }
+        }
+
+        fn depth(&self) -> DepthMap<'_> {
+            DepthMap {
+                width: W,
+                height: H,
+                data: &self.data,
+            }
+        }
+    }
+
     #[test]
     fn the_face_beside_an_edge_gives_its_normal_towards_the_camera() {
-        let tilt = 25f64.to_radians();
-        let data = tilted_face(0.6, tilt, 50);
-        let depth = DepthMap {
-            width: W,
-            height: H,
-            data: &data,
-        };
-        let (pixels, points) = edge_along_row_50(&data);
+        let face = Face::new();
+        let (tilt, depth, pixels, points) = (face.tilt, face.depth(), &face.pixels, &face.points);
         let mut cache = NormalCache::default();
         let identity = Isometry3::identity();
         let normals = surface_normals(
-            &pixels, &points, &depth, 0.001, pinhole, &identity, &mut cache,
+            pixels, points, &depth, 0.001, pinhole, &identity, &mut cache,
         )
         .unwrap();
         assert_eq!(normals.len(), pixels.len());
@@ -283,20 +307,14 @@ mod tests {
 
     #[test]
     fn planes_are_reused_across_frames_in_the_base_frame_until_they_age_out() {
-        let tilt = 25f64.to_radians();
-        let data = tilted_face(0.6, tilt, 50);
-        let depth = DepthMap {
-            width: W,
-            height: H,
-            data: &data,
-        };
-        let (pixels, points) = edge_along_row_50(&data);
+        let face = Face::new();
+        let (tilt, depth, pixels, points) = (face.tilt, face.depth(), &face.pixels, &face.points);
         // A camera turned about the base's z axis: reused planes come back in its frame.
         let pose = Isometry3::new(Vector3::new(0.3, -0.1, 0.5), Vector3::z() * 0.7);
         let truth = Vector3::new(0.0, -tilt.sin(), -tilt.cos());
         let mut cache = NormalCache::default();
         let normals = |cache: &mut NormalCache| {
-            surface_normals(&pixels, &points, &depth, 0.001, pinhole, &pose, cache).unwrap()
+            surface_normals(pixels, points, &depth, 0.001, pinhole, &pose, cache).unwrap()
         };
         let first = normals(&mut cache);
         let fitted = cache.sampled - cache.reused;
@@ -322,23 +340,17 @@ mod tests {
 
     #[test]
     fn planes_found_from_a_camera_far_from_this_one_are_fitted_afresh() {
-        let tilt = 25f64.to_radians();
-        let data = tilted_face(0.6, tilt, 50);
-        let depth = DepthMap {
-            width: W,
-            height: H,
-            data: &data,
-        };
-        let (pixels, points) = edge_along_row_50(&data);
+        let face = Face::new();
+        let (depth, pixels, points) = (face.depth(), &face.pixels, &face.points);
         let pose = Isometry3::new(Vector3::new(0.3, -0.1, 0.5), Vector3::z() * 0.7);
         // The same base-frame edge seen from the camera moved by `moved` (its own frame).
         let fitted_from = |moved: Isometry3<f64>| {
             let mut cache = NormalCache::default();
-            surface_normals(&pixels, &points, &depth, 0.001, pinhole, &pose, &mut cache);
+            surface_normals(pixels, points, &depth, 0.001, pinhole, &pose, &mut cache);
             let fitted = cache.sampled - cache.reused;
             let seen: Vec<Point3<f64>> = points.iter().map(|p| moved.inverse() * p).collect();
             let there = pose * moved;
-            surface_normals(&pixels, &seen, &depth, 0.001, pinhole, &there, &mut cache);
+            surface_normals(pixels, &seen, &depth, 0.001, pinhole, &there, &mut cache);
             (cache.sampled - cache.reused - fitted, fitted)
         };
         let (near, _) = fitted_from(Isometry3::translation(0.01, 0.0, 0.0));

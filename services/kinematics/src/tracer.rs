@@ -483,6 +483,30 @@ mod tests {
         approach(cx, link, q, halt, progress).await.unwrap()
     }
 
+    /// The first look of a trace on a cell scripted by `script`, limited to `region`: the
+    /// view and the walk after it.
+    async fn first_look(
+        script: Script,
+        region: Option<&Region>,
+    ) -> (Result<View, TraceError>, Walk, Progress) {
+        let (_switch, halt) = watch::channel(None);
+        let cell = scripted::cell(script);
+        let mut progress = progress(&cell);
+        let mut walk = at_the_observation_pose(&cell, &halt, &mut progress).await;
+        let (cx, link) = (&cell.context, &cell.link);
+        let view = look(
+            cx,
+            link,
+            TraceMode::Acute,
+            region,
+            &halt,
+            &mut progress,
+            &mut walk,
+        )
+        .await;
+        (view, walk, progress)
+    }
+
     /// Runs a whole trace on `cell`; `halt` ends it from outside.
     async fn trace_on(cell: &Scripted, halt: HaltSwitch) -> TraceResult {
         tokio::time::timeout(
@@ -564,22 +588,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_look_from_the_observation_pose_sees_the_edge_from_its_start() {
-        let (_switch, halt) = watch::channel(None);
-        let cell = scripted::cell(Script::default());
-        let mut progress = progress(&cell);
-        let mut walk = at_the_observation_pose(&cell, &halt, &mut progress).await;
-        let view = look(
-            &cell.context,
-            &cell.link,
-            TraceMode::Acute,
-            None,
-            &halt,
-            &mut progress,
-            &mut walk,
-        )
-        .await
-        .unwrap();
-        let View::Ahead(ahead) = view else {
+        let (view, walk, progress) = first_look(Script::default(), None).await;
+        let View::Ahead(ahead) = view.unwrap() else {
             panic!("no edge ahead")
         };
         let first = ahead.points[0];
@@ -601,26 +611,12 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_look_whose_region_is_out_of_view_fails_saying_so() {
-        let (_switch, halt) = watch::channel(None);
-        let cell = scripted::cell(Script::default());
-        let mut progress = progress(&cell);
-        let mut walk = at_the_observation_pose(&cell, &halt, &mut progress).await;
         let far = Region {
             start: Point3::new(0.5, -0.6, 0.22),
             end: Point3::new(0.5, -0.8, 0.22),
         };
-        let error = look(
-            &cell.context,
-            &cell.link,
-            TraceMode::Acute,
-            Some(&far),
-            &halt,
-            &mut progress,
-            &mut walk,
-        )
-        .await
-        .err()
-        .expect("the region is not in view");
+        let (view, _, _) = first_look(Script::default(), Some(&far)).await;
+        let error = view.err().expect("the region is not in view");
         assert!(
             matches!(error, TraceError::Stuck(Stuck::RegionNotInView)),
             "{error}"
@@ -629,25 +625,12 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_look_at_frames_the_detector_finds_no_edge_in_fails_with_its_reason() {
-        let (_switch, halt) = watch::channel(None);
-        let cell = scripted::cell(Script {
+        let script = Script {
             detector_error: Some("the depth frame has holes"),
             ..Script::default()
-        });
-        let mut progress = progress(&cell);
-        let mut walk = at_the_observation_pose(&cell, &halt, &mut progress).await;
-        let error = look(
-            &cell.context,
-            &cell.link,
-            TraceMode::Acute,
-            None,
-            &halt,
-            &mut progress,
-            &mut walk,
-        )
-        .await
-        .err()
-        .expect("no edge");
+        };
+        let (view, _, _) = first_look(script, None).await;
+        let error = view.err().expect("no edge");
         assert!(
             matches!(&error, TraceError::NoEdgeInView { reason } if reason == "the depth frame has holes"),
             "{error}"
