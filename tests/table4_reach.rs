@@ -149,7 +149,9 @@ async fn edges_out_of_reach_are_refused_before_motion_or_reached_by_moving_the_b
         assert_eq!(job["state"], "failed", "{job}");
         let error = job["error"].as_str().unwrap();
         assert!(
-            error.contains("base: move 1 refused") && error.contains("longest move 0.050 m"),
+            error.contains("base: move ")
+                && error.contains(" refused: the goal is")
+                && error.contains("longest move 0.050 m"),
             "{error}"
         );
         eprintln!(
