@@ -798,10 +798,15 @@ mod tests {
             ..Default::default()
         };
         let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-        // Forged first, then the real key, over and over until the real one arrives: whatever
-        // came through before it must be the real one.
-        let exact = loop {
-            assert!(tokio::time::Instant::now() < deadline, "nothing arrived");
+        // Forged first, then the real keys, over and over until both real ones have arrived
+        // (the raw session learns of each subscription on its own time): whatever came
+        // through before them must be the real ones.
+        let (mut exact, mut first) = (None, None);
+        while exact.is_none() || first.is_none() {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "within 20 s: arm command {exact:?}, trace result {first:?}"
+            );
             for forged in [
                 "edgetrace/cell/cell-1/arm/comm$*",
                 "edgetrace/cell/cell-1/*/command",
@@ -829,14 +834,20 @@ mod tests {
             )
             .await
             .unwrap();
-            if let Ok(command) =
-                tokio::time::timeout(Duration::from_millis(300), commands.recv()).await
+            let wait = Duration::from_millis(300);
+            if exact.is_none()
+                && let Ok(command) = tokio::time::timeout(wait, commands.recv()).await
             {
-                break command.unwrap();
+                exact = Some(command.unwrap());
             }
-        };
+            if first.is_none()
+                && let Ok(received) = tokio::time::timeout(wait, every.recv_from_cell()).await
+            {
+                first = Some(received.unwrap());
+            }
+        }
+        let (exact, (from, first)) = (exact.unwrap(), first.unwrap());
         assert_eq!(exact.command, stop("real").command);
-        let (from, first) = every.recv_from_cell().await.unwrap();
         assert_eq!((from.as_str(), first.job_id.as_str()), ("cell-2", "real"));
         assert!(bus.foreign_keys() >= 4, "{} dropped", bus.foreign_keys());
         // A query on a key expression that covers trace/start is not served; the exact one is.
