@@ -132,6 +132,12 @@ fn limit_refusals(state: &ArmState) -> u64 {
     state.rejected_position + state.rejected_velocity + state.rejected_acceleration
 }
 
+/// Publishes that the trace is finishing (`why`): all of what was traced.
+pub async fn finishing(cx: &TraceContext, link: &CellLink, progress: &mut Progress, why: &str) {
+    let traced = progress.traced_m();
+    publish(cx, link, TracePhase::Finishing, progress, traced, why).await;
+}
+
 /// Publishes the trace's progress: what is traced of the `known_length` (metres) so far.
 pub async fn publish(
     cx: &TraceContext,

@@ -251,16 +251,7 @@ async fn look(
     };
     if seen.len() < 2 {
         if ends_here && !progress.traced_world.is_empty() {
-            let total = progress.traced_m();
-            progress::publish(
-                cx,
-                link,
-                TracePhase::Finishing,
-                progress,
-                total,
-                "region ended",
-            )
-            .await;
+            progress::finishing(cx, link, progress, "region ended").await;
             return Ok(View::RegionEnded);
         }
         return Err(TraceError::Stuck(Stuck::RegionNotInView));
@@ -344,16 +335,7 @@ async fn stretch(
     let settings = &cx.settings;
     let geometry = cx.geometry();
     let Some(points) = stretch_ahead(cx, &ahead) else {
-        let total = progress.traced_m();
-        progress::publish(
-            cx,
-            link,
-            TracePhase::Finishing,
-            progress,
-            total,
-            "edge ended",
-        )
-        .await;
+        progress::finishing(cx, link, progress, "edge ended").await;
         return Ok(Stretch::Ended);
     };
     let plan = match plan_stretch(cx, walk, &points) {
