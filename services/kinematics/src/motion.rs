@@ -209,16 +209,22 @@ mod tests {
     use edgetrace_robot::trajectory;
     use tokio::sync::watch;
 
+    /// A move of the first joint by 0.2 rad from where the arm is: its target and its points.
+    async fn turn_the_base_joint(cx: &TraceContext, link: &CellLink) -> (Vec<f64>, Timed) {
+        let from = current_joints(cx, link).await.unwrap();
+        let mut to = from.clone();
+        to[0] += 0.2;
+        let points = trajectory::joint_move(&cx.robot, &from, &to, 1.0);
+        (to, points)
+    }
+
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_joint_move_is_followed_to_its_end() {
         let cell = scripted::cell(Script::default());
         let (cx, link) = (&cell.context, &cell.link);
         let (_switch, halt) = watch::channel(None);
         let mut progress = Progress::start("job-1", None, cx.t_world_base);
-        let from = current_joints(cx, link).await.unwrap();
-        let mut to = from.clone();
-        to[0] += 0.2;
-        let points = trajectory::joint_move(&cx.robot, &from, &to, 1.0);
+        let (to, points) = turn_the_base_joint(cx, link).await;
         let end = execute(cx, link, &points, &halt, &mut progress)
             .await
             .unwrap();
@@ -236,15 +242,12 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_halted_motion_stops_the_arm_and_says_why() {
+    async fn a_motion_halted_before_it_starts_is_never_sent_and_says_why() {
         let cell = scripted::cell(Script::default());
         let (cx, link) = (&cell.context, &cell.link);
         let (_switch, halt) = watch::channel(Some(Halt::Cancelled));
         let mut progress = Progress::start("job-1", None, cx.t_world_base);
-        let from = current_joints(cx, link).await.unwrap();
-        let mut to = from.clone();
-        to[0] += 0.2;
-        let points = trajectory::joint_move(&cx.robot, &from, &to, 1.0);
+        let (_, points) = turn_the_base_joint(cx, link).await;
         let error = execute(cx, link, &points, &halt, &mut progress)
             .await
             .unwrap_err();
