@@ -7,6 +7,7 @@
 use crate::processes::Processes;
 use crate::{plot, summary};
 use anyhow::{Context, bail};
+use edgetrace_calibration::routine;
 use serde_json::{Value, json};
 use std::ffi::OsStr;
 use std::io::Write;
@@ -59,11 +60,19 @@ pub struct DemoArgs {
     tool_speed: f64,
     /// A realistic cell: the simulated world differs from what the cell believes by errors
     /// drawn from --seed ([sim.errors]: hand-eye, intrinsics, depth scale and field, joint
-    /// zeros and link lengths, a camera lag of 30–90 ms, the arm's states stamped late). The
-    /// camera's believed lag ([camera] time_offset_s) is the drawn mean lag, as if measured on
-    /// the cell, unless --time-offset says otherwise. The JSON gives the drawn errors.
+    /// zeros and link lengths, a camera lag of 30–90 ms, the arm's states stamped late), its
+    /// depth noise the stereo matcher's ("d435-stereo" unless --depth-noise is off). Before
+    /// the trace the cell is calibrated as a user would (`edgetrace calibrate --write`, a
+    /// checkerboard standing beside the robot): the hand-eye, the depth scale and the camera's
+    /// time offset are measured and written into the cell file. The JSON gives the drawn
+    /// errors and the calibration.
     #[arg(long)]
     realistic: bool,
+    /// With --realistic: trace on the cell file's nominal beliefs, uncalibrated; the camera's
+    /// believed lag ([camera] time_offset_s) is then the drawn mean lag, as if measured on the
+    /// cell, unless --time-offset says otherwise.
+    #[arg(long, requires = "realistic")]
+    skip_calibration: bool,
     /// The seed the realistic cell's errors are drawn from.
     #[arg(long, default_value_t = 1, requires = "realistic")]
     seed: u64,
@@ -72,7 +81,8 @@ pub struct DemoArgs {
     #[arg(long, value_delimiter = ',', requires = "realistic")]
     error_sources: Vec<String>,
     /// The camera's believed latency from exposure to arrival, s ([camera] time_offset_s); with
-    /// --realistic, the drawn mean lag by default (0: the lag left uncorrected).
+    /// --realistic --skip-calibration, the drawn mean lag by default (0: the lag left
+    /// uncorrected).
     #[arg(long)]
     time_offset: Option<f64>,
 }
@@ -145,6 +155,49 @@ impl Processes {
         let config = config.as_os_str();
         self.spawn(name, &[OsStr::new(service), OsStr::new("--config"), config])
     }
+}
+
+/// Calibrates the cell of `cell_file` as `edgetrace calibrate --write` does, with its arm-driver
+/// and camera started for it (and stopped after); returns the calibration's summary and the
+/// time offset it wrote.
+async fn calibrate_cell(
+    cell_file: &Path,
+    logs: &Path,
+    say: &dyn Fn(String),
+) -> anyhow::Result<(Value, f64)> {
+    let started = Instant::now();
+    let mut processes = Processes::new(logs)?;
+    for service in ["arm-driver", "camera"] {
+        processes.spawn_service(service, &format!("calibrate-{service}"), cell_file)?;
+    }
+    say(
+        "calibrating the cell: hand-eye, depth scale and time offset from views of the board \
+         beside the robot"
+            .into(),
+    );
+    let report = routine::calibrate(cell_file, routine::DEFAULT_VIEWS, &mut |progress| {
+        if let routine::Progress::Swept { frames, found } = progress {
+            say(format!(
+                "  swept: the board found in {found} of {frames} frames"
+            ));
+        }
+    })
+    .await
+    .context("calibrating the realistic cell")?;
+    drop(processes);
+    // The summary's truth is read from the cell file as it was calibrated, before the write.
+    let summary = crate::calibrate::summary(cell_file, &report)?;
+    for line in crate::calibrate::write(cell_file, &report)? {
+        say(format!("  {line}"));
+    }
+    say(format!(
+        "calibrated in {:.0} s: {summary}",
+        started.elapsed().as_secs_f64()
+    ));
+    Ok((
+        summary,
+        report.calibrated_time_offset_s().unwrap_or(0.0).max(0.0),
+    ))
 }
 
 /// The cell file of the demo's simulated Mover6 cell: the base placement line (empty: at the
@@ -448,7 +501,12 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         let _ = std::fs::remove_file(args.out.join(stale));
     }
     let gateway_file = args.out.join("gateway.toml");
-    let noise = if depth_noise { "d435" } else { "none" };
+    // A realistic cell's depth is the stereo matcher's, as a real D435's is.
+    let noise = match (depth_noise, args.realistic) {
+        (false, _) => "none",
+        (true, false) => "d435",
+        (true, true) => "d435-stereo",
+    };
     let fleet = chosen.as_ref().and_then(|s| s.fleet.as_ref());
     // Each cell's name and base placement line.
     let cells: Vec<(String, String)> = match fleet {
@@ -484,7 +542,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
         Some(_) => args.camera_rate_hz.min(FLEET_CAMERA_RATE_HZ),
         None => args.camera_rate_hz,
     };
-    let realism = Realism::from_args(&args)?;
+    let mut realism = Realism::from_args(&args)?;
     std::fs::write(&gateway_file, gateway_config(&store))?;
     let mut processes = Processes::new(&logs)?;
     let gateway = processes.spawn_gateway(&gateway_file, STARTUP_TIMEOUT)?;
@@ -530,6 +588,20 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             drawn.seed, drawn.lag_ms, drawn.lag_jitter_ms, realism.time_offset_s, realism.note
         ));
     }
+    let calibration = if realism.calibrates {
+        if chosen.is_some() || args.robot != "mover6" {
+            bail!(
+                "--realistic calibrates the demo's one Mover6 cell, with its board beside the \
+                 robot; with --scenario or --robot {} add --skip-calibration",
+                args.robot
+            );
+        }
+        let (summary, offset) = calibrate_cell(&cell_files[0], &logs, &say).await?;
+        realism.time_offset_s = offset;
+        Some(summary)
+    } else {
+        None
+    };
 
     for ((cell, _), cell_file) in cells.iter().zip(&cell_files) {
         for service in SERVICES {
@@ -634,6 +706,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             "sim_errors": sim_errors,
             "time_offset_s": realism.time_offset_s,
             "time_offset_note": realism.note,
+            "calibration": calibration,
             "plot": drawn.is_ok().then(|| png.display().to_string()),
             "recording": recording.as_ref().ok().map(|p| p.display().to_string()),
         });
@@ -658,11 +731,14 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
 }
 
 /// What `--realistic` (or `--time-offset`) puts in the cell file: `[sim.errors]` and the
-/// camera's believed lag.
+/// camera's believed lag, and whether the cell is calibrated before it traces.
 struct Realism {
     /// `[sim.errors]` as the services will read it, and its text in the cell file.
     errors: Option<edgetrace_sim::errors::ErrorSettings>,
     sim_section: String,
+    /// The cell is calibrated before the trace; its file then has a board in its simulated
+    /// world.
+    calibrates: bool,
     /// `[camera] time_offset_s` and where it came from.
     time_offset_s: f64,
     note: &'static str,
@@ -688,7 +764,15 @@ impl Realism {
             Some(_) => format!("\n[sim.errors]\n{body}"),
             None => String::new(),
         };
+        let calibrates = args.realistic && !args.skip_calibration;
+        if calibrates && args.time_offset.is_some() {
+            bail!(
+                "--time-offset: a realistic cell measures its own time offset by calibrating; \
+                 add --skip-calibration to give one"
+            );
+        }
         let (time_offset_s, note) = match (args.time_offset, &errors) {
+            _ if calibrates => (0.0, "measured by edgetrace calibrate before the trace"),
             (Some(s), _) => (s, "given by --time-offset"),
             // The lag does not depend on the arm: any number of joints draws the same.
             (None, Some(e)) => (
@@ -700,18 +784,29 @@ impl Realism {
         Ok(Self {
             errors,
             sim_section,
+            calibrates,
             time_offset_s,
             note,
         })
     }
 
-    /// The lines the `[camera]` section gets.
+    /// The lines the `[camera]` section gets: the believed lag, and for a cell to be
+    /// calibrated its simulated world's true camera mount, the board, where `[calibration]`
+    /// expects it by default (beside the robot), and the D435's colour noise.
     fn camera_lines(&self) -> String {
-        if self.time_offset_s == 0.0 {
-            String::new()
-        } else {
-            format!("time_offset_s = {}\n", self.time_offset_s)
+        let mut lines = String::new();
+        if self.time_offset_s != 0.0 {
+            lines += &format!("time_offset_s = {}\n", self.time_offset_s);
         }
+        if self.calibrates {
+            // The true mount is pinned to the nominal one (the hand-eye error is drawn about
+            // it), so that the calibration rewriting [robot] t_flange_camera does not move it.
+            lines += "\n[camera.sim]\ncolor_noise = \"d435\"\ntrue_t_flange_camera = { xyz = \
+                      [0.05, 0.0, 0.0], rpy = [0.0, 0.0, -1.5707963267948966] }\nboard = { cols = \
+                      9, rows = 6, square_m = 0.02, t_world_board = { xyz = [-0.08, 0.62, 0.30], \
+                      rpy = [-1.5707963267948966, 0.0, 0.0] } }\n";
+        }
+        lines
     }
 
     /// The true world the services draw from `cell_file`, drawn here alike for the report.

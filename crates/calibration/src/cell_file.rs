@@ -1,5 +1,6 @@
-//! Writing a calibrated hand-eye transform into the cell file: only `[robot] t_flange_camera`
-//! is rewritten (with `toml_edit`, so comments, order and every other key stay as they were),
+//! Writing a calibration into the cell file: only `[robot] t_flange_camera` and the `[camera]`
+//! keys measured (`time_offset_s`, `depth_scale_error`) are rewritten (with `toml_edit`, so
+//! comments, order and every other key stay as they were),
 //! after the file is copied to `<file>.bak`; the new text goes to a temporary file beside it and
 //! is renamed over the original, so a crash never leaves half a file.
 
@@ -20,6 +21,8 @@ pub enum CellFileError {
     Parse { path: PathBuf, message: String },
     #[error("{path}: has no [robot] section to write t_flange_camera into")]
     NoRobotSection { path: PathBuf },
+    #[error("{path}: {name} is not a table")]
+    NotATable { path: PathBuf, name: &'static str },
 }
 
 /// The cell file's `Transform` (xyz in m, URDF roll-pitch-yaw in rad) of a pose.
@@ -32,11 +35,34 @@ pub fn transform_of(pose: &Isometry3<f64>) -> Transform {
     }
 }
 
-/// The file's text with `[robot] t_flange_camera` set to `pose`, everything else unchanged.
-pub fn with_hand_eye(
+/// What a calibration writes into a cell file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    /// `[robot] t_flange_camera`.
+    pub t_flange_camera: Isometry3<f64>,
+    /// `[camera]` keys and their values (those not measured are left as they are).
+    pub camera: Vec<(&'static str, f64)>,
+}
+
+/// Sets `key` of `table` to `value`, keeping the old value's whitespace and comments.
+fn set(table: &mut dyn toml_edit::TableLike, key: &str, value: Value) {
+    match table.get_mut(key) {
+        Some(Item::Value(old)) => {
+            let decor = old.decor().clone();
+            *old = value;
+            *old.decor_mut() = decor;
+        }
+        _ => {
+            table.insert(key, Item::Value(value));
+        }
+    }
+}
+
+/// The file's text with the calibration's keys set, everything else unchanged.
+pub fn with_calibration(
     text: &str,
     path: &Path,
-    pose: &Isometry3<f64>,
+    calibration: &Calibration,
 ) -> Result<String, CellFileError> {
     let mut doc: DocumentMut =
         text.parse()
@@ -50,7 +76,7 @@ pub fn with_hand_eye(
         .ok_or_else(|| CellFileError::NoRobotSection {
             path: path.to_path_buf(),
         })?;
-    let Transform { xyz, rpy } = transform_of(pose);
+    let Transform { xyz, rpy } = transform_of(&calibration.t_flange_camera);
     let array = |v: [f64; 3]| {
         // Micrometres and microradians are plenty; the rest is noise.
         Value::Array(v.iter().map(|x| (x * 1e6).round() / 1e6).collect::<Array>())
@@ -58,28 +84,32 @@ pub fn with_hand_eye(
     let mut table = InlineTable::new();
     table.insert("xyz", array(xyz));
     table.insert("rpy", array(rpy));
-    match robot.get_mut("t_flange_camera") {
-        // Keep the old value's surrounding whitespace and comments.
-        Some(Item::Value(old)) => {
-            let decor = old.decor().clone();
-            *old = Value::InlineTable(table);
-            *old.decor_mut() = decor;
-        }
-        _ => {
-            robot.insert("t_flange_camera", Item::Value(Value::InlineTable(table)));
+    set(robot, "t_flange_camera", Value::InlineTable(table));
+    if !calibration.camera.is_empty() {
+        let camera = doc
+            .entry("camera")
+            .or_insert_with(toml_edit::table)
+            .as_table_like_mut()
+            .ok_or_else(|| CellFileError::NotATable {
+                path: path.to_path_buf(),
+                name: "camera",
+            })?;
+        for (key, value) in &calibration.camera {
+            // Microseconds and parts per million are plenty.
+            set(camera, key, Value::from((value * 1e6).round() / 1e6));
         }
     }
     Ok(doc.to_string())
 }
 
-/// Writes `pose` as the file's hand-eye transform; returns the backup's path.
-pub fn write_hand_eye(path: &Path, pose: &Isometry3<f64>) -> Result<PathBuf, CellFileError> {
+/// Writes the calibration into the file; returns the backup's path.
+pub fn write_calibration(path: &Path, calibration: &Calibration) -> Result<PathBuf, CellFileError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| CellFileError::Io { path, source }
     };
     let text = std::fs::read_to_string(path).map_err(io(path))?;
-    let updated = with_hand_eye(&text, path, pose)?;
+    let updated = with_calibration(&text, path, calibration)?;
     let mut backup = path.as_os_str().to_owned();
     backup.push(".bak");
     let backup = PathBuf::from(backup);
@@ -118,9 +148,16 @@ source = "sim"
         )
     }
 
+    fn hand_eye_only() -> Calibration {
+        Calibration {
+            t_flange_camera: pose(),
+            camera: Vec::new(),
+        }
+    }
+
     #[test]
     fn rewrites_only_the_hand_eye_key() {
-        let out = with_hand_eye(CELL, Path::new("cell.toml"), &pose()).unwrap();
+        let out = with_calibration(CELL, Path::new("cell.toml"), &hand_eye_only()).unwrap();
         // Every other line, comments included, is unchanged.
         let old: Vec<&str> = CELL.lines().collect();
         let new: Vec<&str> = out.lines().collect();
@@ -139,11 +176,46 @@ source = "sim"
     }
 
     #[test]
+    fn the_camera_keys_are_added_or_replaced() {
+        let calibration = Calibration {
+            camera: vec![
+                ("time_offset_s", 0.0612345678),
+                ("depth_scale_error", -0.0123),
+            ],
+            ..hand_eye_only()
+        };
+        let out = with_calibration(CELL, Path::new("cell.toml"), &calibration).unwrap();
+        let table: toml::Table = out.parse().unwrap();
+        assert_eq!(table["camera"]["time_offset_s"].as_float(), Some(0.061235));
+        assert_eq!(
+            table["camera"]["depth_scale_error"].as_float(),
+            Some(-0.0123)
+        );
+        assert_eq!(table["camera"]["source"].as_str(), Some("sim"));
+        let again = Calibration {
+            camera: vec![("time_offset_s", 0.05)],
+            ..hand_eye_only()
+        };
+        let out = with_calibration(&out, Path::new("cell.toml"), &again).unwrap();
+        let table: toml::Table = out.parse().unwrap();
+        assert_eq!(table["camera"]["time_offset_s"].as_float(), Some(0.05));
+        assert_eq!(
+            table["camera"]["depth_scale_error"].as_float(),
+            Some(-0.0123)
+        );
+        // A file without [camera] gets one.
+        let bare = "[robot]\nmodel = \"mover6\"\n";
+        let out = with_calibration(bare, Path::new("cell.toml"), &again).unwrap();
+        let table: toml::Table = out.parse().unwrap();
+        assert_eq!(table["camera"]["time_offset_s"].as_float(), Some(0.05));
+    }
+
+    #[test]
     fn writes_after_a_backup() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("cell-1.toml");
         std::fs::write(&path, CELL).unwrap();
-        let backup = write_hand_eye(&path, &pose()).unwrap();
+        let backup = write_calibration(&path, &hand_eye_only()).unwrap();
         assert_eq!(std::fs::read_to_string(&backup).unwrap(), CELL);
         let written = std::fs::read_to_string(&path).unwrap();
         assert_ne!(written, CELL);
@@ -154,11 +226,22 @@ source = "sim"
     #[test]
     fn bad_files_are_explained() {
         let p = Path::new("x.toml");
-        let e = with_hand_eye("cell = \"c\"\n", p, &pose()).unwrap_err();
+        let e = with_calibration("cell = \"c\"\n", p, &hand_eye_only()).unwrap_err();
         assert!(e.to_string().contains("no [robot] section"), "{e}");
-        let e = with_hand_eye("[robot\n", p, &pose()).unwrap_err();
+        let e = with_calibration("[robot\n", p, &hand_eye_only()).unwrap_err();
         assert!(e.to_string().contains("not TOML"), "{e}");
-        let e = write_hand_eye(Path::new("/nonexistent/cell.toml"), &pose()).unwrap_err();
+        let e = with_calibration(
+            "camera = 1\n[robot]\n",
+            p,
+            &Calibration {
+                camera: vec![("time_offset_s", 0.05)],
+                ..hand_eye_only()
+            },
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("camera is not a table"), "{e}");
+        let e =
+            write_calibration(Path::new("/nonexistent/cell.toml"), &hand_eye_only()).unwrap_err();
         assert!(e.to_string().contains("/nonexistent/cell.toml"), "{e}");
     }
 }

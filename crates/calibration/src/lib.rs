@@ -6,8 +6,10 @@
 //! the routine driving a running cell's arm-driver and camera over the bus ([`routine`]).
 
 pub mod cell_file;
+pub mod depth_scale;
 pub mod detect;
 pub mod handeye;
+pub mod latency;
 pub mod poses;
 pub mod routine;
 pub mod settings;

@@ -2,7 +2,8 @@
 //! board (distance, tilt from the board's normal, roll about the view axis all varied), each
 //! aimed at the board's middle through the cell's believed hand-eye transform, kept only if
 //! inverse kinematics reaches it within the joint limits and the whole board (with a margin for
-//! a wrong belief) projects inside the image; and the order to visit them in.
+//! a wrong belief) projects inside the image; the order to visit them in; and the wrist turn the
+//! time-offset sweep makes from the last view.
 
 use edgetrace_optics::Intrinsics;
 use edgetrace_robot::ik::{self, IkOptions};
@@ -174,6 +175,44 @@ fn look_at(
 
 /// Whether every corner, and the square beyond each outer corner, projects inside the image
 /// with the margin.
+/// How far the last joint turns for the time-offset sweep, largest first (rad).
+const SWEEP_RAD: [f64; 4] = [0.6, 0.45, 0.3, 0.2];
+/// Points along the sweep at which the board is checked to be in view.
+const SWEEP_CHECKS: usize = 10;
+
+/// Where the time-offset sweep turns to from the view `from`: the last joint turned by the
+/// largest of [`SWEEP_RAD`], either way, that keeps it within its limits and the whole board in
+/// view all along (through the believed hand-eye); `None` if none does.
+pub fn sweep_end(
+    robot: &RobotModel,
+    intrinsics: &Intrinsics,
+    t_flange_camera: &Isometry3<f64>,
+    target: &Target,
+    from: &[f64],
+) -> Option<Vec<f64>> {
+    let last = from.len().checked_sub(1)?;
+    let turned = |turn: f64| {
+        let mut q = from.to_vec();
+        q[last] += turn;
+        q
+    };
+    let sees_board = |q: &[f64]| {
+        robot.forward(q).is_ok_and(|flange| {
+            let t_camera_board = (flange * t_flange_camera).inverse() * target.t_base_board;
+            board_in_view(intrinsics, &t_camera_board, target)
+        })
+    };
+    SWEEP_RAD
+        .iter()
+        .flat_map(|&angle| [angle, -angle])
+        .find(|&turn| {
+            robot.limit_violation(&turned(turn)).is_none()
+                && (1..=SWEEP_CHECKS)
+                    .all(|i| sees_board(&turned(turn * i as f64 / SWEEP_CHECKS as f64)))
+        })
+        .map(turned)
+}
+
 fn board_in_view(
     intrinsics: &Intrinsics,
     t_camera_board: &Isometry3<f64>,

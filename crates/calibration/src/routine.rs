@@ -3,15 +3,21 @@
 //! kept alive as the kinematics service does), waits on `arm/state` until the arm has stopped
 //! at each planned view, takes the first `camera/frame` captured after that (checking the pose
 //! the camera stamped on it is the settled one), locates the board in it and calibrates from
-//! the views ([`crate::poses`], [`crate::detect`], [`crate::handeye`] hold the logic).
+//! the views ([`crate::poses`], [`crate::detect`], [`crate::handeye`] hold the logic). The
+//! depth over the board in those still views gives the depth scale ([`crate::depth_scale`]);
+//! then the arm turns its last joint from the last view and back ([`poses::sweep_end`]) while
+//! every frame and every arm state is recorded, and the board's apparent motion gives the
+//! camera's time offset ([`crate::latency`]).
 //!
 //! The flange pose of a view is forward kinematics of the joints the arm reported while still,
 //! before and after the capture; the routine never sees where the camera really is.
 
+use crate::depth_scale::{self, DepthImage, DepthScale, DepthScaleError, DepthView};
 use crate::detect::{DetectError, locate_board};
 use crate::handeye::{self, HandEye, View};
+use crate::latency::{self, ArmSample, LatencyError, Sighting, TimeOffset};
 use crate::poses::{self, Target};
-use crate::settings::CalibrationConfig;
+use crate::settings::{CalibrationConfig, CameraBelief};
 use anyhow::Context;
 use edgetrace_arm_client::{ArmClient, ArmError};
 use edgetrace_bus::{Bus, CellId, Latest, clock, keys};
@@ -63,6 +69,10 @@ pub enum Progress {
         of: usize,
         error: String,
     },
+    /// The arm sweeps from the last view, turning its wrist, every frame and state recorded.
+    Sweeping,
+    /// The sweep is done: `frames` frames recorded, the board found in `found`.
+    Swept { frames: usize, found: usize },
 }
 
 /// A view (from 1) the board was not found in.
@@ -82,6 +92,38 @@ pub struct Report {
     /// The views the board was found in, which the calibration used.
     pub views: Vec<View>,
     pub missed: Vec<Missed>,
+    /// What the cell file believed of the camera's timing and depth.
+    pub camera: CameraBelief,
+    /// How much later than their stamps the frames were exposed, from the sweep.
+    pub time_offset: Result<TimeOffset, LatencyError>,
+    /// How much longer than true the depth reads, from the still views.
+    pub depth_scale: Result<DepthScale, DepthScaleError>,
+}
+
+impl Report {
+    /// The `[camera] time_offset_s` the sweep implies, if it measured one.
+    pub fn calibrated_time_offset_s(&self) -> Option<f64> {
+        let found = self.time_offset.as_ref().ok()?;
+        Some(self.camera.time_offset_with(found.offset_s))
+    }
+
+    /// The `[camera] depth_scale_error` the still views imply, if they measured one.
+    pub fn calibrated_depth_scale_error(&self) -> Option<f64> {
+        let found = self.depth_scale.as_ref().ok()?;
+        Some(self.camera.depth_scale_error_with(found.error))
+    }
+}
+
+/// A still view the board was found in, with its frame's depth.
+struct StillView {
+    view: View,
+    frame: RgbdFrame,
+}
+
+/// What the sweep recorded: every arm state, as its flange pose, and every frame.
+struct Recording {
+    arm: Vec<ArmSample>,
+    frames: Vec<RgbdFrame>,
 }
 
 /// The cell's services as the routine talks to them.
@@ -107,6 +149,7 @@ pub async fn calibrate(
     );
     let common = edgetrace_cell::load_common(config)?;
     let settings: CalibrationConfig = edgetrace_cell::section(config, "calibration")?;
+    let camera: CameraBelief = edgetrace_cell::section(config, "camera")?;
     let target = settings.target()?;
     let robot = RobotModel::load(common.robot.source()).context("[robot]")?;
     let bus = Bus::open(&common.bus, &common.cell).await?;
@@ -169,9 +212,12 @@ pub async fn calibrate(
                     of,
                     distance_m: t_camera_board.translation.vector.norm(),
                 });
-                found.push(View {
-                    t_base_flange,
-                    t_camera_board,
+                found.push(StillView {
+                    view: View {
+                        t_base_flange,
+                        t_camera_board,
+                    },
+                    frame,
                 });
             }
             Err(error) => {
@@ -184,16 +230,71 @@ pub async fn calibrate(
             }
         }
     }
+    let recording = match plan.last().and_then(|last| {
+        poses::sweep_end(&cell.robot, &intrinsics, &cell.believed, &target, last)
+            .map(|end| (last, end))
+    }) {
+        Some((last, end)) => {
+            progress(Progress::Sweeping);
+            Some(cell.sweep(&end, last, progress).await?)
+        }
+        None => None,
+    };
     cell.move_retrying(&state.positions, "the start pose", progress)
         .await?;
     progress(Progress::Returned);
-    let hand_eye = handeye::calibrate(&found).with_context(|| not_found_in(&missed, of))?;
+    let views: Vec<View> = found.iter().map(|f| f.view).collect();
+    let hand_eye = handeye::calibrate(&views).with_context(|| not_found_in(&missed, of))?;
+    let best = hand_eye.best();
+    let depth_views: Vec<DepthView> = found
+        .iter()
+        .map(|f| DepthView {
+            t_base_camera: f.view.t_base_flange * best.t_flange_camera,
+            t_camera_board: f.view.t_camera_board,
+            depth: DepthImage {
+                width: f.frame.width,
+                height: f.frame.height,
+                scale_m: f.frame.depth_scale_m,
+                depth_u16le: &f.frame.depth_u16le,
+            },
+        })
+        .collect();
+    let depth_scale =
+        depth_scale::estimate(&depth_views, &intrinsics, &target.board, &best.t_base_board);
+    let time_offset = match recording {
+        Some(recording) => {
+            let mut sightings = Vec::new();
+            for frame in &recording.frames {
+                if let Ok(t_camera_board) = locate(frame, &intrinsics, &target).await? {
+                    let stamp_ns = frame.header.as_ref().map_or(0, |h| h.stamp_ns);
+                    sightings.push(Sighting {
+                        stamp_ns,
+                        t_camera_board,
+                    });
+                }
+            }
+            progress(Progress::Swept {
+                frames: recording.frames.len(),
+                found: sightings.len(),
+            });
+            latency::estimate(
+                &recording.arm,
+                &sightings,
+                &best.t_flange_camera,
+                &target.board.corners(),
+            )
+        }
+        None => Err(LatencyError::NoSweep),
+    };
     Ok(Report {
-        hand_eye,
         believed: cell.believed,
         views_planned: of,
-        views: found,
+        views,
         missed,
+        camera,
+        time_offset,
+        depth_scale,
+        hand_eye,
     })
 }
 
@@ -356,6 +457,93 @@ impl Cell {
                 _ => still_since = None,
             }
         }
+    }
+
+    /// Sweeps the arm from `from` (where it is) to `to` and back, recording every arm state and
+    /// every frame meanwhile, and the states for [`latency::SEARCH_S`] before and after, so that
+    /// every frame can be matched to the arm at any offset the search tries.
+    async fn sweep(
+        &self,
+        to: &[f64],
+        from: &[f64],
+        progress: &mut dyn FnMut(Progress),
+    ) -> anyhow::Result<Recording> {
+        let margin_ns = (latency::SEARCH_S * 1e9) as u64 + 10_000_000;
+        let states = self
+            .bus
+            .subscribe::<ArmState>(keys::arm_state(&self.name))
+            .await?;
+        let frames = self
+            .bus
+            .subscribe::<RgbdFrame>(keys::camera_frame(&self.name))
+            .await?;
+        let timeout = self.settings.timeout();
+        let state_key = keys::arm_state(&self.name);
+        let next_state = || {
+            within(
+                timeout,
+                states.recv(),
+                state_key.as_str(),
+                "arm-driver",
+                &self.name,
+            )
+        };
+        let mut arm = Vec::new();
+        let mut record = |state: ArmState| -> anyhow::Result<()> {
+            let stamp_ns = state.header.as_ref().map_or(0, |h| h.stamp_ns);
+            arm.push(ArmSample {
+                stamp_ns,
+                t_base_flange: self.robot.forward(&state.positions)?,
+            });
+            Ok(())
+        };
+        // The states before the arm moves.
+        let first = next_state().await?;
+        let started = first.header.as_ref().map_or(0, |h| h.stamp_ns);
+        record(first)?;
+        loop {
+            let state = next_state().await?;
+            let stamp = state.header.as_ref().map_or(0, |h| h.stamp_ns);
+            record(state)?;
+            if stamp >= started + margin_ns {
+                break;
+            }
+        }
+        // The sweep, there and back; frames are recorded while the arm moves.
+        let moving = async {
+            self.move_retrying(to, "the sweep's far end", progress)
+                .await?;
+            self.move_retrying(from, "the sweep's start", progress)
+                .await
+        };
+        tokio::pin!(moving);
+        let mut seen = Vec::new();
+        loop {
+            tokio::select! {
+                moved = &mut moving => {
+                    moved?;
+                    break;
+                }
+                state = states.recv() => record(state?)?,
+                frame = frames.recv() => seen.push(frame?),
+            }
+        }
+        // The states after, past the last frame's stamp.
+        let last_frame = seen
+            .iter()
+            .filter_map(|f| f.header.as_ref().map(|h| h.stamp_ns))
+            .max()
+            .unwrap_or(0);
+        loop {
+            let state = next_state().await?;
+            let stamp = state.header.as_ref().map_or(0, |h| h.stamp_ns);
+            record(state)?;
+            if stamp >= last_frame + margin_ns {
+                break;
+            }
+        }
+        arm.sort_by_key(|s| s.stamp_ns);
+        Ok(Recording { arm, frames: seen })
     }
 
     /// The first frame captured after `settled_ns` whose stamped camera pose is the settled

@@ -1,6 +1,8 @@
 //! The cell file's `[calibration]` section: the printed checkerboard, roughly where it stands in
 //! the robot's base frame (measured by hand: it only aims the views, the calibration does not
-//! rely on it), and how the routine drives the arm (speed, settling, timeouts).
+//! rely on it), and how the routine drives the arm (speed, settling, timeouts); and what the
+//! `[camera]` section believes of the camera's timing and depth scale, which the routine
+//! measures against.
 
 use crate::poses::Target;
 use edgetrace_sim::Checkerboard;
@@ -77,6 +79,30 @@ impl CalibrationConfig {
     }
 }
 
+/// What `[camera]` says of the camera's time offset and depth scale (the rest of the section is
+/// the camera service's).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
+#[serde(default)]
+pub struct CameraBelief {
+    /// The latency from exposure to arrival the frames are stamped with (s).
+    pub time_offset_s: f64,
+    /// How much longer than true the camera reads depth (0.01: 1 %); frames are corrected by it.
+    pub depth_scale_error: f64,
+}
+
+impl CameraBelief {
+    /// The time offset once frames stamped with this belief are found `residual_s` late.
+    pub fn time_offset_with(&self, residual_s: f64) -> f64 {
+        self.time_offset_s + residual_s
+    }
+
+    /// The depth scale error once depth corrected by this belief is found to read
+    /// `residual` long.
+    pub fn depth_scale_error_with(&self, residual: f64) -> f64 {
+        (1.0 + self.depth_scale_error) * (1.0 + residual) - 1.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -106,6 +132,19 @@ mod tests {
         )
         .unwrap();
         assert_eq!(views.len(), 15);
+        // From each view the time-offset sweep turns the wrist by 0.2 rad or more, only the
+        // wrist, with the board in view.
+        let robot = RobotModel::mover6();
+        let intrinsics = Intrinsics::d435_848x480();
+        for view in &views {
+            let end = poses::sweep_end(&robot, &intrinsics, &hand_eye, &target, view)
+                .unwrap_or_else(|| panic!("no sweep from {view:?}"));
+            let turned: Vec<f64> = view.iter().zip(&end).map(|(a, b)| (b - a).abs()).collect();
+            assert!(
+                turned[..5].iter().all(|d| *d == 0.0) && turned[5] >= 0.2,
+                "{turned:?}"
+            );
+        }
     }
 
     #[test]

@@ -256,7 +256,10 @@ const FIELD_TERMS: usize = 6;
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrueWorld {
     pub seed: u64,
-    /// T_believed_true of the camera: the true T_flange_camera is the believed one times this.
+    /// T_believed_true of the camera: the true T_flange_camera is the nominal one times this
+    /// (the simulated camera takes `[camera.sim] true_t_flange_camera` as the nominal mount, or
+    /// else the cell file's belief, which a calibration rewrites: a cell to be calibrated sets
+    /// the former, so that its truth stays put).
     pub hand_eye: Isometry3<f64>,
     /// True fx, fy are the believed ones times (1 + these).
     pub focal_errors: [f64; 2],

@@ -37,8 +37,10 @@ pub struct CameraConfig {
     pub scene: String,
     /// Where the simulated scene stands in the world (T_world_scene).
     pub t_world_scene: edgetrace_cell::Transform,
-    /// Sensor noise of the simulated source: "none" or "d435" (depth noise as the D435's:
-    /// RMS z² · 0.08 / (f · 50 mm), no depth at occluding edges and grazing angles).
+    /// Sensor noise of the simulated source: "none", "d435" (depth noise as the D435's:
+    /// RMS z² · 0.08 / (f · 50 mm), no depth at occluding edges and grazing angles) or
+    /// "d435-stereo" (the D435's depth as its stereo matcher makes it: correlated disparity
+    /// noise, disparity levels, shadow bands, mixed pixels and holes; `NoiseModel::d435_stereo`).
     pub noise: String,
     /// Frames per second to publish (a replay loops through its frames at this rate).
     pub rate_hz: f64,
@@ -69,6 +71,10 @@ pub struct CameraConfig {
     /// instant from the arm's states. 0 (the default): the frame is stamped at its arrival with
     /// the arm's latest pose.
     pub time_offset_s: f64,
+    /// How much longer than true the source reads depth (measured on the cell by `edgetrace
+    /// calibrate`; 0.012: 1.2 % long). Frames and the camera info carry the source's depth
+    /// units divided by 1 + this, so every depth read from them is corrected. 0 by default.
+    pub depth_scale_error: f64,
 }
 
 /// The `[camera.sim]` section: what the simulated camera really is where it may differ from what
@@ -144,6 +150,7 @@ impl Default for CameraConfig {
             bag: PathBuf::new(),
             sim: SimTruth::default(),
             time_offset_s: 0.0,
+            depth_scale_error: 0.0,
         }
     }
 }
@@ -156,7 +163,7 @@ fn wire_model(model: DistortionModel) -> v1::DistortionModel {
     }
 }
 
-fn camera_info(source: &dyn FrameSource, header: &Header) -> CameraInfo {
+fn camera_info(source: &dyn FrameSource, depth_scale_m: f64, header: &Header) -> CameraInfo {
     let k: &Intrinsics = source.intrinsics();
     CameraInfo {
         header: Some(header.now()),
@@ -168,7 +175,7 @@ fn camera_info(source: &dyn FrameSource, header: &Header) -> CameraInfo {
         ppy: k.ppy,
         model: wire_model(k.model) as i32,
         coeffs: k.coeffs.to_vec(),
-        depth_scale_m: source.depth_scale_m(),
+        depth_scale_m,
         source: source.describe(),
     }
 }
@@ -208,8 +215,10 @@ fn open_source(
             let noise = match config.noise.as_str() {
                 "none" => NoiseModel::none(),
                 "d435" => NoiseModel::d435(),
+                "d435-stereo" => NoiseModel::d435_stereo(),
                 other => anyhow::bail!(
-                    "[camera] noise {other:?} is not a noise model; valid: \"none\", \"d435\""
+                    "[camera] noise {other:?} is not a noise model; valid: \"none\", \"d435\", \
+                     \"d435-stereo\""
                 ),
             };
             let noise = match config.sim.color_noise.as_str() {
@@ -292,6 +301,8 @@ pub struct Camera {
     pub t_flange_camera_rendered: Isometry3<f64>,
     /// `[camera] time_offset_s`: the believed latency from exposure to arrival, s.
     pub time_offset_s: f64,
+    /// `[camera] depth_scale_error`: the source's depth units are divided by 1 + this.
+    pub depth_scale_error: f64,
     /// A simulated camera in a true world that differs from the believed one
     /// (`[sim.errors]`): where it truly is at each exposure.
     pub truth: Option<TrueCamera>,
@@ -308,6 +319,11 @@ impl Camera {
             "[camera] time_offset_s must be within [0, 1] s, got {}",
             config.time_offset_s
         );
+        anyhow::ensure!(
+            config.depth_scale_error.is_finite() && config.depth_scale_error.abs() < 0.2,
+            "[camera] depth_scale_error must be within (-0.2, 0.2), got {}",
+            config.depth_scale_error
+        );
         let t_flange_camera_rendered =
             config.rendered_t_flange_camera(&common.robot.t_flange_camera)?;
         let Some(errors) = sim.errors else {
@@ -318,6 +334,7 @@ impl Camera {
                 t_flange_camera: common.robot.t_flange_camera.isometry(),
                 t_flange_camera_rendered,
                 time_offset_s: config.time_offset_s,
+                depth_scale_error: config.depth_scale_error,
                 truth: None,
             });
         };
@@ -337,6 +354,7 @@ impl Camera {
             t_flange_camera: common.robot.t_flange_camera.isometry(),
             t_flange_camera_rendered,
             time_offset_s: config.time_offset_s,
+            depth_scale_error: config.depth_scale_error,
             truth: Some(TrueCamera::new(world, true_arm, t_flange_camera_rendered)),
         })
     }
@@ -462,8 +480,10 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
         t_flange_camera,
         t_flange_camera_rendered,
         time_offset_s,
+        depth_scale_error,
         truth,
     } = camera;
+    let depth_correction = 1.0 / (1.0 + depth_scale_error);
     let time_offset_ns = (time_offset_s * 1e9).round() as u64;
     let alive = bus.announce("camera").await?;
     let cell = bus.cell().clone();
@@ -500,7 +520,11 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 }
             }
             _ = info_tick.tick() => {
-                let message = camera_info(source.lock().as_ref(), &info_header);
+                let message = {
+                    let source = source.lock();
+                    let depth_scale_m = source.depth_scale_m() * depth_correction;
+                    camera_info(source.as_ref(), depth_scale_m, &info_header)
+                };
                 if let Err(e) = info.put(&message).await {
                     tracing::warn!("publishing the camera info: {e}");
                 }
@@ -589,7 +613,7 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                     height,
                     color_rgb8: capture.color_rgb,
                     depth_u16le: capture.depth_u16le,
-                    depth_scale_m,
+                    depth_scale_m: depth_scale_m * depth_correction,
                     t_base_camera: Some(pose_from_isometry(&taken_at.unwrap_or(t_base_camera))),
                 };
                 if let Err(e) = frames.put(&frame).await {
@@ -672,7 +696,11 @@ mod tests {
         };
         let source = open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR")), None).unwrap();
         assert!(source.describe().starts_with("replay:"));
-        let info = camera_info(source.as_ref(), &Header::new("test"));
+        let info = camera_info(
+            source.as_ref(),
+            source.depth_scale_m(),
+            &Header::new("test"),
+        );
         assert_eq!((info.width, info.height), (640, 480));
         assert_eq!(info.model, v1::DistortionModel::BrownConrady as i32);
     }
@@ -693,7 +721,11 @@ mod tests {
                 let source =
                     open_source(&config, Path::new(env!("CARGO_MANIFEST_DIR")), None).unwrap();
                 assert!(source.describe().starts_with("realsense-bag:"));
-                let info = camera_info(source.as_ref(), &Header::new("test"));
+                let info = camera_info(
+                    source.as_ref(),
+                    source.depth_scale_m(),
+                    &Header::new("test"),
+                );
                 assert_eq!((info.width, info.height), (640, 480));
                 let both = CameraConfig {
                     serial: "728612070259".into(),
@@ -929,7 +961,8 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread")]
-    async fn a_capture_that_panics_skips_its_frame_and_the_camera_goes_on() {
+    async fn a_capture_that_panics_skips_its_frame_and_the_next_is_published_with_corrected_depth()
+    {
         let cell: edgetrace_bus::CellId = "cell-1".parse().unwrap();
         let camera_bus = Bus::open(&edgetrace_bus::BusConfig::default(), &cell)
             .await
@@ -957,6 +990,7 @@ mod tests {
             t_flange_camera: Isometry3::identity(),
             t_flange_camera_rendered: Isometry3::identity(),
             time_offset_s: 0.0,
+            depth_scale_error: 0.25,
             truth: None,
         };
         let shutdown = Shutdown::new();
@@ -980,6 +1014,12 @@ mod tests {
             }
         };
         assert_eq!((frame.width, frame.height), (64, 48));
+        // The source's 1 mm units, read 25 % long ([camera] depth_scale_error = 0.25).
+        assert!(
+            (frame.depth_scale_m - 0.0008).abs() < 1e-12,
+            "{}",
+            frame.depth_scale_m
+        );
         shutdown.request();
         serving.await.unwrap().unwrap();
         arm_bus.close().await;
