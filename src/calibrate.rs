@@ -184,7 +184,9 @@ fn show(progress: Progress, since: &mut Instant) {
         }
         Progress::Returned => println!("back at the start pose ({seconds:.1} s)"),
         Progress::NotFound { error, .. } => println!("board not found: {error} ({seconds:.2} s)"),
-        Progress::Sweeping => print!("sweeping between the last two views, recording... "),
+        Progress::Sweeping => {
+            print!("turning the wrist from the last view and back, recording... ")
+        }
         Progress::Swept { frames, found } => {
             println!("{frames} frames recorded in the sweep, the board found in {found}")
         }
