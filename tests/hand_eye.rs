@@ -9,13 +9,11 @@
 mod common;
 
 use common::{
-    BIN, Children, gateway_config, latest_arm_state, path_in, post_job, start_gateway,
-    start_service, wait_for_cell, wait_for_job, zenoh_session,
+    BIN, Children, gateway_config, latest_arm_state, path_in, start_gateway, start_service,
+    trace_once, zenoh_session,
 };
 use serde_json::Value;
-use std::path::Path;
 use std::process::Command;
-use std::time::Duration;
 
 const CELL: &str = "cell-he";
 /// Views the calibration takes (hand-eye calibration needs at least 10).
@@ -65,22 +63,6 @@ joint_speed_fraction = 1.0
     )
 }
 
-/// Starts the cell's four services, runs one trace job and stops them again.
-async fn trace(base: &str, config: &Path, dir: &tempfile::TempDir, run: &str) -> Value {
-    let cell = Children(
-        ["arm-driver", "camera", "detector", "kinematics"]
-            .iter()
-            .map(|s| start_service(s, config, &path_in(dir, &format!("{run}-{s}.log"))).0)
-            .collect(),
-    );
-    wait_for_cell(base, CELL, Duration::from_secs(60)).await;
-    let (status, job) = post_job(base, &format!(r#"{{"cell": "{CELL}", "mode": "acute"}}"#)).await;
-    assert_eq!(status, 201, "{job}");
-    let job = wait_for_job(base, job["id"].as_str().unwrap(), Duration::from_secs(240)).await;
-    drop(cell);
-    job
-}
-
 /// The best method's error against the simulated truth (mm, °) from calibrate's table.
 fn best_error(stdout: &str) -> (f64, f64) {
     let row = stdout
@@ -110,7 +92,7 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
     std::fs::write(&config, cell_config(&gateway.zenoh)).unwrap();
     let base = gateway.base.clone();
 
-    let before = trace(&base, &config, &dir, "before").await;
+    let before = trace_once(&base, CELL, &config, &dir, "before").await;
     eprintln!(
         "before calibration: {} {}",
         before["state"], before["result"]["accuracy"]
@@ -182,7 +164,7 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
     assert!(backup.contains(GUESS));
 
     eprintln!("{stdout}");
-    let after = trace(&base, &config, &dir, "after").await;
+    let after = trace_once(&base, CELL, &config, &dir, "after").await;
     eprintln!(
         "after calibration: {} {}",
         after["state"], after["result"]["accuracy"]

@@ -8,14 +8,9 @@
 
 mod common;
 
-use common::{
-    BIN, Children, gateway_config, path_in, post_job, start_gateway, start_service, wait_for_cell,
-    wait_for_job,
-};
+use common::{BIN, Children, gateway_config, path_in, start_gateway, start_service, trace_once};
 use serde_json::Value;
-use std::path::Path;
 use std::process::Command;
-use std::time::Duration;
 
 const CELL: &str = "cell-real";
 /// Views the calibration takes.
@@ -63,22 +58,6 @@ joint_speed_fraction = 1.0
     )
 }
 
-/// Starts the cell's four services, runs one trace job and stops them again.
-async fn trace(base: &str, config: &Path, dir: &tempfile::TempDir, run: &str) -> Value {
-    let cell = Children(
-        ["arm-driver", "camera", "detector", "kinematics"]
-            .iter()
-            .map(|s| start_service(s, config, &path_in(dir, &format!("{run}-{s}.log"))).0)
-            .collect(),
-    );
-    wait_for_cell(base, CELL, Duration::from_secs(60)).await;
-    let (status, job) = post_job(base, &format!(r#"{{"cell": "{CELL}", "mode": "acute"}}"#)).await;
-    assert_eq!(status, 201, "{job}");
-    let job = wait_for_job(base, job["id"].as_str().unwrap(), Duration::from_secs(240)).await;
-    drop(cell);
-    job
-}
-
 /// The cells of the first table row of calibrate's output that starts with `start`.
 fn row<'a>(stdout: &'a str, start: &str) -> Vec<&'a str> {
     stdout
@@ -117,7 +96,7 @@ async fn calibration_recovers_the_hand_eye_depth_scale_and_time_offset_of_a_real
     std::fs::write(&config, cell_config(&gateway.zenoh)).unwrap();
     let base = gateway.base.clone();
 
-    let before = trace(&base, &config, &dir, "before").await;
+    let before = trace_once(&base, CELL, &config, &dir, "before").await;
     eprintln!(
         "before calibration: {} {}",
         before["state"], before["result"]["accuracy"]
@@ -184,7 +163,7 @@ async fn calibration_recovers_the_hand_eye_depth_scale_and_time_offset_of_a_real
         "{scale} % written"
     );
 
-    let after = trace(&base, &config, &dir, "after").await;
+    let after = trace_once(&base, CELL, &config, &dir, "after").await;
     eprintln!(
         "after calibration: {} {}",
         after["state"], after["result"]["accuracy"]

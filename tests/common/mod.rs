@@ -518,3 +518,27 @@ pub async fn wait_until_tracing(base: &str, id: &str) {
     })
     .await;
 }
+
+/// Starts the four services of the cell `cell` from `config` (logs `{run}-{service}.log` in
+/// `dir`), runs one acute trace job through the gateway at `base`, stops the services and
+/// returns the finished job.
+pub async fn trace_once(
+    base: &str,
+    cell: &str,
+    config: &Path,
+    dir: &tempfile::TempDir,
+    run: &str,
+) -> Value {
+    let services = Children(
+        CELL_SERVICES
+            .iter()
+            .map(|s| start_service(s, config, &path_in(dir, &format!("{run}-{s}.log"))).0)
+            .collect(),
+    );
+    wait_for_cell(base, cell, Duration::from_secs(60)).await;
+    let (status, job) = post_job(base, &format!(r#"{{"cell": "{cell}", "mode": "acute"}}"#)).await;
+    assert_eq!(status, 201, "{job}");
+    let job = wait_for_job(base, job["id"].as_str().unwrap(), Duration::from_secs(240)).await;
+    drop(services);
+    job
+}

@@ -252,15 +252,17 @@ mod tests {
             .collect()
     }
 
-    fn estimate_from(
+    /// The estimate from `views` with the board believed at `believed`.
+    fn estimate_believing(
         k: &Intrinsics,
         views: &[(Isometry3<f64>, Vec<u8>)],
+        believed: &Isometry3<f64>,
     ) -> Result<DepthScale, DepthScaleError> {
         let views: Vec<DepthView> = views
             .iter()
             .map(|(pose, bytes)| DepthView {
                 t_base_camera: *pose,
-                t_camera_board: pose.inverse() * t_base_board(),
+                t_camera_board: pose.inverse() * believed,
                 depth: DepthImage {
                     width: k.width,
                     height: k.height,
@@ -269,7 +271,14 @@ mod tests {
                 },
             })
             .collect();
-        estimate(&views, k, &board(), &t_base_board())
+        estimate(&views, k, &board(), believed)
+    }
+
+    fn estimate_from(
+        k: &Intrinsics,
+        views: &[(Isometry3<f64>, Vec<u8>)],
+    ) -> Result<DepthScale, DepthScaleError> {
+        estimate_believing(k, views, &t_base_board())
     }
 
     const POSES: [(f64, f64); 5] = [
@@ -302,20 +311,7 @@ mod tests {
             Translation3::new(0.004, 0.0, 0.0),
             UnitQuaternion::from_euler_angles(0.0003, 0.0, 0.0),
         );
-        let believed: Vec<DepthView> = views
-            .iter()
-            .map(|(pose, bytes)| DepthView {
-                t_base_camera: *pose,
-                t_camera_board: pose.inverse() * t_base_board() * off,
-                depth: DepthImage {
-                    width: k.width,
-                    height: k.height,
-                    scale_m: 1e-4,
-                    depth_u16le: bytes,
-                },
-            })
-            .collect();
-        let found = estimate(&believed, &k, &board(), &(t_base_board() * off)).unwrap();
+        let found = estimate_believing(&k, &views, &(t_base_board() * off)).unwrap();
         assert!((found.error - 0.01).abs() < 2e-4, "{found:?}");
     }
 
