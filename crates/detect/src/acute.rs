@@ -114,6 +114,7 @@ impl AcuteDetector {
             height,
             data,
             keep: &|i| near.keeps(i),
+            start: &|i| near.has_depth(i),
         };
         let traced = trace_acute(
             &map,
@@ -127,8 +128,25 @@ impl AcuteDetector {
             let (u, v) = (p[0] as u64, p[1] as u64);
             u <= m || v <= m || u + m + 1 >= width as u64 || v + m + 1 >= height as u64
         };
-        let starts_at_border = traced.first().is_some_and(at_border);
-        let ends_at_border = traced.last().is_some_and(at_border);
+        // An edge whose end meets a band without depth that reaches the image's side (the
+        // D435's invalid left border) runs on out of sight, as at the border itself.
+        let radius = cfg.hole_window as usize;
+        let blind_to_side = |p: &[u32; 2], leftwards: bool| {
+            let (u, v) = (p[0] as usize, p[1] as usize);
+            let row = &image.depth[v * width..(v + 1) * width];
+            let band = if leftwards {
+                &row[..u.saturating_sub(radius)]
+            } else {
+                &row[(u + radius + 1).min(width)..]
+            };
+            !band.is_empty() && band.iter().all(|d| *d == 0)
+        };
+        let starts_at_border = traced
+            .first()
+            .is_some_and(|p| at_border(p) || blind_to_side(p, true));
+        let ends_at_border = traced
+            .last()
+            .is_some_and(|p| at_border(p) || blind_to_side(p, false));
         let out = deproject_polyline(
             &traced,
             &depth,

@@ -111,6 +111,16 @@ impl NearEdges<'_> {
         }
     }
 
+    /// Whether pixel `i` has a valid depth within the window. An edge starts only at such a
+    /// pixel: where there is no depth at all (the D435's invalid band along the left border,
+    /// a large hole) an edge could be anything, even far beyond `max_depth`.
+    pub fn has_depth(&self, i: usize) -> bool {
+        let w = self.depth.width;
+        window_range(self.depth, i % w, i / w, self.radius)
+            .0
+            .is_some()
+    }
+
     fn decide(&self, i: usize) -> bool {
         let w = self.depth.width;
         let (range, holes) = window_range(self.depth, i % w, i / w, self.radius);

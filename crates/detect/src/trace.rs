@@ -26,12 +26,14 @@ const MAX_START_ATTEMPTS: usize = 8;
 const START_DIR: [f64; 2] = [0.995_037_190_209_989, -0.099_503_719_020_998_9];
 
 /// A binary edge map, row-major: a pixel is an edge where `data` is non-zero and `keep` says
-/// so (a filter asked only about those pixels edge following looks at).
+/// so (a filter asked only about those pixels edge following looks at); an edge starts only
+/// at a kept pixel `start` accepts too (it may then run on through pixels only kept).
 pub(crate) struct EdgeMap<'a> {
     pub width: usize,
     pub height: usize,
     pub data: &'a [u8],
     pub keep: &'a dyn Fn(usize) -> bool,
+    pub start: &'a dyn Fn(usize) -> bool,
 }
 
 type Px = [i64; 2];
@@ -93,14 +95,14 @@ pub(crate) fn trace_acute(
     None
 }
 
-/// The left-most free edge pixel; ties go to the top-most.
+/// The left-most free edge pixel that may start an edge; ties go to the top-most.
 fn leftmost_free(map: &EdgeMap, visited: &Marks) -> Option<Px> {
     let mut best: Option<Px> = None;
     for v in 0..map.height {
         let limit = best.map_or(map.width, |b| b[0] as usize);
         let row = v * map.width;
         let found = edge_pixels(&map.data[row..row + limit])
-            .find(|&u| visited.get(row + u) == 0 && (map.keep)(row + u));
+            .find(|&u| visited.get(row + u) == 0 && (map.keep)(row + u) && (map.start)(row + u));
         if let Some(u) = found {
             best = Some([u as i64, v as i64]);
         }
@@ -336,6 +338,7 @@ mod tests {
                 height: self.h,
                 data: &self.data,
                 keep: &|_| true,
+                start: &|_| true,
             };
             trace_acute(&map, &mut Marks::default(), 55.0, 30)
         }

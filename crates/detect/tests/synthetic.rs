@@ -193,6 +193,24 @@ fn depth_holes_on_the_edge() {
 }
 
 #[test]
+fn an_edge_in_the_invalid_left_band_does_not_start_the_trace() {
+    // The D435 leaves no depth along its left border. An edge seen only there (a bright
+    // stripe) could be anything; the workpiece's edge (row 240) starts where depth does and
+    // runs on into the band, out of sight.
+    let mut frame = Frame::new(|u, v| v >= 240.0 || (u < 90.0 && (100.0..110.0).contains(&v)));
+    for v in 0..H {
+        for u in 0..100 {
+            frame.depth[(v * W + u) as usize] = 0;
+        }
+    }
+    let edge = frame.detect().unwrap();
+    assert_on_curve(&edge.pixels, |_| 240.0, 1.5);
+    assert!(edge.pixels[0][0] <= 100, "{:?}", edge.pixels[0]);
+    assert!(edge.starts_at_border, "the band reaches the border");
+    assert!(edge.ends_at_border);
+}
+
+#[test]
 fn bad_frames_name_the_problem() {
     let frame = Frame::new(|_, v| v >= 240.0);
     let cfg = DetectorConfig::default();
