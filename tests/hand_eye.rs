@@ -9,8 +9,8 @@
 mod common;
 
 use common::{
-    BIN, Children, gateway_config, latest_arm_state, path_in, start_gateway, start_service,
-    trace_once, zenoh_session,
+    BIN, calibrate_and_write, gateway_config, latest_arm_state, path_in, start_for_calibration,
+    start_gateway, trace_once, zenoh_session,
 };
 use serde_json::Value;
 use std::process::Command;
@@ -103,35 +103,14 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
     );
 
     // The calibration drives the cell's own arm-driver and camera over the bus.
-    let calibrating = Children(
-        ["arm-driver", "camera"]
-            .iter()
-            .map(|s| start_service(s, &config, &path_in(&dir, &format!("calibrate-{s}.log"))).0)
-            .collect(),
-    );
+    let calibrating = start_for_calibration(&config, &dir);
     let session = zenoh_session(&gateway.zenoh).await;
     let start = latest_arm_state(&session, CELL).await.positions;
     let started = std::time::Instant::now();
-    let run = Command::new(BIN)
-        .args([
-            "calibrate",
-            "--write",
-            "--views",
-            &VIEWS.to_string(),
-            "--config",
-        ])
-        .arg(&config)
-        .output()
-        .unwrap();
+    let stdout = calibrate_and_write(&config, VIEWS);
     eprintln!("calibrate took {:.1} s", started.elapsed().as_secs_f64());
     let end = latest_arm_state(&session, CELL).await.positions;
     drop(calibrating);
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(
-        run.status.success(),
-        "calibrate failed: {stdout}{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
     for view in 1..=VIEWS {
         let line = format!("view {view} of {VIEWS}: pose reached, settled");
         assert!(

@@ -8,9 +8,10 @@
 
 mod common;
 
-use common::{BIN, Children, gateway_config, path_in, start_gateway, start_service, trace_once};
+use common::{
+    calibrate_and_write, gateway_config, path_in, start_for_calibration, start_gateway, trace_once,
+};
 use serde_json::Value;
-use std::process::Command;
 
 const CELL: &str = "cell-real";
 /// Views the calibration takes.
@@ -102,31 +103,10 @@ async fn calibration_recovers_the_hand_eye_depth_scale_and_time_offset_of_a_real
         before["state"], before["result"]["accuracy"]
     );
 
-    let calibrating = Children(
-        ["arm-driver", "camera"]
-            .iter()
-            .map(|s| start_service(s, &config, &path_in(&dir, &format!("calibrate-{s}.log"))).0)
-            .collect(),
-    );
-    let run = Command::new(BIN)
-        .args([
-            "calibrate",
-            "--write",
-            "--views",
-            &VIEWS.to_string(),
-            "--config",
-        ])
-        .arg(&config)
-        .output()
-        .unwrap();
+    let calibrating = start_for_calibration(&config, &dir);
+    let stdout = calibrate_and_write(&config, VIEWS);
     drop(calibrating);
-    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
     eprintln!("{stdout}");
-    assert!(
-        run.status.success(),
-        "calibrate failed: {stdout}{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
     let best: Vec<&str> = stdout
         .lines()
         .find(|l| l.starts_with('|') && l.contains("| best |"))

@@ -542,3 +542,37 @@ pub async fn trace_once(
     drop(services);
     job
 }
+
+/// Starts only the arm-driver and the camera of the cell `config` describes (logs
+/// `calibrate-{service}.log` in `dir`): what `edgetrace calibrate` drives.
+pub fn start_for_calibration(config: &Path, dir: &tempfile::TempDir) -> Children {
+    Children(
+        ["arm-driver", "camera"]
+            .iter()
+            .map(|s| start_service(s, config, &path_in(dir, &format!("calibrate-{s}.log"))).0)
+            .collect(),
+    )
+}
+
+/// Runs `edgetrace calibrate --write --views <views> --config <config>` and returns what it
+/// printed; fails the test, with its output, unless it succeeds.
+pub fn calibrate_and_write(config: &Path, views: usize) -> String {
+    let run = Command::new(BIN)
+        .args([
+            "calibrate",
+            "--write",
+            "--views",
+            &views.to_string(),
+            "--config",
+        ])
+        .arg(config)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+    assert!(
+        run.status.success(),
+        "calibrate failed: {stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    stdout
+}
