@@ -128,7 +128,9 @@ pub fn summary(config: &Path, report: &Report) -> anyhow::Result<serde_json::Val
 struct Truth {
     t_flange_camera: Option<Isometry3<f64>>,
     /// The offset that maps a frame's arrival onto the arm's stamps: the camera's mean lag
-    /// less the arm driver's mean stamping delay (s).
+    /// less the arm driver's mean stamping delay (s). Without a drawn lag it is 0, though the
+    /// simulated camera then renders the latest arm state it has received, a few ms old: the
+    /// calibration measures that (4–5 ms here) and the error column shows it.
     time_offset_s: Option<f64>,
     /// The depth factor at the image's middle, less one.
     depth_scale_error: Option<f64>,
