@@ -1,7 +1,8 @@
 //! Calibration of a realistic cell end to end, over real processes: the simulated world differs
 //! from the cell file's belief by a drawn hand-eye error, a depth scale error with a smooth
 //! field, a camera lag of 30–90 ms and arm states stamped late (`[sim.errors]`), with the D435's
-//! stereo depth and colour noise. `edgetrace calibrate --write` must recover the hand-eye to
+//! depth noise (the Gaussian model: the acute detector does not yet cope with the stereo one's
+//! invalid band) and colour noise. `edgetrace calibrate --write` must recover the hand-eye to
 //! 0.3 mm and 0.1°, the time offset to 3 ms and the depth scale to 0.1 % of the drawn truth (its
 //! own table gives the errors), and write them into the cell file; the cell, restarted from it,
 //! then traces the aerostructure edge better than before, within 1 mm RMS.
