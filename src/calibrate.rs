@@ -234,56 +234,67 @@ fn camera_table(report: &Report, truth: &Truth) -> String {
         "\n| camera | cell file (before) | calibrated | uncertainty (1σ) | truth | error vs truth | |\n\
          |---|---|---|---|---|---|---|\n",
     );
-    let cells = |value: Option<f64>, truth: Option<f64>, unit: f64, digits: usize| {
-        let show =
-            |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{:.digits$}", v * unit));
-        let error = value.zip(truth).map(|(v, t)| v - t);
-        (show(value), show(truth), show(error))
-    };
-    let (after, true_value, error) = cells(
+    out += &camera_row(
+        "time_offset_s, ms",
+        (1e3, 2),
+        report.camera.time_offset_s,
         report.calibrated_time_offset_s(),
         truth.time_offset_s,
-        1e3,
-        2,
+        report.time_offset.as_ref().map(|t| {
+            (
+                t.sigma_s,
+                format!(
+                    "{} frames of the sweep; the board's spread {:.2} mm at the old offset, \
+                     {:.2} mm at the new",
+                    t.sightings, t.spread_at_zero_mm, t.spread_mm
+                ),
+            )
+        }),
     );
-    let (sigma, note) = match &report.time_offset {
-        Ok(t) => (
-            format!("{:.2}", t.sigma_s * 1e3),
-            format!(
-                "{} frames of the sweep; the board's spread {:.2} mm at the old offset, {:.2} mm \
-                 at the new",
-                t.sightings, t.spread_at_zero_mm, t.spread_mm
-            ),
-        ),
-        Err(e) => ("—".into(), format!("not measured: {e}")),
-    };
-    out += &format!(
-        "| time_offset_s, ms | {:.2} | {after} | {sigma} | {true_value} | {error} | {note} |\n",
-        report.camera.time_offset_s * 1e3
-    );
-    let (after, true_value, error) = cells(
+    out += &camera_row(
+        "depth_scale_error, %",
+        (1e2, 3),
+        report.camera.depth_scale_error,
         report.calibrated_depth_scale_error(),
         truth.depth_scale_error,
-        1e2,
-        3,
-    );
-    let (sigma, note) = match &report.depth_scale {
-        Ok(d) => (
-            format!("{:.3}", d.sigma * 1e2),
-            format!(
-                "{} still views; the measured distances' residual about the fit {:.2} mm",
-                d.views, d.residual_mm
-            ),
-        ),
-        Err(e) => ("—".into(), format!("not measured: {e}")),
-    };
-    out += &format!(
-        "| depth_scale_error, % | {:.3} | {after} | {sigma} | {true_value} | {error} | {note} |\n",
-        report.camera.depth_scale_error * 1e2
+        report.depth_scale.as_ref().map(|d| {
+            (
+                d.sigma,
+                format!(
+                    "{} still views; the measured distances' residual about the fit {:.2} mm",
+                    d.views, d.residual_mm
+                ),
+            )
+        }),
     );
     out += "\nthe arm's own kinematic errors (joint zeros, link lengths) are not calibrated here: \
             what they leave shows in the hand-eye residual above\n";
     out
+}
+
+/// One row of [`camera_table`]: values shown times `unit` to `digits` places; `measured` is
+/// the uncertainty and a note, or why the value was not measured.
+fn camera_row(
+    name: &str,
+    (unit, digits): (f64, usize),
+    before: f64,
+    after: Option<f64>,
+    truth: Option<f64>,
+    measured: Result<(f64, String), &impl std::fmt::Display>,
+) -> String {
+    let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{:.digits$}", v * unit));
+    let error = after.zip(truth).map(|(v, t)| v - t);
+    let (sigma, note) = match measured {
+        Ok((sigma, note)) => (show(Some(sigma)), note),
+        Err(e) => ("—".into(), format!("not measured: {e}")),
+    };
+    format!(
+        "| {name} | {} | {} | {sigma} | {} | {} | {note} |\n",
+        show(Some(before)),
+        show(after),
+        show(truth),
+        show(error)
+    )
 }
 
 fn table(report: &Report, truth: Option<&Isometry3<f64>>) -> String {

@@ -169,18 +169,16 @@ pub fn estimate(
     };
     let steps = (SEARCH_S / COARSE_STEP_S).round() as i64;
     let trial = |i: i64| i as f64 * COARSE_STEP_S;
-    let best = (-steps..=steps)
-        .min_by(|a, b| sweep.cost(trial(*a)).total_cmp(&sweep.cost(trial(*b))))
+    let costs: Vec<f64> = (-steps..=steps).map(|i| sweep.cost(trial(i))).collect();
+    let at = (0..costs.len())
+        .min_by(|a, b| costs[*a].total_cmp(&costs[*b]))
         .unwrap_or(0);
-    if best.abs() == steps {
+    if at == 0 || at == costs.len() - 1 {
         return Err(LatencyError::AtTheEdge);
     }
+    let best = at as i64 - steps;
     // A parabola through the best step and its neighbours: its vertex and its curvature.
-    let (left, mid, right) = (
-        sweep.cost(trial(best - 1)),
-        sweep.cost(trial(best)),
-        sweep.cost(trial(best + 1)),
-    );
+    let (left, mid, right) = (costs[at - 1], costs[at], costs[at + 1]);
     let curvature = (left - 2.0 * mid + right) / (COARSE_STEP_S * COARSE_STEP_S);
     let shift = if curvature > 0.0 {
         0.5 * (left - right) / (left - 2.0 * mid + right) * COARSE_STEP_S
@@ -204,7 +202,7 @@ pub fn estimate(
         offset_s,
         sigma_s,
         spread_mm: rms_mm(at_best),
-        spread_at_zero_mm: rms_mm(sweep.cost(0.0)),
+        spread_at_zero_mm: rms_mm(costs[steps as usize]),
         sightings: n,
     })
 }

@@ -489,26 +489,18 @@ impl Cell {
             )
         };
         let mut arm = Vec::new();
-        let mut record = |state: ArmState| -> anyhow::Result<()> {
+        // Keeps a state; returns its stamp.
+        let mut record = |state: ArmState| -> anyhow::Result<u64> {
             let stamp_ns = state.header.as_ref().map_or(0, |h| h.stamp_ns);
             arm.push(ArmSample {
                 stamp_ns,
                 t_base_flange: self.robot.forward(&state.positions)?,
             });
-            Ok(())
+            Ok(stamp_ns)
         };
         // The states before the arm moves.
-        let first = next_state().await?;
-        let started = first.header.as_ref().map_or(0, |h| h.stamp_ns);
-        record(first)?;
-        loop {
-            let state = next_state().await?;
-            let stamp = state.header.as_ref().map_or(0, |h| h.stamp_ns);
-            record(state)?;
-            if stamp >= started + margin_ns {
-                break;
-            }
-        }
+        let started = record(next_state().await?)?;
+        while record(next_state().await?)? < started + margin_ns {}
         // The sweep, there and back; frames are recorded while the arm moves.
         let moving = async {
             self.move_retrying(to, "the sweep's far end", progress)
@@ -524,7 +516,9 @@ impl Cell {
                     moved?;
                     break;
                 }
-                state = states.recv() => record(state?)?,
+                state = states.recv() => {
+                    record(state?)?;
+                }
                 frame = frames.recv() => seen.push(frame?),
             }
         }
@@ -534,14 +528,7 @@ impl Cell {
             .filter_map(|f| f.header.as_ref().map(|h| h.stamp_ns))
             .max()
             .unwrap_or(0);
-        loop {
-            let state = next_state().await?;
-            let stamp = state.header.as_ref().map_or(0, |h| h.stamp_ns);
-            record(state)?;
-            if stamp >= last_frame + margin_ns {
-                break;
-            }
-        }
+        while record(next_state().await?)? < last_frame + margin_ns {}
         arm.sort_by_key(|s| s.stamp_ns);
         Ok(Recording { arm, frames: seen })
     }

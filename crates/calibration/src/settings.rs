@@ -132,10 +132,19 @@ mod tests {
         )
         .unwrap();
         assert_eq!(views.len(), 15);
-        // From each view the time-offset sweep turns the wrist by 0.2 rad or more, only the
-        // wrist, with the board in view.
+    }
+
+    #[test]
+    fn from_every_planned_view_the_time_offset_sweep_turns_only_the_wrist() {
+        let target = CalibrationConfig::default().target().unwrap();
+        let hand_eye = Isometry3::from_parts(
+            Translation3::new(0.05, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, -std::f64::consts::FRAC_PI_2),
+        );
         let robot = RobotModel::mover6();
         let intrinsics = Intrinsics::d435_848x480();
+        let views = poses::plan_views(&robot, &intrinsics, &hand_eye, &target, 15).unwrap();
+        // By 0.2 rad or more, the board in view all along.
         for view in &views {
             let end = poses::sweep_end(&robot, &intrinsics, &hand_eye, &target, view)
                 .unwrap_or_else(|| panic!("no sweep from {view:?}"));

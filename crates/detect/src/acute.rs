@@ -114,7 +114,7 @@ impl AcuteDetector {
             height,
             data,
             keep: &|i| near.keeps(i),
-            start: &|i| near.has_depth(i),
+            start: &|i| near.keeps_with_depth(i),
         };
         let traced = trace_acute(
             &map,

@@ -76,6 +76,8 @@ fn window_range(depth: &DepthMap, u: usize, v: usize, radius: usize) -> (Option<
 /// What [`NearEdges`] has decided about a pixel (0, no mark: undecided).
 const KEPT: u8 = 1;
 const DROPPED: u8 = 2;
+/// Kept, with no depth at all in its window.
+const KEPT_WITHOUT_DEPTH: u8 = 3;
 
 /// Which edge pixels are the workpiece's, decided lazily: edge following asks about a few
 /// hundred pixels of a frame's tens of thousands of edge pixels, so only those get their depth
@@ -92,43 +94,49 @@ pub(crate) struct NearEdges<'a> {
     pub radius: usize,
     pub max_depth: u16,
     pub silhouette_jump: Option<f64>,
-    /// Per pixel: unmarked (undecided), [`KEPT`] or [`DROPPED`]; for `width * height` pixels,
-    /// cleared to begin with.
+    /// Per pixel: unmarked (undecided), [`KEPT`], [`KEPT_WITHOUT_DEPTH`] or [`DROPPED`]; for
+    /// `width * height` pixels, cleared to begin with.
     pub decided: &'a Marks,
 }
 
 impl NearEdges<'_> {
     /// Whether the edge pixel at index `i` (row-major) is kept.
     pub fn keeps(&self, i: usize) -> bool {
+        self.decision(i) != DROPPED
+    }
+
+    /// Whether the edge pixel `i` is kept and has a valid depth within the window. An edge
+    /// starts only at such a pixel: where there is no depth at all (the D435's invalid band
+    /// along the left border, a large hole) an edge could be anything, even far beyond
+    /// `max_depth`.
+    pub fn keeps_with_depth(&self, i: usize) -> bool {
+        self.decision(i) == KEPT
+    }
+
+    /// The pixel's mark, decided (and marked) the first time it is asked for.
+    fn decision(&self, i: usize) -> u8 {
         match self.decided.get(i) {
-            KEPT => true,
-            DROPPED => false,
-            _ => {
-                let kept = self.decide(i);
-                self.decided.set(i, if kept { KEPT } else { DROPPED });
-                kept
+            0 => {
+                let decided = self.decide(i);
+                self.decided.set(i, decided);
+                decided
             }
+            decided => decided,
         }
     }
 
-    /// Whether pixel `i` has a valid depth within the window. An edge starts only at such a
-    /// pixel: where there is no depth at all (the D435's invalid band along the left border,
-    /// a large hole) an edge could be anything, even far beyond `max_depth`.
-    pub fn has_depth(&self, i: usize) -> bool {
-        let w = self.depth.width;
-        window_range(self.depth, i % w, i / w, self.radius)
-            .0
-            .is_some()
-    }
-
-    fn decide(&self, i: usize) -> bool {
+    fn decide(&self, i: usize) -> u8 {
         let w = self.depth.width;
         let (range, holes) = window_range(self.depth, i % w, i / w, self.radius);
         let Some((lo, hi)) = range else {
-            return true;
+            return KEPT_WITHOUT_DEPTH;
         };
         let occluding = |frac: f64| holes || f64::from(hi) > f64::from(lo) * (1.0 + frac);
-        lo <= self.max_depth && self.silhouette_jump.is_none_or(occluding)
+        if lo <= self.max_depth && self.silhouette_jump.is_none_or(occluding) {
+            KEPT
+        } else {
+            DROPPED
+        }
     }
 }
 
