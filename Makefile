@@ -21,6 +21,7 @@ demo: build
 ## compose stack on the Docker engine (scripts/compose-test.sh).
 test: deps
 	@bash scripts/install-python-tools.sh >/dev/null
+	@bash scripts/install-zenohd.sh >/dev/null
 	@# A failed build is shown the disk and memory, then tried once more: a linker that ran
 	@# short of either fails once, a real compile error fails twice.
 	$(CARGO) test --release --workspace --no-run || { df -h . /tmp; free -m; $(CARGO) test --release --workspace --no-run; }

@@ -4,9 +4,8 @@
 #
 # - edgetrace-base:bookworm-<n>  a Debian bookworm root file system from Debian's packages
 #   (mmdebstrap, piped into `docker import`); built once.
-# - edgetrace-zenohd:1.10.2      the real router: `cargo install zenohd --version 1.10.2 --locked`
-#   into $EDGETRACE_ZENOHD_ROOT (default ~/.cache/edgetrace/zenohd; skipped when that binary
-#   already reports 1.10.2) on top of the base; built once.
+# - edgetrace-zenohd:1.10.2      the real router (scripts/install-zenohd.sh) on top of the base;
+#   built once.
 # - edgetrace:ci                 the base plus target/release/edgetrace as `make test` built it,
 #   with every shared library it loads (its ldd closure, the pyrealsense2 shim included) under
 #   /opt/edgetrace/lib, run as the user uid 10001 that owns the keys. Docker's layer cache makes
@@ -21,7 +20,6 @@ zenohd_version=1.10.2
 base_tag="edgetrace-base:bookworm-1"
 router_tag="edgetrace-zenohd:$zenohd_version"
 runtime_tag="edgetrace:ci"
-zenohd_root="${EDGETRACE_ZENOHD_ROOT:-$HOME/.cache/edgetrace/zenohd}"
 binary="${EDGETRACE_BINARY:-target/release/edgetrace}"
 
 log() { echo "compose-images: $*" >&2; }
@@ -81,12 +79,7 @@ log "$runtime_tag built ($(du -sh "$ctx" | cut -f1) of binary and libraries)"
 rm -rf "$ctx"; trap - EXIT
 
 # 3. The router.
-zenohd="$zenohd_root/bin/zenohd"
-if ! "$zenohd" --version 2>/dev/null | grep -q "v$zenohd_version\b\|$zenohd_version"; then
-  log "cargo install zenohd $zenohd_version into $zenohd_root (once; ~6 min on 2 cores)"
-  CARGO_TARGET_DIR="$zenohd_root/target" cargo install zenohd --version "$zenohd_version" \
-    --locked --root "$zenohd_root" >&2
-fi
+zenohd=$(bash scripts/install-zenohd.sh)
 if ! has_image "$router_tag"; then
   ctx=$(mktemp -d)
   trap 'rm -rf "$ctx"' EXIT

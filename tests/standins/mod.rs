@@ -1,9 +1,14 @@
-//! Shared by tests/driver_cri.rs and tests/driver_ros2.rs: runs the stand-in robots of this
-//! directory (cri_robot.py, ros2_arm.py) as processes, talks to their control channel (a line
-//! on stdin, events on stdout), builds a simulated cell's file whose arm-driver drives one, and
-//! runs `edgetrace demo --json`. Every wait has a deadline.
+//! Shared by tests/driver_cri.rs, tests/driver_ros2.rs and tests/ros2_topologies.rs: runs the
+//! stand-in robots of this directory (cri_robot.py, ros2_arm.py) as processes, on this host or
+//! inside a robot's computer of their own ([`RobotHost`], robot_host.rs), talks to their
+//! control channel (a line on stdin, events on stdout), builds a simulated cell's file whose
+//! arm-driver drives one, and runs `edgetrace demo --json`. Every wait has a deadline.
 
 #![allow(dead_code)] // each test binary uses part of this
+
+mod robot_host;
+
+pub use robot_host::*;
 
 use parking_lot::{Mutex, MutexGuard};
 use serde_json::Value;
@@ -112,19 +117,37 @@ impl StandIn {
 
     /// The ROS 2 stand-in at the Mover6's home, listening (its locator is [`StandIn::first`]).
     pub fn ros2(dir: &Path) -> Self {
-        let initial: Vec<String> = mover6_home().iter().map(f64::to_string).collect();
-        let standin = Self::start(
-            &python_for_ros2(),
-            &[
-                "-u".into(),
-                script("ros2_arm.py").display().to_string(),
-                "--initial".into(),
-                initial.join(","),
-            ],
-            &dir.join("ros2-arm.log"),
-        );
+        let standin = Self::ros2_with(dir, None, &[]);
         assert!(standin.first.starts_with("tcp/"), "{:?}", standin.first);
         standin
+    }
+
+    /// The ROS 2 stand-in at the Mover6's home, its nodes as rmw_zenoh's are: a peer that
+    /// connects to the router at `router` and listens on localhost, inside `host` if given.
+    pub fn ros2_on_router(dir: &Path, router: &str, host: Option<&RobotHost>) -> Self {
+        Self::ros2_with(dir, host, &["--connect".into(), router.into()])
+    }
+
+    fn ros2_with(dir: &Path, host: Option<&RobotHost>, extra: &[String]) -> Self {
+        let initial: Vec<String> = mover6_home().iter().map(f64::to_string).collect();
+        let mut args = vec![
+            "-u".into(),
+            script("ros2_arm.py").display().to_string(),
+            "--initial".into(),
+            initial.join(","),
+        ];
+        args.extend_from_slice(extra);
+        let python = python_for_ros2();
+        let log = dir.join("ros2-arm.log");
+        match host {
+            None => Self::start(&python, &args, &log),
+            Some(host) => {
+                let mut inside = vec!["netns".into(), "exec".into(), host.name.clone()];
+                inside.push(python.display().to_string());
+                inside.extend(args);
+                Self::start(Path::new("ip"), &inside, &log)
+            }
+        }
     }
 
     /// Sends one control line.
@@ -184,11 +207,17 @@ pub fn cri_arm_section(port: u16) -> String {
     format!("[arm]\ndriver = \"cri\"\n[arm.cri]\nhost = \"127.0.0.1\"\nport = {port}\n")
 }
 
-/// The `[arm]` section for the ROS 2 stand-in listening at `locator`.
+/// The `[arm]` section for the ROS 2 stand-in reached at `locator` (its own listener or a
+/// router), in the default mode.
 pub fn ros2_arm_section(locator: &str) -> String {
     format!(
         "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"joint_trajectory_controller\"\njoint_names = [\"joint_1\", \"joint_2\", \"joint_3\", \"joint_4\", \"joint_5\", \"joint_6\"]\ndistro = \"jazzy\"\nconnect = [\"{locator}\"]\n"
     )
+}
+
+/// [`ros2_arm_section`] with `mode = "<mode>"`.
+pub fn ros2_arm_section_in_mode(locator: &str, mode: &str) -> String {
+    format!("{}mode = \"{mode}\"\n", ros2_arm_section(locator))
 }
 
 /// What the CRI stand-in reports of its joints in `frames` STATUS frames, read over a second

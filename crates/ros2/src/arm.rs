@@ -148,35 +148,6 @@ fn zerr(e: impl std::fmt::Display) -> ArmError {
     ArmError::Zenoh(e.to_string())
 }
 
-/// A Zenoh config for a session that reaches a ROS 2 graph through `connect` (the arm's
-/// `rmw_zenohd` router, `tcp/<host>:7447` by default, or one of its peers): peer mode with
-/// gossip scouting as rmw_zenoh's own peers have it, no multicast, no listener of its own, and
-/// the connection retried until the router is up rather than failing the open. Zenoh's shared
-/// memory stays off: joint states are small, and the workspace builds zenoh with it.
-pub fn peer_config(connect: &[String]) -> Result<zenoh::Config, ArmError> {
-    let mut config = zenoh::Config::default();
-    let endpoints = connect
-        .iter()
-        .map(|e| format!("{e:?}"))
-        .collect::<Vec<_>>()
-        .join(", ");
-    for (key, value) in [
-        ("mode", "\"peer\"".to_string()),
-        ("connect/endpoints", format!("[{endpoints}]")),
-        ("listen/endpoints", "[]".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        ("scouting/gossip/enabled", "true".to_string()),
-        ("connect/timeout_ms", "-1".to_string()),
-        ("connect/exit_on_failure", "false".to_string()),
-        ("transport/shared_memory/enabled", "false".to_string()),
-    ] {
-        config
-            .insert_json5(key, &value)
-            .map_err(|e| ArmError::Config(format!("zenoh {key} = {value}: {e}")))?;
-    }
-    Ok(config)
-}
-
 /// Entity ids for this process's nodes and endpoints. rmw_zenoh numbers them per session from
 /// 0; one counter for the whole process keeps them unique in every session too.
 static NEXT_ENTITY_ID: AtomicU64 = AtomicU64::new(0);
@@ -608,24 +579,6 @@ mod tests {
         assert!(to_arm_state(&message(), &missing, None).is_none());
         m.position.truncate(1);
         assert!(to_arm_state(&m, &joints, None).is_none());
-    }
-
-    #[test]
-    fn peer_config_connects_to_the_router_without_listening() {
-        let config = peer_config(&["tcp/10.0.0.2:7447".into()]).unwrap();
-        assert_eq!(config.get_json("mode").unwrap(), "\"peer\"");
-        assert!(
-            config
-                .get_json("connect/endpoints")
-                .unwrap()
-                .contains("tcp/10.0.0.2:7447")
-        );
-        assert_eq!(
-            config.get_json("scouting/multicast/enabled").unwrap(),
-            "false"
-        );
-        let e = peer_config(&["not an endpoint".into()]).unwrap_err();
-        assert!(e.to_string().contains("connect/endpoints"), "{e}");
     }
 
     #[test]

@@ -4,15 +4,14 @@
 //!
 //! - [`cdr`]: the CDR bytes of `JointTrajectory` and `JointState`;
 //! - [`keys`]: rmw_zenoh's key expressions, type hashes, liveliness tokens and attachment;
-//! - [`arm`]: the async client on a `zenoh::Session`.
-//!
-//! The session is the caller's: for a real arm, a peer that connects to the arm's
-//! `rmw_zenohd` router (`tcp/<host>:7447` by default) with gossip scouting on, as rmw_zenoh's
-//! own peers do ([`arm::peer_config`] is that configuration).
+//! - [`arm`]: the async client on a `zenoh::Session`;
+//! - [`session`]: that session's config for a real arm: client (through the arm's
+//!   `rmw_zenohd`, from any host) or peer, with rmw_zenoh's environment variables.
 
 pub mod arm;
 pub mod cdr;
 pub mod keys;
+pub mod session;
 
 pub use arm::{ArmConfig, ArmError, ArmState, Ros2Arm};
 pub use keys::Distro;

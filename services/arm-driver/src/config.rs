@@ -3,6 +3,7 @@
 //! fails naming the field. Unknown fields are refused when the file is read.
 
 use edgetrace_robot::robot::RobotModel;
+use edgetrace_ros2::session::SessionSettings;
 use serde::Deserialize;
 use std::time::Duration;
 
@@ -90,6 +91,15 @@ pub enum Distro {
     Jazzy,
 }
 
+/// How the arm-driver's ROS 2 session joins the arm's graph.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Ros2Mode {
+    #[default]
+    Client,
+    Peer,
+}
+
 /// `[arm.ros2]`: the arm's controller, its joints and how to reach its ROS 2 graph.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -99,14 +109,19 @@ pub struct Ros2Section {
     pub controller: String,
     /// The arm's ROS joint names, in the robot model's joint order.
     pub joint_names: Vec<String>,
-    /// `ROS_DOMAIN_ID` of the arm's stack.
+    /// `ROS_DOMAIN_ID` of the arm's stack; without it, the `ROS_DOMAIN_ID` environment
+    /// variable, else 0.
     #[serde(default)]
-    pub domain_id: u32,
+    pub domain_id: Option<u32>,
     /// "jazzy" (default) or "humble".
     #[serde(default)]
     pub distro: Distro,
     /// Zenoh endpoints of the ROS 2 side: its `rmw_zenohd` router, e.g. "tcp/10.0.0.2:7447".
     pub connect: Vec<String>,
+    /// "client" (default: through the router in `connect`, from any host) or "peer" (as
+    /// rmw_zenoh's nodes, only on the robot's own computer); see [`edgetrace_ros2::session`].
+    #[serde(default)]
+    pub mode: Ros2Mode,
     /// No joint state on /joint_states for this long is a fault, seconds.
     #[serde(default = "default_state_timeout_s")]
     pub state_timeout_s: f64,
@@ -148,7 +163,7 @@ pub enum Backend {
     },
     Ros2 {
         arm: edgetrace_ros2::ArmConfig,
-        connect: Vec<String>,
+        session: SessionSettings,
         goal_tolerance_rad: f64,
     },
 }
@@ -209,12 +224,21 @@ pub enum BackendError {
     /// The ROS 2 arm's own check refused the settings.
     #[error("[arm.ros2] {0}")]
     Ros2(edgetrace_ros2::ArmError),
+    #[error("ROS_DOMAIN_ID = {0:?} is not a domain number (and [arm.ros2] sets no domain_id)")]
+    DomainEnv(String),
+    /// rmw_zenoh's environment variables for the session are wrong.
+    #[error("the ROS 2 session: {0}")]
+    Session(edgetrace_ros2::session::SessionError),
 }
 
 impl ArmConfig {
-    /// Checks the section for `robot` and returns the plant's settings; an error names the
-    /// field at fault.
-    pub fn backend(&self, robot: &RobotModel) -> Result<Backend, BackendError> {
+    /// Checks the section for `robot` and returns the plant's settings, with what `env` gives
+    /// of rmw_zenoh's environment variables for a ROS 2 arm; an error names the field at fault.
+    pub fn backend(
+        &self,
+        robot: &RobotModel,
+        env: impl Fn(&str) -> Option<String>,
+    ) -> Result<Backend, BackendError> {
         if !(50.0..=1000.0).contains(&self.rate_hz) {
             return Err(BackendError::RateHz(self.rate_hz));
         }
@@ -315,16 +339,31 @@ impl ArmConfig {
                 let names: Vec<&str> = ros2.joint_names.iter().map(String::as_str).collect();
                 let mut arm = edgetrace_ros2::ArmConfig::new(&ros2.controller, &names);
                 arm.node_name = "edgetrace_arm_driver".into();
-                arm.domain_id = ros2.domain_id;
+                arm.domain_id = match (ros2.domain_id, env("ROS_DOMAIN_ID")) {
+                    (Some(domain), _) => domain,
+                    (None, Some(text)) if !text.trim().is_empty() => text
+                        .trim()
+                        .parse()
+                        .map_err(|_| BackendError::DomainEnv(text))?,
+                    (None, _) => 0,
+                };
                 arm.distro = match ros2.distro {
                     Distro::Humble => edgetrace_ros2::Distro::Humble,
                     Distro::Jazzy => edgetrace_ros2::Distro::Jazzy,
                 };
                 arm.state_timeout = Duration::from_secs_f64(ros2.state_timeout_s);
                 arm.validate().map_err(BackendError::Ros2)?;
+                let mode = match ros2.mode {
+                    Ros2Mode::Client => edgetrace_ros2::session::Mode::Client,
+                    Ros2Mode::Peer => edgetrace_ros2::session::Mode::Peer,
+                };
+                let session = SessionSettings::new(mode, ros2.connect.clone(), &env)
+                    .map_err(BackendError::Session)?;
+                // A bad base file or override is an error now, not when the arm is reached.
+                session.config().map_err(BackendError::Session)?;
                 Ok(Backend::Ros2 {
                     arm,
-                    connect: ros2.connect.clone(),
+                    session,
                     goal_tolerance_rad: ros2.goal_tolerance_deg.to_radians(),
                 })
             }
@@ -350,7 +389,7 @@ t_flange_tool = { xyz = [0.0, 0.0, 0.1] }
         let config: ArmConfig =
             edgetrace_cell::section(f.path(), "arm").map_err(|e| e.to_string())?;
         config
-            .backend(&RobotModel::mover6())
+            .backend(&RobotModel::mover6(), |_| None)
             .map_err(|e| e.to_string())
     }
 
@@ -380,7 +419,7 @@ t_flange_tool = { xyz = [0.0, 0.0, 0.1] }
         assert_eq!(config.joint_offsets_deg[2], 90.0);
         assert!(config.request_active_control);
         assert_eq!(config.settle_tolerance_deg, 0.005);
-        let Ok(Backend::Ros2 { arm, connect, .. }) = backend(
+        let Ok(Backend::Ros2 { arm, session, .. }) = backend(
             "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"arm_controller\"\njoint_names = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\"]\ndomain_id = 7\ndistro = \"humble\"\nconnect = [\"tcp/10.0.0.2:7447\"]\n",
         ) else {
             panic!("not ros2")
@@ -390,7 +429,56 @@ t_flange_tool = { xyz = [0.0, 0.0, 0.1] }
             (arm.domain_id, arm.distro),
             (7, edgetrace_ros2::Distro::Humble)
         );
-        assert_eq!(connect, vec!["tcp/10.0.0.2:7447".to_string()]);
+        assert_eq!(session.connect, vec!["tcp/10.0.0.2:7447".to_string()]);
+        assert_eq!(session.mode, edgetrace_ros2::session::Mode::Client);
+    }
+
+    #[test]
+    fn the_ros2_domain_and_session_take_rmw_zenohs_environment() {
+        const ROS2: &str = "[arm]\ndriver = \"ros2\"\n[arm.ros2]\ncontroller = \"c\"\njoint_names = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\"]\nconnect = [\"tcp/10.0.0.2:7447\"]\n";
+        let read = |extra: &str, vars: &[(&str, &str)]| {
+            let mut f = tempfile::NamedTempFile::new().unwrap();
+            write!(f, "{COMMON}{ROS2}{extra}").unwrap();
+            let config: ArmConfig =
+                edgetrace_cell::section(f.path(), "arm").map_err(|e| e.to_string())?;
+            let vars: Vec<(String, String)> = vars
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect();
+            config
+                .backend(&RobotModel::mover6(), move |name| {
+                    vars.iter().find(|(k, _)| k == name).map(|(_, v)| v.clone())
+                })
+                .map_err(|e| e.to_string())
+        };
+        let domain = |extra, vars| match read(extra, vars) {
+            Ok(Backend::Ros2 { arm, .. }) => arm.domain_id,
+            Ok(_) => panic!("not ros2"),
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(domain("", &[]), 0);
+        assert_eq!(domain("", &[("ROS_DOMAIN_ID", "42")]), 42);
+        assert_eq!(domain("domain_id = 7\n", &[("ROS_DOMAIN_ID", "42")]), 7);
+        let e = read("", &[("ROS_DOMAIN_ID", "forty")]).err().unwrap();
+        assert!(e.contains("ROS_DOMAIN_ID"), "{e}");
+        let Ok(Backend::Ros2 { session, .. }) = read(
+            "mode = \"peer\"\n",
+            &[("ZENOH_CONFIG_OVERRIDE", "transport/unicast/max_links=2")],
+        ) else {
+            panic!("refused")
+        };
+        assert_eq!(session.mode, edgetrace_ros2::session::Mode::Peer);
+        assert_eq!(session.overrides.len(), 1);
+        let e = read("", &[("ZENOH_CONFIG_OVERRIDE", "max_links")])
+            .err()
+            .unwrap();
+        assert!(e.contains("ZENOH_CONFIG_OVERRIDE"), "{e}");
+        let e = read("", &[("ZENOH_SESSION_CONFIG_URI", "/nonexistent.json5")])
+            .err()
+            .unwrap();
+        assert!(e.contains("ZENOH_SESSION_CONFIG_URI"), "{e}");
+        let e = read("mode = \"router\"\n", &[]).err().unwrap();
+        assert!(e.contains("router"), "{e}");
     }
 
     #[test]

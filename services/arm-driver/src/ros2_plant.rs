@@ -14,6 +14,7 @@
 use crate::plant::{Order, Remote, Trouble};
 use crate::supervisor::{Fault, Feedback, Plan};
 use edgetrace_ros2::cdr::JointTrajectoryPoint;
+use edgetrace_ros2::session::SessionSettings;
 use edgetrace_ros2::{ArmConfig, ArmError, Ros2Arm};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -28,30 +29,31 @@ const FIRST_STATE_WARNING: Duration = Duration::from_secs(5);
 /// At shutdown, how long the arm may take to show it holds.
 const HOLD_CONFIRMATION: Duration = Duration::from_secs(1);
 
-/// Starts the task driving the arm through the ROS 2 graph at `connect`; `clock` is the
-/// driver's time 0.
+/// Starts the task driving the arm through the ROS 2 graph that `session` reaches; `clock` is
+/// the driver's time 0.
 pub fn spawn(
     arm: ArmConfig,
-    connect: Vec<String>,
+    session: SessionSettings,
     goal_tolerance_rad: f64,
     clock: Instant,
 ) -> Remote {
-    Remote::spawn(move |orders, out| async move {
-        let session = match edgetrace_ros2::arm::peer_config(&connect) {
-            Ok(config) => zenoh::open(config).await.map_err(|e| e.to_string()),
-            Err(e) => Err(e.to_string()),
-        };
-        let session = match session {
-            Ok(s) => s,
-            Err(e) => {
-                tracing::error!(?connect, "cannot open the ROS 2 side's session: {e}");
+    Remote::spawn(move |mut orders, out| async move {
+        let zenoh = match open_or_shut_down(&session, &arm, &mut orders).await {
+            None => return,
+            Some(Ok(s)) => s,
+            Some(Err(e)) => {
+                tracing::error!(
+                    "cannot open the ROS 2 side's session ({}): {e}",
+                    session.describe()
+                );
                 return refuse_all(orders).await;
             }
         };
-        match Ros2Arm::open(&session, arm).await {
+        match Ros2Arm::open(&zenoh, arm).await {
             Ok(arm) => {
                 let mut plant = Ros2Plant {
                     arm,
+                    session,
                     out,
                     clock,
                     goal_tolerance_rad,
@@ -68,10 +70,69 @@ pub fn spawn(
                 refuse_all(orders).await;
             }
         }
-        if let Err(e) = session.close().await {
+        if let Err(e) = zenoh.close().await {
             tracing::warn!("closing the ROS 2 side's session: {e}");
         }
     })
+}
+
+/// Opens the session, an attempt at a time on a blocking thread (zenoh's open blocks), until
+/// it opens; says in one line, once, when it has not after [`FIRST_STATE_WARNING`]. `None`
+/// when a shutdown came first (answered); an error only for a config zenoh refuses.
+async fn open_or_shut_down(
+    session: &SessionSettings,
+    arm: &ArmConfig,
+    orders: &mut mpsc::UnboundedReceiver<Order>,
+) -> Option<Result<zenoh::Session, String>> {
+    let started = Instant::now();
+    let mut warned = false;
+    loop {
+        let config = match session.config() {
+            Ok(config) => config,
+            Err(e) => return Some(Err(e.to_string())),
+        };
+        let attempt = tokio::task::spawn_blocking(move || zenoh::Wait::wait(zenoh::open(config)));
+        tokio::pin!(attempt);
+        let opened = loop {
+            tokio::select! {
+                opened = &mut attempt => break opened,
+                order = orders.recv() => match order {
+                    Some(Order::Shutdown(ack)) => {
+                        let _ = ack.send(());
+                        return None;
+                    }
+                    Some(_) => {}
+                    None => return None,
+                },
+            }
+        };
+        match opened {
+            Ok(Ok(zenoh)) => return Some(Ok(zenoh)),
+            Ok(Err(e)) if !warned && started.elapsed() >= FIRST_STATE_WARNING => {
+                warned = true;
+                tracing::warn!(
+                    "{}; the session does not open: {e}",
+                    unreachable(session, arm, started.elapsed())
+                );
+            }
+            Ok(Err(e)) => tracing::debug!("the ROS 2 side's session did not open: {e}"),
+            Err(e) => return Some(Err(format!("the open's thread: {e}"))),
+        }
+    }
+}
+
+/// The start of the line that says the arm's ROS 2 side is not reached: what was waited on,
+/// through which endpoint and mode, and what to check.
+fn unreachable(session: &SessionSettings, arm: &ArmConfig, waited: Duration) -> String {
+    format!(
+        "no joint state from the ROS 2 arm {:.0} s after starting: waited on {} (domain {}, {:?}) as a {}: {}",
+        waited.as_secs_f64(),
+        arm.joint_states_topic,
+        arm.domain_id,
+        arm.distro,
+        session.describe(),
+        session.what_to_check()
+    )
 }
 
 /// Without an arm: nothing is measured, so the driver never starts; answers a shutdown.
@@ -86,6 +147,7 @@ async fn refuse_all(mut orders: mpsc::UnboundedReceiver<Order>) {
 
 struct Ros2Plant {
     arm: Ros2Arm,
+    session: SessionSettings,
     out: watch::Sender<Option<Feedback>>,
     clock: Instant,
     goal_tolerance_rad: f64,
@@ -132,9 +194,12 @@ impl Ros2Plant {
                     self.check();
                     if !warned && self.out.borrow().is_none() && started.elapsed() > FIRST_STATE_WARNING {
                         warned = true;
+                        let info = self.arm.session().info();
+                        let routers = info.routers_zid().await.count();
+                        let peers = info.peers_zid().await.count();
                         tracing::warn!(
-                            "no joint state on {} yet, {FIRST_STATE_WARNING:?} after starting; is the arm's ROS 2 side reachable?",
-                            self.arm.config().joint_states_topic
+                            "{}; the session is linked to {routers} router(s) and {peers} peer(s)",
+                            unreachable(&self.session, self.arm.config(), started.elapsed()),
                         );
                     }
                 }

@@ -94,7 +94,7 @@ pub async fn serve(
         t_world_base,
         stamping,
     } = driver;
-    let backend = config.backend(&robot)?;
+    let backend = config.backend(&robot, |name| std::env::var(name).ok())?;
     let base_height = t_world_base.translation.z;
     let mut base = base_settings.map(|s| SimBase::new(s, Pose2::from_isometry(&t_world_base)));
 
@@ -110,16 +110,16 @@ pub async fn serve(
         }
         Backend::Ros2 {
             arm,
-            connect,
+            session,
             goal_tolerance_rad,
         } => {
             let driver = format!(
-                "ROS 2 arm on {} via {}",
+                "ROS 2 arm on {} ({})",
                 arm.trajectory_topic(),
-                connect.join(", ")
+                session.describe()
             );
             (
-                Plant::Remote(ros2_plant::spawn(arm, connect, goal_tolerance_rad, clock)),
+                Plant::Remote(ros2_plant::spawn(arm, session, goal_tolerance_rad, clock)),
                 driver,
             )
         }

@@ -1,0 +1,175 @@
+//! A robot's computer for the ROS 2 topology tests: a Linux network namespace of its own, joined
+//! to the test's by a veth pair (the robot at `address`, this side at `host_address`, a /30 of
+//! 10.213.0.0/16 picked from the process id), with the real Zenoh router (`zenohd` 1.10.2,
+//! scripts/install-zenohd.sh) configured as rmw_zenohd's default config has it. The robot's
+//! nodes there listen on its localhost, which nothing outside the namespace reaches, as on a
+//! real robot's computer. Needs root (CAP_NET_ADMIN) for `ip netns`; removed on drop.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// The port rmw_zenohd listens on by default.
+pub const RMW_ZENOHD_PORT: u16 = 7447;
+
+/// The settings of rmw_zenoh's default router config (DEFAULT_RMW_ZENOH_ROUTER_CONFIG.json5)
+/// that decide who reaches whom: a router on every interface at 7447, no multicast, gossip
+/// to routers and peers, and no brokering between peers.
+pub fn rmw_zenohd_default_config(connect: &[String]) -> String {
+    let connect: Vec<String> = connect.iter().map(|e| format!("{e:?}")).collect();
+    format!(
+        r#"{{
+  mode: "router",
+  connect: {{ endpoints: [{}] }},
+  listen: {{ endpoints: ["tcp/[::]:{RMW_ZENOHD_PORT}"] }},
+  scouting: {{
+    multicast: {{ enabled: false }},
+    gossip: {{
+      enabled: true,
+      multihop: false,
+      target: {{ router: ["router", "peer"], peer: ["router"] }},
+      autoconnect: {{ router: [], peer: ["router", "peer"] }},
+    }},
+  }},
+  timestamping: {{ enabled: {{ router: true, peer: true, client: true }}, drop_future_timestamp: false }},
+  routing: {{ router: {{ peers_failover_brokering: false }} }},
+}}
+"#,
+        connect.join(", ")
+    )
+}
+
+/// The router binary, installed if missing.
+pub fn zenohd() -> PathBuf {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/install-zenohd.sh");
+    let out = Command::new("bash")
+        .arg(&script)
+        .stderr(Stdio::inherit())
+        .output()
+        .expect("running scripts/install-zenohd.sh");
+    assert!(out.status.success(), "install-zenohd.sh failed");
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    PathBuf::from(stdout.lines().last().expect("it prints the binary").trim())
+}
+
+/// A network namespace standing for the robot's computer.
+pub struct RobotHost {
+    /// The namespace's name (`ip netns exec <name>`).
+    pub name: String,
+    /// The robot's address, as other hosts reach it.
+    pub address: String,
+    /// This side's address on the link to the robot.
+    pub host_address: String,
+    veth: String,
+}
+
+fn ip(args: &[&str]) {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .expect("running ip (iproute2)");
+    assert!(
+        out.status.success(),
+        "ip {}: {} (the ROS 2 topology tests make network namespaces: they need root)",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+}
+
+impl RobotHost {
+    pub fn new() -> Self {
+        static NEXT: AtomicU32 = AtomicU32::new(0);
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let pid = std::process::id();
+        let block = (pid * 8 + n) % 16384;
+        let (third, fourth) = (block / 64, (block % 64) * 4);
+        let host = Self {
+            name: format!("et-robot-{pid}-{n}"),
+            address: format!("10.213.{third}.{}", fourth + 2),
+            host_address: format!("10.213.{third}.{}", fourth + 1),
+            veth: format!("etr{pid}n{n}"),
+        };
+        let peer = format!("{}p", host.veth);
+        ip(&["netns", "add", &host.name]);
+        ip(&[
+            "link", "add", &host.veth, "type", "veth", "peer", "name", &peer,
+        ]);
+        ip(&["link", "set", &peer, "netns", &host.name]);
+        ip(&[
+            "addr",
+            "add",
+            &format!("{}/30", host.host_address),
+            "dev",
+            &host.veth,
+        ]);
+        ip(&["link", "set", &host.veth, "up"]);
+        let inside = |args: &[&str]| {
+            let mut all = vec!["netns", "exec", &host.name, "ip"];
+            all.extend_from_slice(args);
+            ip(&all);
+        };
+        inside(&["addr", "add", &format!("{}/30", host.address), "dev", &peer]);
+        inside(&["link", "set", &peer, "up"]);
+        inside(&["link", "set", "lo", "up"]);
+        host
+    }
+
+    /// `program` run inside the robot's namespace.
+    pub fn command(&self, program: &Path) -> Command {
+        let mut command = Command::new("ip");
+        command.args(["netns", "exec", &self.name]).arg(program);
+        command
+    }
+
+    /// Starts the robot's router (rmw_zenohd's default config, logging to `log`) and waits
+    /// until it accepts connections at `address`:7447.
+    pub fn start_router(&self, dir: &Path, log: &Path) -> Child {
+        let config = dir.join(format!("{}-zenohd.json5", self.name));
+        std::fs::write(&config, rmw_zenohd_default_config(&[])).unwrap();
+        let child = self
+            .command(&zenohd())
+            .arg("-c")
+            .arg(&config)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(log).unwrap())
+            .stderr(Stdio::from(
+                std::fs::File::options().append(true).open(log).unwrap(),
+            ))
+            .spawn()
+            .expect("starting zenohd in the robot's namespace");
+        wait_for_listener(&format!("{}:{RMW_ZENOHD_PORT}", self.address), log);
+        child
+    }
+
+    /// The robot's router as another host reaches it.
+    pub fn router_endpoint(&self) -> String {
+        format!("tcp/{}:{RMW_ZENOHD_PORT}", self.address)
+    }
+}
+
+impl Drop for RobotHost {
+    fn drop(&mut self) {
+        // Deleting the namespace deletes its end of the pair, and with it ours.
+        let _ = Command::new("ip")
+            .args(["netns", "del", &self.name])
+            .status();
+        let _ = Command::new("ip")
+            .args(["link", "del", &self.veth])
+            .output();
+    }
+}
+
+/// Waits (30 s at most) until a TCP connection to `address` succeeds.
+pub fn wait_for_listener(address: &str, log: &Path) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let target: std::net::SocketAddr = address.parse().unwrap();
+    while std::net::TcpStream::connect_timeout(&target, Duration::from_millis(200)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "nothing listens at {address} after 30 s: {}",
+            std::fs::read_to_string(log).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
