@@ -2,7 +2,7 @@
 # Installs the real Zenoh router, `cargo install zenohd --version 1.10.2 --locked`, into
 # $EDGETRACE_ZENOHD_ROOT (default ~/.cache/edgetrace/zenohd), unless the binary there already
 # reports that version (~6 min on 2 cores, once). Used by the compose images and by the ROS 2
-# topology tests (tests/ros2_topologies.rs). Prints the binary's path.
+# topology tests (tests/driver_ros2.rs). Prints the binary's path.
 set -euo pipefail
 
 zenohd_version=1.10.2

@@ -1,8 +1,8 @@
-//! Shared by tests/driver_cri.rs, tests/driver_ros2.rs and tests/ros2_topologies.rs: runs the
-//! stand-in robots of this directory (cri_robot.py, ros2_arm.py) as processes, on this host or
-//! inside a robot's computer of their own ([`RobotHost`], robot_host.rs), talks to their
-//! control channel (a line on stdin, events on stdout), builds a simulated cell's file whose
-//! arm-driver drives one, and runs `edgetrace demo --json`. Every wait has a deadline.
+//! Shared by tests/driver_cri.rs and tests/driver_ros2.rs: runs the stand-in robots of this
+//! directory (cri_robot.py, ros2_arm.py) as processes, on this host or inside a robot's
+//! computer of their own ([`RobotHost`], robot_host.rs), talks to their control channel (a
+//! line on stdin, events on stdout), builds a simulated cell's file whose arm-driver drives
+//! one, and runs `edgetrace demo --json`. Every wait has a deadline.
 
 #![allow(dead_code)] // each test binary uses part of this
 
