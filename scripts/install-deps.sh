@@ -7,7 +7,8 @@ set -euo pipefail
 
 # libusb and libudev: what librealsense2 (and the pyrealsense2 wheel) loads at run time.
 # docker-compose and mmdebstrap: the compose test (scripts/compose-test.sh) and its offline images.
-packages=(libopencv-dev clang libclang-dev protobuf-compiler pkg-config fonts-dejavu-core python3-venv chromium chromium-driver libusb-1.0-0 libudev1 docker-compose mmdebstrap)
+# iproute2: the ROS 2 topology tests give the robot a network namespace (`ip netns`).
+packages=(libopencv-dev clang libclang-dev protobuf-compiler pkg-config fonts-dejavu-core python3-venv chromium chromium-driver libusb-1.0-0 libudev1 docker-compose mmdebstrap iproute2)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
