@@ -226,16 +226,11 @@ fn on_the_robots_computer_a_peer_of_its_router_traces() {
 fn on_another_host_a_client_of_the_robots_router_traces() {
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
-    let robot = RobotHost::new();
-    let _router = Children(vec![
-        robot.start_router(dir.path(), &dir.path().join("robot-zenohd.log")),
-    ]);
-    let local = format!("tcp/127.0.0.1:{RMW_ZENOHD_PORT}");
-    let _arm = StandIn::ros2_on_router(dir.path(), &local, Some(&robot));
+    let robot = RobotComputer::start(dir.path());
     // No mode in the file: the default is the one that works from another host.
     trace_and_check(
         &dir,
-        &ros2_arm_section(&robot.router_endpoint()),
+        &ros2_arm_section(&robot.host.router_endpoint()),
         "on another host, client",
     );
 }
@@ -295,13 +290,8 @@ fn not_reached_line(dir: &Path, ready: &Path, parts: &[&str]) -> String {
 fn on_another_host_peer_mode_says_in_one_line_what_to_check() {
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
-    let robot = RobotHost::new();
-    let _router = Children(vec![
-        robot.start_router(dir.path(), &dir.path().join("robot-zenohd.log")),
-    ]);
-    let local = format!("tcp/127.0.0.1:{RMW_ZENOHD_PORT}");
-    let _arm = StandIn::ros2_on_router(dir.path(), &local, Some(&robot));
-    let endpoint = robot.router_endpoint();
+    let robot = RobotComputer::start(dir.path());
+    let endpoint = robot.host.router_endpoint();
     let (driver, ready) =
         arm_driver_alone(dir.path(), &ros2_arm_section_in_mode(&endpoint, "peer"));
     let _driver = Children(vec![driver]);
@@ -343,14 +333,9 @@ fn a_robot_whose_router_is_down_is_named_in_one_line_and_sigterm_still_ends_the_
 fn behind_a_router_of_its_own_bridged_to_the_robots_traces() {
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
-    let robot = RobotHost::new();
-    let _robot_router = Children(vec![
-        robot.start_router(dir.path(), &dir.path().join("robot-zenohd.log")),
-    ]);
-    let local = format!("tcp/127.0.0.1:{RMW_ZENOHD_PORT}");
-    let _arm = StandIn::ros2_on_router(dir.path(), &local, Some(&robot));
+    let robot = RobotComputer::start(dir.path());
     let (_own_router, own) =
-        start_router_here(dir.path(), "cell-zenohd", &[robot.router_endpoint()]);
+        start_router_here(dir.path(), "cell-zenohd", &[robot.host.router_endpoint()]);
     trace_and_check(
         &dir,
         &ros2_arm_section_in_mode(&own, "client"),

@@ -191,15 +191,29 @@ impl StandIn {
 /// The venv's python, after scripts/install-python-tools.sh made sure eclipse-zenoh and rosbags
 /// are in it (as crates/ros2's tests do).
 fn python_for_ros2() -> PathBuf {
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/install-python-tools.sh");
+    installed_by("install-python-tools.sh")
+}
+
+/// Runs `scripts/<script>`, which installs what is missing and prints a path as its last
+/// stdout line; that path.
+pub fn installed_by(script: &str) -> PathBuf {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts")
+        .join(script);
     let out = Command::new("bash")
-        .arg(&script)
+        .arg(&path)
         .stderr(Stdio::inherit())
         .output()
-        .expect("running scripts/install-python-tools.sh");
-    assert!(out.status.success(), "install-python-tools.sh failed");
+        .unwrap_or_else(|e| panic!("running scripts/{script}: {e}"));
+    assert!(out.status.success(), "scripts/{script} failed");
     let stdout = String::from_utf8(out.stdout).unwrap();
-    PathBuf::from(stdout.lines().last().expect("it prints the python").trim())
+    PathBuf::from(
+        stdout
+            .lines()
+            .last()
+            .unwrap_or_else(|| panic!("scripts/{script} printed no path"))
+            .trim(),
+    )
 }
 
 /// The `[arm]` section for the CRI stand-in on `port`.

@@ -5,6 +5,7 @@
 //! nodes there listen on its localhost, which nothing outside the namespace reaches, as on a
 //! real robot's computer. Needs root (CAP_NET_ADMIN) for `ip netns`; removed on drop.
 
+use super::StandIn;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -42,15 +43,7 @@ pub fn rmw_zenohd_default_config(connect: &[String]) -> String {
 
 /// The router binary, installed if missing.
 pub fn zenohd() -> PathBuf {
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/install-zenohd.sh");
-    let out = Command::new("bash")
-        .arg(&script)
-        .stderr(Stdio::inherit())
-        .output()
-        .expect("running scripts/install-zenohd.sh");
-    assert!(out.status.success(), "install-zenohd.sh failed");
-    let stdout = String::from_utf8(out.stdout).unwrap();
-    PathBuf::from(stdout.lines().last().expect("it prints the binary").trim())
+    super::installed_by("install-zenohd.sh")
 }
 
 /// A network namespace standing for the robot's computer.
@@ -157,6 +150,33 @@ impl Drop for RobotHost {
         let _ = Command::new("ip")
             .args(["link", "del", &self.veth])
             .output();
+    }
+}
+
+/// A robot's computer with its router up and the stand-in ROS 2 arm on it; the router, the
+/// arm, then the namespace go on drop.
+pub struct RobotComputer {
+    pub arm: StandIn,
+    router: Child,
+    pub host: RobotHost,
+}
+
+impl Drop for RobotComputer {
+    fn drop(&mut self) {
+        let _ = self.router.kill();
+        let _ = self.router.wait();
+    }
+}
+
+impl RobotComputer {
+    /// The router as rmw_zenohd's default has it, and the stand-in's nodes connected to it on
+    /// the robot's localhost (logs in `dir`).
+    pub fn start(dir: &Path) -> Self {
+        let host = RobotHost::new();
+        let router = host.start_router(dir, &dir.join("robot-zenohd.log"));
+        let local = format!("tcp/127.0.0.1:{RMW_ZENOHD_PORT}");
+        let arm = StandIn::ros2_on_router(dir, &local, Some(&host));
+        Self { arm, router, host }
     }
 }
 

@@ -232,6 +232,12 @@ mod tests {
         None
     }
 
+    fn assert_mode_and_endpoint(config: &zenoh::Config, mode: &str, endpoint: &str) {
+        assert_eq!(config.get_json("mode").unwrap(), format!("\"{mode}\""));
+        let endpoints = config.get_json("connect/endpoints").unwrap();
+        assert!(endpoints.contains(endpoint), "{endpoints}");
+    }
+
     fn settings(mode: Mode) -> SessionSettings {
         SessionSettings::new(mode, vec!["tcp/10.0.0.2:7447".into()], no_env).unwrap()
     }
@@ -239,13 +245,7 @@ mod tests {
     #[test]
     fn client_mode_connects_to_the_router_and_listens_nowhere() {
         let config = settings(Mode::Client).config().unwrap();
-        assert_eq!(config.get_json("mode").unwrap(), "\"client\"");
-        assert!(
-            config
-                .get_json("connect/endpoints")
-                .unwrap()
-                .contains("tcp/10.0.0.2:7447")
-        );
+        assert_mode_and_endpoint(&config, "client", "tcp/10.0.0.2:7447");
         assert_eq!(config.get_json("listen/endpoints").unwrap(), "[]");
         assert_eq!(
             config.get_json("scouting/multicast/enabled").unwrap(),
@@ -335,13 +335,7 @@ mod tests {
         let env = |name: &str| (name == CONFIG_URI_VAR).then(|| path.clone());
         let s = SessionSettings::new(Mode::Client, vec!["tcp/10.0.0.2:7447".into()], env).unwrap();
         let config = s.config().unwrap();
-        assert_eq!(config.get_json("mode").unwrap(), "\"client\"");
-        assert!(
-            config
-                .get_json("connect/endpoints")
-                .unwrap()
-                .contains("10.0.0.2")
-        );
+        assert_mode_and_endpoint(&config, "client", "tcp/10.0.0.2:7447");
         assert_eq!(config.get_json("transport/unicast/max_links").unwrap(), "3");
         assert!(s.describe().contains("based on"), "{}", s.describe());
         std::fs::remove_dir_all(&dir).unwrap();

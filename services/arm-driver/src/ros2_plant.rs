@@ -38,7 +38,7 @@ pub fn spawn(
     clock: Instant,
 ) -> Remote {
     Remote::spawn(move |mut orders, out| async move {
-        let zenoh = match open_or_shut_down(&session, &arm, &mut orders).await {
+        let zenoh = match open_or_shut_down(&session, &arm, clock, &mut orders).await {
             None => return,
             Some(Ok(s)) => s,
             Some(Err(e)) => {
@@ -77,14 +77,15 @@ pub fn spawn(
 }
 
 /// Opens the session, an attempt at a time on a blocking thread (zenoh's open blocks), until
-/// it opens; says in one line, once, when it has not after [`FIRST_STATE_WARNING`]. `None`
-/// when a shutdown came first (answered); an error only for a config zenoh refuses.
+/// it opens; says in one line, once, when it has not [`FIRST_STATE_WARNING`] after the
+/// driver's start (`started`). `None` when a shutdown came first (answered); an error only for
+/// a config zenoh refuses.
 async fn open_or_shut_down(
     session: &SessionSettings,
     arm: &ArmConfig,
+    started: Instant,
     orders: &mut mpsc::UnboundedReceiver<Order>,
 ) -> Option<Result<zenoh::Session, String>> {
-    let started = Instant::now();
     let mut warned = false;
     loop {
         let config = match session.config() {
@@ -165,7 +166,7 @@ impl Ros2Plant {
         let mut present = self.arm.controller_present();
         let period = (self.arm.config().state_timeout / 4).max(Duration::from_millis(20));
         let mut check = tokio::time::interval(period);
-        let started = Instant::now();
+        let started = self.clock;
         let mut warned = false;
         loop {
             tokio::select! {
