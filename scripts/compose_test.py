@@ -1342,6 +1342,22 @@ def router_restart_row(stack, base, token, cell):
     return row
 
 
+def show_logs_of_failed_job(stack, run_dir, error):
+    """For a job that failed where it should not have: writes every service's log to
+    run_dir/compose.log and prints the last lines of the gateway's, the router's and those of
+    the cell its error names ("cell-2: ..."), so a failure in CI says what the services saw."""
+    logs = run_dir / "compose.log"
+    logs.write_text(stack.compose("logs", "--no-color", "--timestamps", check=False))
+    cell = error.split(":", 1)[0] if error.startswith("cell-") else None
+    shown = [s for s in stack.services()
+             if s in ("gateway", "router") or (cell and s.startswith(f"{cell}-"))]
+    for service in shown:
+        tail = stack.compose("logs", "--no-color", "--timestamps", "--tail", "25", service, check=False)
+        for line in tail.splitlines():
+            log(f"log of a failed job: {line[:400]}")
+    log(f"the failed job's error: {error}; every service's log: {logs}")
+
+
 def command_gaps(stack, run_dir):
     """The arm-drivers' and kinematics' own account of every silence between arm commands
     (a long gap and where it came from, a keep-alive sent late, a watchdog that fired): the
@@ -1510,6 +1526,8 @@ def main():
                             "parts": [p.get("cell") for p in (fleet.get("plan") or {}).get("parts", [])],
                             "took_s": round(time.monotonic() - t, 1)}
         log(f"fleet: {summary['fleet']}")
+        if fdone["state"] != "succeeded":
+            show_logs_of_failed_job(stack, run_dir, fdone.get("error") or "")
 
         # down (the jobs volume stays) and up: the jobs are still there.
         stack.compose("down")
