@@ -22,6 +22,7 @@ mod standins;
 use common::*;
 use edgetrace_proto::v1::ArmStatus;
 use standins::*;
+use std::ops::ControlFlow;
 use std::path::Path;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -156,44 +157,30 @@ fn trace_and_check(dir: &tempfile::TempDir, arm: &str, topology: &str) {
 }
 
 /// A real router on this host with rmw_zenohd's default config, but on a port the system
-/// picks (tcp/127.0.0.1:0), connecting to `connect`; the process and its endpoint.
+/// picks (tcp/127.0.0.1:0), connecting to `connect`; the process and the endpoint its log says
+/// it listens on (within 30 s).
 fn start_router_here(dir: &Path, name: &str, connect: &[String]) -> (Children, String) {
-    let config = dir.join(format!("{name}.json5"));
     let text = rmw_zenohd_default_config(connect)
         .replace(&format!("tcp/[::]:{RMW_ZENOHD_PORT}"), "tcp/127.0.0.1:0");
-    std::fs::write(&config, text).unwrap();
     let log = dir.join(format!("{name}.log"));
-    let child = std::process::Command::new(zenohd())
-        .arg("-c")
-        .arg(&config)
-        .env("RUST_LOG", "info")
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(&log).unwrap())
-        .stderr(Stdio::from(
-            std::fs::File::options().append(true).open(&log).unwrap(),
-        ))
-        .spawn()
-        .expect("starting zenohd");
-    reported_endpoint(&log, child)
-}
-
-/// The tcp endpoint zenohd's log says it listens on, within 30 s.
-fn reported_endpoint(log: &Path, mut child: Child) -> (Children, String) {
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let text = std::fs::read_to_string(log).unwrap_or_default();
-        if let Some(endpoint) = listening_endpoint(&text) {
-            return (Children(vec![child]), endpoint);
-        }
-        if let Some(status) = child.try_wait().unwrap() {
-            panic!("zenohd exited ({status}): {text}");
-        }
-        assert!(
-            Instant::now() < deadline,
-            "zenohd did not say where it listens within 30 s: {text}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let command = std::process::Command::new(zenohd());
+    let mut child = spawn_zenohd(command, &text, &dir.join(format!("{name}.json5")), &log);
+    let endpoint = runtime().block_on(wait_for(
+        "zenohd saying where it listens",
+        Duration::from_secs(30),
+        Duration::from_millis(50),
+        async || {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            if let Some(status) = child.try_wait().unwrap() {
+                panic!("zenohd exited ({status}): {text}");
+            }
+            match listening_endpoint(&text) {
+                Some(endpoint) => ControlFlow::Break(endpoint),
+                None => ControlFlow::Continue(text),
+            }
+        },
+    ));
+    (Children(vec![child]), endpoint)
 }
 
 /// The endpoint of zenohd's "Zenoh can be reached at: tcp/127.0.0.1:<port>" line in `log`.
@@ -240,18 +227,16 @@ fn on_another_host_a_client_of_the_robots_router_traces() {
 fn arm_driver_alone(dir: &Path, arm: &str) -> (Child, std::path::PathBuf) {
     let config = dir.join(format!("{CELL}.toml"));
     std::fs::write(&config, CellFile::sim(CELL, &[]).to_toml() + arm).unwrap();
-    let log = dir.join("arm-driver.log");
     let ready = dir.join("arm-driver.ready.json");
+    let (stdout, stderr) = into_log(&dir.join("arm-driver.log"));
     let child = std::process::Command::new(BIN)
         .args(["arm-driver", "--config"])
         .arg(&config)
         .arg("--ready-file")
         .arg(&ready)
         .stdin(Stdio::null())
-        .stdout(std::fs::File::create(&log).unwrap())
-        .stderr(Stdio::from(
-            std::fs::File::options().append(true).open(&log).unwrap(),
-        ))
+        .stdout(stdout)
+        .stderr(stderr)
         .spawn()
         .unwrap();
     (child, ready)
@@ -261,21 +246,21 @@ fn arm_driver_alone(dir: &Path, arm: &str) -> (Child, std::path::PathBuf) {
 /// names each of `parts` and that the arm-driver has not come up.
 fn not_reached_line(dir: &Path, ready: &Path, parts: &[&str]) -> String {
     let log = dir.join("arm-driver.log");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let line = loop {
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        if let Some(line) = text
-            .lines()
-            .find(|l| l.contains("no joint state from the ROS 2 arm"))
-        {
-            break line.to_string();
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no line saying the arm is not reached within 30 s: {text}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let line = runtime().block_on(wait_for(
+        "the arm-driver's line saying the arm is not reached",
+        Duration::from_secs(30),
+        Duration::from_millis(100),
+        async || {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            match text
+                .lines()
+                .find(|l| l.contains("no joint state from the ROS 2 arm"))
+            {
+                Some(line) => ControlFlow::Break(line.to_string()),
+                None => ControlFlow::Continue(text),
+            }
+        },
+    ));
     for part in parts {
         assert!(line.contains(part), "{part:?} missing: {line}");
     }

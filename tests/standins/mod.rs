@@ -61,12 +61,12 @@ impl Drop for StandIn {
 
 impl StandIn {
     fn start(program: &Path, args: &[String], log: &Path) -> Self {
-        let log = std::fs::File::create(log).unwrap();
+        let (_, stderr) = into_log(log);
         let mut child = Command::new(program)
             .args(args)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
-            .stderr(log)
+            .stderr(stderr)
             .spawn()
             .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
         let stdin = child.stdin.take().unwrap();
@@ -186,6 +186,13 @@ impl StandIn {
         self.send(line);
         self.expect(&format!("ok {line}"), Duration::from_secs(5));
     }
+}
+
+/// A child's stdout and stderr, both into `log` (made afresh).
+pub fn into_log(log: &Path) -> (Stdio, Stdio) {
+    let file =
+        std::fs::File::create(log).unwrap_or_else(|e| panic!("creating {}: {e}", log.display()));
+    (Stdio::from(file.try_clone().unwrap()), Stdio::from(file))
 }
 
 /// The venv's python, after scripts/install-python-tools.sh made sure eclipse-zenoh and rosbags

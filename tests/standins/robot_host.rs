@@ -5,11 +5,13 @@
 //! nodes there listen on its localhost, which nothing outside the namespace reaches, as on a
 //! real robot's computer. Needs root (CAP_NET_ADMIN) for `ip netns`; removed on drop.
 
-use super::StandIn;
+use super::{StandIn, into_log};
+use crate::common::wait_for;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The port rmw_zenohd listens on by default.
 pub const RMW_ZENOHD_PORT: u16 = 7447;
@@ -44,6 +46,22 @@ pub fn rmw_zenohd_default_config(connect: &[String]) -> String {
 /// The router binary, installed if missing.
 pub fn zenohd() -> PathBuf {
     super::installed_by("install-zenohd.sh")
+}
+
+/// Starts `command` (zenohd, or `ip netns exec … zenohd`) with the router config `text`
+/// written to `config`, logging at info level to `log`.
+pub fn spawn_zenohd(mut command: Command, text: &str, config: &Path, log: &Path) -> Child {
+    std::fs::write(config, text).unwrap();
+    let (stdout, stderr) = into_log(log);
+    command
+        .arg("-c")
+        .arg(config)
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .stdout(stdout)
+        .stderr(stderr)
+        .spawn()
+        .expect("starting zenohd")
 }
 
 /// A network namespace standing for the robot's computer.
@@ -119,18 +137,12 @@ impl RobotHost {
     /// until it accepts connections at `address`:7447.
     pub fn start_router(&self, dir: &Path, log: &Path) -> Child {
         let config = dir.join(format!("{}-zenohd.json5", self.name));
-        std::fs::write(&config, rmw_zenohd_default_config(&[])).unwrap();
-        let child = self
-            .command(&zenohd())
-            .arg("-c")
-            .arg(&config)
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(log).unwrap())
-            .stderr(Stdio::from(
-                std::fs::File::options().append(true).open(log).unwrap(),
-            ))
-            .spawn()
-            .expect("starting zenohd in the robot's namespace");
+        let child = spawn_zenohd(
+            self.command(&zenohd()),
+            &rmw_zenohd_default_config(&[]),
+            &config,
+            log,
+        );
         wait_for_listener(&format!("{}:{RMW_ZENOHD_PORT}", self.address), log);
         child
     }
@@ -180,16 +192,19 @@ impl RobotComputer {
     }
 }
 
-/// Waits (30 s at most) until a TCP connection to `address` succeeds.
+/// Waits (30 s at most) until a TCP connection to `address` succeeds; a failure shows `log`.
 pub fn wait_for_listener(address: &str, log: &Path) {
-    let deadline = Instant::now() + Duration::from_secs(30);
     let target: std::net::SocketAddr = address.parse().unwrap();
-    while std::net::TcpStream::connect_timeout(&target, Duration::from_millis(200)).is_err() {
-        assert!(
-            Instant::now() < deadline,
-            "nothing listens at {address} after 30 s: {}",
-            std::fs::read_to_string(log).unwrap_or_default()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    super::runtime().block_on(wait_for(
+        &format!("a listener at {address}"),
+        Duration::from_secs(30),
+        Duration::from_millis(50),
+        async || match std::net::TcpStream::connect_timeout(&target, Duration::from_millis(200)) {
+            Ok(_) => ControlFlow::Break(()),
+            Err(e) => ControlFlow::Continue(format!(
+                "{e}; its log: {}",
+                std::fs::read_to_string(log).unwrap_or_default()
+            )),
+        },
+    ));
 }

@@ -86,12 +86,13 @@ async fn open_or_shut_down(
     started: Instant,
     orders: &mut mpsc::UnboundedReceiver<Order>,
 ) -> Option<Result<zenoh::Session, String>> {
+    let config = match session.config() {
+        Ok(config) => config,
+        Err(e) => return Some(Err(e.to_string())),
+    };
     let mut warned = false;
     loop {
-        let config = match session.config() {
-            Ok(config) => config,
-            Err(e) => return Some(Err(e.to_string())),
-        };
+        let config = config.clone();
         let attempt = tokio::task::spawn_blocking(move || zenoh::Wait::wait(zenoh::open(config)));
         tokio::pin!(attempt);
         let opened = loop {
