@@ -55,9 +55,10 @@ pub struct DemoArgs {
     #[arg(long)]
     scenario: Option<String>,
     /// The tool speed asked for along the edge, m/s ([trace] tool_speed_m_s); the arm goes
-    /// slower where its joint limits require.
-    #[arg(long, default_value_t = 0.02)]
-    tool_speed: f64,
+    /// slower where its joint limits require (the result's speed_bound says which, where).
+    /// Default 0.1, or a scenario's own.
+    #[arg(long)]
+    tool_speed: Option<f64>,
     /// A realistic cell: the simulated world differs from what the cell believes by errors
     /// drawn from --seed ([sim.errors]: hand-eye, intrinsics, depth scale and field, joint
     /// zeros and link lengths, a camera lag of 30–90 ms, the arm's states stamped late). Before
@@ -92,10 +93,16 @@ pub struct DemoArgs {
     time_offset: Option<f64>,
 }
 
+/// The tool speed the demo asks for along the edge, m/s: the Mover6 reaches about 80 % of it
+/// on the aerostructure, where its joints allow about 95 mm/s.
+const DEFAULT_TOOL_SPEED_M_S: f64 = 0.1;
+
 /// What a named scenario sets.
 struct Scenario {
     scene: &'static str,
     depth_noise: bool,
+    /// The tool speed asked for unless --tool-speed says otherwise, m/s.
+    tool_speed_m_s: f64,
     /// The cell's base placement in world and any further sections of its cell file.
     robot_placement: &'static str,
     extra_sections: &'static str,
@@ -119,6 +126,8 @@ fn scenario(name: &str) -> anyhow::Result<Scenario> {
         "spar-1500-mobile" => Ok(Scenario {
             scene: "spar-1500",
             depth_noise: true,
+            // The base's moves and the re-acquisition after each were tuned at this speed.
+            tool_speed_m_s: 0.02,
             robot_placement: "t_world_base = { xyz = [0.0, 0.5, 0.0] }\n",
             // The tool axis follows the spar's normals (averaged and rate-limited, so the
             // Mover6's wrist keeps within its acceleration limits at the set speed).
@@ -131,6 +140,8 @@ fn scenario(name: &str) -> anyhow::Result<Scenario> {
         "spar-3000-fleet" => Ok(Scenario {
             scene: "spar-3000",
             depth_noise: true,
+            // Three cells' simulated cameras share the host's two cores.
+            tool_speed_m_s: 0.02,
             robot_placement: "",
             extra_sections: "\n[base]\nmax_speed_m_s = 0.10\nreacquire_at_xy = [0.50, 0.25]\nmax_move_m = 0.8\nmax_moves = 1\n",
             fleet: Some(Fleet {
@@ -563,6 +574,11 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
     if args.driver != Driver::Sim {
         say(format!("started {arm}"));
     }
+    let tool_speed = args.tool_speed.unwrap_or_else(|| {
+        chosen
+            .as_ref()
+            .map_or(DEFAULT_TOOL_SPEED_M_S, |s| s.tool_speed_m_s)
+    });
     let mut cell_files = Vec::new();
     for (cell, placement) in &cells {
         let cell_file = args.out.join(format!("{cell}.toml"));
@@ -576,7 +592,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             &realism.camera_lines(),
             &format!(
                 "tool_speed_m_s = {}\n{}",
-                args.tool_speed,
+                tool_speed,
                 chosen.as_ref().map_or("", |s| s.extra_sections)
             ),
         );
@@ -688,6 +704,10 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             "rejected_commands": result["rejected_commands"],
             "limit_violations": result["limit_violations"],
             "tool_speed_mm_s": result["tool_speed_mm_s"],
+            "bound_tool_speed_mm_s": result["speed_bound"]["tool_speed_mm_s"],
+            "bound_trace_s": result["speed_bound"]["trace_s"],
+            "bound_limits": result["speed_bound"]["limits"],
+            "still_along_edge_s": result["still_along_edge_s"],
             "base_moves": result["base_moves"],
             "max_tool_tilt_deg": result["max_tool_tilt_deg"],
             "mean_tool_axis_off_normal_deg": result["mean_tool_axis_off_normal_deg"],

@@ -23,6 +23,15 @@ pub fn progress_line(job: &Value) -> String {
     )
 }
 
+/// The limit that holds a speed bound longest, with its share of the bound's time.
+fn binding(bound: &Value) -> String {
+    let top = &bound["limits"][0];
+    match (top["limit"].as_str(), top["share"].as_f64()) {
+        (Some(limit), Some(share)) => format!("{limit} ({:.0} % of the time)", share * 100.0),
+        _ => "-".into(),
+    }
+}
+
 /// The result table.
 pub fn table(job: &Value, wall_time_s: f64) -> String {
     let result = &job["result"];
@@ -47,6 +56,19 @@ pub fn table(job: &Value, wall_time_s: f64) -> String {
         (
             "trace time (s)",
             number(&result["timing"]["total_time_s"], 1),
+        ),
+        (
+            "tool speed along the edge (mm/s)",
+            number(&result["tool_speed_mm_s"], 1),
+        ),
+        (
+            "joint-limited bound of the traced path (mm/s)",
+            number(&result["speed_bound"]["tool_speed_mm_s"], 1),
+        ),
+        ("what holds the bound most", binding(&result["speed_bound"])),
+        (
+            "standing still along the edge (s)",
+            number(&result["still_along_edge_s"], 2),
         ),
         ("demo wall time (s)", format!("{wall_time_s:.1}")),
         ("observations", number(&result["observations"], 0)),
@@ -81,7 +103,10 @@ mod tests {
             "id": "j", "state": "succeeded",
             "result": {"points": 12, "accuracy": {"rms_mm": 0.512, "max_mm": 1.5, "coverage": 0.97},
                        "timing": {"time_to_first_motion_s": 0.2, "total_time_s": 30.0},
-                       "max_tool_tilt_deg": 3.456, "mean_tool_axis_off_normal_deg": null}
+                       "max_tool_tilt_deg": 3.456, "mean_tool_axis_off_normal_deg": null,
+                       "tool_speed_mm_s": 77.3,
+                       "speed_bound": {"tool_speed_mm_s": 95.3, "limits": [
+                           {"limit": "joint4 velocity", "share": 0.414, "time_s": 2.4}]}}
         });
         let t = table(&job, 41.0);
         assert!(t.contains("| RMS error (mm) | 0.51 |"), "{t}");
@@ -94,6 +119,19 @@ mod tests {
         assert!(
             t.contains("| tool axis off the surface normal, mean (deg) | - |"),
             "{t}"
+        );
+        assert!(
+            t.contains("| joint-limited bound of the traced path (mm/s) | 95.3 |"),
+            "{t}"
+        );
+        assert!(
+            t.contains("| what holds the bound most | joint4 velocity (41 % of the time) |"),
+            "{t}"
+        );
+        let unbounded = table(&json!({"result": {}}), 1.0);
+        assert!(
+            unbounded.contains("| what holds the bound most | - |"),
+            "{unbounded}"
         );
         let line = progress_line(
             &json!({"state": "running", "progress": {"fraction": 0.5, "phase": "tracing"}}),

@@ -1,6 +1,7 @@
 //! The bar, end to end: `edgetrace demo --json` on the default scene (the 600 mm
 //! aerostructure, noise-free) — separate processes over Zenoh, a job over HTTP — succeeds with
-//! RMS <= 2 mm, max <= 5 mm and coverage >= 0.9 against the scene's ground truth.
+//! RMS <= 2 mm, max <= 5 mm and coverage >= 0.9 against the scene's ground truth, at a tool
+//! speed near the bound of the path its joints allow.
 
 mod common;
 
@@ -31,6 +32,19 @@ fn demo_json_traces_the_aerostructure_within_the_bars() {
     assert!(result["points"].as_u64().unwrap() > 100);
     assert!(result["timing"]["total_time_s"].as_f64().unwrap() > 0.0);
     assert_eq!(result["rejected_commands"], 0);
+    assert_eq!(result["limit_violations"], 0, "{result}");
+    // The tool goes as fast along the edge as the joints allow where they bind (the bound of
+    // the path it traced), up to the 100 mm/s asked: about 80 % of the bound on this path, and
+    // never over it.
+    let speed = result["tool_speed_mm_s"].as_f64().unwrap();
+    let bound = result["bound_tool_speed_mm_s"].as_f64().unwrap();
+    assert!(
+        speed >= 0.6 * bound && speed <= bound,
+        "{speed} mm/s, bound {bound} mm/s"
+    );
+    assert!(speed >= 50.0, "{speed} mm/s");
+    let held = result["bound_limits"][0]["limit"].as_str().unwrap();
+    assert!(held.starts_with("joint"), "{result}");
     let png = out.path().join("trace.png");
     let bytes = std::fs::read(&png).expect("the demo writes a PNG");
     assert_eq!(&bytes[1..4], b"PNG");

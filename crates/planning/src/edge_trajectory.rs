@@ -1,14 +1,17 @@
-//! The tool along an edge, timed: a trapezoidal arc-length profile (a steady tool speed between
-//! the ramps), sampled every [`SAMPLE_S`] with inverse kinematics at each sample, the tool axis
-//! along the surface normals where they are followed ([`crate::tool_axis`]), within every
-//! joint's limits ([`edgetrace_robot::trajectory::check`]); continuations that start from a
-//! running motion, and where the tool axis points along a plan. Pure logic: no bus, no clock.
+//! The tool along an edge, timed: as fast along the edge as every joint's velocity and
+//! acceleration limits allow there, up to the tool speed asked ([`TimedPath`]: slower only where
+//! a joint binds), sampled every [`SAMPLE_S`] with inverse kinematics at each sample, the tool
+//! axis along the surface normals where they are followed ([`crate::tool_axis`]), and checked
+//! within every joint's limits ([`edgetrace_robot::trajectory::check`]); continuations that
+//! start from a running motion at its speed, and where the tool axis points along a plan. Pure
+//! logic: no bus, no clock.
 
 use crate::plan::{PlanError, ToolGeometry};
 use crate::tool_axis::{AxisAngles, AxisProfile, Kept, Turning};
 use edgetrace_robot::ik::{self, IkOptions};
+use edgetrace_robot::path_timing::{PathLimits, TimedPath};
 use edgetrace_robot::robot::RobotModel;
-use edgetrace_robot::trajectory::{SAMPLE_S, StartState, Timed, Trapezoid, check};
+use edgetrace_robot::trajectory::{PathProfile, SAMPLE_S, StartState, Timed, check};
 use nalgebra::{Point3, Vector3};
 
 /// Least acceleration of the tool along the edge at the start and end of a stretch, m/s².
@@ -24,8 +27,17 @@ pub const TOOL_RAMP_S: f64 = 0.25;
 pub fn tool_acceleration(speed: f64) -> f64 {
     TOOL_ACCELERATION_M_S2.max(speed / TOOL_RAMP_S)
 }
-/// Halvings of the tool speed tried before an edge path is given up as too fast for the arm.
-const SPEED_HALVINGS: usize = 8;
+/// Fractions of every joint's limits a stretch is timed within, tried in turn until its sampled
+/// trajectory passes the limit check (the timing on its grid is a hair off the samples')...
+const JOINT_FRACTIONS: [f64; 3] = [0.95, 0.85, 0.7];
+/// ...and then, at the last of them, halvings of the tool speed asked: the joints can bend
+/// between grid points (noisy normals followed exactly turn the wrist at every 5 mm vertex),
+/// where only a slower tool keeps them within their limits.
+const SPEED_HALVINGS: i32 = 8;
+/// Spacing of the grid a stretch is timed on, metres: the joints' derivatives along the edge
+/// come from IK solutions this far apart (closer, the IK's convergence noise shows in the
+/// second derivative).
+const TIMING_GRID_M: f64 = 0.005;
 /// Where the tool axis follows a surface normal, it keeps every joint at least this far inside
 /// its limits (radians) when another tilt within the cap does: the edge seen by the next
 /// observation moves by a millimetre or two, and the Mover6's shoulder (joint 2) gains about
@@ -51,7 +63,7 @@ pub struct EdgeTrajectory {
     pub points: Timed,
     /// Joints at the first edge point.
     pub start: Vec<f64>,
-    /// The tool speed held between the ramps, m/s (the set speed unless the arm is too slow).
+    /// The highest tool speed along it, m/s: the set speed unless the joints bind all along.
     pub cruise_m_s: f64,
     /// Length of edge covered, metres.
     pub length_m: f64,
@@ -62,9 +74,9 @@ pub struct EdgeTrajectory {
 /// Plans the tool along `path` (edge points in base frame, a few mm apart) from `seed` joints,
 /// the tool axis along `normal_at` each point where it gives a normal, averaged and turning no
 /// faster than `turning` allows ([`AxisProfile`]): the reachable prefix of the path (eq. 1 and
-/// IK at every point), then a trapezoidal arc-length profile from rest at `speed` (lowered
-/// until every joint keeps within its limits), sampled every [`SAMPLE_S`] with IK at each sample
-/// seeded from the previous one (no wrist flips). Where the axis is kept clear of a joint limit
+/// IK at every point), then timed from rest as fast as the joints allow up to `speed`
+/// ([`timed_along`]), sampled every [`SAMPLE_S`] with IK at each sample seeded from the
+/// previous one (no wrist flips). Where the axis is kept clear of a joint limit
 /// ([`axis_profile`]) and that plan does not cover the path, the normals followed as they are
 /// are tried too, and whichever covers more is taken.
 pub fn along_edge(
@@ -99,34 +111,137 @@ fn along_edge_on(
     let start = geometry.solve_along(first, Some(&-axes.at(0.0)), seed)?;
     let (reachable, cut_short) = reachable_prefix(geometry, &start, path, axes);
     let rest = vec![0.0; start.len()];
-    let mut cruise = speed;
-    for _ in 0..SPEED_HALVINGS {
-        let length = crate::path::length(&reachable);
-        let profile = Trapezoid::new(length, cruise, tool_acceleration(cruise));
-        let points = sample_path(geometry, &start, &reachable, axes, &profile)?;
-        let from_rest = StartState {
-            positions: &start,
-            velocities: &rest,
-            interval_s: 0.0,
+    let from_rest = StartState {
+        positions: &start,
+        velocities: &rest,
+        interval_s: 0.0,
+    };
+    let timed = timed_along(geometry, from_rest, &reachable, axes, speed)?;
+    Ok(EdgeTrajectory {
+        points: timed.points,
+        start,
+        cruise_m_s: timed.peak_m_s,
+        length_m: timed.length_m,
+        cut_short,
+    })
+}
+
+/// A stretch's samples, timed.
+struct Timing {
+    points: Timed,
+    peak_m_s: f64,
+    length_m: f64,
+}
+
+/// Times `path` (reachable at every point, the tool axis along `axes`) from `start` as fast as
+/// the joints allow up to `speed`, at the tool's speed along the edge at `start` (0 from rest),
+/// to rest at its end: timed on a grid within the first of [`JOINT_FRACTIONS`] of the joints'
+/// limits, then of [`SPEED_HALVINGS`] of `speed`, whose samples pass the limit check.
+fn timed_along(
+    geometry: &ToolGeometry,
+    start: StartState,
+    path: &[Point3<f64>],
+    axes: &AxisProfile,
+    speed: f64,
+) -> Result<Timing, PlanError> {
+    let first = path.first().ok_or(PlanError::EmptyPath)?;
+    let length_m = crate::path::length(path);
+    if path.len() < 2 || length_m < 1e-9 {
+        return Ok(Timing {
+            points: vec![(SAMPLE_S, start.positions.to_vec())],
+            peak_m_s: 0.0,
+            length_m,
+        });
+    }
+    let (grid_s, grid_q) = timing_grid(geometry, start.positions, path, axes)?;
+    let start_speed = tool_speed(geometry, &start);
+    let mut failure = String::new();
+    let last_fraction = JOINT_FRACTIONS[JOINT_FRACTIONS.len() - 1];
+    let tries = JOINT_FRACTIONS
+        .iter()
+        .map(|f| (*f, speed))
+        .chain((1..=SPEED_HALVINGS).map(|k| (last_fraction, speed / 2f64.powi(k))));
+    let mut slowest = speed;
+    for (fraction, cap) in tries {
+        slowest = cap;
+        let limits = PathLimits {
+            max_speed: Some(cap.max(start_speed)),
+            max_acceleration: Some(tool_acceleration(cap)),
+            joint_fraction: fraction,
+            start_speed,
         };
-        if check(geometry.robot, from_rest, &points, 1.0).is_ok() {
-            return Ok(EdgeTrajectory {
-                points,
-                start,
-                cruise_m_s: profile.peak(),
-                length_m: length,
-                cut_short,
-            });
+        let profile = match TimedPath::new(geometry.robot, &grid_s, &grid_q, &limits) {
+            Ok(profile) => profile,
+            Err(e) => {
+                failure = e.to_string();
+                continue;
+            }
+        };
+        let points = sample_path(geometry, start.positions, path, axes, &profile)?;
+        match check(geometry.robot, start, &points, 1.0) {
+            Ok(()) => {
+                return Ok(Timing {
+                    points,
+                    peak_m_s: profile.peak_speed(),
+                    length_m,
+                });
+            }
+            Err(e) => failure = e.to_string(),
         }
-        cruise /= 2.0;
     }
     Err(PlanError::NoSolution {
         point: *first,
         reason: format!(
-            "the arm cannot follow this edge within its joint limits even at {:.1} mm/s",
-            cruise * 2e3
+            "the arm cannot follow this edge within its joint limits even at {:.1} mm/s \
+             (entering at {:.1} mm/s): {failure}",
+            slowest * 1e3,
+            start_speed * 1e3
         ),
     })
+}
+
+/// The joints along `path` on a grid of about [`TIMING_GRID_M`] from `start` (at its first
+/// point): arc lengths and IK solutions, each seeded from the one before.
+fn timing_grid(
+    geometry: &ToolGeometry,
+    start: &[f64],
+    path: &[Point3<f64>],
+    axes: &AxisProfile,
+) -> Result<(Vec<f64>, Vec<Vec<f64>>), PlanError> {
+    let cumulative = crate::path::arc_lengths(path);
+    let total = cumulative[cumulative.len() - 1];
+    let n = ((total / TIMING_GRID_M).ceil() as usize).max(2);
+    let mut s = vec![0.0];
+    let mut q = vec![start.to_vec()];
+    for i in 1..=n {
+        let at = total * i as f64 / n as f64;
+        let point = crate::path::point_at_length(path, &cumulative, at);
+        let solved = geometry.solve_along(&point, Some(&-axes.at(at)), &q[i - 1])?;
+        s.push(at);
+        q.push(solved);
+    }
+    Ok((s, q))
+}
+
+/// How fast the edge point the tool points at moves with the arm at `start`, m/s.
+fn tool_speed(geometry: &ToolGeometry, start: &StartState) -> f64 {
+    const DT_S: f64 = 1e-3;
+    if start.velocities.iter().all(|v| *v == 0.0) {
+        return 0.0;
+    }
+    let ahead: Vec<f64> = start
+        .positions
+        .iter()
+        .zip(start.velocities)
+        .map(|(q, v)| q + v * DT_S)
+        .collect();
+    match (
+        geometry.edge_point_at(start.positions),
+        geometry.edge_point_at(&ahead),
+    ) {
+        (Some(a), Some(b)) => (b - a).norm() / DT_S,
+        _ => 0.0,
+    }
 }
 
 /// Plans the tool on along `path` without stopping: the arm is at `start` with the tool at
@@ -181,18 +296,18 @@ fn continue_on(
 ) -> Result<EdgeTrajectory, PlanError> {
     let first = path.first().ok_or(PlanError::EmptyPath)?;
     let (reachable, cut_short) = reachable_prefix(geometry, start.positions, path, axes);
-    let length = crate::path::length(&reachable);
-    let profile = Trapezoid::at_speed(length, speed, tool_acceleration(speed));
-    let points = sample_path(geometry, start.positions, &reachable, axes, &profile)?;
-    check(geometry.robot, start, &points, 1.0).map_err(|e| PlanError::NoSolution {
-        point: *first,
-        reason: format!("continuing at {:.1} mm/s: {e}", speed * 1e3),
+    let timed = timed_along(geometry, start, &reachable, axes, speed).map_err(|e| match e {
+        PlanError::NoSolution { reason, .. } => PlanError::NoSolution {
+            point: *first,
+            reason: format!("continuing at up to {:.1} mm/s: {reason}", speed * 1e3),
+        },
+        other => other,
     })?;
     Ok(EdgeTrajectory {
-        points,
+        points: timed.points,
         start: start.positions.to_vec(),
-        cruise_m_s: speed,
-        length_m: length,
+        cruise_m_s: timed.peak_m_s,
+        length_m: timed.length_m,
         cut_short,
     })
 }
@@ -533,7 +648,7 @@ fn sample_path(
     start: &[f64],
     path: &[Point3<f64>],
     axes: &AxisProfile,
-    profile: &Trapezoid,
+    profile: &impl PathProfile,
 ) -> Result<Timed, PlanError> {
     let cumulative = crate::path::arc_lengths(path);
     if profile.duration() <= 0.0 || path.len() < 2 {
@@ -650,7 +765,11 @@ mod tests {
         let g = geometry(&robot);
         let plan = along_edge(&g, &robot.home(), path, normal_at, &EXACT, speed).unwrap();
         assert!(plan.cut_short.is_none(), "{:?}", plan.cut_short);
-        assert_eq!(plan.cruise_m_s, speed);
+        assert!(
+            (plan.cruise_m_s - speed).abs() < 1e-9,
+            "{} m/s",
+            plan.cruise_m_s
+        );
         let (v, a) =
             edgetrace_robot::trajectory::sampled_limit_ratios(&robot, &plan.start, &plan.points);
         assert!(v <= 1.0, "velocity at {v:.3} of its limit");
@@ -802,7 +921,11 @@ mod tests {
         let turning = settings.turning();
         let plan = along_edge(&g, &robot.home(), &path, &normal_at, &turning, 0.02).unwrap();
         assert!(plan.cut_short.is_none());
-        assert_eq!(plan.cruise_m_s, 0.02);
+        assert!(
+            (plan.cruise_m_s - 0.02).abs() < 1e-9,
+            "{} m/s",
+            plan.cruise_m_s
+        );
         let (v, a) =
             edgetrace_robot::trajectory::sampled_limit_ratios(&robot, &plan.start, &plan.points);
         assert!(v <= 1.0 && a <= 1.0, "velocity {v:.3}, acceleration {a:.3}");
@@ -856,9 +979,15 @@ mod tests {
 
     #[test]
     fn a_continuation_spliced_mid_stretch_keeps_the_speed_and_the_limits() {
+        // At 20 mm/s the joints never bind; at 100 mm/s they do along the bump.
+        for (speed, at) in [(0.02, 2.0), (0.1, 0.6), (0.1, 0.9)] {
+            continuation_spliced_at(speed, at);
+        }
+    }
+
+    fn continuation_spliced_at(speed: f64, at: f64) {
         let robot = RobotModel::mover6();
         let g = geometry(&robot);
-        let speed = 0.02;
         let edge: Vec<Point3<f64>> = (0..=60)
             .map(|i| {
                 let y = 0.15 - i as f64 * 0.005;
@@ -866,8 +995,7 @@ mod tests {
             })
             .collect();
         let first = along_edge(&g, &robot.home(), &edge[..=24], &|_| None, &EXACT, speed).unwrap();
-        // Splice 2 s in, continuing along the whole edge from the point the tool is at then.
-        let at = 2.0;
+        // Splice `at` in, continuing along the whole edge from the point the tool is at then.
         let (q_at, v_at, interval_s) = state_at(&first.start, &first.points, at);
         let here = g.edge_point_at(&q_at).unwrap();
         let (ahead, off) = crate::path::ahead_of(&edge, &here).unwrap();
@@ -877,7 +1005,8 @@ mod tests {
             velocities: &v_at,
             interval_s,
         };
-        let next = continue_along_edge(&g, start, &ahead, &|_| None, &EXACT, speed).unwrap();
+        let next = continue_along_edge(&g, start, &ahead, &|_| None, &EXACT, speed)
+            .unwrap_or_else(|e| panic!("at {speed} m/s, spliced {at} s in: {e}"));
         let joined =
             edgetrace_robot::trajectory::spliced(&first.points, at, q_at.clone(), &next.points);
         let (v, a) =
@@ -886,17 +1015,28 @@ mod tests {
             v <= 1.0 && a <= 1.0,
             "velocity {v:.3}, acceleration {a:.3} of the limits"
         );
-        // No slow-down across the join: steady speed from the end of the first ramp until the
-        // final one.
+        // No slow-down across the join: from the end of the first ramp until the final one, the
+        // set speed where no joint binds (at 20 mm/s, all along), never faster, and no step in
+        // speed at the join.
         let speeds = tool_speeds(&g, &joined);
         let ramp_samples = (speed / tool_acceleration(speed) / SAMPLE_S).ceil() as usize + 1;
-        for s in &speeds[ramp_samples..speeds.len() - ramp_samples] {
+        let steady = &speeds[ramp_samples..speeds.len() - ramp_samples];
+        let binds = speed > 0.05;
+        for s in steady {
             assert!(
-                (s - speed).abs() < 0.05 * speed,
+                *s < 1.05 * speed && (binds || *s > 0.95 * speed),
                 "tool at {:.2} mm/s",
                 s * 1e3
             );
         }
+        let join = joined.partition_point(|(t, _)| *t <= at);
+        let (before, after) = (speeds[join - 2], speeds[join]);
+        assert!(
+            (after - before).abs() < 0.05 * before,
+            "{:.2} mm/s before the join, {:.2} after",
+            before * 1e3,
+            after * 1e3
+        );
         let end = g.edge_point_at(&joined.last().unwrap().1).unwrap();
         assert!((end - edge.last().unwrap()).norm() < 1e-4);
     }
@@ -1087,7 +1227,11 @@ mod tests {
         );
         let plan = along_edge(&g, &q, &edge, &normal_at, &turning, 0.02).unwrap();
         assert!(plan.cut_short.is_none(), "{:?}", plan.cut_short);
-        assert_eq!(plan.cruise_m_s, 0.02);
+        assert!(
+            (plan.cruise_m_s - 0.02).abs() < 1e-9,
+            "{} m/s",
+            plan.cruise_m_s
+        );
         let upper = robot.joints[1].upper;
         let mut previous: Option<(Vector3<f64>, Point3<f64>)> = None;
         let mut tilts = Vec::new();

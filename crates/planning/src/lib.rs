@@ -3,8 +3,8 @@
 //! ([`edge_map`]), tool poses and inverse kinematics along an edge and the `[trace]` settings
 //! ([`plan`]), a smooth, rate-limited tool axis ([`tool_axis`]), the tool along an edge timed
 //! within every joint's limits ([`edge_trajectory`]), a trace limited to a region of the edge
-//! ([`region`]), and where to drive a mobile base and how to re-acquire the edge after a move
-//! ([`mobile`]). Joint trajectories and their limit check are `edgetrace_robot::trajectory`'s.
+//! ([`region`]), the fastest a traced path could have been traced ([`speed_bound`]), and
+//! where to drive a mobile base and how to re-acquire the edge after a move ([`mobile`]). Joint trajectories and their limit check are `edgetrace_robot::trajectory`'s.
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
@@ -14,4 +14,5 @@ pub mod mobile;
 pub mod path;
 pub mod plan;
 pub mod region;
+pub mod speed_bound;
 pub mod tool_axis;

@@ -201,7 +201,43 @@ impl Trapezoid {
         if self.from_rest { 2.0 } else { 1.0 }
     }
 
-    pub fn duration(&self) -> f64 {
+    /// Speed at time `t`.
+    pub fn speed(&self, t: f64) -> f64 {
+        let total = self.duration();
+        if t >= total {
+            return 0.0;
+        }
+        let ramp = self.ramp_time();
+        if self.from_rest && t < ramp {
+            self.acceleration * t.max(0.0)
+        } else if t <= total - ramp {
+            self.peak
+        } else {
+            self.acceleration * (total - t)
+        }
+    }
+}
+
+/// Distance along a path against time: 0 at time 0, the path's length from its end on. A
+/// [`Trapezoid`], or a path timed within its joints' limits
+/// ([`crate::path_timing::TimedPath`]).
+pub trait PathProfile {
+    /// When the path's end is reached, seconds.
+    fn duration(&self) -> f64;
+
+    /// Distance covered at time `t`.
+    fn position(&self, t: f64) -> f64;
+
+    /// The profile's sample times: every [`SAMPLE_S`] after 0, and its end.
+    fn sample_times(&self) -> Vec<f64> {
+        let total = self.duration();
+        let n = (total / SAMPLE_S).ceil().max(1.0) as usize;
+        (1..=n).map(|i| total * i as f64 / n as f64).collect()
+    }
+}
+
+impl PathProfile for Trapezoid {
+    fn duration(&self) -> f64 {
         if self.length <= 0.0 || self.peak <= 0.0 {
             return 0.0;
         }
@@ -210,8 +246,7 @@ impl Trapezoid {
         self.ramps() * ramp + (self.length - ramp_length).max(0.0) / self.peak
     }
 
-    /// Distance covered at time `t`.
-    pub fn position(&self, t: f64) -> f64 {
+    fn position(&self, t: f64) -> f64 {
         let total = self.duration();
         if t <= 0.0 || total == 0.0 {
             return 0.0;
@@ -235,32 +270,10 @@ impl Trapezoid {
             self.length - 0.5 * a * left * left
         }
     }
-
-    /// Speed at time `t`.
-    pub fn speed(&self, t: f64) -> f64 {
-        let total = self.duration();
-        if t >= total {
-            return 0.0;
-        }
-        let ramp = self.ramp_time();
-        if self.from_rest && t < ramp {
-            self.acceleration * t.max(0.0)
-        } else if t <= total - ramp {
-            self.peak
-        } else {
-            self.acceleration * (total - t)
-        }
-    }
-
-    /// The profile's sample times: every [`SAMPLE_S`] after 0, and its end.
-    pub fn sample_times(&self) -> Vec<f64> {
-        let total = self.duration();
-        let n = (total / SAMPLE_S).ceil().max(1.0) as usize;
-        (1..=n).map(|i| total * i as f64 / n as f64).collect()
-    }
 }
 
-/// arrive together, within `fraction` of every joint's velocity and acceleration limits.
+/// From `from` to `to` in a straight line through joint space on one [`Trapezoid`]: the joints
+/// start and arrive together, within `fraction` of every joint's velocity and acceleration limits.
 pub fn joint_move(robot: &RobotModel, from: &[f64], to: &[f64], fraction: f64) -> Timed {
     let mut cruise = f64::INFINITY;
     let mut acceleration = f64::INFINITY;

@@ -5,7 +5,7 @@
 //! drifts from the truth as a wheeled base's does. Time is passed in (seconds), as for the arm.
 
 use edgetrace_robot::base::{BaseSettings, Pose2};
-use edgetrace_robot::trajectory::Trapezoid;
+use edgetrace_robot::trajectory::{PathProfile, Trapezoid};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use thiserror::Error;
 

@@ -1,10 +1,11 @@
 //! What a finished job reports: the traced points in world frame, accuracy against the scene's
 //! ground truth when the scene has one, and timing. RMS and max are the distances of the traced
 //! edge points (tool points less the stand-off) to the true edge; coverage is the fraction of
-//! the true edge's length within [`COVERAGE_TOLERANCE_M`] of the traced path.
+//! the true edge's length within [`COVERAGE_TOLERANCE_M`] of the traced path. Beside the speed
+//! achieved, the bound of the traced path (the fastest its joints allow) and what holds it.
 
 use edgetrace_proto::point_from_vec3;
-use edgetrace_proto::v1::{GroundTruth, TraceResult};
+use edgetrace_proto::v1::{GroundTruth, SpeedBound, TraceResult};
 use nalgebra::Point3;
 use serde_json::{Value, json};
 
@@ -56,13 +57,34 @@ pub fn result_json(result: &TraceResult, truth: Option<&GroundTruth>) -> Value {
         "base_moves": result.base_moves,
         "max_tool_tilt_deg": result.max_tool_tilt_deg,
         "mean_tool_axis_off_normal_deg": result.mean_tool_axis_off_normal_deg,
+        "still_along_edge_s": result.still_along_edge_s,
+        "speed_bound": result.speed_bound.as_ref().map(speed_bound_json),
+    })
+}
+
+/// The joint-limited bound of the traced path: its time and tool speed, what holds it for how
+/// long, and where.
+fn speed_bound_json(bound: &SpeedBound) -> Value {
+    json!({
+        "trace_s": bound.trace_s,
+        "tool_speed_mm_s": bound.tool_speed_m_s * 1e3,
+        "limits": bound.limits.iter().map(|l| json!({
+            "limit": l.limit,
+            "time_s": l.time_s,
+            "share": if bound.trace_s > 0.0 { l.time_s / bound.trace_s } else { 0.0 },
+        })).collect::<Vec<_>>(),
+        "stretches": bound.stretches.iter().map(|s| json!({
+            "limit": s.limit,
+            "from_m": s.from_m,
+            "to_m": s.to_m,
+        })).collect::<Vec<_>>(),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use edgetrace_proto::v1::Vec3;
+    use edgetrace_proto::v1::{LimitShare, LimitStretch, Vec3};
 
     fn line(offset_z: f64) -> Vec<Vec3> {
         (0..=100)
@@ -101,6 +123,39 @@ mod tests {
         let json = result_json(&tilted, None);
         assert_eq!(json["max_tool_tilt_deg"], 4.5);
         assert_eq!(json["mean_tool_axis_off_normal_deg"], 0.8);
+    }
+
+    #[test]
+    fn the_speed_bound_says_what_holds_it_by_its_share_of_the_time() {
+        let bounded = TraceResult {
+            speed_bound: Some(SpeedBound {
+                trace_s: 8.0,
+                tool_speed_m_s: 0.075,
+                limits: vec![
+                    LimitShare {
+                        limit: "joint2 velocity".into(),
+                        time_s: 6.0,
+                    },
+                    LimitShare {
+                        limit: "joint5 acceleration".into(),
+                        time_s: 2.0,
+                    },
+                ],
+                stretches: vec![LimitStretch {
+                    limit: "joint2 velocity".into(),
+                    from_m: 0.0,
+                    to_m: 0.6,
+                }],
+            }),
+            ..Default::default()
+        };
+        let json = result_json(&bounded, None);
+        let bound = &json["speed_bound"];
+        assert_eq!(bound["tool_speed_mm_s"], 75.0);
+        assert_eq!(bound["limits"][0]["share"], 0.75);
+        assert_eq!(bound["limits"][1]["limit"], "joint5 acceleration");
+        assert_eq!(bound["stretches"][0]["to_m"], 0.6);
+        assert!(result_json(&TraceResult::default(), None)["speed_bound"].is_null());
     }
 
     #[test]

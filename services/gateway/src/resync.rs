@@ -8,8 +8,9 @@ use edgetrace_proto::v1::{TraceProgress, TraceResult, TraceStatus};
 /// A job as its cell's status tells it.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Reconciled {
-    /// The cell finished it: its result (the gateway scores and stores it as usual).
-    Ended(TraceResult),
+    /// The cell finished it: its result (the gateway scores and stores it as usual; boxed, as
+    /// a result is far larger than the other answers).
+    Ended(Box<TraceResult>),
     /// The cell is tracing it still; its latest progress, if it sent one.
     Running(Option<TraceProgress>),
     /// The cell is not tracing it and it is not among the cell's recent results.
@@ -30,7 +31,7 @@ pub fn reconcile(job_id: &str, status: &TraceStatus) -> Reconciled {
         .rev()
         .find(|r| r.job_id == job_id)
     {
-        return Reconciled::Ended(result.clone());
+        return Reconciled::Ended(Box::new(result.clone()));
     }
     if status.running_job_id == job_id {
         return Reconciled::Running(status.progress.clone());
@@ -74,7 +75,7 @@ mod tests {
         };
         assert_eq!(
             reconcile("j2", &status),
-            Reconciled::Ended(result("j2", false))
+            Reconciled::Ended(Box::new(result("j2", false)))
         );
         assert_eq!(reconcile("j3", &status), Reconciled::Running(None));
         assert_eq!(
@@ -106,7 +107,7 @@ mod tests {
         status.recent_results.push(result("j1", true));
         assert_eq!(
             reconcile("j1", &status),
-            Reconciled::Ended(result("j1", true))
+            Reconciled::Ended(Box::new(result("j1", true)))
         );
         let why = unknown_reason("c", "j9", None, 16);
         assert!(

@@ -114,8 +114,9 @@ pub struct JobView {
     /// The result, once the job ended (also for failed or cancelled jobs that traced part of the
     /// edge): traced_points_world, accuracy, timing, and the motion's figures: limit_violations,
     /// tool_speed_mm_s, base_moves, max_tool_tilt_deg (the tool axis's largest turn from the
-    /// fixed orientation, degrees) and mean_tool_axis_off_normal_deg (its mean angle to the
-    /// surface normal, degrees; null when no normal was known).
+    /// fixed orientation, degrees), mean_tool_axis_off_normal_deg (its mean angle to the
+    /// surface normal, degrees; null when no normal was known), still_along_edge_s and
+    /// speed_bound (the fastest the traced path's joints allow, and what holds it where).
     pub result: Option<serde_json::Value>,
     /// Why the job failed or was cancelled.
     pub error: Option<String>,

@@ -101,7 +101,7 @@ pub async fn move_base(
             source: why.clone(),
         }));
     }
-    progress.last_edge_end = None;
+    progress.base_moved();
     let traced = progress.traced_m();
     tracing::info!(%why, "moving the base along the workpiece");
     let known = traced + cx.settings.segment_length_m;

@@ -126,7 +126,7 @@ pub async fn follow(
                 {
                     let fixed = geometry.tool_rotation * Vector3::z();
                     progress.tool_axis.record(&axis, &fixed, a.map.normal_at(&p).as_ref());
-                    progress.record(progress.t_world_base * p);
+                    progress.record(p, &state.positions, Instant::now());
                     if progress.report_due() {
                         let known = progress.known_length_m;
                         progress::publish(cx, link, TracePhase::Tracing, progress, known, "tracing").await;

@@ -6,8 +6,11 @@ use crate::context::TraceContext;
 use crate::error::TraceError;
 use crate::link::CellLink;
 use edgetrace_planning::path;
+use edgetrace_planning::speed_bound::{self, TracedStretch};
 use edgetrace_planning::tool_axis::AxisAngles;
-use edgetrace_proto::v1::{ArmState, TracePhase, TraceProgress, TraceResult};
+use edgetrace_proto::v1::{
+    ArmState, LimitShare, LimitStretch, SpeedBound, TracePhase, TraceProgress, TraceResult,
+};
 use edgetrace_proto::{pose_from_isometry, vec3_from_point};
 use nalgebra::{Isometry3, Point3};
 use std::time::{Duration, Instant};
@@ -16,6 +19,9 @@ use std::time::{Duration, Instant};
 pub const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
 /// Traced points closer than this to the previous one are not recorded, metres.
 const MIN_RECORD_SPACING_M: f64 = 0.0005;
+/// Between two arm states along the edge the tool counts as moving when it went at least this
+/// fast, m/s.
+const MOVING_M_S: f64 = 0.001;
 
 /// Everything a running trace accumulates.
 pub struct Progress {
@@ -43,6 +49,13 @@ pub struct Progress {
     pub base_moves: u32,
     /// The tool axis's angles at the arm states seen while moving along the edge.
     pub tool_axis: AxisAngles,
+    /// The traced edge (base frame) with the joints at each point, a stretch per base pose: what
+    /// the trace's speed bound is computed from.
+    pub traced_joints: Vec<TracedStretch>,
+    /// Time along the edge the tool moved, and the last arm state along it (when, and the edge
+    /// point, base frame).
+    pub moving_along: Duration,
+    last_along: Option<(Instant, Point3<f64>)>,
 }
 
 impl Progress {
@@ -63,6 +76,9 @@ impl Progress {
             violations_before: arm.map_or(0, limit_refusals),
             base_moves: 0,
             tool_axis: AxisAngles::default(),
+            traced_joints: vec![Vec::new()],
+            moving_along: Duration::ZERO,
+            last_along: None,
         }
     }
 
@@ -71,16 +87,62 @@ impl Progress {
         path::length(&self.traced_world)
     }
 
-    /// Records the edge point `p` (world frame) the tool points at, unless it is too near the
-    /// last one recorded.
-    pub fn record(&mut self, p: Point3<f64>) {
+    /// Records the arm along the edge: the tool pointing at `p` (base frame) with `joints`, at
+    /// `at`. The point is kept (in world frame, and with the joints for the speed bound) unless
+    /// it is too near the last one kept; the time since the last state counts as moving when
+    /// the tool went at least [`MOVING_M_S`].
+    pub fn record(&mut self, p: Point3<f64>, joints: &[f64], at: Instant) {
+        if let Some((then, q)) = self.last_along {
+            let dt = at.saturating_duration_since(then);
+            if dt > Duration::ZERO && (p - q).norm() / dt.as_secs_f64() >= MOVING_M_S {
+                self.moving_along += dt;
+            }
+        }
+        self.last_along = Some((at, p));
+        let world = self.t_world_base * p;
         let far_enough = self
             .traced_world
             .last()
-            .is_none_or(|last| (p - last).norm() >= MIN_RECORD_SPACING_M);
+            .is_none_or(|last| (world - last).norm() >= MIN_RECORD_SPACING_M);
         if far_enough {
-            self.traced_world.push(p);
+            self.traced_world.push(world);
+            if let Some(stretch) = self.traced_joints.last_mut() {
+                stretch.push((p, joints.to_vec()));
+            }
         }
+    }
+
+    /// The base moved: what is traced next is a stretch of its own for the speed bound, and
+    /// the time of the move is not time along the edge.
+    pub fn base_moved(&mut self) {
+        self.traced_joints.push(Vec::new());
+        self.last_along = None;
+        self.last_edge_end = None;
+    }
+
+    /// The speed bound of what was traced (unset when too little was, or it cannot be timed).
+    fn speed_bound(&self, cx: &TraceContext) -> Option<SpeedBound> {
+        let bound = speed_bound::speed_bound(&cx.robot, &self.traced_joints)
+            .inspect_err(|e| tracing::warn!("no speed bound for the trace: {e}"))
+            .ok()??;
+        Some(SpeedBound {
+            trace_s: bound.trace_s,
+            tool_speed_m_s: bound.tool_speed_m_s,
+            limits: bound
+                .limits
+                .into_iter()
+                .map(|(limit, time_s)| LimitShare { limit, time_s })
+                .collect(),
+            stretches: bound
+                .stretches
+                .into_iter()
+                .map(|(limit, from_m, to_m)| LimitStretch {
+                    limit,
+                    from_m,
+                    to_m,
+                })
+                .collect(),
+        })
     }
 
     /// Whether progress is due again.
@@ -123,6 +185,8 @@ impl Progress {
             base_moves: self.base_moves,
             max_tool_tilt_deg: self.tool_axis.largest_turn_deg(),
             mean_tool_axis_off_normal_deg: self.tool_axis.mean_off_normal_deg(),
+            speed_bound: self.speed_bound(cx),
+            still_along_edge_s: (edge_time - self.moving_along.as_secs_f64()).max(0.0),
         }
     }
 }
@@ -182,7 +246,11 @@ mod tests {
         let mut progress = Progress::start("job-1", None, Isometry3::identity());
         for i in 0..=100 {
             // 0.12 mm apart: only every fifth is 0.5 mm or more from the last recorded.
-            progress.record(Point3::new(0.0, f64::from(i) * 1.2e-4, 0.0));
+            progress.record(
+                Point3::new(0.0, f64::from(i) * 1.2e-4, 0.0),
+                &[0.0; 6],
+                Instant::now(),
+            );
         }
         assert_eq!(progress.traced_world.len(), 21);
         assert!((progress.traced_m() - 0.012).abs() < 1e-12);
@@ -193,8 +261,9 @@ mod tests {
         let cell = scripted::cell(Script::default());
         let (cx, link) = (&cell.context, &cell.link);
         let mut progress = Progress::start("job-1", None, Isometry3::identity());
-        progress.record(Point3::origin());
-        progress.record(Point3::new(0.0, 0.1, 0.0));
+        let now = Instant::now();
+        progress.record(Point3::origin(), &[0.0; 6], now);
+        progress.record(Point3::new(0.0, 0.1, 0.0), &[0.0; 6], now);
         publish(cx, link, TracePhase::Tracing, &mut progress, 0.4, "tracing").await;
         publish(
             cx,
@@ -249,8 +318,9 @@ mod tests {
             ..Default::default()
         };
         let mut progress = Progress::start("job-1", Some(&before), Isometry3::identity());
-        progress.record(Point3::origin());
-        progress.record(Point3::new(0.05, 0.0, 0.0));
+        let now = Instant::now();
+        progress.record(Point3::origin(), &[0.0; 6], now);
+        progress.record(Point3::new(0.05, 0.0, 0.0), &[0.0; 6], now);
         progress.edge_time = Duration::from_secs(2);
         let after = ArmState {
             rejected_velocity: 3,

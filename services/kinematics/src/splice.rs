@@ -58,7 +58,7 @@ impl InMotion {
 #[derive(Clone)]
 pub struct Along {
     pub mode: TraceMode,
-    /// The tool speed held along the edge, m/s.
+    /// The highest tool speed of the latest plan along the edge, m/s.
     pub cruise_m_s: f64,
     /// Why the latest plan stops before the edge does (reach), if it does: it is not extended.
     pub cut_short: Option<PlanError>,
@@ -174,7 +174,7 @@ pub async fn extend(
             &stretch,
             &normal_at,
             &settings.turning(),
-            along.cruise_m_s,
+            settings.tool_speed_m_s,
         )
     });
     let plan = match planned {
@@ -211,6 +211,7 @@ pub async fn extend(
             points,
         },
         along: Along {
+            cruise_m_s: plan.cruise_m_s,
             cut_short: plan.cut_short,
             map,
             ..along

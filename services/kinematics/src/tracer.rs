@@ -176,6 +176,10 @@ async fn approach(
     )
     .await;
     let to_look = trajectory::joint_move(&cx.robot, &q, &q_look, cx.settings.joint_speed_fraction);
+    tracing::info!(
+        move_s = to_look.last().map_or(0.0, |p| p.0),
+        "to the observation pose"
+    );
     let q = motion::execute(cx, link, &to_look, halt, progress).await?;
     Ok(Walk {
         q,
@@ -367,6 +371,12 @@ async fn stretch(
         &walk.q,
         &plan.start,
         settings.joint_speed_fraction,
+    );
+    tracing::info!(
+        move_s = to_start.last().map_or(0.0, |p| p.0),
+        from = ?walk.q,
+        to = ?plan.start,
+        "to the stretch's start"
     );
     walk.q = motion::execute(cx, link, &to_start, halt, progress).await?;
     progress.edge_motion.get_or_insert_with(Instant::now);

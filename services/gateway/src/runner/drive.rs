@@ -266,7 +266,7 @@ impl<'a> Drive<'a> {
             Ok(status) => match resync::reconcile(&job.id, &status) {
                 Reconciled::Ended(result) => {
                     tracing::info!(job = %job.id, "the cell had ended the job: applying its result");
-                    return Some(Ok(result));
+                    return Some(Ok(*result));
                 }
                 Reconciled::Running(report) => {
                     self.heard_from_cell();
