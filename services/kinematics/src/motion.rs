@@ -175,7 +175,8 @@ pub async fn follow(
                     Ok(Some(next)) => {
                         progress.observations += 1;
                         progress.known_length_m = progress.traced_m()
-                            + next.along.cruise_m_s * splice::lead_s(next.along.cruise_m_s)
+                            + next.along.cruise_m_s
+                                * splice::lead_s(next.along.cruise_m_s, next.along.plan_s)
                             + next.seen_ahead_m;
                         deadline = overrun(&next.running);
                         alive.set(&[next.running.id, running.id]);

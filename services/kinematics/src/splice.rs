@@ -26,8 +26,16 @@ const MAX_SPLICE_LEAD_S: f64 = 0.5;
 /// ahead of the tool (about 0.1 m) must hold the lead, the running trajectory's stop ramp and
 /// [`SPLICE_MARGIN_S`] at the tool's speed (at 0.1 m/s, 0.5 s of lead left no room)...
 const SPLICE_LEAD_M: f64 = 0.03;
-/// ...and never less than this, seconds (a loaded host takes about this long to plan).
-const MIN_SPLICE_LEAD_S: f64 = 0.3;
+/// ...and never less than this, seconds, nor than [`PLAN_TIME_FACTOR`] times the slowest recent
+/// plan: the splice must reach the arm before the point it is spliced at, and a loaded host
+/// plans slower (a continuation takes 55–80 ms on an idle 2-core host, about 0.3 s when loaded).
+const MIN_SPLICE_LEAD_S: f64 = 0.15;
+const PLAN_TIME_FACTOR: f64 = 2.5;
+/// The slowest recent plan fades by this factor with each continuation planned.
+const PLAN_TIME_DECAY: f64 = 0.8;
+/// Until a continuation has been planned, a plan is taken to last this long, seconds (a lead
+/// of 0.3 s).
+pub const FIRST_PLAN_S: f64 = 0.12;
 /// A splice must come this long before the running trajectory's stop ramp begins, seconds.
 const SPLICE_MARGIN_S: f64 = 0.1;
 /// A continuation shorter than this is not worth splicing, metres.
@@ -60,6 +68,8 @@ pub struct Along {
     pub mode: TraceMode,
     /// The highest tool speed of the latest plan along the edge, m/s.
     pub cruise_m_s: f64,
+    /// The slowest recent continuation's planning time, fading ([`PLAN_TIME_DECAY`]), seconds.
+    pub plan_s: f64,
     /// Why the latest plan stops before the edge does (reach), if it does: it is not extended.
     pub cut_short: Option<PlanError>,
     /// The edge seen so far from this base pose; each observation while moving is fused in.
@@ -76,9 +86,13 @@ pub struct Extension {
     pub seen_ahead_m: f64,
 }
 
-/// How far ahead of the arm's clock a continuation at `speed` (m/s) is spliced, seconds.
-pub fn lead_s(speed: f64) -> f64 {
-    (SPLICE_LEAD_M / speed).clamp(MIN_SPLICE_LEAD_S, MAX_SPLICE_LEAD_S)
+/// How far ahead of the arm's clock a continuation at `speed` (m/s) is spliced, seconds, when
+/// planning one has lately taken up to `plan_s`.
+pub fn lead_s(speed: f64, plan_s: f64) -> f64 {
+    let floor = MIN_SPLICE_LEAD_S
+        .max(PLAN_TIME_FACTOR * plan_s)
+        .min(MAX_SPLICE_LEAD_S);
+    (SPLICE_LEAD_M / speed).clamp(floor, MAX_SPLICE_LEAD_S)
 }
 
 /// Observes ahead while the tool moves and splices the next stretch onto `running`
@@ -115,7 +129,7 @@ pub async fn extend(
     let (Some(t_now), true) = (t_now, seen.len() >= 2) else {
         return Ok(None);
     };
-    let at = t_now + lead_s(along.cruise_m_s);
+    let at = t_now + lead_s(along.cruise_m_s, along.plan_s);
     let stop_ramp_s = along.cruise_m_s / edge_trajectory::tool_acceleration(along.cruise_m_s);
     let Some((end_s, end_q)) = running.points.last() else {
         return Ok(None);
@@ -167,6 +181,7 @@ pub async fn extend(
     let normal_at = |p: &Point3<f64>| settings.tool_normal(map.normal_at(p), &fixed_axis);
     // Planning is CPU-bound for a while: the worker hands its other tasks (the keep-alives, the
     // arm state) to another thread meanwhile.
+    let planning = Instant::now();
     let planned = tokio::task::block_in_place(|| {
         edge_trajectory::continue_along_edge_or_fixed(
             &geometry,
@@ -177,6 +192,10 @@ pub async fn extend(
             settings.tool_speed_m_s,
         )
     });
+    let plan_s = planning
+        .elapsed()
+        .as_secs_f64()
+        .max(PLAN_TIME_DECAY * along.plan_s);
     let plan = match planned {
         Ok(plan) => plan,
         Err(e) => {
@@ -212,6 +231,7 @@ pub async fn extend(
         },
         along: Along {
             cruise_m_s: plan.cruise_m_s,
+            plan_s,
             cut_short: plan.cut_short,
             map,
             ..along
@@ -227,11 +247,16 @@ mod tests {
     #[test]
     fn the_splice_lead_is_the_distance_seen_ahead_within_its_bounds() {
         // Slow: the longest lead, 0.5 s.
-        assert_eq!(lead_s(0.01), MAX_SPLICE_LEAD_S);
+        assert_eq!(lead_s(0.01, 0.05), MAX_SPLICE_LEAD_S);
         // 30 mm at 0.075 m/s: 0.4 s.
-        assert!((lead_s(0.075) - 0.4).abs() < 1e-12);
-        // Fast: never under the time a loaded host takes to plan.
-        assert_eq!(lead_s(0.5), MIN_SPLICE_LEAD_S);
+        assert!((lead_s(0.075, 0.05) - 0.4).abs() < 1e-12);
+        // Fast: the least lead while planning is quick...
+        assert_eq!(lead_s(0.5, 0.05), MIN_SPLICE_LEAD_S);
+        // ...2.5 times the slowest recent plan when it is not (a loaded host), and 0.3 s before
+        // any continuation has been timed.
+        assert!((lead_s(0.5, 0.1) - 0.25).abs() < 1e-12);
+        assert!((lead_s(0.5, FIRST_PLAN_S) - 0.3).abs() < 1e-12);
+        assert_eq!(lead_s(0.5, 1.0), MAX_SPLICE_LEAD_S);
     }
 
     #[test]

@@ -15,7 +15,7 @@ use crate::link::CellLink;
 use crate::motion;
 use crate::observe::{self, HaltSwitch};
 use crate::progress::{self, Progress};
-use crate::splice::{Along, SMOOTHING_HALF_WINDOW};
+use crate::splice::{self, Along, SMOOTHING_HALF_WINDOW};
 use edgetrace_bus::clock;
 use edgetrace_planning::edge_map::{EdgeMap, SurfaceNormals};
 use edgetrace_planning::edge_trajectory::{self, EdgeTrajectory};
@@ -389,6 +389,7 @@ async fn stretch(
         let along = Along {
             mode,
             cruise_m_s: plan.cruise_m_s,
+            plan_s: splice::FIRST_PLAN_S,
             cut_short: plan.cut_short.clone(),
             map: walk.map.take().expect("a map exists once an edge is seen"),
             region: ahead.region_base,
