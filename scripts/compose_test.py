@@ -1188,6 +1188,8 @@ def back_to_service(stack, base_of, token, cell, what):
     done = wait_job_end(base_of(), jid, 180)
     if done["state"] != "succeeded":
         log(f"after {what}: the next job on {cell} ended {done['state']}: {done.get('error')}")
+        # The stack's files live beside its compose file.
+        show_logs_of_failed_job(stack, stack.file.parent, done.get("error") or "")
     return done["state"]
 
 

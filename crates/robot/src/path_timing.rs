@@ -167,22 +167,23 @@ fn derivatives(s: &[f64], q: &[Vec<f64>]) -> Derivatives {
     }
 }
 
-/// The interval of path accelerations at squared speed `x` that keeps every joint and the
-/// tool within their acceleration limits at one grid point, with the limit that sets each end;
-/// `None` when there is none.
-type Bound = (f64, Option<Limit>);
+/// One end of an interval of path accelerations, and the limit that sets it.
+type Bound = (f64, Limit);
 
-struct Point<'a> {
+/// The joints' derivatives at one grid point and the acceleration limits there.
+struct GridPoint<'a> {
     first: &'a [f64],
     second: &'a [f64],
     joint_acceleration: &'a [f64],
     tool_acceleration: f64,
 }
 
-impl Point<'_> {
+impl GridPoint<'_> {
+    /// The interval of path accelerations at squared speed `x` that keeps every joint and the
+    /// tool within their acceleration limits here; `None` when there is none.
     fn accelerations(&self, x: f64) -> Option<(Bound, Bound)> {
-        let mut low: Bound = (-self.tool_acceleration, Some(Limit::ToolAcceleration));
-        let mut high: Bound = (self.tool_acceleration, Some(Limit::ToolAcceleration));
+        let mut low: Bound = (-self.tool_acceleration, Limit::ToolAcceleration);
+        let mut high: Bound = (self.tool_acceleration, Limit::ToolAcceleration);
         for (j, ((d1, d2), a)) in self
             .first
             .iter()
@@ -202,10 +203,10 @@ impl Point<'_> {
                 std::mem::swap(&mut lo, &mut hi);
             }
             if lo > low.0 {
-                low = (lo, Some(Limit::JointAcceleration(j)));
+                low = (lo, Limit::JointAcceleration(j));
             }
             if hi < high.0 {
-                high = (hi, Some(Limit::JointAcceleration(j)));
+                high = (hi, Limit::JointAcceleration(j));
             }
         }
         (low.0 <= high.0).then_some((low, high))
@@ -276,7 +277,7 @@ impl TimedPath {
             .map(|j| max_acceleration(j) * fraction)
             .collect();
         let tool_acceleration = limits.max_acceleration.unwrap_or(f64::INFINITY);
-        let point = |i: usize| Point {
+        let point = |i: usize| GridPoint {
             first: &d.first[i],
             second: &d.second[i],
             joint_acceleration: &joint_acceleration,
@@ -346,9 +347,9 @@ impl TimedPath {
             let braking = (reachable[i + 1] - x) / (2.0 * h);
             let (u, limit) = if braking < hi {
                 // Held back by what comes: braking as hard as the point's limits allow.
-                (braking.max(lo), lo_limit.unwrap_or(Limit::ToolAcceleration))
+                (braking.max(lo), lo_limit)
             } else {
-                (hi, hi_limit.unwrap_or(Limit::ToolAcceleration))
+                (hi, hi_limit)
             };
             let next = (x + 2.0 * h * u).max(0.0);
             let at_cap = x >= speed_cap[i].0 * 0.98 && next >= speed_cap[i + 1].0 * 0.98;
