@@ -256,6 +256,40 @@ mod tests {
         assert!((progress.traced_m() - 0.012).abs() < 1e-12);
     }
 
+    #[test]
+    fn moving_time_counts_only_the_tool_in_motion_and_a_base_move_starts_a_new_stretch() {
+        let mut progress = Progress::start("job-1", None, Isometry3::identity());
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        // 1 mm every 10 ms for 100 ms, then still for a second, then on again for 50 ms.
+        for i in 0..=10_u32 {
+            progress.record(
+                Point3::new(0.0, f64::from(i) * 1e-3, 0.0),
+                &[0.0; 6],
+                at(10 * u64::from(i)),
+            );
+        }
+        progress.record(Point3::new(0.0, 0.01, 0.0), &[0.0; 6], at(1100));
+        for i in 1..=5_u32 {
+            progress.record(
+                Point3::new(0.0, 0.01 + f64::from(i) * 1e-3, 0.0),
+                &[0.0; 6],
+                at(1100 + 10 * u64::from(i)),
+            );
+        }
+        assert_eq!(progress.moving_along, Duration::from_millis(150));
+        assert_eq!(progress.traced_joints.len(), 1);
+        assert_eq!(progress.traced_joints[0].len(), 16);
+        // After a base move, the next points are a stretch of their own, and the time of the
+        // move is not counted as moving.
+        progress.base_moved();
+        progress.record(Point3::new(0.3, 0.0, 0.0), &[0.0; 6], at(5000));
+        progress.record(Point3::new(0.3, 0.001, 0.0), &[0.0; 6], at(5010));
+        assert_eq!(progress.traced_joints.len(), 2);
+        assert_eq!(progress.traced_joints[1].len(), 2);
+        assert_eq!(progress.moving_along, Duration::from_millis(160));
+    }
+
     #[tokio::test]
     async fn progress_is_a_fraction_of_the_known_length_and_all_of_it_when_finishing() {
         let cell = scripted::cell(Script::default());

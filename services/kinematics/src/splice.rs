@@ -28,8 +28,9 @@ const MAX_SPLICE_LEAD_S: f64 = 0.5;
 const SPLICE_LEAD_M: f64 = 0.03;
 /// ...and never less than this, seconds, nor than [`PLAN_TIME_FACTOR`] times the slowest recent
 /// plan: the splice must reach the arm before the point it is spliced at, and a loaded host
-/// plans slower (a continuation takes 55–80 ms on an idle 2-core host, about 0.3 s when loaded).
+/// plans slower (a continuation took 55–80 ms on an idle 2-core host).
 const MIN_SPLICE_LEAD_S: f64 = 0.15;
+/// How many times the slowest recent plan the splice lead holds (see [`MIN_SPLICE_LEAD_S`]).
 const PLAN_TIME_FACTOR: f64 = 2.5;
 /// The slowest recent plan fades by this factor with each continuation planned.
 const PLAN_TIME_DECAY: f64 = 0.8;
