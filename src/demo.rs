@@ -707,6 +707,8 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             "bound_tool_speed_mm_s": result["speed_bound"]["tool_speed_mm_s"],
             "bound_trace_s": result["speed_bound"]["trace_s"],
             "bound_limits": result["speed_bound"]["limits"],
+            "asked_trace_s": result["speed_bound"]["asked_trace_s"],
+            "edge_s": result["speed_bound"]["edge_s"],
             "still_along_edge_s": result["still_along_edge_s"],
             "base_moves": result["base_moves"],
             "max_tool_tilt_deg": result["max_tool_tilt_deg"],

@@ -40,12 +40,7 @@ pub fn speed_bound(
     let mut along = 0.0;
     let mut by_limit: Vec<(Limit, f64)> = Vec::new();
     let mut stretches: Vec<(Limit, f64, f64)> = Vec::new();
-    for stretch in traced {
-        let Some((s, q)) = grid(stretch) else {
-            continue;
-        };
-        let length = s[s.len() - 1];
-        let timed = TimedPath::new(robot, &s, &q, &PathLimits::joints_only())?;
+    for (length, timed) in timed_stretches(robot, traced, &PathLimits::joints_only())? {
         trace_s += timed.duration();
         for (limit, t) in timed.time_by_limit() {
             match by_limit.iter_mut().find(|(l, _)| *l == limit) {
@@ -77,6 +72,33 @@ pub fn speed_bound(
             .map(|(l, from, to)| (l.describe(robot), from, to))
             .collect(),
     }))
+}
+
+/// The fastest time along `traced` within `limits` (each stretch from rest to rest), seconds:
+/// with the tool speed and acceleration a job asked, what it would have taken with the edge
+/// known ahead all along and no stop.
+pub fn trace_time(
+    robot: &RobotModel,
+    traced: &[TracedStretch],
+    limits: &PathLimits,
+) -> Result<f64, TimingError> {
+    Ok(timed_stretches(robot, traced, limits)?
+        .iter()
+        .map(|(_, timed)| timed.duration())
+        .sum())
+}
+
+/// Each stretch of `traced` long enough to time, timed within `limits`, with its length.
+fn timed_stretches(
+    robot: &RobotModel,
+    traced: &[TracedStretch],
+    limits: &PathLimits,
+) -> Result<Vec<(f64, TimedPath)>, TimingError> {
+    traced
+        .iter()
+        .filter_map(grid)
+        .map(|(s, q)| Ok((s[s.len() - 1], TimedPath::new(robot, &s, &q, limits)?)))
+        .collect()
 }
 
 /// The stretch's joints on a grid of about [`GRID_M`] along its arc length, interpolated
@@ -166,6 +188,22 @@ mod tests {
             split.trace_s > bound.trace_s,
             "a stop in the middle costs time"
         );
+    }
+
+    #[test]
+    fn a_tool_speed_asked_below_the_bound_takes_the_length_over_that_speed_and_its_ramps() {
+        let robot = RobotModel::mover6();
+        let line = traced_line(&robot, 0.1, -0.1);
+        let asked = PathLimits {
+            max_speed: Some(0.02),
+            max_acceleration: Some(0.08),
+            ..PathLimits::joints_only()
+        };
+        let slow = trace_time(&robot, std::slice::from_ref(&line), &asked).unwrap();
+        // 0.2 m at 20 mm/s, and half of each 0.25 s ramp.
+        assert!((slow - 10.25).abs() < 0.05, "{slow} s");
+        let fastest = speed_bound(&robot, &[line]).unwrap().unwrap().trace_s;
+        assert!(fastest < slow / 3.0, "{fastest} s");
     }
 
     #[test]

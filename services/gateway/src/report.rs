@@ -63,11 +63,15 @@ pub fn result_json(result: &TraceResult, truth: Option<&GroundTruth>) -> Value {
 }
 
 /// The joint-limited bound of the traced path: its time and tool speed, what holds it for how
-/// long, and where.
+/// long, and where; and the path's time at the speed asked against the trace's own time along
+/// the edge (what looking ahead, the joins and the stops cost).
 fn speed_bound_json(bound: &SpeedBound) -> Value {
     json!({
         "trace_s": bound.trace_s,
         "tool_speed_mm_s": bound.tool_speed_m_s * 1e3,
+        "asked_trace_s": bound.asked_trace_s,
+        "edge_s": bound.edge_s,
+        "lost_s": bound.edge_s - bound.asked_trace_s,
         "limits": bound.limits.iter().map(|l| json!({
             "limit": l.limit,
             "time_s": l.time_s,
@@ -131,6 +135,8 @@ mod tests {
             speed_bound: Some(SpeedBound {
                 trace_s: 8.0,
                 tool_speed_m_s: 0.075,
+                asked_trace_s: 10.0,
+                edge_s: 12.5,
                 limits: vec![
                     LimitShare {
                         limit: "joint2 velocity".into(),
@@ -152,6 +158,7 @@ mod tests {
         let json = result_json(&bounded, None);
         let bound = &json["speed_bound"];
         assert_eq!(bound["tool_speed_mm_s"], 75.0);
+        assert_eq!(bound["lost_s"], 2.5);
         assert_eq!(bound["limits"][0]["share"], 0.75);
         assert_eq!(bound["limits"][1]["limit"], "joint5 acceleration");
         assert_eq!(bound["stretches"][0]["to_m"], 0.6);

@@ -5,13 +5,14 @@
 use crate::context::TraceContext;
 use crate::error::TraceError;
 use crate::link::CellLink;
-use edgetrace_planning::path;
 use edgetrace_planning::speed_bound::{self, TracedStretch};
 use edgetrace_planning::tool_axis::AxisAngles;
+use edgetrace_planning::{edge_trajectory, path};
 use edgetrace_proto::v1::{
     ArmState, LimitShare, LimitStretch, SpeedBound, TracePhase, TraceProgress, TraceResult,
 };
 use edgetrace_proto::{pose_from_isometry, vec3_from_point};
+use edgetrace_robot::path_timing::{PathLimits, TimingError};
 use nalgebra::{Isometry3, Point3};
 use std::time::{Duration, Instant};
 
@@ -120,12 +121,25 @@ impl Progress {
         self.last_edge_end = None;
     }
 
-    /// The speed bound of what was traced (unset when too little was, or it cannot be timed).
+    /// The speed bound of what was traced, and its time at the speed asked (unset when too
+    /// little was traced, or it cannot be timed).
     fn speed_bound(&self, cx: &TraceContext) -> Option<SpeedBound> {
+        let warn = |e: &TimingError| tracing::warn!("no speed bound for the trace: {e}");
         let bound = speed_bound::speed_bound(&cx.robot, &self.traced_joints)
-            .inspect_err(|e| tracing::warn!("no speed bound for the trace: {e}"))
+            .inspect_err(warn)
             .ok()??;
+        let speed = cx.settings.tool_speed_m_s;
+        let asked = PathLimits {
+            max_speed: Some(speed),
+            max_acceleration: Some(edge_trajectory::tool_acceleration(speed)),
+            ..PathLimits::joints_only()
+        };
+        let asked_trace_s = speed_bound::trace_time(&cx.robot, &self.traced_joints, &asked)
+            .inspect_err(warn)
+            .ok()?;
         Some(SpeedBound {
+            asked_trace_s,
+            edge_s: self.edge_time.as_secs_f64(),
             trace_s: bound.trace_s,
             tool_speed_m_s: bound.tool_speed_m_s,
             limits: bound
