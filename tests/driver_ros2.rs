@@ -156,46 +156,6 @@ fn trace_and_check(dir: &tempfile::TempDir, arm: &str, topology: &str) {
     });
 }
 
-/// A real router on this host with rmw_zenohd's default config, but on a port the system
-/// picks (tcp/127.0.0.1:0), connecting to `connect`; the process and the endpoint its log says
-/// it listens on (within 30 s).
-fn start_router_here(dir: &Path, name: &str, connect: &[String]) -> (Children, String) {
-    let text = rmw_zenohd_default_config(connect)
-        .replace(&format!("tcp/[::]:{RMW_ZENOHD_PORT}"), "tcp/127.0.0.1:0");
-    let log = dir.join(format!("{name}.log"));
-    let command = std::process::Command::new(zenohd());
-    let mut child = spawn_zenohd(command, &text, &dir.join(format!("{name}.json5")), &log);
-    let endpoint = runtime().block_on(wait_for(
-        "zenohd saying where it listens",
-        Duration::from_secs(30),
-        Duration::from_millis(50),
-        async || {
-            let text = std::fs::read_to_string(&log).unwrap_or_default();
-            if let Some(status) = child.try_wait().unwrap() {
-                panic!("zenohd exited ({status}): {text}");
-            }
-            match listening_endpoint(&text) {
-                Some(endpoint) => ControlFlow::Break(endpoint),
-                None => ControlFlow::Continue(text),
-            }
-        },
-    ));
-    (Children(vec![child]), endpoint)
-}
-
-/// The endpoint of zenohd's "Zenoh can be reached at: tcp/127.0.0.1:<port>" line in `log`.
-fn listening_endpoint(log: &str) -> Option<String> {
-    const REACHED: &str = "can be reached at: tcp/127.0.0.1:";
-    log.match_indices(REACHED).find_map(|(at, prefix)| {
-        let digits: String = log[at + prefix.len()..]
-            .chars()
-            .take_while(char::is_ascii_digit)
-            .collect();
-        let port: u16 = digits.parse().ok()?;
-        Some(format!("tcp/127.0.0.1:{port}"))
-    })
-}
-
 #[test]
 fn on_the_robots_computer_a_peer_of_its_router_traces() {
     let _serial = serial();

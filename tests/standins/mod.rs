@@ -1,5 +1,5 @@
 //! Shared by tests/driver_cri.rs and tests/driver_ros2.rs: runs the stand-in robots of this
-//! directory (cri_robot.py, ros2_arm.py) as processes, on this host or inside a robot's
+//! directory (cri_robot.py, ros2_arm.py, the ROS 2 viewer ros2_viewer.py) as processes, on this host or inside a robot's
 //! computer of their own ([`RobotHost`], robot_host.rs), talks to their control channel (a
 //! line on stdin, events on stdout), builds a simulated cell's file whose arm-driver drives
 //! one, and runs `edgetrace demo --json`. Every wait has a deadline.
@@ -126,6 +126,26 @@ impl StandIn {
     /// connects to the router at `router` and listens on localhost, inside `host` if given.
     pub fn ros2_on_router(dir: &Path, router: &str, host: Option<&RobotHost>) -> Self {
         Self::ros2_with(dir, host, &["--connect".into(), router.into()])
+    }
+
+    /// The stand-in ROS 2 viewer (ros2_viewer.py), a client of the router at `router`.
+    pub fn ros2_viewer(dir: &Path, router: &str) -> Self {
+        let args = [
+            "-u".into(),
+            script("ros2_viewer.py").display().to_string(),
+            "--connect".into(),
+            router.into(),
+        ];
+        let viewer = Self::start(&python_for_ros2(), &args, &dir.join("ros2-viewer.log"));
+        assert!(viewer.first.starts_with("connected "), "{:?}", viewer.first);
+        viewer
+    }
+
+    /// The viewer's `report`: what it has seen so far.
+    pub fn report(&mut self) -> Value {
+        self.send("report");
+        let line = self.expect("report ", Duration::from_secs(10));
+        serde_json::from_str(&line["report ".len()..]).unwrap()
     }
 
     fn ros2_with(dir: &Path, host: Option<&RobotHost>, extra: &[String]) -> Self {

@@ -3,7 +3,8 @@
 //! 10.213.0.0/16 picked from the process id), with the real Zenoh router (`zenohd` 1.10.2,
 //! scripts/install-zenohd.sh) configured as rmw_zenohd's default config has it. The robot's
 //! nodes there listen on its localhost, which nothing outside the namespace reaches, as on a
-//! real robot's computer. Needs root (CAP_NET_ADMIN) for `ip netns`; removed on drop.
+//! real robot's computer. Needs root (CAP_NET_ADMIN) for `ip netns`; removed on drop. And that
+//! router on this host ([`start_router_here`]), for a ROS 2 side without a namespace.
 
 use super::{StandIn, into_log};
 use crate::common::wait_for;
@@ -207,4 +208,48 @@ pub fn wait_for_listener(address: &str, log: &Path) {
             )),
         },
     ));
+}
+
+/// A real router on this host with rmw_zenohd's default config, but on a port the system
+/// picks (tcp/127.0.0.1:0), connecting to `connect`; the process and the endpoint its log says
+/// it listens on (within 30 s).
+pub fn start_router_here(
+    dir: &Path,
+    name: &str,
+    connect: &[String],
+) -> (crate::common::Children, String) {
+    let text = rmw_zenohd_default_config(connect)
+        .replace(&format!("tcp/[::]:{RMW_ZENOHD_PORT}"), "tcp/127.0.0.1:0");
+    let log = dir.join(format!("{name}.log"));
+    let command = Command::new(zenohd());
+    let mut child = spawn_zenohd(command, &text, &dir.join(format!("{name}.json5")), &log);
+    let endpoint = super::runtime().block_on(wait_for(
+        "zenohd saying where it listens",
+        Duration::from_secs(30),
+        Duration::from_millis(50),
+        async || {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            if let Some(status) = child.try_wait().unwrap() {
+                panic!("zenohd exited ({status}): {text}");
+            }
+            match listening_endpoint(&text) {
+                Some(endpoint) => ControlFlow::Break(endpoint),
+                None => ControlFlow::Continue(text),
+            }
+        },
+    ));
+    (crate::common::Children(vec![child]), endpoint)
+}
+
+/// The endpoint of zenohd's "Zenoh can be reached at: tcp/127.0.0.1:<port>" line in `log`.
+pub fn listening_endpoint(log: &str) -> Option<String> {
+    const REACHED: &str = "can be reached at: tcp/127.0.0.1:";
+    log.match_indices(REACHED).find_map(|(at, prefix)| {
+        let digits: String = log[at + prefix.len()..]
+            .chars()
+            .take_while(char::is_ascii_digit)
+            .collect();
+        let port: u16 = digits.parse().ok()?;
+        Some(format!("tcp/127.0.0.1:{port}"))
+    })
 }

@@ -22,6 +22,9 @@ pub const SECTIONS: &[&str] = &[
     "arm",
     "base",
     "calibration",
+    // `[ros2]`: the cell shown on a ROS 2 graph (`edgetrace_ros2::view::ViewSection`), read by
+    // the camera and the kinematics.
+    "ros2",
     // `[sim.errors]`: the simulated cell's true world (`edgetrace_sim::errors::SimSection`),
     // read by the simulated camera and arm.
     "sim",

@@ -198,12 +198,12 @@ fn len_u32(len: usize) -> u32 {
     u32::try_from(len).expect("a CDR sequence or string holds at most u32::MAX elements")
 }
 
-struct Writer {
+pub(crate) struct Writer {
     buf: Vec<u8>,
 }
 
 impl Writer {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             buf: ENCAPSULATION_CDR_LE.to_vec(),
         }
@@ -216,30 +216,30 @@ impl Writer {
         self.buf.resize(self.buf.len() + pad, 0);
     }
 
-    fn u32(&mut self, v: u32) {
+    pub(crate) fn u32(&mut self, v: u32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
 
-    fn i32(&mut self, v: i32) {
+    pub(crate) fn i32(&mut self, v: i32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
 
-    fn string(&mut self, s: &str) {
+    pub(crate) fn string(&mut self, s: &str) {
         self.u32(len_u32(s.len() + 1));
         self.buf.extend_from_slice(s.as_bytes());
         self.buf.push(0);
     }
 
-    fn strings(&mut self, v: &[String]) {
+    pub(crate) fn strings(&mut self, v: &[String]) {
         self.u32(len_u32(v.len()));
         for s in v {
             self.string(s);
         }
     }
 
-    fn f64s(&mut self, v: &[f64]) {
+    pub(crate) fn f64s(&mut self, v: &[f64]) {
         self.u32(len_u32(v.len()));
         for x in v {
             self.align(8);
@@ -247,13 +247,35 @@ impl Writer {
         }
     }
 
-    fn header(&mut self, h: &Header) {
+    pub(crate) fn u8(&mut self, v: u8) {
+        self.buf.push(v);
+    }
+
+    pub(crate) fn f64(&mut self, v: f64) {
+        self.align(8);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+
+    /// A fixed-size array (`float64[9]`): the elements, no length.
+    pub(crate) fn f64_array(&mut self, v: &[f64]) {
+        for x in v {
+            self.f64(*x);
+        }
+    }
+
+    /// A `uint8[]`: the count, then the bytes as they are.
+    pub(crate) fn bytes(&mut self, v: &[u8]) {
+        self.u32(len_u32(v.len()));
+        self.buf.extend_from_slice(v);
+    }
+
+    pub(crate) fn header(&mut self, h: &Header) {
         self.i32(h.stamp.sec);
         self.u32(h.stamp.nanosec);
         self.string(&h.frame_id);
     }
 
-    fn finish(self) -> Vec<u8> {
+    pub(crate) fn finish(self) -> Vec<u8> {
         self.buf
     }
 }

@@ -36,19 +36,21 @@
 //!
 //! The type hashes are REP-2011 RIHS01 hashes for ROS 2 Jazzy. They were computed with
 //! rosbags 0.11.9 (`Typestore.hash_rihs01` on its ROS2_JAZZY store), which reproduces the
-//! JointState hash seen in real rmw_zenoh traffic on `/joint_states`; the unit test below
-//! recomputes both from the message definitions with rosidl's algorithm
+//! JointState hash seen in real rmw_zenoh traffic on `/joint_states` (the viewer's four types the
+//! same way); the unit test below recomputes the arm's two from the message definitions with rosidl's algorithm
 //! (ros2/rosidl `rosidl_generator_type_description/__init__.py`, `calculate_type_hash`).
 //! Humble has no type hashes: rmw_zenoh puts `TypeHashNotSupported` there.
 
 use thiserror::Error;
 
 /// The ROS 2 release of the arm's stack: it decides the type-hash chunk of every key.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Distro {
     /// ROS 2 Humble: no type hashes (`TypeHashNotSupported`).
     Humble,
     /// ROS 2 Jazzy: RIHS01 type hashes.
+    #[default]
     Jazzy,
 }
 
@@ -88,6 +90,34 @@ pub const JOINT_STATE: MessageType = MessageType {
     ros_name: "sensor_msgs/msg/JointState",
     dds_name: "sensor_msgs::msg::dds_::JointState_",
     rihs01_jazzy: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e",
+};
+
+/// `tf2_msgs/msg/TFMessage` (`/tf`).
+pub const TF_MESSAGE: MessageType = MessageType {
+    ros_name: "tf2_msgs/msg/TFMessage",
+    dds_name: "tf2_msgs::msg::dds_::TFMessage_",
+    rihs01_jazzy: "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
+};
+
+/// `nav_msgs/msg/Path`.
+pub const PATH: MessageType = MessageType {
+    ros_name: "nav_msgs/msg/Path",
+    dds_name: "nav_msgs::msg::dds_::Path_",
+    rihs01_jazzy: "RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b",
+};
+
+/// `sensor_msgs/msg/Image`.
+pub const IMAGE: MessageType = MessageType {
+    ros_name: "sensor_msgs/msg/Image",
+    dds_name: "sensor_msgs::msg::dds_::Image_",
+    rihs01_jazzy: "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47",
+};
+
+/// `sensor_msgs/msg/CameraInfo`.
+pub const CAMERA_INFO: MessageType = MessageType {
+    ros_name: "sensor_msgs/msg/CameraInfo",
+    dds_name: "sensor_msgs::msg::dds_::CameraInfo_",
+    rihs01_jazzy: "RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275",
 };
 
 /// A name that cannot be a ROS 2 topic, node or namespace.

@@ -40,7 +40,8 @@ pub const CONFIG_URI_VAR: &str = "ZENOH_SESSION_CONFIG_URI";
 pub const CONFIG_OVERRIDE_VAR: &str = "ZENOH_CONFIG_OVERRIDE";
 
 /// How the session joins the ROS 2 side.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Through the router: works from any host that reaches it.
     #[default]

@@ -82,24 +82,6 @@ fn default_cri_port() -> u16 {
     edgetrace_cri::DEFAULT_PORT
 }
 
-/// The ROS 2 release of the arm's stack.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Distro {
-    Humble,
-    #[default]
-    Jazzy,
-}
-
-/// How the arm-driver's ROS 2 session joins the arm's graph.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Ros2Mode {
-    #[default]
-    Client,
-    Peer,
-}
-
 /// `[arm.ros2]`: the arm's controller, its joints and how to reach its ROS 2 graph.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -115,13 +97,13 @@ pub struct Ros2Section {
     pub domain_id: Option<u32>,
     /// "jazzy" (default) or "humble".
     #[serde(default)]
-    pub distro: Distro,
+    pub distro: edgetrace_ros2::Distro,
     /// Zenoh endpoints of the ROS 2 side: its `rmw_zenohd` router, e.g. "tcp/10.0.0.2:7447".
     pub connect: Vec<String>,
     /// "client" (default: through the router in `connect`, from any host) or "peer" (as
     /// rmw_zenoh's nodes, only on the robot's own computer); see [`edgetrace_ros2::session`].
     #[serde(default)]
-    pub mode: Ros2Mode,
+    pub mode: edgetrace_ros2::session::Mode,
     /// No joint state on /joint_states for this long is a fault, seconds.
     #[serde(default = "default_state_timeout_s")]
     pub state_timeout_s: f64,
@@ -347,17 +329,10 @@ impl ArmConfig {
                         .map_err(|_| BackendError::DomainEnv(text))?,
                     (None, _) => 0,
                 };
-                arm.distro = match ros2.distro {
-                    Distro::Humble => edgetrace_ros2::Distro::Humble,
-                    Distro::Jazzy => edgetrace_ros2::Distro::Jazzy,
-                };
+                arm.distro = ros2.distro;
                 arm.state_timeout = Duration::from_secs_f64(ros2.state_timeout_s);
                 arm.validate().map_err(BackendError::Ros2)?;
-                let mode = match ros2.mode {
-                    Ros2Mode::Client => edgetrace_ros2::session::Mode::Client,
-                    Ros2Mode::Peer => edgetrace_ros2::session::Mode::Peer,
-                };
-                let session = SessionSettings::new(mode, ros2.connect.clone(), &env)
+                let session = SessionSettings::new(ros2.mode, ros2.connect.clone(), &env)
                     .map_err(BackendError::Session)?;
                 // A bad base file or override is an error now, not when the arm is reached.
                 session.config().map_err(BackendError::Session)?;

@@ -2,12 +2,14 @@
 //! eye-in-hand camera is, captures at the configured rate, and publishes `camera/frame`
 //! stamped with its exposure instant (its arrival less `[camera] time_offset_s`) and with
 //! T_base_camera there (the arm's flange poses interpolated at it, [`crate::pose_history`]),
-//! `camera/info` every second, and serves the scene's ground truth on `camera/ground_truth`
+//! `camera/info` every second, hands what a ROS 2 viewer shows to [`crate::ros2_view`] when
+//! `[ros2] publish` asks, and serves the scene's ground truth on `camera/ground_truth`
 //! when the source knows it. A simulated camera in a cell with `[sim.errors]` renders the true
 //! world at each frame's true exposure ([`crate::sim_truth`]).
 
 use crate::pose_history::{Coverage, PoseHistory};
 use crate::replay::ReplaySource;
+use crate::ros2_view::{ArmPose, CameraView, FlangeMounts};
 use crate::sim_truth::TrueCamera;
 use crate::source::{FrameSource, SimSource};
 use anyhow::Context;
@@ -16,6 +18,7 @@ use edgetrace_optics::{DistortionModel, Intrinsics};
 use edgetrace_proto::v1::{self, ArmState, CameraInfo, GroundTruth, RgbdFrame};
 use edgetrace_proto::{isometry_from_pose, pose_from_isometry, vec3_from_point};
 use edgetrace_robot::RobotModel;
+use edgetrace_ros2::view::ViewSection;
 use edgetrace_sim::errors::{ErrorSource, SimSection, TrueWorld};
 use edgetrace_sim::{Checkerboard, ColorNoise, NoiseModel};
 use nalgebra::Isometry3;
@@ -306,6 +309,10 @@ pub struct Camera {
     /// A simulated camera in a true world that differs from the believed one
     /// (`[sim.errors]`): where it truly is at each exposure.
     pub truth: Option<TrueCamera>,
+    /// `[ros2]`: the cell on a ROS 2 graph ([`crate::ros2_view`]).
+    pub ros2: ViewSection,
+    /// `[robot] t_flange_tool`, for `/tf`.
+    pub t_flange_tool: Isometry3<f64>,
 }
 
 impl Camera {
@@ -313,6 +320,8 @@ impl Camera {
     pub fn load(config_path: &Path, common: &edgetrace_cell::CellCommon) -> anyhow::Result<Self> {
         let config: CameraConfig = edgetrace_cell::section(config_path, "camera")?;
         let sim: SimSection = edgetrace_cell::section(config_path, "sim")?;
+        let ros2: ViewSection = edgetrace_cell::section(config_path, "ros2")?;
+        let t_flange_tool = common.robot.t_flange_tool.isometry();
         let config_dir = config_path.parent().unwrap_or(Path::new("."));
         anyhow::ensure!(
             config.time_offset_s.is_finite() && (0.0..=1.0).contains(&config.time_offset_s),
@@ -336,6 +345,8 @@ impl Camera {
                 time_offset_s: config.time_offset_s,
                 depth_scale_error: config.depth_scale_error,
                 truth: None,
+                ros2,
+                t_flange_tool,
             });
         };
         let robot = RobotModel::load(common.robot.source())?;
@@ -356,6 +367,8 @@ impl Camera {
             time_offset_s: config.time_offset_s,
             depth_scale_error: config.depth_scale_error,
             truth: Some(TrueCamera::new(world, true_arm, t_flange_camera_rendered)),
+            ros2,
+            t_flange_tool,
         })
     }
 }
@@ -482,6 +495,8 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
         time_offset_s,
         depth_scale_error,
         truth,
+        ros2,
+        t_flange_tool,
     } = camera;
     let depth_correction = 1.0 / (1.0 + depth_scale_error);
     let time_offset_ns = (time_offset_s * 1e9).round() as u64;
@@ -493,6 +508,11 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
     let frame_header = Header::new(&cell);
     let info_header = Header::new(&cell);
     let source = Arc::new(Mutex::new(source));
+    let mounts = FlangeMounts {
+        t_flange_camera,
+        t_flange_tool,
+    };
+    let mut view = CameraView::start(&ros2, &cell.to_string(), mounts)?;
 
     serve_ground_truth(&bus, source.clone(), t_world_base).await?;
     tracing::info!(%cell, source = %source.lock().describe(), time_offset_s, "camera running");
@@ -515,7 +535,16 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
             _ = shutdown.requested() => break Ok(()),
             state = states.next() => {
                 match state {
-                    Ok(state) => arm.receive(&state),
+                    Ok(state) => {
+                        arm.receive(&state);
+                        if let (Some(view), Some(t_base_flange)) = (&mut view, arm.flange) {
+                            view.offer_arm(ArmPose {
+                                stamp_ns: state.header.map_or_else(edgetrace_bus::clock::now_ns, |h| h.stamp_ns),
+                                t_world_base: arm.t_world_base,
+                                t_base_flange,
+                            });
+                        }
+                    }
                     Err(e) => break Err(e),
                 }
             }
@@ -527,6 +556,9 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 };
                 if let Err(e) = info.put(&message).await {
                     tracing::warn!("publishing the camera info: {e}");
+                }
+                if let Some(view) = &view {
+                    view.offer_info(&message);
                 }
             }
             _ = tick.tick() => {
@@ -618,6 +650,9 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                 };
                 if let Err(e) = frames.put(&frame).await {
                     tracing::warn!("publishing a frame: {e}");
+                }
+                if let Some(view) = &mut view {
+                    view.offer_frame(&frame);
                 }
             }
         }
@@ -992,6 +1027,8 @@ mod tests {
             time_offset_s: 0.0,
             depth_scale_error: 0.25,
             truth: None,
+            ros2: ViewSection::default(),
+            t_flange_tool: Isometry3::identity(),
         };
         let shutdown = Shutdown::new();
         let serving = tokio::spawn(serve(camera_bus, camera, shutdown.clone()));

@@ -11,7 +11,8 @@
 //!   [`progress`]: what a trace accumulates and reports; [`error`]: why a trace fails;
 //!   [`context`]: what a trace knows of its cell. They import downwards only: tracer → base
 //!   moves → motion → splice → observe, progress → context, link, error.
-//! - [`latency`]: the frame-to-command latency, recorded from outside.
+//! - [`latency`]: the frame-to-command latency, recorded from outside; [`ros2_view`]: the edge
+//!   and the traced path on a ROS 2 graph (`[ros2] publish`), from the bus as any reader.
 //!
 //! All lengths are metres, all angles radians, all poses `T_<to>_<from>` isometries.
 
@@ -25,6 +26,7 @@ pub mod liveness;
 pub mod motion;
 pub mod observe;
 pub mod progress;
+pub mod ros2_view;
 #[cfg(test)]
 mod scripted;
 pub mod service;

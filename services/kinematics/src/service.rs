@@ -1,6 +1,7 @@
 //! The kinematics service's wiring: reads the cell file once ([`KinematicsConfig`]), connects
 //! the tracer's [`CellLink`] to the bus, serves `trace/start`, `trace/cancel`, `trace/status`
 //! and `cell/info`, watches the cell's other services while a job runs ([`crate::liveness`]),
+//! shows the edge and the traced path on a ROS 2 graph when asked ([`crate::ros2_view`]),
 //! and on shutdown stops the arm, ends the running job and closes the session.
 
 use crate::base_moves;
@@ -9,6 +10,7 @@ use crate::error::Halt;
 use crate::job::Jobs;
 use crate::link::{CellLink, OutputError, OutputFuture, Outputs};
 use crate::liveness;
+use crate::ros2_view;
 use crate::status::StatusBook;
 use crate::tracer::Tracer;
 use anyhow::Context;
@@ -24,6 +26,7 @@ use edgetrace_proto::v1::{
 use edgetrace_proto::{pose_from_isometry, vec3_from_point};
 use edgetrace_robot::base::BaseSettings;
 use edgetrace_robot::robot::RobotModel;
+use edgetrace_ros2::view::ViewSection;
 use nalgebra::{Isometry3, Vector3};
 use parking_lot::Mutex;
 use std::path::Path;
@@ -45,6 +48,8 @@ pub struct KinematicsConfig {
     pub base: Option<BaseSettings>,
     pub t_world_base: Isometry3<f64>,
     pub t_flange_tool: Isometry3<f64>,
+    /// `[ros2]`: the cell on a ROS 2 graph ([`crate::ros2_view`]).
+    pub ros2: ViewSection,
 }
 
 impl KinematicsConfig {
@@ -62,6 +67,7 @@ impl KinematicsConfig {
             base,
             t_world_base: common.robot.t_world_base.isometry(),
             t_flange_tool: common.robot.t_flange_tool.isometry(),
+            ros2: edgetrace_cell::section(path, "ros2")?,
         })
     }
 }
@@ -80,6 +86,13 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
 pub async fn serve(bus: Bus, config: KinematicsConfig, shutdown: Shutdown) -> anyhow::Result<()> {
     let _alive = bus.announce("kinematics").await?;
     let cell = bus.cell().clone();
+    ros2_view::start(
+        &bus,
+        &config.ros2,
+        config.t_flange_tool,
+        config.settings.standoff_m,
+    )
+    .await?;
     let book = Arc::new(Mutex::new(StatusBook::default()));
     let tracer = Arc::new(Tracer {
         link: link_on_bus(&bus, config.base.is_some(), book.clone()).await?,
