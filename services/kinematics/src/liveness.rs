@@ -8,11 +8,19 @@
 //! service a suspect, judged by a liveliness query: gone only when the bus answers with other
 //! tokens but not its own, while this session is linked and not just linked again, and once it
 //! has been missing for the cell's `[trace] service_lost_after_s` (a link that drops and
-//! reconnects within it is no loss). [`Tokens`] is that bookkeeping; [`watch`] the I/O.
+//! reconnects within it is no loss), and once it is silent on the data plane too ([`Heard`]):
+//! a suspect whose messages still arrive (the arm's states, the detector's edges, frames the
+//! detector's edges come from) is alive, its token only gone with the link that carries it
+//! (the compose stack's tokens ride a TLS session of their own, whose link can drop while the
+//! data's QUIC link holds, docs/deployment.md). A dead process's messages stop when it dies,
+//! so its verdict comes at most one and a half of its message periods after it died, or at
+//! `service_lost_after_s` if that is later. [`Tokens`] and [`Heard`] are that bookkeeping; [`watch`] the I/O.
 
 use crate::error::Halt;
 use crate::job::Jobs;
-use edgetrace_bus::{AliveChange, Bus};
+use edgetrace_bus::{AliveChange, Bus, keys};
+use edgetrace_proto::v1::{ArmState, EdgeObservation};
+use parking_lot::Mutex;
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -27,6 +35,40 @@ const RETRY: Duration = Duration::from_millis(20);
 /// After this session's own link comes back, how long a service missing from the bus is given
 /// to reconnect before it counts as gone (every service retries its link at least once a second).
 pub const RELINK_GRACE: Duration = Duration::from_secs(3);
+/// A gap longer than this between two messages is a pause (a detector between jobs), not the
+/// service's rhythm: its period is learnt afresh.
+const PAUSE: Duration = Duration::from_millis(500);
+
+/// When each watched service was last heard on the data plane, and how often it speaks (a
+/// running mean of the gaps between its messages, shorter than [`PAUSE`]). Pure bookkeeping.
+#[derive(Debug, Default)]
+pub struct Heard {
+    last: BTreeMap<&'static str, (Instant, Option<Duration>)>,
+}
+
+impl Heard {
+    /// A message of `service` arrived at `at`.
+    pub fn heard(&mut self, service: &'static str, at: Instant) {
+        let entry = self.last.entry(service).or_insert((at, None));
+        let gap = at.saturating_duration_since(entry.0);
+        if gap > PAUSE {
+            entry.1 = None;
+        } else if !gap.is_zero() {
+            entry.1 = Some(match entry.1 {
+                None => gap,
+                Some(period) => period.mul_f64(0.8) + gap.mul_f64(0.2),
+            });
+        }
+        entry.0 = at;
+    }
+
+    /// Until when `service` counts as still speaking: one and a half of its periods after it
+    /// was last heard (never, for a service not heard twice).
+    fn quiet_until(&self, service: &str) -> Option<Instant> {
+        let (last, period) = self.last.get(service)?;
+        Some(*last + period.as_ref()?.mul_f64(1.5))
+    }
+}
 
 /// The watched services of this cell whose tokens are alive, those whose token went but who
 /// are not judged yet, and whether this session's own link was lost. Pure bookkeeping.
@@ -84,16 +126,19 @@ impl Tokens {
     }
 
     /// Judges the suspects by one look-up of the bus's tokens at `now` (`answer`: the (cell,
-    /// service) tokens found; `linked`: whether this session reached a router or peer).
-    /// Returns those that went away: the bus answered with other tokens, not theirs, and they
-    /// have been missing for `lost_after`. A suspect found is alive again; an unlinked session,
-    /// an empty answer, one within [`RELINK_GRACE`] of the session's link coming back, or a
-    /// suspect missing for less than `lost_after`, leaves the suspects as they are.
+    /// service) tokens found; `linked`: whether this session reached a router or peer; `heard`:
+    /// the services' messages). Returns those that went away: the bus answered with other
+    /// tokens, not theirs, they have been missing for `lost_after`, and they are silent. A
+    /// suspect found is alive again; an unlinked session, an empty answer, one within
+    /// [`RELINK_GRACE`] of the session's link coming back, a suspect missing for less than
+    /// `lost_after`, or one still speaking (heard within one and a half of its periods), leaves
+    /// the suspects as they are.
     pub fn judge(
         &mut self,
         cell: &str,
         answer: &[(String, String)],
         linked: bool,
+        heard: &Heard,
         now: Instant,
     ) -> Vec<&'static str> {
         if !linked {
@@ -108,7 +153,11 @@ impl Tokens {
         for (service, since) in std::mem::take(&mut self.suspects) {
             if answer.iter().any(|(c, s)| c == cell && s == service) {
                 self.alive.insert(service);
-            } else if answer.is_empty() || settling || now < since + self.lost_after {
+            } else if answer.is_empty()
+                || settling
+                || now < since + self.lost_after
+                || heard.quiet_until(service).is_some_and(|until| now < until)
+            {
                 self.suspects.insert(service, since);
             } else {
                 gone.push(service);
@@ -125,6 +174,13 @@ pub async fn watch(bus: Bus, jobs: Arc<Jobs>, lost_after: Duration) {
         Ok(changes) => changes,
         Err(e) => {
             tracing::error!("not watching the cell's services: {e}");
+            return;
+        }
+    };
+    let heard = match listen(&bus).await {
+        Ok(heard) => heard,
+        Err(e) => {
+            tracing::error!("not hearing the cell's services: {e}");
             return;
         }
     };
@@ -160,7 +216,8 @@ pub async fn watch(bus: Bus, jobs: Arc<Jobs>, lost_after: Duration) {
         if !linked {
             jobs.unlinked(Instant::now());
         }
-        for gone in tokens.judge(bus.cell(), &answer, linked, Instant::now()) {
+        let verdict = tokens.judge(bus.cell(), &answer, linked, &heard.lock(), Instant::now());
+        for gone in verdict {
             match jobs.running() {
                 Some(job) => {
                     tracing::warn!(%job, "the {gone} went away");
@@ -170,6 +227,39 @@ pub async fn watch(bus: Bus, jobs: Arc<Jobs>, lost_after: Duration) {
             }
         }
     }
+}
+
+/// Hears the arm-driver's states and the detector's edges, and in the edges the frames the
+/// camera took (a frame stamp not seen before), for as long as the service runs.
+async fn listen(bus: &Bus) -> Result<Arc<Mutex<Heard>>, edgetrace_bus::BusError> {
+    let heard = Arc::new(Mutex::new(Heard::default()));
+    let states = bus
+        .subscribe_latest::<ArmState>(keys::arm_state(bus.cell()))
+        .await?;
+    let edges = bus
+        .subscribe_latest::<EdgeObservation>(keys::detector_edge(bus.cell()))
+        .await?;
+    let arm = heard.clone();
+    tokio::spawn(async move {
+        while states.recv().await.is_ok() {
+            arm.lock().heard("arm-driver", Instant::now());
+        }
+    });
+    let seen = heard.clone();
+    tokio::spawn(async move {
+        let mut last_frame = None;
+        while let Ok(edge) = edges.recv().await {
+            let now = Instant::now();
+            let mut heard = seen.lock();
+            heard.heard("detector", now);
+            let frame = edge.header.map(|h| h.stamp_ns);
+            if frame.is_some() && frame != last_frame {
+                heard.heard("camera", now);
+                last_frame = frame;
+            }
+        }
+    });
+    Ok(heard)
 }
 
 #[cfg(test)]
@@ -222,13 +312,24 @@ mod tests {
             Some("detector")
         );
         // An empty answer tells nothing; another cell's detector is not this one's.
-        assert!(tokens.judge("cell-1", &[], true, t).is_empty());
+        assert!(
+            tokens
+                .judge("cell-1", &[], true, &Heard::default(), t)
+                .is_empty()
+        );
         assert!(tokens.has_suspects());
         let others = answer("cell-2", &["detector"]);
-        assert_eq!(tokens.judge("cell-1", &others, true, t), ["detector"]);
+        assert_eq!(
+            tokens.judge("cell-1", &others, true, &Heard::default(), t),
+            ["detector"]
+        );
         // Judged once: another look-up, or a second delete, reports nothing.
         assert!(!tokens.has_suspects());
-        assert!(tokens.judge("cell-1", &others, true, t).is_empty());
+        assert!(
+            tokens
+                .judge("cell-1", &others, true, &Heard::default(), t)
+                .is_empty()
+        );
         assert_eq!(
             tokens.change("cell-1", &change("cell-1", "detector", false), t),
             None
@@ -244,7 +345,11 @@ mod tests {
             "cell-1",
             &["arm-driver", "camera", "detector", "kinematics"],
         );
-        assert!(tokens.judge("cell-1", &all, true, t).is_empty());
+        assert!(
+            tokens
+                .judge("cell-1", &all, true, &Heard::default(), t)
+                .is_empty()
+        );
         assert!(!tokens.has_suspects());
         // Found alive, it can still go later.
         assert_eq!(
@@ -272,17 +377,27 @@ mod tests {
         }
         let some = answer("cell-1", &["camera", "kinematics"]);
         assert!(
-            tokens.judge("cell-1", &some, false, t).is_empty(),
+            tokens
+                .judge("cell-1", &some, false, &Heard::default(), t)
+                .is_empty(),
             "unlinked"
         );
         // Linked again, the camera back first: the others are given time.
-        assert!(tokens.judge("cell-1", &some, true, t).is_empty());
+        assert!(
+            tokens
+                .judge("cell-1", &some, true, &Heard::default(), t)
+                .is_empty()
+        );
         let settled = t + RELINK_GRACE / 2;
         let back = answer("cell-1", &["arm-driver", "camera", "kinematics"]);
-        assert!(tokens.judge("cell-1", &back, true, settled).is_empty());
+        assert!(
+            tokens
+                .judge("cell-1", &back, true, &Heard::default(), settled)
+                .is_empty()
+        );
         // The detector never came back.
         assert_eq!(
-            tokens.judge("cell-1", &back, true, t + RELINK_GRACE),
+            tokens.judge("cell-1", &back, true, &Heard::default(), t + RELINK_GRACE),
             ["detector"]
         );
     }
@@ -298,7 +413,11 @@ mod tests {
         );
         let others = answer("cell-1", &["detector", "kinematics"]);
         let soon = t + Duration::from_millis(100);
-        assert!(tokens.judge("cell-1", &others, true, soon).is_empty());
+        assert!(
+            tokens
+                .judge("cell-1", &others, true, &Heard::default(), soon)
+                .is_empty()
+        );
         assert!(tokens.has_suspects(), "still a suspect");
         // A link that dropped and came back within the setting: no loss.
         tokens.change("cell-1", &change("cell-1", "camera", true), soon);
@@ -307,6 +426,65 @@ mod tests {
         let later = t + Duration::from_secs(1);
         tokens.change("cell-1", &change("cell-1", "camera", false), later);
         let at = later + Duration::from_millis(150);
-        assert_eq!(tokens.judge("cell-1", &others, true, at), ["camera"]);
+        assert_eq!(
+            tokens.judge("cell-1", &others, true, &Heard::default(), at),
+            ["camera"]
+        );
+    }
+
+    #[test]
+    fn a_suspect_still_speaking_on_the_data_plane_is_not_gone_until_it_falls_silent() {
+        let t = Instant::now();
+        let ms = Duration::from_millis;
+        let mut tokens = Tokens::new(ms(100));
+        tokens.change("cell-1", &change("cell-1", "detector", true), t);
+        let mut heard = Heard::default();
+        // The detector speaks every 33 ms.
+        for i in 0..10 {
+            heard.heard("detector", t + ms(33 * i));
+        }
+        let since = t + ms(300);
+        tokens.change("cell-1", &change("cell-1", "detector", false), since);
+        let others = answer("cell-1", &["camera", "kinematics"]);
+        // Its token went with the link that carries it; its edges keep coming.
+        for i in 10..20 {
+            heard.heard("detector", t + ms(33 * i));
+        }
+        let after = since + ms(330);
+        assert!(
+            tokens
+                .judge("cell-1", &others, true, &heard, after)
+                .is_empty()
+        );
+        assert!(tokens.has_suspects());
+        // Then it dies: silent for one and a half of its periods, it is gone.
+        let last = t + ms(33 * 19);
+        assert!(
+            tokens
+                .judge("cell-1", &others, true, &heard, last + ms(40))
+                .is_empty()
+        );
+        assert_eq!(
+            tokens.judge("cell-1", &others, true, &heard, last + ms(50)),
+            ["detector"]
+        );
+    }
+
+    #[test]
+    fn a_pause_in_a_services_messages_is_not_its_rhythm() {
+        let t = Instant::now();
+        let ms = Duration::from_millis;
+        let mut heard = Heard::default();
+        heard.heard("detector", t);
+        heard.heard("detector", t + ms(33));
+        assert_eq!(
+            heard.quiet_until("detector"),
+            Some(t + ms(33) + ms(33).mul_f64(1.5))
+        );
+        // A minute without a message, then one: no rhythm is known yet.
+        let later = t + Duration::from_secs(60);
+        heard.heard("detector", later);
+        assert_eq!(heard.quiet_until("detector"), None);
+        assert_eq!(heard.quiet_until("camera"), None, "never heard");
     }
 }
