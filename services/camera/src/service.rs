@@ -538,8 +538,11 @@ pub async fn serve(bus: Bus, camera: Camera, shutdown: Shutdown) -> anyhow::Resu
                     Ok(state) => {
                         arm.receive(&state);
                         if let (Some(view), Some(t_base_flange)) = (&mut view, arm.flange) {
+                            let stamp_ns = state
+                                .header
+                                .map_or_else(edgetrace_bus::clock::now_ns, |h| h.stamp_ns);
                             view.offer_arm(ArmPose {
-                                stamp_ns: state.header.map_or_else(edgetrace_bus::clock::now_ns, |h| h.stamp_ns),
+                                stamp_ns,
                                 t_world_base: arm.t_world_base,
                                 t_base_flange,
                             });

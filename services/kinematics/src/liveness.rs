@@ -14,7 +14,8 @@
 //! (the compose stack's tokens ride a TLS session of their own, whose link can drop while the
 //! data's QUIC link holds, docs/deployment.md). A dead process's messages stop when it dies,
 //! so its verdict comes at most one and a half of its message periods after it died, or at
-//! `service_lost_after_s` if that is later. [`Tokens`] and [`Heard`] are that bookkeeping; [`watch`] the I/O.
+//! `service_lost_after_s` if that is later. [`Tokens`] and [`Heard`] are that bookkeeping;
+//! [`watch`] the I/O.
 
 use crate::error::Halt;
 use crate::job::Jobs;

@@ -110,7 +110,8 @@ pub async fn start(
                     }
                     state = states.recv() => {
                         let state = state.context("the arm's states")?;
-                        if let Some(flange) = state.t_base_flange.as_ref().and_then(isometry_from_pose) {
+                        let flange = state.t_base_flange.as_ref().and_then(isometry_from_pose);
+                        if let Some(flange) = flange {
                             let tool = flange * t_flange_tool;
                             let aimed = tool * Point3::new(0.0, 0.0, standoff_m);
                             traced_new |= traced.tool_at(aimed);
@@ -119,7 +120,8 @@ pub async fn start(
                     p = progress.recv() => traced.progress(&p.context("the trace's progress")?),
                     _ = tick.tick() => {
                         if std::mem::take(&mut edge_new) && let Some(o) = &edge {
-                            let points: Vec<Point3<f64>> = o.points_base.iter().map(point_from_vec3).collect();
+                            let points: Vec<Point3<f64>> =
+                                o.points_base.iter().map(point_from_vec3).collect();
                             let stamp = o.header.as_ref().map_or(0, |h| h.stamp_ns);
                             edge_out.put(path(&names, stamp, &points)).await?;
                         }
