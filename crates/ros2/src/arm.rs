@@ -156,7 +156,8 @@ fn next_entity_id() -> u64 {
     NEXT_ENTITY_ID.fetch_add(1, Ordering::Relaxed)
 }
 
-fn now_unix_ns() -> i64 {
+/// The system clock now, ns since the Unix epoch: an attachment's source timestamp.
+pub(crate) fn now_unix_ns() -> i64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map(|d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))

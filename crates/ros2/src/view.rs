@@ -13,7 +13,7 @@ use crate::keys::{self, Attachment, Distro, Endpoint, EntityKind, MessageType, N
 use crate::session::{Mode, SessionError, SessionSettings};
 use serde::Deserialize;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 use thiserror::Error;
 
 /// The `[ros2]` section of a cell file.
@@ -278,10 +278,7 @@ impl TopicPublisher {
     pub async fn put(&mut self, cdr: Vec<u8>) -> Result<(), ViewError> {
         let attachment = Attachment {
             sequence_number: self.sequence,
-            source_timestamp: SystemTime::now()
-                .duration_since(UNIX_EPOCH)
-                .map(|d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
-                .unwrap_or(0),
+            source_timestamp: crate::arm::now_unix_ns(),
             source_gid: self.gid,
         };
         self.sequence += 1;

@@ -5,7 +5,6 @@
 //! against rosbags' deserialiser for the real definitions in `tests/ros2_view.rs`.
 
 use crate::cdr::{Header, Time, Writer};
-use std::time::{SystemTime, UNIX_EPOCH};
 
 impl Time {
     /// A stamp from nanoseconds since the Unix epoch (edgetrace's `Header.stamp_ns`).
@@ -18,11 +17,7 @@ impl Time {
 
     /// The system clock now.
     pub fn now() -> Self {
-        let ns = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-            .unwrap_or(0);
-        Self::from_unix_ns(ns)
+        Self::from_unix_ns(u64::try_from(crate::arm::now_unix_ns()).unwrap_or(0))
     }
 }
 
