@@ -3,8 +3,8 @@
 //! from the arm states the camera follows, at most `tf_hz`; the colour image, the depth image
 //! aligned to it and the colour camera's info, at most `image_hz`. The camera loop offers what it
 //! has ([`CameraView::offer_arm`], [`CameraView::offer_frame`], [`CameraView::offer_info`]); a
-//! frame is copied only when one is due, and a task of its own encodes and publishes, so a slow
-//! or absent ROS side never holds a frame of the cell back.
+//! frame is handed over only when one is due, and a task of its own encodes and publishes, so a
+//! slow or absent ROS side never holds a frame of the cell back.
 
 use edgetrace_proto::v1::{CameraInfo, RgbdFrame};
 use edgetrace_ros2::cdr::{Header, Time};
@@ -12,6 +12,7 @@ use edgetrace_ros2::keys::{CAMERA_INFO, IMAGE, TF_MESSAGE};
 use edgetrace_ros2::view::{self, TopicPublisher, ViewNames, ViewNode, ViewSection};
 use edgetrace_ros2::view_msgs::{self, Image, Pose, TransformStamped};
 use nalgebra::Isometry3;
+use std::borrow::Cow;
 use std::sync::Arc;
 use tokio::sync::watch;
 use tokio::time::Instant;
@@ -55,10 +56,10 @@ pub fn transforms(
 }
 
 /// The depth of `frame` as a ROS image: `16UC1` millimetres when its unit is the millimetre
-/// (a D435's), else `32FC1` metres.
-pub fn depth_image(frame: &RgbdFrame) -> (&'static str, u32, Vec<u8>) {
+/// (a D435's: the frame's own bytes), else `32FC1` metres.
+pub fn depth_image(frame: &RgbdFrame) -> (&'static str, u32, Cow<'_, [u8]>) {
     if (frame.depth_scale_m - 0.001).abs() < 1e-12 {
-        return ("16UC1", frame.width * 2, frame.depth_u16le.to_vec());
+        return ("16UC1", frame.width * 2, Cow::Borrowed(&frame.depth_u16le));
     }
     let metres: Vec<u8> = frame
         .depth_u16le
@@ -69,7 +70,32 @@ pub fn depth_image(frame: &RgbdFrame) -> (&'static str, u32, Vec<u8>) {
             ((f64::from(units) * frame.depth_scale_m) as f32).to_le_bytes()
         })
         .collect();
-    ("32FC1", frame.width * 4, metres)
+    ("32FC1", frame.width * 4, Cow::Owned(metres))
+}
+
+/// A rate limit: due at most once a `period`.
+struct Due {
+    period: std::time::Duration,
+    next: Instant,
+}
+
+impl Due {
+    fn every(period: std::time::Duration) -> Self {
+        Self {
+            period,
+            next: Instant::now(),
+        }
+    }
+
+    /// True, and not again for a period, when the period since the last has passed.
+    fn now(&mut self) -> bool {
+        let now = Instant::now();
+        let due = now >= self.next;
+        if due {
+            self.next = now + self.period;
+        }
+        due
+    }
 }
 
 /// The camera loop's side of the view.
@@ -77,10 +103,8 @@ pub struct CameraView {
     arm: watch::Sender<Option<ArmPose>>,
     frames: watch::Sender<Option<Arc<RgbdFrame>>>,
     info: watch::Sender<Option<CameraInfo>>,
-    image_period: std::time::Duration,
-    tf_period: std::time::Duration,
-    next_image: Instant,
-    next_tf: Instant,
+    image_due: Due,
+    tf_due: Due,
 }
 
 impl CameraView {
@@ -113,31 +137,24 @@ impl CameraView {
                 tracing::error!("the ROS 2 view stopped: {e}");
             }
         });
-        let now = Instant::now();
         Ok(Some(Self {
             arm,
             frames,
             info,
-            image_period: section.image_period(),
-            tf_period: section.tf_period(),
-            next_image: now,
-            next_tf: now,
+            image_due: Due::every(section.image_period()),
+            tf_due: Due::every(section.tf_period()),
         }))
     }
 
     pub fn offer_arm(&mut self, pose: ArmPose) {
-        let now = Instant::now();
-        if now >= self.next_tf {
-            self.next_tf = now + self.tf_period;
+        if self.tf_due.now() {
             self.arm.send_replace(Some(pose));
         }
     }
 
-    /// Copies `frame` for the view when an image is due.
+    /// Hands `frame` to the view when an image is due (its images are shared, not copied).
     pub fn offer_frame(&mut self, frame: &RgbdFrame) {
-        let now = Instant::now();
-        if now >= self.next_image {
-            self.next_image = now + self.image_period;
+        if self.image_due.now() {
             self.frames.send_replace(Some(Arc::new(frame.clone())));
         }
     }
@@ -309,9 +326,12 @@ mod tests {
             depth_scale_m: scale,
             ..Default::default()
         };
-        let (encoding, step, data) = depth_image(&frame(0.001));
+        let millimetres = frame(0.001);
+        let (encoding, step, data) = depth_image(&millimetres);
         assert_eq!((encoding, step, data.len()), ("16UC1", 4, 4));
-        let (encoding, step, data) = depth_image(&frame(0.0001));
+        assert!(matches!(data, Cow::Borrowed(_)), "the frame's own bytes");
+        let tenths = frame(0.0001);
+        let (encoding, step, data) = depth_image(&tenths);
         assert_eq!((encoding, step), ("32FC1", 8));
         assert_eq!(f32::from_le_bytes(data[..4].try_into().unwrap()), 0.1);
         assert_eq!(f32::from_le_bytes(data[4..].try_into().unwrap()), 0.0);

@@ -19,12 +19,13 @@
 
 use crate::error::Halt;
 use crate::job::Jobs;
-use edgetrace_bus::{AliveChange, Bus, keys};
+use edgetrace_bus::{AliveChange, Bus};
 use edgetrace_proto::v1::{ArmState, EdgeObservation};
 use parking_lot::Mutex;
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use tokio::sync::watch;
 
 /// The services a trace cannot go on without.
 pub const WATCHED: [&str; 3] = ["detector", "camera", "arm-driver"];
@@ -169,8 +170,15 @@ impl Tokens {
 }
 
 /// Watches for as long as the service runs; halts the running job, if any, when a watched
-/// service has been gone for `lost_after`.
-pub async fn watch(bus: Bus, jobs: Arc<Jobs>, lost_after: Duration) {
+/// service has been gone for `lost_after`. `states` and `edges` are the tracer's link's own
+/// watches of the arm's states and the detector's edge: what the services are heard by.
+pub async fn watch(
+    bus: Bus,
+    jobs: Arc<Jobs>,
+    lost_after: Duration,
+    states: watch::Receiver<Option<ArmState>>,
+    edges: watch::Receiver<Option<EdgeObservation>>,
+) {
     let changes = match bus.watch_alive().await {
         Ok(changes) => changes,
         Err(e) => {
@@ -178,13 +186,7 @@ pub async fn watch(bus: Bus, jobs: Arc<Jobs>, lost_after: Duration) {
             return;
         }
     };
-    let heard = match listen(&bus).await {
-        Ok(heard) => heard,
-        Err(e) => {
-            tracing::error!("not hearing the cell's services: {e}");
-            return;
-        }
-    };
+    let heard = listen(states, edges);
     let mut tokens = Tokens::new(lost_after);
     let mut retry = tokio::time::interval(RETRY);
     retry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -232,35 +234,38 @@ pub async fn watch(bus: Bus, jobs: Arc<Jobs>, lost_after: Duration) {
 
 /// Hears the arm-driver's states and the detector's edges, and in the edges the frames the
 /// camera took (a frame stamp not seen before), for as long as the service runs.
-async fn listen(bus: &Bus) -> Result<Arc<Mutex<Heard>>, edgetrace_bus::BusError> {
+fn listen(
+    mut states: watch::Receiver<Option<ArmState>>,
+    mut edges: watch::Receiver<Option<EdgeObservation>>,
+) -> Arc<Mutex<Heard>> {
     let heard = Arc::new(Mutex::new(Heard::default()));
-    let states = bus
-        .subscribe_latest::<ArmState>(keys::arm_state(bus.cell()))
-        .await?;
-    let edges = bus
-        .subscribe_latest::<EdgeObservation>(keys::detector_edge(bus.cell()))
-        .await?;
     let arm = heard.clone();
     tokio::spawn(async move {
-        while states.recv().await.is_ok() {
+        while states.changed().await.is_ok() {
             arm.lock().heard("arm-driver", Instant::now());
         }
     });
     let seen = heard.clone();
     tokio::spawn(async move {
         let mut last_frame = None;
-        while let Ok(edge) = edges.recv().await {
+        while edges.changed().await.is_ok() {
+            let frame = edges
+                .borrow_and_update()
+                .as_ref()
+                .map(|e| e.header.as_ref().map(|h| h.stamp_ns));
             let now = Instant::now();
             let mut heard = seen.lock();
             heard.heard("detector", now);
-            let frame = edge.header.map(|h| h.stamp_ns);
-            if frame.is_some() && frame != last_frame {
+            if let Some(frame) = frame
+                && frame.is_some()
+                && frame != last_frame
+            {
                 heard.heard("camera", now);
                 last_frame = frame;
             }
         }
     });
-    Ok(heard)
+    heard
 }
 
 #[cfg(test)]

@@ -3,8 +3,8 @@
 //! `nav_msgs/Path` in the base frame) and the path the tool has traced along it in the running
 //! or last job (`/edgetrace/<cell>/traced`: the point the tool points at, a stand-off along its
 //! axis, as a job's `traced_world` is), each at most [`PATH_HZ`] times a second. It follows
-//! the cell's bus as any reader does (the detector's edge, the arm's states, the trace's
-//! progress) and never touches the trace.
+//! the tracer's link's watches of the arm's states and the detector's edge, and the trace's
+//! progress on the bus, and never touches the trace.
 
 use anyhow::Context;
 use edgetrace_bus::{Bus, keys};
@@ -16,6 +16,7 @@ use edgetrace_ros2::view::{self, ViewNames, ViewNode, ViewSection};
 use edgetrace_ros2::view_msgs::{self, Pose};
 use nalgebra::{Isometry3, Point3};
 use std::time::Duration;
+use tokio::sync::watch;
 
 /// The paths' rate at most, per second.
 pub const PATH_HZ: f64 = 5.0;
@@ -60,26 +61,23 @@ impl TracedPath {
     }
 }
 
+/// What the view follows: the tracer's link's own watches of the arm's states and the
+/// detector's edge (no second subscription), and where the tool aims.
+pub struct Followed {
+    pub states: watch::Receiver<Option<ArmState>>,
+    pub edges: watch::Receiver<Option<EdgeObservation>>,
+    pub t_flange_tool: Isometry3<f64>,
+    /// The tool points this far along its axis at the edge, metres.
+    pub standoff_m: f64,
+}
+
 /// Starts publishing for the cell of `bus` when `section` says to.
-/// Starts publishing for the cell of `bus` when `section` says to; the tool points
-/// `standoff_m` along its axis at the edge.
-pub async fn start(
-    bus: &Bus,
-    section: &ViewSection,
-    t_flange_tool: Isometry3<f64>,
-    standoff_m: f64,
-) -> anyhow::Result<()> {
+pub async fn start(bus: &Bus, section: &ViewSection, followed: Followed) -> anyhow::Result<()> {
     if !section.publish {
         return Ok(());
     }
     let settings = section.session(|name| std::env::var(name).ok())?;
     let cell = bus.cell().clone();
-    let edges = bus
-        .subscribe_latest::<EdgeObservation>(keys::detector_edge(&cell))
-        .await?;
-    let states = bus
-        .subscribe_latest::<ArmState>(keys::arm_state(&cell))
-        .await?;
     let progress = bus
         .subscribe_latest::<TraceProgress>(keys::trace_progress(&cell))
         .await?;
@@ -96,42 +94,7 @@ pub async fn start(
                 &names.node("kinematics"),
             )
             .await?;
-            let mut edge_out = node.publisher(&names.topic("edge"), &PATH).await?;
-            let mut traced_out = node.publisher(&names.topic("traced"), &PATH).await?;
-            let mut traced = TracedPath::default();
-            let mut edge: Option<EdgeObservation> = None;
-            let (mut edge_new, mut traced_new) = (false, false);
-            let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / PATH_HZ));
-            loop {
-                tokio::select! {
-                    observation = edges.recv() => {
-                        edge = Some(observation.context("the detector's edge")?);
-                        edge_new = true;
-                    }
-                    state = states.recv() => {
-                        let state = state.context("the arm's states")?;
-                        let flange = state.t_base_flange.as_ref().and_then(isometry_from_pose);
-                        if let Some(flange) = flange {
-                            let tool = flange * t_flange_tool;
-                            let aimed = tool * Point3::new(0.0, 0.0, standoff_m);
-                            traced_new |= traced.tool_at(aimed);
-                        }
-                    }
-                    p = progress.recv() => traced.progress(&p.context("the trace's progress")?),
-                    _ = tick.tick() => {
-                        if std::mem::take(&mut edge_new) && let Some(o) = &edge {
-                            let points: Vec<Point3<f64>> =
-                                o.points_base.iter().map(point_from_vec3).collect();
-                            let stamp = o.header.as_ref().map_or(0, |h| h.stamp_ns);
-                            edge_out.put(path(&names, stamp, &points)).await?;
-                        }
-                        if std::mem::take(&mut traced_new) {
-                            let stamp = edgetrace_bus::clock::now_ns();
-                            traced_out.put(path(&names, stamp, traced.points())).await?;
-                        }
-                    }
-                }
-            }
+            publish(&mut node, &names, followed, progress).await
         };
         let result: anyhow::Result<()> = run.await;
         if let Err(e) = result {
@@ -139,6 +102,54 @@ pub async fn start(
         }
     });
     Ok(())
+}
+
+/// The view's loop: the traced path grows with the arm's states; both paths go out on the
+/// tick when they changed.
+async fn publish(
+    node: &mut ViewNode,
+    names: &ViewNames,
+    mut followed: Followed,
+    progress: edgetrace_bus::Latest<TraceProgress>,
+) -> anyhow::Result<()> {
+    let mut edge_out = node.publisher(&names.topic("edge"), &PATH).await?;
+    let mut traced_out = node.publisher(&names.topic("traced"), &PATH).await?;
+    let mut traced = TracedPath::default();
+    let mut traced_new = false;
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / PATH_HZ));
+    loop {
+        tokio::select! {
+            changed = followed.states.changed() => {
+                changed.context("the arm's states")?;
+                let flange = followed
+                    .states
+                    .borrow_and_update()
+                    .as_ref()
+                    .and_then(|s| s.t_base_flange.as_ref().and_then(isometry_from_pose));
+                if let Some(flange) = flange {
+                    let tool = flange * followed.t_flange_tool;
+                    let aimed = tool * Point3::new(0.0, 0.0, followed.standoff_m);
+                    traced_new |= traced.tool_at(aimed);
+                }
+            }
+            p = progress.recv() => traced.progress(&p.context("the trace's progress")?),
+            _ = tick.tick() => {
+                if followed.edges.has_changed().context("the detector's edge")? {
+                    let edge = followed.edges.borrow_and_update().clone();
+                    if let Some(o) = edge {
+                        let points: Vec<Point3<f64>> =
+                            o.points_base.iter().map(point_from_vec3).collect();
+                        let stamp = o.header.as_ref().map_or(0, |h| h.stamp_ns);
+                        edge_out.put(path(names, stamp, &points)).await?;
+                    }
+                }
+                if std::mem::take(&mut traced_new) {
+                    let stamp = edgetrace_bus::clock::now_ns();
+                    traced_out.put(path(names, stamp, traced.points())).await?;
+                }
+            }
+        }
+    }
 }
 
 /// A path of `points` in the cell's base frame.

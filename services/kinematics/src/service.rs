@@ -86,13 +86,6 @@ pub async fn run(config_path: &Path, ready: &edgetrace_bus::ReadyFile) -> anyhow
 pub async fn serve(bus: Bus, config: KinematicsConfig, shutdown: Shutdown) -> anyhow::Result<()> {
     let _alive = bus.announce("kinematics").await?;
     let cell = bus.cell().clone();
-    ros2_view::start(
-        &bus,
-        &config.ros2,
-        config.t_flange_tool,
-        config.settings.standoff_m,
-    )
-    .await?;
     let book = Arc::new(Mutex::new(StatusBook::default()));
     let tracer = Arc::new(Tracer {
         link: link_on_bus(&bus, config.base.is_some(), book.clone()).await?,
@@ -115,7 +108,20 @@ pub async fn serve(bus: Bus, config: KinematicsConfig, shutdown: Shutdown) -> an
     let status = bus.queryable(keys::trace_status(&cell)).await?;
     let info = bus.queryable(keys::cell_info(&cell)).await?;
     let lost_after = Duration::from_secs_f64(tracer.context.settings.service_lost_after_s);
-    let watching = tokio::spawn(liveness::watch(bus.clone(), jobs.clone(), lost_after));
+    let followed = ros2_view::Followed {
+        states: tracer.link.arm.states(),
+        edges: tracer.link.edges.clone(),
+        t_flange_tool: tracer.context.t_flange_tool,
+        standoff_m: tracer.context.settings.standoff_m,
+    };
+    ros2_view::start(&bus, &config.ros2, followed).await?;
+    let watching = tokio::spawn(liveness::watch(
+        bus.clone(),
+        jobs.clone(),
+        lost_after,
+        tracer.link.arm.states(),
+        tracer.link.edges.clone(),
+    ));
     tracing::info!(%cell, robot = %tracer.context.robot.name, "kinematics running");
 
     loop {
