@@ -9,13 +9,13 @@
 //! tokens but not its own, while this session is linked and not just linked again, and once it
 //! has been missing for the cell's `[trace] service_lost_after_s` (a link that drops and
 //! reconnects within it is no loss), and once it is silent on the data plane too ([`Heard`]):
-//! a suspect whose messages still arrive (the arm's states, the detector's edges, frames the
-//! detector's edges come from) is alive, its token only gone with the link that carries it
-//! (the compose stack's tokens ride a TLS session of their own, whose link can drop while the
-//! data's QUIC link holds, docs/deployment.md). A dead process's messages stop when it dies,
-//! so its verdict comes at most one and a half of its message periods after it died, or at
-//! `service_lost_after_s` if that is later. [`Tokens`] and [`Heard`] are that bookkeeping;
-//! [`watch`] the I/O.
+//! an arm-driver whose states, or a detector whose edges, still arrive is alive, its token only
+//! gone with the link that carries it (the compose stack's tokens ride a TLS session of their
+//! own, whose link can drop while the data's QUIC link holds, docs/deployment.md). A dead
+//! process's messages stop when it dies, so its verdict comes at most one and a half of its
+//! message periods after it died, or at `service_lost_after_s` if that is later. The camera is
+//! judged by its token alone ([`listen`] says why). [`Tokens`] and [`Heard`] are that
+//! bookkeeping; [`watch`] the I/O.
 
 use crate::error::Halt;
 use crate::job::Jobs;
@@ -232,8 +232,10 @@ pub async fn watch(
     }
 }
 
-/// Hears the arm-driver's states and the detector's edges, and in the edges the frames the
-/// camera took (a frame stamp not seen before), for as long as the service runs.
+/// Hears the arm-driver's states and the detector's edges for as long as the service runs. The
+/// camera is heard by nothing here: the kinematics takes no frames, and the detector's edges tell
+/// of them late and only when it keeps up (in a compose run, judging the camera by them put its
+/// SIGTERM verdict 380 ms after the stop), so a camera's token is judged by the token alone.
 fn listen(
     mut states: watch::Receiver<Option<ArmState>>,
     mut edges: watch::Receiver<Option<EdgeObservation>>,
@@ -245,24 +247,10 @@ fn listen(
             arm.lock().heard("arm-driver", Instant::now());
         }
     });
-    let seen = heard.clone();
+    let detector = heard.clone();
     tokio::spawn(async move {
-        let mut last_frame = None;
         while edges.changed().await.is_ok() {
-            let frame = edges
-                .borrow_and_update()
-                .as_ref()
-                .map(|e| e.header.as_ref().map(|h| h.stamp_ns));
-            let now = Instant::now();
-            let mut heard = seen.lock();
-            heard.heard("detector", now);
-            if let Some(frame) = frame
-                && frame.is_some()
-                && frame != last_frame
-            {
-                heard.heard("camera", now);
-                last_frame = frame;
-            }
+            detector.lock().heard("detector", Instant::now());
         }
     });
     heard
