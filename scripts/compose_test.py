@@ -1372,6 +1372,37 @@ def command_gaps(stack, run_dir):
     return lines
 
 
+def restart_counts(stack):
+    """Each service's restarts by its restart policy so far (Docker's RestartCount: a `docker
+    start` or `docker restart` by hand does not count)."""
+    counts = {}
+    for service in stack.services():
+        container = stack.container(service)
+        out = subprocess.run(["docker", "inspect", "-f", "{{.RestartCount}}", container],
+                             capture_output=True, text=True) if container else None
+        if out is not None and out.returncode == 0 and out.stdout.strip().isdigit():
+            counts[service] = int(out.stdout.strip())
+    return counts
+
+
+def unexpected_restarts(stack, run_dir, expected):
+    """The services the restart policy restarted more often than `expected` allows (service ->
+    restarts; absent: none), as sentences; for each, the last lines of its log (which Docker
+    keeps across the restart, so the exit's cause is in them) are printed and the whole log is
+    written to run_dir/<service>.log."""
+    misses = []
+    for service, count in restart_counts(stack).items():
+        if count <= expected.get(service, 0):
+            continue
+        misses.append(f"{service} was restarted {count} time(s) by its restart policy (expected "
+                      f"{expected.get(service, 0)}): its process exited on its own")
+        whole = stack.compose("logs", "--no-color", "--timestamps", service, check=False)
+        (run_dir / f"{service}.log").write_text(whole)
+        for line in whole.splitlines()[-40:]:
+            log(f"log of {service}, restarted: {line[:400]}")
+    return misses
+
+
 def measured(fault, run_row):
     """One fault row; a row that could not be measured (a step past its deadline) is recorded
     with its error, so one fault's trouble does not hide the others'."""
@@ -1559,6 +1590,13 @@ def main():
         if not security_passed(summary["security"]):
             log("SECURITY FAILED (fails the test): an attack got through, the arm moved, or a control did not work")
 
+        # Nothing so far may have exited on its own: a service the restart policy brought back
+        # would also have moved its published port, and every row after would knock on a
+        # closed one.
+        summary["restarts"] = unexpected_restarts(stack, run_dir, {})
+        if summary["restarts"]:
+            raise Failure(f"before the faults: {'; '.join(summary['restarts'])}")
+
         # The fault table: each cell service of cell-1 dies 10 s into a trace (SIGKILL, then
         # SIGTERM), the gateway is cut off the router, the router restarts.
         if not args.no_faults:
@@ -1579,6 +1617,9 @@ def main():
             base = API.base(stack)
             summary["faults"].append(measured(
                 "router restart", lambda: router_restart_row(stack, base, token, "cell-1")))
+            # The SIGKILLs are the restart policy's to undo (one each); nothing else may restart.
+            summary["restarts"] = unexpected_restarts(
+                stack, run_dir, {f"cell-1-{s}": 1 for s in ["kinematics", "detector", "camera", "arm-driver"]})
     except Exception as e:
         summary["error"] = f"{type(e).__name__}: {e}"
         logs = run_dir / "compose.log"
@@ -1602,6 +1643,7 @@ def main():
         "api": summary.get("api"),
         "networks": summary.get("networks"),
         "command_gaps": summary.get("command_gaps"),
+        "restarts": summary.get("restarts"),
         "took_s": summary["took_s"],
     }
     if "error" in summary:
@@ -1623,6 +1665,7 @@ def main():
         and (not timed_missed or not args.strict_bars)
         and (args.no_faults or len(out["faults"]) == 10)
         and out["restart_kept_jobs"]
+        and not out["restarts"]
         and out["fleet"]["state"] == "succeeded"
         and fleet_rms is not None and fleet_rms < FLEET_RMS_MM
         and security_passed(sec)

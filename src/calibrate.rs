@@ -5,10 +5,11 @@
 //! across the views), then the time offset and the depth scale, each with its uncertainty. For a
 //! simulated camera whose truth the cell file holds (`[camera.sim] true_t_flange_camera`, or the
 //! world `[sim.errors]` draws) each row also gives its error against that truth. With `--write`
-//! the results go into the cell file's `[robot] t_flange_camera` and `[camera]
-//! time_offset_s` and `depth_scale_error` (after a backup).
+//! the results go into the cell file's `[robot] t_flange_camera` (recorded with its residual in
+//! `calibrated_hand_eye`) and `[camera] time_offset_s` and `depth_scale_error` (after a
+//! backup).
 
-use edgetrace_calibration::cell_file::{self, Calibration};
+use edgetrace_calibration::cell_file::{self, Agreement, Calibration};
 use edgetrace_calibration::handeye::{self, Residual};
 use edgetrace_calibration::routine::{self, Progress, Report};
 use edgetrace_camera::service::CameraConfig;
@@ -69,6 +70,11 @@ pub fn write(config: &Path, report: &Report) -> anyhow::Result<Vec<String>> {
     let best = report.hand_eye.best();
     let calibration = Calibration {
         t_flange_camera: best.t_flange_camera,
+        agreement: Some(Agreement {
+            residual_mm: best.residual.translation_mm,
+            residual_deg: best.residual.rotation_deg,
+            views: u32::try_from(report.views.len()).unwrap_or(u32::MAX),
+        }),
         camera,
     };
     let backup = cell_file::write_calibration(config, &calibration)?;

@@ -694,6 +694,8 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<bool> {
             "state": job["state"],
             "error": job["error"],
             "accuracy": result["accuracy"],
+            "estimated_rms_mm": result["uncertainty"]["estimated_rms_mm"],
+            "uncertainty": result["uncertainty"],
             "points": result["points"],
             "timing": {
                 "time_to_first_motion_s": result["timing"]["time_to_first_motion_s"],

@@ -43,6 +43,10 @@ pub fn table(job: &Value, wall_time_s: f64) -> String {
         ("scene", result["scene"].as_str().unwrap_or("-").to_string()),
         ("points traced", number(&result["points"], 0)),
         ("RMS error (mm)", number(&accuracy["rms_mm"], 2)),
+        (
+            "RMS error the job estimates of itself (mm)",
+            number(&result["uncertainty"]["estimated_rms_mm"], 2),
+        ),
         ("max error (mm)", number(&accuracy["max_mm"], 2)),
         ("coverage (within 5 mm)", number(&accuracy["coverage"], 3)),
         (

@@ -398,6 +398,14 @@ async fn the_dashboard_starts_a_job_and_shows_it_finish_against_ground_truth() {
         shown.contains(&format!("RMS {rms:.2} mm")),
         "{shown} vs {accuracy}"
     );
+    // Beside it, the job's estimate of its own error.
+    let estimated = job["result"]["uncertainty"]["estimated_rms_mm"]
+        .as_f64()
+        .expect("a traced job estimates its error");
+    assert!(
+        shown.contains(&format!("estimated RMS {estimated:.2} mm")),
+        "{shown}"
+    );
     // The motion's figures beside it: the same tool tilt and angle to the normal as the API.
     let result = &job["result"];
     let motion = text_of(&client, "#motion").await;

@@ -149,6 +149,51 @@ async fn a_wrong_hand_eye_guess_traces_badly_until_calibrated() {
         after["state"], after["result"]["accuracy"]
     );
     assert!(within_bars(&after), "still off after calibration: {after}");
+
+    // How sure each job was: before, no calibration on record; after, the record and no
+    // warning; then the file's hand-eye moved 3 mm off the one calibrated, by hand, and the
+    // job says so (its error grows with it).
+    assert!(
+        warnings(&before)
+            .iter()
+            .any(|w| w.contains("no hand-eye calibration on record")),
+        "{before}"
+    );
+    assert!(warnings(&after).is_empty(), "{after}");
+    let calibrated = edgetrace_cell::load_common(&config).unwrap().robot;
+    let record = calibrated
+        .calibrated_hand_eye
+        .expect("calibrate --write records the hand-eye");
+    assert_eq!(record.transform(), calibrated.t_flange_camera);
+    assert_eq!(record.views as usize, VIEWS);
+    let in_use = calibrated.t_flange_camera.isometry();
+    let edited = edgetrace_calibration::cell_file::Calibration {
+        t_flange_camera: nalgebra::Translation3::new(0.003, 0.0, 0.0) * in_use,
+        agreement: None,
+        camera: Vec::new(),
+    };
+    edgetrace_calibration::cell_file::write_calibration(&config, &edited).unwrap();
+    let broken = trace_once(&base, CELL, &config, &dir, "broken").await;
+    eprintln!(
+        "hand-eye 3 mm off the calibrated: {} {} {}",
+        broken["state"], broken["result"]["accuracy"], broken["result"]["uncertainty"]
+    );
+    assert!(
+        warnings(&broken)
+            .iter()
+            .any(|w| w.contains("is 3.00 mm and 0.00° from the one calibrated")),
+        "{broken}"
+    );
+}
+
+/// The warnings a finished job's estimate of its own error gave.
+fn warnings(job: &Value) -> Vec<String> {
+    job["result"]["uncertainty"]["warnings"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no uncertainty in {job}"))
+        .iter()
+        .map(|w| w.as_str().unwrap().to_string())
+        .collect()
 }
 
 #[test]

@@ -5,7 +5,8 @@
 //! invalid band) and colour noise. `edgetrace calibrate --write` must recover the hand-eye to
 //! 0.3 mm and 0.1°, the time offset to 3 ms and the depth scale to 0.1 % of the drawn truth (its
 //! own table gives the errors), and write them into the cell file; the cell, restarted from it,
-//! then traces the aerostructure edge better than before, within 1 mm RMS.
+//! then traces the aerostructure edge better than before, within 1 mm RMS, and its job's own
+//! estimate of its error comes within a factor of two of the true one.
 
 mod common;
 
@@ -153,5 +154,16 @@ async fn calibration_recovers_the_hand_eye_depth_scale_and_time_offset_of_a_real
     assert!(
         rms_after <= 1.0 && rms_after < rms_before,
         "RMS {rms_before:.2} mm before calibration, {rms_after:.2} mm after"
+    );
+    // The job's own estimate of its error, made without the truth, is within a factor of two
+    // of it.
+    let estimated = after["result"]["uncertainty"]["estimated_rms_mm"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no estimate in {after}"));
+    eprintln!("estimated {estimated:.2} mm, true {rms_after:.2} mm");
+    assert!(
+        (0.5..=2.0).contains(&(estimated / rms_after)),
+        "estimated {estimated:.2} mm against the true {rms_after:.2} mm: {}",
+        after["result"]["uncertainty"]
     );
 }

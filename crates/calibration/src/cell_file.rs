@@ -1,6 +1,7 @@
-//! Writing a calibration into the cell file: only `[robot] t_flange_camera` and the `[camera]`
-//! keys measured (`time_offset_s`, `depth_scale_error`) are rewritten (with `toml_edit`, so
-//! comments, order and every other key stay as they were),
+//! Writing a calibration into the cell file: only `[robot] t_flange_camera` (and its record,
+//! `calibrated_hand_eye`) and the `[camera]` keys measured (`time_offset_s`,
+//! `depth_scale_error`) are rewritten (with `toml_edit`, so comments, order and every other key
+//! stay as they were),
 //! after the file is copied to `<file>.bak`; the new text goes to a temporary file beside it and
 //! is renamed over the original, so a crash never leaves half a file.
 
@@ -35,11 +36,22 @@ pub fn transform_of(pose: &Isometry3<f64>) -> Transform {
     }
 }
 
+/// How well the board's views agreed on a hand-eye transform: what `[robot]
+/// calibrated_hand_eye` records beside the transform.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Agreement {
+    pub residual_mm: f64,
+    pub residual_deg: f64,
+    pub views: u32,
+}
+
 /// What a calibration writes into a cell file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
     /// `[robot] t_flange_camera`.
     pub t_flange_camera: Isometry3<f64>,
+    /// `[robot] calibrated_hand_eye`: the same transform, with how well the views agreed on it.
+    pub agreement: Option<Agreement>,
     /// `[camera]` keys and their values (those not measured are left as they are).
     pub camera: Vec<(&'static str, f64)>,
 }
@@ -84,6 +96,15 @@ pub fn with_calibration(
     let mut table = InlineTable::new();
     table.insert("xyz", array(xyz));
     table.insert("rpy", array(rpy));
+    if let Some(agreement) = &calibration.agreement {
+        let mut record = table.clone();
+        // A micrometre and a thousandth of a degree are plenty.
+        let rounded = |x: f64| Value::from((x * 1e3).round() / 1e3);
+        record.insert("residual_mm", rounded(agreement.residual_mm));
+        record.insert("residual_deg", rounded(agreement.residual_deg));
+        record.insert("views", Value::from(i64::from(agreement.views)));
+        set(robot, "calibrated_hand_eye", Value::InlineTable(record));
+    }
     set(robot, "t_flange_camera", Value::InlineTable(table));
     if !calibration.camera.is_empty() {
         let camera = doc
@@ -151,8 +172,32 @@ source = "sim"
     fn hand_eye_only() -> Calibration {
         Calibration {
             t_flange_camera: pose(),
+            agreement: None,
             camera: Vec::new(),
         }
+    }
+
+    #[test]
+    fn the_hand_eye_is_recorded_with_its_residual_and_reads_back() {
+        let calibration = Calibration {
+            agreement: Some(Agreement {
+                residual_mm: 0.4321,
+                residual_deg: 0.0567,
+                views: 12,
+            }),
+            ..hand_eye_only()
+        };
+        let out = with_calibration(CELL, Path::new("cell.toml"), &calibration).unwrap();
+        let f = tempfile::NamedTempFile::new().unwrap();
+        std::fs::write(f.path(), &out).unwrap();
+        let robot = edgetrace_cell::load_common(f.path()).unwrap().robot;
+        let record = robot.calibrated_hand_eye.expect("recorded");
+        assert_eq!((record.residual_mm, record.residual_deg), (0.432, 0.057));
+        assert_eq!(record.views, 12);
+        assert_eq!(record.transform(), robot.t_flange_camera);
+        // Calibrated again: the record is replaced, not repeated.
+        let again = with_calibration(&out, Path::new("cell.toml"), &calibration).unwrap();
+        assert_eq!(again.matches("calibrated_hand_eye").count(), 1, "{again}");
     }
 
     #[test]

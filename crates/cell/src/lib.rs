@@ -93,6 +93,35 @@ pub struct RobotPlacement {
     pub t_flange_camera: Transform,
     /// T_flange_tool: the tool point on the flange; the tool axis is its +z.
     pub t_flange_tool: Transform,
+    /// What `edgetrace calibrate --write` last measured of the hand-eye (absent before the
+    /// first calibration): each job's estimate of its own error reads it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibrated_hand_eye: Option<HandEyeCalibration>,
+}
+
+/// A hand-eye calibration on record: the transform it gave (which `t_flange_camera` is set to,
+/// until someone edits one of them) and how well the board's views agreed on it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandEyeCalibration {
+    pub xyz: [f64; 3],
+    #[serde(default)]
+    pub rpy: [f64; 3],
+    /// The spread of the board's pose across the views the transform implies, mm and degrees.
+    pub residual_mm: f64,
+    pub residual_deg: f64,
+    /// The board views it was computed from.
+    pub views: u32,
+}
+
+impl HandEyeCalibration {
+    /// The calibrated T_flange_camera.
+    pub fn transform(&self) -> Transform {
+        Transform {
+            xyz: self.xyz,
+            rpy: self.rpy,
+        }
+    }
 }
 
 /// The built-in model used when a cell names none.

@@ -56,6 +56,42 @@ impl SurfaceNormals {
     }
 }
 
+/// How far apart the views of the same stretch of edge were: over every vertex an observation
+/// was fused into, the squared distance from the vertex (the mean of the `w` views before) to
+/// the observation, scaled by w / (w + 1) so that each term estimates one view's own variance
+/// (a mean of w views with independent errors of variance σ² is σ² (1 + 1/w) from the next).
+/// View-dependent errors (noise, a calibration that is off where the views' poses differ, a
+/// camera lag while the arm moves) show in it; what every view shares (a constant offset)
+/// does not.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ViewAgreement {
+    sum_sq_m2: f64,
+    fused: u64,
+}
+
+impl ViewAgreement {
+    /// One view's RMS error about the mean of the views, metres; None before a second view.
+    pub fn view_rms_m(&self) -> Option<f64> {
+        (self.fused > 0).then(|| (self.sum_sq_m2 / self.fused as f64).sqrt())
+    }
+
+    /// Vertex fusions counted.
+    pub fn fused(&self) -> u64 {
+        self.fused
+    }
+
+    /// Both counts together (a trace's maps across base moves).
+    pub fn merge(&mut self, other: &ViewAgreement) {
+        self.sum_sq_m2 += other.sum_sq_m2;
+        self.fused += other.fused;
+    }
+
+    fn add(&mut self, distance_m: f64, weight: f64) {
+        self.sum_sq_m2 += distance_m * distance_m * weight / (weight + 1.0);
+        self.fused += 1;
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct EdgeMap {
     points: Vec<Point3<f64>>,
@@ -63,6 +99,7 @@ pub struct EdgeMap {
     normals: Vec<Option<Vector3<f64>>>,
     weights: Vec<f64>,
     spacing_m: f64,
+    agreement: ViewAgreement,
 }
 
 impl EdgeMap {
@@ -75,7 +112,18 @@ impl EdgeMap {
             normals: points.iter().map(|p| normals.near(p)).collect(),
             points,
             spacing_m,
+            agreement: ViewAgreement::default(),
         }
+    }
+
+    /// How far apart the fused views were.
+    pub fn agreement(&self) -> &ViewAgreement {
+        &self.agreement
+    }
+
+    /// The mean number of views fused into a vertex (each counted up to the cap on weights).
+    pub fn mean_views(&self) -> f64 {
+        self.weights.iter().sum::<f64>() / self.weights.len() as f64
     }
 
     pub fn points(&self) -> &[Point3<f64>] {
@@ -112,7 +160,8 @@ impl EdgeMap {
     /// Fuses an observation: every map vertex it passes within [`GATE_M`] (projecting inside
     /// it, not past its ends) moves to the weighted mean of itself and the observation's
     /// nearest point, and its normal to the weighted mean of its own and the one `normals`
-    /// gives there; the part of the observation beyond the map's end extends the map.
+    /// gives there (how far it was counts in [`EdgeMap::agreement`]); the part of the
+    /// observation beyond the map's end extends the map.
     pub fn fuse(&mut self, seen: &[Point3<f64>], normals: &SurfaceNormals) {
         let seen = path::resample(seen, self.spacing_m);
         if seen.len() < 2 {
@@ -141,6 +190,7 @@ impl EdgeMap {
                 continue;
             }
             let nearest = seen[i] + (seen[i + 1] - seen[i]) * f;
+            self.agreement.add(d, *w);
             *n = match (*n, normals.near(&nearest)) {
                 (Some(old), Some(new)) => (old * *w + new).try_normalize(1e-6).or(Some(new)),
                 (old, new) => old.or(new),
@@ -241,6 +291,47 @@ mod tests {
             let d = (w[1] - w[0]).norm();
             assert!(d > 1e-4 && d < 0.008, "{d}");
         }
+    }
+
+    /// Five views of the same stretch, each shifted by `offset(k)` in x on top of its noise;
+    /// the map's agreement after fusing them.
+    fn agreement_of(offset: impl Fn(usize) -> f64, rng: &mut StdRng) -> ViewAgreement {
+        let shifted = |k: usize, rng: &mut StdRng| -> Vec<Point3<f64>> {
+            observe(0.10, -0.05, rng)
+                .into_iter()
+                .map(|p| p + Vector3::new(offset(k), 0.0, 0.0))
+                .collect()
+        };
+        let mut map = EdgeMap::new(&shifted(0, rng), &SurfaceNormals::default(), 0.005);
+        for k in 1..5 {
+            map.fuse(&shifted(k, rng), &SurfaceNormals::default());
+        }
+        *map.agreement()
+    }
+
+    #[test]
+    fn the_views_disagree_by_their_own_errors_not_by_what_they_share() {
+        let mut rng = StdRng::seed_from_u64(11);
+        // Noise alone: ±1 mm uniform in x and z is 0.82 mm RMS across the edge per point,
+        // less where resampling blends neighbours.
+        let noise = agreement_of(|_| 0.0, &mut rng);
+        let noise_mm = noise.view_rms_m().unwrap() * 1e3;
+        assert!((0.3..0.9).contains(&noise_mm), "{noise_mm}");
+        assert!(noise.fused() > 100);
+        // An offset every view shares is not seen.
+        let shared = agreement_of(|_| 0.002, &mut rng).view_rms_m().unwrap() * 1e3;
+        assert!((shared - noise_mm).abs() < 0.2, "{shared} vs {noise_mm}");
+        // Views 2 mm apart (alternately ±1 mm) are: one view is about 1 mm off the mean.
+        let apart = agreement_of(|k| if k % 2 == 0 { 0.001 } else { -0.001 }, &mut rng);
+        let apart_mm = apart.view_rms_m().unwrap() * 1e3;
+        assert!(
+            apart_mm > (noise_mm * noise_mm + 0.6).sqrt(),
+            "{apart_mm} vs noise {noise_mm}"
+        );
+        let mut both = noise;
+        both.merge(&apart);
+        assert_eq!(both.fused(), noise.fused() + apart.fused());
+        assert!(ViewAgreement::default().view_rms_m().is_none());
     }
 
     #[test]

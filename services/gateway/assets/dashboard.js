@@ -366,14 +366,19 @@ function renderEdge(job) {
   $("edge-job").textContent = job.id.slice(0, 8) + (r.scene ? " · " + r.scene : "");
   const a = r.accuracy;
   const acc = $("accuracy");
+  const unc = r.uncertainty;
+  const estimated = unc ? ` · estimated RMS ${fmt(unc.estimated_rms_mm, 2)} mm` : "";
   if (a && typeof a.rms_mm === "number") {
-    acc.textContent = `RMS ${fmt(a.rms_mm, 2)} mm · max ${fmt(a.max_mm, 2)} mm · coverage ${fmt(100 * a.coverage, 1)} % · ${traced.length} points` +
+    acc.textContent = `RMS ${fmt(a.rms_mm, 2)} mm${estimated} · max ${fmt(a.max_mm, 2)} mm · coverage ${fmt(100 * a.coverage, 1)} % · ${traced.length} points` +
       (r.timing ? ` · ${fmt(r.timing.total_time_s, 1)} s` : "");
     acc.className = "";
   } else {
-    acc.textContent = a && a.error ? `no accuracy: ${a.error}` : truth.length ? "no accuracy data" : `${traced.length} points traced; the scene has no ground truth`;
+    acc.textContent = a && a.error ? `no accuracy: ${a.error}` : truth.length ? "no accuracy data" : `${traced.length} points traced; the scene has no ground truth${estimated}`;
     acc.className = "muted";
   }
+  const warnings = $("uncertainty-warnings");
+  warnings.replaceChildren(...((unc && unc.warnings) || []).map((w) => el("li", {}, w)));
+  warnings.hidden = !warnings.children.length;
   $("motion").textContent = motionText(r);
   const [u, v] = widestAxes(truth.length ? truth : traced);
   const names = ["x (m)", "y (m)", "z (m)"];

@@ -5,7 +5,7 @@
 //! achieved, the bound of the traced path (the fastest its joints allow) and what holds it.
 
 use edgetrace_proto::point_from_vec3;
-use edgetrace_proto::v1::{GroundTruth, SpeedBound, TraceResult};
+use edgetrace_proto::v1::{GroundTruth, SpeedBound, TraceResult, Uncertainty};
 use nalgebra::Point3;
 use serde_json::{Value, json};
 
@@ -59,6 +59,19 @@ pub fn result_json(result: &TraceResult, truth: Option<&GroundTruth>) -> Value {
         "mean_tool_axis_off_normal_deg": result.mean_tool_axis_off_normal_deg,
         "still_along_edge_s": result.still_along_edge_s,
         "speed_bound": result.speed_bound.as_ref().map(speed_bound_json),
+        "uncertainty": result.uncertainty.as_ref().map(uncertainty_json),
+    })
+}
+
+/// The job's estimate of its own error (no ground truth needed) and what to check.
+fn uncertainty_json(u: &Uncertainty) -> Value {
+    json!({
+        "estimated_rms_mm": u.estimated_rms_mm,
+        "view_rms_mm": u.view_rms_mm,
+        "mean_views": u.mean_views,
+        "views_term_mm": u.views_term_mm,
+        "calibration_mm": u.calibration_mm,
+        "warnings": u.warnings,
     })
 }
 

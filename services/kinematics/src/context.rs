@@ -1,8 +1,9 @@
 //! What a trace knows of its cell and never changes during it: the robot, where it stands, its
-//! tool, the trace settings and the stamp of what it sends. The tracer's steps read it beside
+//! tool, its hand-eye, the trace settings and the stamp of what it sends. The tracer's steps read it beside
 //! the [`crate::link::CellLink`] they talk through; it has no I/O and imports nothing of the
 //! tracer.
 
+use crate::uncertainty::HandEye;
 use edgetrace_bus::Header;
 use edgetrace_planning::plan::{ToolGeometry, TraceSettings};
 use edgetrace_robot::base::BaseSettings;
@@ -17,6 +18,9 @@ pub struct TraceContext {
     pub base: Option<BaseSettings>,
     pub t_world_base: Isometry3<f64>,
     pub t_flange_tool: Isometry3<f64>,
+    /// The hand-eye in use and the calibration on record: what a job's estimate of its own
+    /// error starts from.
+    pub hand_eye: HandEye,
     /// Stamps progress, results and base commands.
     pub header: Header,
 }

@@ -33,3 +33,4 @@ pub mod service;
 pub mod splice;
 pub mod status;
 pub mod tracer;
+pub mod uncertainty;

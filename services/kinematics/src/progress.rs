@@ -5,6 +5,7 @@
 use crate::context::TraceContext;
 use crate::error::TraceError;
 use crate::link::CellLink;
+use crate::uncertainty::{self, Seen};
 use edgetrace_planning::speed_bound::{self, TracedStretch};
 use edgetrace_planning::tool_axis::AxisAngles;
 use edgetrace_planning::{edge_trajectory, path};
@@ -57,6 +58,8 @@ pub struct Progress {
     /// point, base frame).
     pub moving_along: Duration,
     last_along: Option<(Instant, Point3<f64>)>,
+    /// The edge maps the trace is done with: how far apart their views were.
+    pub seen: Seen,
 }
 
 impl Progress {
@@ -80,6 +83,7 @@ impl Progress {
             traced_joints: vec![Vec::new()],
             moving_along: Duration::ZERO,
             last_along: None,
+            seen: Seen::default(),
         }
     }
 
@@ -201,6 +205,8 @@ impl Progress {
             mean_tool_axis_off_normal_deg: self.tool_axis.mean_off_normal_deg(),
             speed_bound: self.speed_bound(cx),
             still_along_edge_s: (edge_time - self.moving_along.as_secs_f64()).max(0.0),
+            uncertainty: (!self.traced_world.is_empty())
+                .then(|| uncertainty::estimate(&self.seen, &cx.hand_eye)),
         }
     }
 }

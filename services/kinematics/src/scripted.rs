@@ -303,6 +303,10 @@ pub fn context() -> TraceContext {
         base: None,
         t_world_base: Isometry3::identity(),
         t_flange_tool: tool(),
+        hand_eye: crate::uncertainty::HandEye {
+            in_use: Isometry3::identity(),
+            calibrated: None,
+        },
         header: Header::new("scripted"),
     }
 }

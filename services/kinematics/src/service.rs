@@ -13,6 +13,7 @@ use crate::liveness;
 use crate::ros2_view;
 use crate::status::StatusBook;
 use crate::tracer::Tracer;
+use crate::uncertainty::HandEye;
 use anyhow::Context;
 use edgetrace_arm_client::ArmClient;
 use edgetrace_bus::{Bus, Header, Publisher, Shutdown, keys};
@@ -48,6 +49,8 @@ pub struct KinematicsConfig {
     pub base: Option<BaseSettings>,
     pub t_world_base: Isometry3<f64>,
     pub t_flange_tool: Isometry3<f64>,
+    /// The hand-eye in use and the calibration on record, for each job's estimate of its error.
+    pub hand_eye: HandEye,
     /// `[ros2]`: the cell on a ROS 2 graph ([`crate::ros2_view`]).
     pub ros2: ViewSection,
 }
@@ -67,6 +70,10 @@ impl KinematicsConfig {
             base,
             t_world_base: common.robot.t_world_base.isometry(),
             t_flange_tool: common.robot.t_flange_tool.isometry(),
+            hand_eye: HandEye::new(
+                &common.robot.t_flange_camera,
+                common.robot.calibrated_hand_eye,
+            ),
             ros2: edgetrace_cell::section(path, "ros2")?,
         })
     }
@@ -95,6 +102,7 @@ pub async fn serve(bus: Bus, config: KinematicsConfig, shutdown: Shutdown) -> an
             base: config.base,
             t_world_base: config.t_world_base,
             t_flange_tool: config.t_flange_tool,
+            hand_eye: config.hand_eye,
             header: Header::new(&cell),
         },
     });

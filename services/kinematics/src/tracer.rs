@@ -67,12 +67,29 @@ async fn run(
 ) -> Result<(), TraceError> {
     let q = prepare(cx, link, mode, progress).await?;
     let mut walk = approach(cx, link, q, halt, progress).await?;
+    let walked = walk_along(cx, link, mode, region, halt, progress, &mut walk).await;
+    if let Some(map) = &walk.map {
+        progress.seen.fold(map);
+    }
+    walked
+}
+
+/// Along the edge, a stretch after each look, until it ends.
+async fn walk_along(
+    cx: &TraceContext,
+    link: &CellLink,
+    mode: TraceMode,
+    region: Option<Region>,
+    halt: &HaltSwitch,
+    progress: &mut Progress,
+    walk: &mut Walk,
+) -> Result<(), TraceError> {
     for _ in 0..cx.settings.max_segments {
-        let ahead = match look(cx, link, mode, region.as_ref(), halt, progress, &mut walk).await? {
+        let ahead = match look(cx, link, mode, region.as_ref(), halt, progress, walk).await? {
             View::Ahead(ahead) => ahead,
             View::RegionEnded => return Ok(()),
         };
-        if stretch(cx, link, mode, ahead, halt, progress, &mut walk).await? == Stretch::Ended {
+        if stretch(cx, link, mode, ahead, halt, progress, walk).await? == Stretch::Ended {
             return Ok(());
         }
     }
@@ -231,7 +248,10 @@ async fn look(
         walk.reacquire = false;
         walk.here =
             base_moves::reacquire_edge(cx, link, &seen, &mut walk.correction, progress).await?;
-        walk.map = None; // the base frame has moved
+        // The base frame has moved: the next map starts afresh.
+        if let Some(map) = walk.map.take() {
+            progress.seen.fold(&map);
+        }
     }
     let seen = match walk.map.as_mut() {
         Some(m) => {
@@ -652,6 +672,10 @@ mod tests {
             base: None,
             t_world_base: nalgebra::Isometry3::identity(),
             t_flange_tool: nalgebra::Isometry3::identity(),
+            hand_eye: crate::uncertainty::HandEye {
+                in_use: nalgebra::Isometry3::identity(),
+                calibrated: None,
+            },
             header: edgetrace_bus::Header::new("test"),
         };
         let s = &cell_settings;
