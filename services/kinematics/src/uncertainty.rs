@@ -123,7 +123,7 @@ mod tests {
 
     const IN_USE: Transform = Transform {
         xyz: [0.05, 0.0, 0.02],
-        rpy: [0.0, 0.0, -1.5707963267948966],
+        rpy: [0.0, 0.0, -std::f64::consts::FRAC_PI_2],
     };
 
     fn record(xyz: [f64; 3], residual_mm: f64) -> HandEyeCalibration {

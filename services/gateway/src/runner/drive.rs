@@ -21,7 +21,8 @@ pub(super) type Outcome = Result<TraceResult, Ended>;
 /// What came first while the job ran.
 enum Heard {
     Progress(Result<TraceProgress, BusError>),
-    Result(Result<TraceResult, BusError>),
+    /// Boxed: a result is many times the size of the rest.
+    Result(Box<Result<TraceResult, BusError>>),
     Cell(Result<CellEvent, broadcast::error::RecvError>),
     Status(Option<Result<TraceStatus, RunnerError>>),
     /// A cancel was asked for, with its reason.
@@ -145,7 +146,7 @@ impl<'a> Drive<'a> {
     async fn next(&mut self) -> Heard {
         tokio::select! {
             report = self.progress.recv() => Heard::Progress(report),
-            result = self.results.recv() => Heard::Result(result),
+            result = self.results.recv() => Heard::Result(Box::new(result)),
             event = self.events.recv() => Heard::Cell(event),
             status = self.statuses.recv() => Heard::Status(status),
             changed = self.cancelled.changed(), if self.cancel.is_none() => Heard::Cancel(match changed {
@@ -165,9 +166,7 @@ impl<'a> Drive<'a> {
     async fn handle(&mut self, heard: Heard) -> Option<Outcome> {
         let job = self.job;
         match heard {
-            Heard::Progress(Err(e)) | Heard::Result(Err(e)) => {
-                Some(Err(Ended::failed(e.to_string())))
-            }
+            Heard::Progress(Err(e)) => Some(Err(Ended::failed(e.to_string()))),
             Heard::Progress(Ok(report)) => {
                 if report.job_id == job.id {
                     self.heard_from_cell();
@@ -175,7 +174,10 @@ impl<'a> Drive<'a> {
                 }
                 None
             }
-            Heard::Result(Ok(result)) => (result.job_id == job.id).then_some(Ok(result)),
+            Heard::Result(result) => match *result {
+                Err(e) => Some(Err(Ended::failed(e.to_string()))),
+                Ok(result) => (result.job_id == job.id).then_some(Ok(result)),
+            },
             Heard::Cell(event) => self.on_cell_event(event).await,
             Heard::Status(status) => self.on_status(status?),
             Heard::Cancel(reason) => self.on_cancel(reason?).await,
