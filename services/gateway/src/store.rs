@@ -115,8 +115,9 @@ pub struct JobView {
     /// edge): traced_points_world, accuracy, timing, and the motion's figures: limit_violations,
     /// tool_speed_mm_s, base_moves, max_tool_tilt_deg (the tool axis's largest turn from the
     /// fixed orientation, degrees), mean_tool_axis_off_normal_deg (its mean angle to the
-    /// surface normal, degrees; null when no normal was known), still_along_edge_s and
-    /// speed_bound (the fastest the traced path's joints allow, and what holds it where).
+    /// surface normal, degrees; null when no normal was known), still_along_edge_s,
+    /// speed_bound (the fastest the traced path's joints allow, and what holds it where) and
+    /// uncertainty (the job's own estimate of its error: estimated_rms_mm, its terms, warnings).
     pub result: Option<serde_json::Value>,
     /// Why the job failed or was cancelled.
     pub error: Option<String>,
