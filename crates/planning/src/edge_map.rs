@@ -121,9 +121,10 @@ impl EdgeMap {
         &self.agreement
     }
 
-    /// The mean number of views fused into a vertex (each counted up to the cap on weights).
-    pub fn mean_views(&self) -> f64 {
-        self.weights.iter().sum::<f64>() / self.weights.len() as f64
+    /// The views fused into its vertices, summed over them (each vertex's counted up to the cap
+    /// on weights).
+    pub fn vertex_views(&self) -> f64 {
+        self.weights.iter().sum()
     }
 
     pub fn points(&self) -> &[Point3<f64>] {

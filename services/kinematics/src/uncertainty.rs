@@ -56,9 +56,8 @@ impl Seen {
     /// Counts in a map the trace is done with (a base move starts a new one; the last at the end).
     pub fn fold(&mut self, map: &EdgeMap) {
         self.agreement.merge(map.agreement());
-        let vertices = map.points().len();
-        self.vertices += vertices;
-        self.weights += map.mean_views() * vertices as f64;
+        self.vertices += map.points().len();
+        self.weights += map.vertex_views();
     }
 
     fn mean_views(&self) -> f64 {
